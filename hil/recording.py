@@ -1,0 +1,34 @@
+"""What a run leaves behind, whichever engine ran it: ground-truth samples per tick."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Recording:
+    """Samples k = 0..ticks, taken before tick k's control step (k = ticks: after the last)."""
+
+    robot_ids: list[int]
+    dt_s: float
+    t: list[float] = field(default_factory=list)
+    pose: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)  # truth
+    v: dict[int, list[float]] = field(default_factory=dict)  # true speed over the previous tick [m/s]
+    omega: dict[int, list[float]] = field(default_factory=dict)
+    clearance: dict[int, list[float]] = field(default_factory=dict)  # to nearest obstacle surface [m]
+    avoiding: dict[int, list[bool]] = field(default_factory=dict)  # DWA engaged on this tick
+    path_length_m: dict[int, float] = field(default_factory=dict)
+    collisions: int = 0
+
+    def __post_init__(self) -> None:
+        for rid in self.robot_ids:
+            self.pose.setdefault(rid, [])
+            self.v.setdefault(rid, [])
+            self.omega.setdefault(rid, [])
+            self.clearance.setdefault(rid, [])
+            self.avoiding.setdefault(rid, [])
+
+    def xy(self, rid: int) -> np.ndarray:
+        return np.asarray(self.pose[rid])[:, :2]

@@ -1,0 +1,56 @@
+"""report.json — the contract every engine fills — plus the trajectory CSV and the plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+from hil import metrics, plots
+from hil.recording import Recording
+from hil.scenario import Scenario
+
+REPORT_KEYS = ("scenario", "engine", "dt_s", "duration_s", "ticks", "robots", "metrics")
+
+
+def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
+    return {
+        "scenario": sc.name,
+        "engine": engine,
+        "dt_s": sc.dt_s,
+        "duration_s": sc.duration_s,
+        "ticks": len(rec.t) - 1,
+        "robots": [
+            {
+                "id": r.id,
+                "role": r.role,
+                "controller": r.controller,
+                "final_pose": list(rec.pose[r.id][-1]),
+                "path_length_m": rec.path_length_m.get(r.id, 0.0),
+            }
+            for r in sc.robots
+        ],
+        "metrics": metrics.compute(sc, rec),
+    }
+
+
+def write_trajectories(rec: Recording, path: Path) -> None:
+    """One row per sample and robot: t_s, robot_id, x_m, y_m, heading_rad, v_mps, omega_rps."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "robot_id", "x_m", "y_m", "heading_rad", "v_mps", "omega_rps"])
+        for k, t in enumerate(rec.t):
+            for rid in rec.robot_ids:
+                x, y, h = rec.pose[rid][k]
+                w.writerow([f"{t:.4f}", rid, f"{x:.6f}", f"{y:.6f}", f"{h:.6f}", f"{rec.v[rid][k]:.6f}", f"{rec.omega[rid][k]:.6f}"])
+
+
+def write(sc: Scenario, rec: Recording, engine: str, out: Path) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    report = build(sc, rec, engine)
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_trajectories(rec, out / "trajectories.csv")
+    plots.trajectories(sc, rec, out / "trajectories.png")
+    plots.deviation(sc, rec, metrics.deviations(sc, rec), out / "deviation.png")
+    return report

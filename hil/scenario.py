@@ -1,0 +1,347 @@
+"""The scenario schema: one TOML file describes a run. This module is its only definition;
+README.md documents it field by field.
+
+Loading validates everything before anything runs. A bad file raises ScenarioError naming the
+field and the reason (the CLI turns it into exit code 2).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from firmware.consensus import adjacency, has_spanning_tree
+from firmware.params import GAINS_BY_CONTROLLER, LEADER_CONTROLLERS, validate
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario; the message starts with the offending field's path."""
+
+
+@dataclass(frozen=True)
+class Physical:
+    wheel_base_m: float = 0.5
+    wheel_radius_m: float = 0.1
+    counts_per_rev: int = 4096
+    radius_m: float = 0.3  # footprint radius (collisions, range sensor) [m]
+    motor_time_constant_s: float = 0.0  # 0 = ideal wheel speed response
+    max_wheel_speed_mps: float = math.inf
+    max_wheel_accel_mps2: float = math.inf
+
+
+@dataclass(frozen=True)
+class Sensors:
+    range_sectors: int = 72
+    range_max_m: float = 10.0
+    range_rate_hz: float = 10.0
+
+
+@dataclass(frozen=True)
+class MetricsSpec:
+    e_window_ticks: int = 500  # N of the paper's E metric
+    formation_tolerance_m: float = 0.5  # formation settled: every deviation below this ...
+    formation_hold_s: float = 2.0  # ... for this long
+    settle_speed_tolerance_mps: float = 0.005  # Table 1 settling: |v_follower - v_leader| below this
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    id: int
+    role: str
+    controller: str
+    gains: Any
+    pose: tuple[float, float, float]  # x [m], y [m], heading [rad]
+    physical: Physical
+    leader: int | None
+    follow_offset: tuple[float, float]
+    formation_offset: tuple[float, float]
+    dwa: bool
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    center: tuple[float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    dt_s: float
+    duration_s: float
+    robots: tuple[RobotSpec, ...]
+    edges: tuple[tuple[int, int, float], ...]  # (receiver, sender, weight)
+    obstacles: tuple[ObstacleSpec, ...]
+    waypoints: tuple[tuple[float, float], ...]  # the leader's waypoints, goal last
+    goal_tolerance_m: float
+    sensors: Sensors
+    metrics: MetricsSpec
+
+    @property
+    def ticks(self) -> int:
+        return round(self.duration_s / self.dt_s)
+
+    @property
+    def goal(self) -> tuple[float, float] | None:
+        return self.waypoints[-1] if self.waypoints else None
+
+    def robot(self, rid: int) -> RobotSpec:
+        return next(r for r in self.robots if r.id == rid)
+
+    @property
+    def leader(self) -> RobotSpec | None:
+        return next((r for r in self.robots if r.role == "leader"), None)
+
+    def in_neighbours(self, rid: int) -> dict[int, float]:
+        return {j: w for i, j, w in self.edges if i == rid}
+
+
+# -- parsing helpers -------------------------------------------------------------------------
+def _fail(path: str, why: str) -> ScenarioError:
+    return ScenarioError(f"{path}: {why}")
+
+
+def _table(d: Any, path: str, allowed: set[str], required: set[str] = frozenset()) -> dict[str, Any]:
+    if not isinstance(d, dict):
+        raise _fail(path, f"must be a table, got {type(d).__name__}")
+    for k in d:
+        if k not in allowed:
+            raise _fail(f"{path}.{k}" if path else k, f"unknown field (allowed: {', '.join(sorted(allowed))})")
+    for k in required:
+        if k not in d:
+            raise _fail(f"{path}.{k}" if path else k, "missing (required)")
+    return d
+
+
+def _num(v: Any, path: str, low: float = -math.inf, high: float = math.inf, *, strict_low: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _fail(path, f"must be a number, got {v!r}")
+    v = float(v)
+    if math.isnan(v):
+        raise _fail(path, "must not be NaN")
+    if (v <= low if strict_low else v < low) or v > high:
+        lo = f"> {low}" if strict_low else f">= {low}"
+        raise _fail(path, f"must be {lo} and <= {high}, got {v}")
+    return v
+
+
+def _int(v: Any, path: str, low: int = 0) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise _fail(path, f"must be an integer, got {v!r}")
+    if v < low:
+        raise _fail(path, f"must be >= {low}, got {v}")
+    return v
+
+
+def _vec(v: Any, path: str, n: int) -> tuple[float, ...]:
+    if not isinstance(v, list) or len(v) != n:
+        raise _fail(path, f"must be a list of {n} numbers, got {v!r}")
+    out = tuple(_num(x, f"{path}[{k}]") for k, x in enumerate(v))
+    if not all(math.isfinite(x) for x in out):
+        raise _fail(path, "must be finite")
+    return out
+
+
+def _dataclass_from(cls: type, d: Any, path: str, base: Any = None) -> Any:
+    names = {f.name for f in fields(cls)}
+    d = _table(d, path, names)
+    values = {} if base is None else {f.name: getattr(base, f.name) for f in fields(cls)}
+    for f in fields(cls):
+        if f.name in d:
+            raw = d[f.name]
+            if f.type in (int, "int"):
+                values[f.name] = _int(raw, f"{path}.{f.name}")
+            else:
+                values[f.name] = _num(raw, f"{path}.{f.name}")
+    return cls(**values)
+
+
+def _physical(d: Any, path: str, base: Physical) -> Physical:
+    p = _dataclass_from(Physical, d, path, base)
+    for name in ("wheel_base_m", "wheel_radius_m", "radius_m", "max_wheel_speed_mps", "max_wheel_accel_mps2"):
+        if getattr(p, name) <= 0:
+            raise _fail(f"{path}.{name}", f"must be > 0, got {getattr(p, name)}")
+    if p.counts_per_rev < 1:
+        raise _fail(f"{path}.counts_per_rev", "must be >= 1")
+    if p.motor_time_constant_s < 0 or not math.isfinite(p.motor_time_constant_s):
+        raise _fail(f"{path}.motor_time_constant_s", "must be finite and >= 0")
+    return p
+
+
+_ROBOT_KEYS = {"id", "role", "controller", "gains", "pose", "physical", "leader", "follow_offset", "formation_offset", "dwa"}
+_TOP_KEYS = {
+    "name", "description", "dt_s", "duration_s", "robots", "graph", "obstacles", "goal", "waypoints",
+    "goal_tolerance_m", "physical", "sensors", "metrics",
+}  # fmt: skip
+
+
+def _robot(d: Any, path: str, phys: Physical) -> RobotSpec:
+    d = _table(d, path, _ROBOT_KEYS, {"id", "role", "controller", "pose"})
+    rid = _int(d["id"], f"{path}.id")
+    role = d["role"]
+    if role not in ("leader", "follower"):
+        raise _fail(f"{path}.role", f"must be 'leader' or 'follower', got {role!r}")
+    ctrl = d["controller"]
+    if ctrl not in GAINS_BY_CONTROLLER:
+        raise _fail(f"{path}.controller", f"unknown controller {ctrl!r} (known: {', '.join(GAINS_BY_CONTROLLER)})")
+    if (ctrl in LEADER_CONTROLLERS) != (role == "leader"):
+        want = "a leader" if ctrl in LEADER_CONTROLLERS else "a follower"
+        raise _fail(f"{path}.controller", f"{ctrl!r} is a law for {want}, but role is {role!r}")
+    gains = _dataclass_from(GAINS_BY_CONTROLLER[ctrl], d.get("gains", {}), f"{path}.gains")
+    problems = validate(gains)
+    if problems:
+        field_name, why = problems[0]
+        raise _fail(f"{path}.gains.{field_name}", why)
+    x, y, hdg = _vec(d["pose"], f"{path}.pose", 3)
+    leader = d.get("leader")
+    if leader is not None:
+        leader = _int(leader, f"{path}.leader")
+    if ctrl in ("basic", "pid", "enhanced") and leader is None:
+        raise _fail(f"{path}.leader", f"controller {ctrl!r} follows a leader: give its id")
+    dwa = d.get("dwa", False)
+    if not isinstance(dwa, bool):
+        raise _fail(f"{path}.dwa", f"must be true or false, got {dwa!r}")
+    return RobotSpec(
+        id=rid,
+        role=role,
+        controller=ctrl,
+        gains=gains,
+        pose=(x, y, math.radians(hdg)),
+        physical=_physical(d.get("physical", {}), f"{path}.physical", phys),
+        leader=leader,
+        follow_offset=_vec(d.get("follow_offset", [0.0, 0.0]), f"{path}.follow_offset", 2),  # type: ignore[arg-type]
+        formation_offset=_vec(d.get("formation_offset", [0.0, 0.0]), f"{path}.formation_offset", 2),  # type: ignore[arg-type]
+        dwa=dwa,
+    )
+
+
+def parse(doc: dict[str, Any], name: str) -> Scenario:
+    """Validate a parsed TOML document into a Scenario."""
+    doc = _table(doc, "", _TOP_KEYS, {"dt_s", "duration_s", "robots"})
+    dt = _num(doc["dt_s"], "dt_s", 0.0, 1.0, strict_low=True)
+    duration = _num(doc["duration_s"], "duration_s", 0.0, 1e6, strict_low=True)
+    if duration < dt:
+        raise _fail("duration_s", f"shorter than one tick (dt_s = {dt})")
+    phys = _physical(doc.get("physical", {}), "physical", Physical())
+    raw_robots = doc["robots"]
+    if not isinstance(raw_robots, list) or not raw_robots:
+        raise _fail("robots", "must be a non-empty array of tables ([[robots]])")
+    robots = tuple(_robot(r, f"robots[{k}]", phys) for k, r in enumerate(raw_robots))
+    ids = [r.id for r in robots]
+    for k, rid in enumerate(ids):
+        if ids.index(rid) != k:
+            raise _fail(f"robots[{k}].id", f"duplicate id {rid}")
+    if sum(r.role == "leader" for r in robots) > 1:
+        raise _fail("robots", "at most one robot may have role 'leader'")
+    edges = _edges(doc.get("graph", {}), set(ids))
+    for k, r in enumerate(robots):
+        if r.leader is not None:
+            if r.leader not in ids or r.leader == r.id:
+                raise _fail(f"robots[{k}].leader", f"no other robot with id {r.leader}")
+            if not any(i == r.id and j == r.leader for i, j, _ in edges):
+                edges.append((r.id, r.leader, 1.0))  # following a robot means hearing it
+        if r.controller == "consensus" and not any(i == r.id for i, _, _ in edges):
+            raise _fail(f"robots[{k}]", f"consensus follower {r.id} has no in-neighbour in graph.edges")
+    if any(r.controller == "consensus" for r in robots):
+        index = {rid: k for k, rid in enumerate(ids)}
+        a = adjacency(len(ids), [(index[i], index[j], w) for i, j, w in edges])
+        if not has_spanning_tree(a):
+            raise _fail("graph.edges", "the digraph has no directed spanning tree: consensus cannot converge")
+    obstacles = tuple(_obstacle(o, f"obstacles[{k}]") for k, o in enumerate(_list(doc.get("obstacles", []), "obstacles")))
+    waypoints = tuple(tuple(_vec(w, f"waypoints[{k}]", 2)) for k, w in enumerate(_list(doc.get("waypoints", []), "waypoints")))
+    if "goal" in doc:
+        waypoints = waypoints + (tuple(_vec(doc["goal"], "goal", 2)),)
+    for k, r in enumerate(robots):
+        if r.controller == "apf" and not waypoints:
+            raise _fail(f"robots[{k}].controller", "an 'apf' leader needs a goal or waypoints")
+    desc = doc.get("description", "")
+    if not isinstance(desc, str):
+        raise _fail("description", "must be a string")
+    nm = doc.get("name", name)
+    if not isinstance(nm, str) or not nm:
+        raise _fail("name", "must be a non-empty string")
+    return Scenario(
+        name=nm,
+        description=desc,
+        dt_s=dt,
+        duration_s=duration,
+        robots=robots,
+        edges=tuple(edges),
+        obstacles=obstacles,
+        waypoints=waypoints,  # type: ignore[arg-type]
+        goal_tolerance_m=_num(doc.get("goal_tolerance_m", 0.5), "goal_tolerance_m", 0.0, strict_low=True),
+        sensors=_sensors(doc.get("sensors", {})),
+        metrics=_dataclass_from(MetricsSpec, doc.get("metrics", {}), "metrics"),
+    )
+
+
+def _list(v: Any, path: str) -> list[Any]:
+    if not isinstance(v, list):
+        raise _fail(path, f"must be an array, got {type(v).__name__}")
+    return v
+
+
+def _edges(d: Any, ids: set[int]) -> list[tuple[int, int, float]]:
+    d = _table(d, "graph", {"edges"})
+    out = []
+    for k, e in enumerate(_list(d.get("edges", []), "graph.edges")):
+        p = f"graph.edges[{k}]"
+        if not isinstance(e, list) or len(e) not in (2, 3):
+            raise _fail(p, f"must be [receiver, sender] or [receiver, sender, weight], got {e!r}")
+        i, j = _int(e[0], f"{p}[0]"), _int(e[1], f"{p}[1]")
+        w = _num(e[2], f"{p}[2]", 0.0, strict_low=True) if len(e) == 3 else 1.0
+        for idx, node in ((0, i), (1, j)):
+            if node not in ids:
+                raise _fail(f"{p}[{idx}]", f"no robot with id {node}")
+        if i == j:
+            raise _fail(p, "a robot cannot receive from itself")
+        if any(a == i and b == j for a, b, _ in out):
+            raise _fail(p, f"duplicate edge {i} <- {j}")
+        out.append((i, j, w))
+    return out
+
+
+def _obstacle(d: Any, path: str) -> ObstacleSpec:
+    d = _table(d, path, {"center", "radius"}, {"center", "radius"})
+    return ObstacleSpec(tuple(_vec(d["center"], f"{path}.center", 2)), _num(d["radius"], f"{path}.radius", 0.0, strict_low=True))  # type: ignore[arg-type]
+
+
+def _sensors(d: Any) -> Sensors:
+    s = _dataclass_from(Sensors, d, "sensors")
+    if not 1 <= s.range_sectors <= 72:
+        raise _fail("sensors.range_sectors", "must be in 1..72 (OBSTACLE_DISTANCE carries 72)")
+    if s.range_max_m <= 0 or s.range_max_m > 655.0:
+        raise _fail("sensors.range_max_m", "must be in (0, 655] m (uint16 centimetres on the wire)")
+    if s.range_rate_hz <= 0:
+        raise _fail("sensors.range_rate_hz", "must be > 0")
+    return s
+
+
+# -- loading ---------------------------------------------------------------------------------
+BUILTIN_PACKAGE = "hil.scenarios"
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files(BUILTIN_PACKAGE).iterdir() if p.name.endswith(".toml"))
+
+
+def load(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path."""
+    if name_or_path in builtin_names():
+        text = resources.files(BUILTIN_PACKAGE).joinpath(f"{name_or_path}.toml").read_text()
+        name = name_or_path
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ScenarioError(f"{name_or_path}: no such built-in scenario or file (built-ins: {', '.join(builtin_names())})")
+        text, name = path.read_text(), path.stem
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{name_or_path}: not valid TOML: {e}") from e
+    return parse(doc, name)
