@@ -1,0 +1,71 @@
+"""Motor, encoder and world physics."""
+
+import math
+
+import pytest
+
+from robot_sim.motor import Motor, MotorParams
+from robot_sim.world import BodyParams, Obstacle, SimRobot, World
+
+P = MotorParams(counts_per_rev=1000, wheel_radius_m=1000 / (2 * math.pi) / 1000)  # 1 mm per count
+
+
+def test_ideal_motor_follows_target_and_encoder_quantises() -> None:
+    m = Motor(P)
+    m.target_counts_per_s = 1500
+    m.step(0.01)
+    assert m.speed_mps == pytest.approx(1.5)
+    assert m.velocity_counts_per_s == 1500
+    assert m.position_counts == 15  # 15 mm rolled
+    m.target_counts_per_s = 50
+    m.step(0.01)  # 0.5 mm more: the encoder still shows 15 whole counts
+    assert m.position_counts == 15
+
+
+def test_first_order_lag_reaches_63_percent_in_one_time_constant() -> None:
+    m = Motor(MotorParams(1000, P.wheel_radius_m, time_constant_s=0.1))
+    m.target_counts_per_s = 1000
+    for _ in range(10):
+        m.step(0.01)
+    assert m.speed_mps == pytest.approx(1.0 * (1 - math.exp(-1)), rel=1e-9)
+
+
+def test_speed_and_accel_limits() -> None:
+    m = Motor(MotorParams(1000, P.wheel_radius_m, max_speed_mps=0.5, max_accel_mps2=10.0))
+    m.target_counts_per_s = 100_000
+    m.step(0.01)
+    assert m.speed_mps == pytest.approx(0.1)  # accel limit: 10 m/s^2 * 0.01 s
+    for _ in range(100):
+        m.step(0.01)
+    assert m.speed_mps == pytest.approx(0.5)  # speed limit
+
+
+def _robot(x: float, y: float) -> SimRobot:
+    return SimRobot(0, BodyParams(0.5, 0.3, P), x, y, 0.0)
+
+
+def test_robot_drives_a_circle() -> None:
+    r = _robot(0.0, 0.0)
+    # v_r = 1.25, v_l = 0.75 -> v = 1, omega = 1: a circle of radius 1 in 2 pi seconds
+    r.right.target_counts_per_s, r.left.target_counts_per_s = 1250, 750
+    for _ in range(628):
+        r.step(0.01)
+    assert math.hypot(r.x, r.y) < 0.01
+    assert r.path_length_m == pytest.approx(6.28, abs=1e-6)
+
+
+def test_collision_counted_once_per_contact() -> None:
+    w = World({0: _robot(0.0, 0.0)}, [Obstacle(1.0, 0.0, 0.5)])
+    r = w.robots[0]
+    r.right.target_counts_per_s = r.left.target_counts_per_s = 1000
+    for _ in range(40):  # drives into and through the obstacle
+        w.step(0.01)
+    assert w.collisions == 1
+    assert w.obstacle_clearance(0) < 0
+
+
+def test_range_scan_sees_obstacle_straight_ahead() -> None:
+    w = World({0: _robot(0.0, 0.0)}, [Obstacle(5.0, 0.0, 1.0)])
+    ranges = w.range_scan(0, 72, 10.0)
+    assert ranges[0] == pytest.approx(4.0)
+    assert math.isinf(ranges[36])  # behind: nothing
