@@ -1,0 +1,97 @@
+"""A CAN bus between processes of one machine that cannot leave it: python-can backend
+``cfloop``, for kernels without vcan (this project's CI machines among them).
+
+Each channel is a UDP multicast group joined on 127.0.0.1 only, sent with IP_MULTICAST_IF =
+127.0.0.1 and IP_MULTICAST_TTL = 0, so no datagram is ever handed to a network interface other
+than loopback. (python-can's own ``udp_multicast`` sends on the default interface, which is why it
+is not used.) Every member of a channel sees every frame, like a real bus; a bus does not see its
+own frames unless ``receive_own_messages`` is set, like SocketCAN.
+
+Registered as the python-can interface ``cfloop`` (entry point in pyproject.toml), so
+``can.Bus(interface="cfloop", channel="robot0")`` and canopen's ``Network.connect`` work with it.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import struct
+import time
+import zlib
+from typing import Any
+
+import can
+
+LOOPBACK = "127.0.0.1"
+_FRAME = struct.Struct("<QIBB8s")  # sender token, arbitration id, flags, dlc, data
+_EXTENDED, _REMOTE, _ERROR = 1, 2, 4
+
+
+def channel_address(channel: str) -> tuple[str, int]:
+    """(multicast group, UDP port) of a channel name; stable across processes."""
+    h = zlib.crc32(channel.encode())
+    return f"239.255.{67 + (h >> 24) % 8}.{1 + (h >> 8) % 254}", 40000 + h % 10000
+
+
+class LoopbackMulticastBus(can.BusABC):
+    def __init__(self, channel: Any, receive_own_messages: bool = False, **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        self.channel_info = f"cfloop {channel} (loopback multicast)"
+        self._own = receive_own_messages
+        self._token = (os.getpid() << 24) ^ (id(self) & 0xFFFFFF) ^ int(time.monotonic_ns() & 0xFFFF)
+        group, port = channel_address(str(channel))
+        self._dest = (group, port)
+        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        rx.bind((group, port))  # bound to the group: only this channel's datagrams arrive
+        rx.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + socket.inet_aton(LOOPBACK))
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+        tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        self._rx, self._tx = rx, tx
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        flags = (_EXTENDED if msg.is_extended_id else 0) | (_REMOTE if msg.is_remote_frame else 0)
+        flags |= _ERROR if msg.is_error_frame else 0
+        data = bytes(msg.data).ljust(8, b"\0")[:8]
+        self._tx.sendto(_FRAME.pack(self._token, msg.arbitration_id, flags, msg.dlc, data), self._dest)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            ready, _, _ = select.select([self._rx], [], [], wait)
+            if not ready:
+                return None, False
+            raw = self._rx.recv(64)
+            if len(raw) != _FRAME.size:
+                continue  # not ours
+            token, arb, flags, dlc, data = _FRAME.unpack(raw)
+            if token == self._token and not self._own:
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None, False
+                continue
+            msg = can.Message(
+                timestamp=time.time(),
+                arbitration_id=arb,
+                is_extended_id=bool(flags & _EXTENDED),
+                is_remote_frame=bool(flags & _REMOTE),
+                is_error_frame=bool(flags & _ERROR),
+                dlc=dlc,
+                data=data[:dlc],
+                channel=self.channel_info,
+                is_rx=token != self._token,
+            )
+            return msg, False
+
+    def fileno(self) -> int:
+        return self._rx.fileno()
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._rx.close()
+        self._tx.close()

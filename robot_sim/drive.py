@@ -1,0 +1,190 @@
+"""An emulated CiA 402 single-axis wheel drive on a CAN bus, in profile velocity mode.
+
+Built on canopen's LocalNode for what it does fully (SDO server on the EDS's object dictionary,
+NMT slave, heartbeat producer) and, on python-can frames, for what it does not: SYNC-triggered
+TPDOs, RPDO reception, the 402 state machine, the RPDO watchdog and EMCY.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import canopen
+from canopen.objectdictionary import ODVariable
+
+from robot_sim import cia402
+from robot_sim.motor import Motor
+
+EDS_PATH = Path(str(resources.files("robot_sim").joinpath("eds/cf-wheel-drive.eds")))
+
+MODE_PROFILE_VELOCITY = 3
+EMCY_RPDO_TIMEOUT = 0x8250  # CiA 301: RPDO timeout
+EMCY_HEARTBEAT = 0x8130  # CiA 301: life guard / heartbeat error
+ERROR_REGISTER_COMMUNICATION = 0x10  # 0x1001 bit 4
+NMT_OPERATIONAL = 0x05
+SYNC_COB_ID = 0x080
+
+
+@dataclass(frozen=True)
+class _Mapped:
+    index: int
+    subindex: int
+    fmt: str  # struct format of the field
+
+
+_FMT = {(True, 8): "b", (False, 8): "B", (True, 16): "h", (False, 16): "H", (True, 32): "i", (False, 32): "I"}
+
+
+class EmulatedDrive:
+    """One drive node. Thread-safe: CAN callbacks arrive on the canopen notifier thread while the
+    simulator reads the target and writes the feedback on its own."""
+
+    def __init__(self, network: canopen.Network, node_id: int, motor: Motor, eds: Path = EDS_PATH) -> None:
+        self.node_id = node_id
+        self.motor = motor
+        self.network = network
+        self.local = canopen.LocalNode(node_id, str(eds))
+        network.add_node(self.local)
+        self.od = self.local.object_dictionary
+        self._lock = threading.Lock()
+        self.state = cia402.SWITCH_ON_DISABLED
+        self.controlword = 0
+        self.target_velocity = 0  # [counts/s] as commanded over the RPDO
+        self.mode = 0
+        self.error_code = 0
+        self.last_rpdo_s = time.monotonic()
+        self.rpdo_count = 0
+        self.on_rpdo: Callable[[EmulatedDrive], None] | None = None  # lockstep: the simulator's hook
+        self.on_sync: Callable[[EmulatedDrive], None] | None = None  # None: answer SYNC at once
+        self.local.add_read_callback(self._sdo_read)
+        self.local.add_write_callback(self._sdo_write)
+        network.subscribe(SYNC_COB_ID, self._sync)
+        network.subscribe(0x200 + node_id, self._rpdo)
+        # Power-on: boot-up message, then pre-operational (heartbeat per 0x1017 from here on).
+        network.send_message(0x700 + node_id, [0])
+        self.local.nmt.state = "PRE-OPERATIONAL"
+
+    # -- SDO ------------------------------------------------------------------------------
+    def _sdo_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
+        with self._lock:
+            return {
+                0x6041: self.statusword,
+                0x6040: self.controlword,
+                0x6061: self.mode,
+                0x6060: self.mode,
+                0x6064: self.motor.position_counts,
+                0x606C: self.motor.velocity_counts_per_s,
+                0x60FF: self.target_velocity,
+                0x603F: self.error_code,
+                0x1001: ERROR_REGISTER_COMMUNICATION if self.error_code else 0,
+            }.get(index)
+
+    def _sdo_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        value = od.decode_raw(data)
+        with self._lock:
+            if index == 0x6040:
+                self._apply_controlword(int(value))
+            elif index == 0x6060:
+                self.mode = int(value)
+            elif index == 0x60FF:
+                self.target_velocity = int(value)
+
+    # -- PDOs -----------------------------------------------------------------------------
+    def _mapping(self, map_index: int) -> list[_Mapped]:
+        """The PDO mapping as the object dictionary holds it now (SDO may have changed it)."""
+        count = struct.unpack("<B", self.local.get_data(map_index, 0))[0]
+        out = []
+        for k in range(1, count + 1):
+            entry = struct.unpack("<I", self.local.get_data(map_index, k))[0]
+            idx, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+            obj = self.od[idx] if isinstance(self.od[idx], ODVariable) else self.od[idx][sub]
+            signed = obj.data_type in (canopen.objectdictionary.INTEGER8, canopen.objectdictionary.INTEGER16, canopen.objectdictionary.INTEGER32)
+            out.append(_Mapped(idx, sub, _FMT[(signed, bits)]))
+        return out
+
+    def _pack(self, map_index: int) -> bytes:
+        values = []
+        fields = self._mapping(map_index)
+        for f in fields:
+            v = self._sdo_read(f.index, f.subindex, None)  # type: ignore[arg-type]
+            values.append(0 if v is None else v)
+        return struct.pack("<" + "".join(f.fmt for f in fields), *values)
+
+    def send_tpdos(self) -> None:
+        """Send TPDO1 and TPDO2 with the current feedback (on SYNC, or when lockstep releases it)."""
+        if self.local.nmt.state != "OPERATIONAL":
+            return
+        for comm, mapping in ((0x1800, 0x1A00), (0x1801, 0x1A01)):
+            cob = struct.unpack("<I", self.local.get_data(comm, 1))[0] & 0x7FF
+            self.network.send_message(cob, self._pack(mapping))
+
+    def _sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.on_sync is not None:
+            self.on_sync(self)
+        else:
+            self.send_tpdos()
+
+    def _rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.local.nmt.state != "OPERATIONAL":
+            return
+        fields = self._mapping(0x1600)
+        fmt = "<" + "".join(f.fmt for f in fields)
+        if len(data) < struct.calcsize(fmt):
+            return
+        values = struct.unpack_from(fmt, bytes(data))
+        with self._lock:
+            for f, v in zip(fields, values):
+                if f.index == 0x6040:
+                    self._apply_controlword(v)
+                elif f.index == 0x60FF:
+                    self.target_velocity = v
+            self.last_rpdo_s = time.monotonic()
+            self.rpdo_count += 1
+        if self.on_rpdo is not None:
+            self.on_rpdo(self)
+
+    # -- 402 ------------------------------------------------------------------------------
+    def _apply_controlword(self, cw: int) -> None:
+        self.state, _ = cia402.next_state(self.state, cw, self.controlword)
+        if self.state == cia402.SWITCH_ON_DISABLED and self.error_code:
+            self.error_code = 0  # fault reset clears the error
+        self.controlword = cw
+
+    @property
+    def statusword(self) -> int:
+        return cia402.STATUSWORD[self.state] | cia402.SW_REMOTE
+
+    def apply_to_motor(self) -> None:
+        """Hand the commanded velocity to the motor: only in operation enabled and velocity mode;
+        every other state brakes the wheel to zero."""
+        with self._lock:
+            running = self.state == cia402.OPERATION_ENABLED and self.mode == MODE_PROFILE_VELOCITY
+            self.motor.target_counts_per_s = self.target_velocity if running else 0
+
+    def check_watchdog(self, now_s: float | None = None) -> bool:
+        """Fault the drive when no RPDO came for the watchdog time (0x2000, ms). True if it did."""
+        now = time.monotonic() if now_s is None else now_s
+        limit_ms = struct.unpack("<H", self.local.get_data(0x2000, 0))[0]
+        with self._lock:
+            if self.state != cia402.OPERATION_ENABLED or limit_ms == 0:
+                return False
+            if now - self.last_rpdo_s <= limit_ms / 1000.0:
+                return False
+        self.fault(EMCY_RPDO_TIMEOUT)
+        return True
+
+    def fault(self, code: int) -> None:
+        with self._lock:
+            self.state = cia402.FAULT
+            self.error_code = code
+            self.target_velocity = 0
+        self.network.send_message(0x80 + self.node_id, struct.pack("<HB5x", code, ERROR_REGISTER_COMMUNICATION))
+
+    def close(self) -> None:
+        self.local.nmt.stop_heartbeat()
