@@ -7,6 +7,7 @@ firmware is recognised instead of misread. Fields are SI, world (ENU) frame.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, replace
 
 from firmware.geometry import Pose, integrate_unicycle
@@ -43,3 +44,31 @@ class RobotState:
     def is_finite(self) -> bool:
         vals = (*self.pose, self.v, self.omega, *self.ref_position, *self.ref_velocity, self.stamp_s)
         return all(math.isfinite(x) for x in vals)
+
+
+# Wire layout of RobotState, little-endian: version u8, robot_id u16, seq u32, stamp f64, x, y,
+# heading, v, omega f64, role u8 (0 follower, 1 leader), ref_position 2 x f64, ref_velocity 2 x f64.
+_WIRE = struct.Struct("<BHIdddddd B dddd".replace(" ", ""))
+_ROLES = ("follower", "leader")
+
+
+class MessageError(ValueError):
+    pass
+
+
+def encode(s: RobotState) -> bytes:
+    return _WIRE.pack(
+        SCHEMA_VERSION, s.robot_id, s.seq, s.stamp_s, *s.pose, s.v, s.omega, _ROLES.index(s.role), *s.ref_position, *s.ref_velocity
+    )
+
+
+def decode(data: bytes) -> RobotState:
+    """Inverse of encode; a message of another schema version or size is refused, not guessed."""
+    if len(data) < 1 or data[0] != SCHEMA_VERSION:
+        raise MessageError(f"schema version {data[0] if data else None}, expected {SCHEMA_VERSION}")
+    if len(data) != _WIRE.size:
+        raise MessageError(f"{len(data)} bytes, expected {_WIRE.size}")
+    _, rid, seq, stamp, x, y, h, v, w, role, rpx, rpy, rvx, rvy = _WIRE.unpack(data)
+    if role >= len(_ROLES):
+        raise MessageError(f"role code {role}")
+    return RobotState(rid, seq, stamp, Pose(x, y, h), v, w, _ROLES[role], (rpx, rpy), (rvx, rvy))

@@ -105,6 +105,94 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(a: argparse.Namespace) -> int:
+    from rich.live import Live
+
+    from hil import fleet_run
+    from hil.buses import BusError
+
+    sc = _load(a.scenario)
+    dest = Path(a.out or f"runs/{sc.name}-hil")
+    t0 = time.perf_counter()
+
+    def view(bench: fleet_run.Bench) -> Table:
+        t = Table(title=f"{sc.name} on the HIL fleet ({bench.clock}, {bench.transport})")
+        t.add_column("process")
+        t.add_column("status")
+        prog = bench.sim_progress()
+        if prog is not None:
+            fe = fleet_run.formation_error_now(sc, prog)
+            rate = prog["t"] / max(time.perf_counter() - t0, 1e-9)
+            t.add_row("robot_sim", f"t = {prog['t']:.2f} / {sc.duration_s:g} s ({rate:.2f}x real time), "
+                      f"formation error {'-' if fe is None else f'{fe:.3f} m'}, collisions {prog['collisions']}")
+        for c in bench.children[1:]:
+            st = [m for m in c.lines if "tick" in m]
+            last = st[-1] if st else {}
+            health = "running" if c.proc.poll() is None else f"exited {c.proc.returncode}"
+            if last:
+                health += f", tick {last['tick']}, overruns {last['overruns']}, fault {last.get('fault') or 'none'}"
+            t.add_row(c.name, health)
+        return t
+
+    try:
+        with Live(console=err, refresh_per_second=4, transient=True) as live:
+            result = fleet_run.run(sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)))
+    except BusError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+    rep = result.report
+    if result.failure:
+        err.print(f"[bold red]run failed:[/] {result.failure}")
+    err.print(f"done in {time.perf_counter() - t0:.1f} s -> {dest}/report.json")
+    if "metrics" in rep:
+        t = Table("metric", "value")
+        for k, v in rep["metrics"].items():
+            t.add_row(k, json.dumps(v) if not isinstance(v, float) else f"{v:.4g}")
+        out.print(t)
+        lt = Table("robot", "ticks", "overruns", "period err p99 [ms]", "compute p99 [ms]", "CAN load [%]", "fault")
+        for rid, lp in rep["loop"].items():
+            c = rep["can"].get(rid, {})
+            p99 = lp["period_error_p99_s"]
+            lt.add_row(rid, str(lp["ticks"]), str(lp["overruns"]), "-" if p99 is None else f"{1e3 * p99:.3f}",
+                       f"{1e3 * lp['compute_p99_s']:.3f}" if lp["compute_p99_s"] is not None else "-",
+                       f"{c.get('bus_load_pct', 0):.1f}", str(lp["fault"] or "-"))
+        out.print(lt)
+    return 1 if result.failure else 0
+
+
+def cmd_firmware(a: argparse.Namespace) -> int:
+    from hil.processes import run_firmware_for
+
+    _load(a.scenario)  # validate before touching any bus
+    return run_firmware_for(
+        a.scenario, a.robot_id, a.can_interface, a.can_channel, a.clock, a.sensor_port,
+        a.zenoh_listen or ["tcp/127.0.0.1:7447"], a.zenoh_connect or [], a.fleet,
+        Path(a.stats) if a.stats else None, Path(a.eds) if a.eds else None,
+    )  # fmt: skip
+
+
+def cmd_robot_sim(a: argparse.Namespace) -> int:
+    from hil.processes import run_robot_sim
+
+    return run_robot_sim(Path(a.spec))
+
+
+def cmd_vcan(a: argparse.Namespace) -> int:
+    from hil.buses import BusError, vcan_down, vcan_up
+
+    try:
+        if a.action == "up":
+            made = vcan_up(a.count)
+            err.print(f"vcan0..vcan{a.count - 1} up ({len(made)} created)")
+        else:
+            gone = vcan_down()
+            err.print(f"deleted {', '.join(gone) or 'no vcan links'}")
+    except BusError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet", description="consensus-fleet: leader-follower robot fleet bench")
     sub = p.add_subparsers(dest="command", required=True)
@@ -117,6 +205,32 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("reproduce", help="run the paper's experiments and compare with its numbers")
     s.add_argument("--out", default="runs/reproduce", help="output directory (default runs/reproduce)")
     s.set_defaults(func=cmd_reproduce)
+    s = sub.add_parser("run", help="run a scenario on the HIL fleet: real processes, CAN, zenoh, MAVLink")
+    s.add_argument("scenario", help="built-in name or path to a .toml file")
+    s.add_argument("--out", help="output directory (default runs/<name>-hil)")
+    s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
+    s.set_defaults(func=cmd_run)
+    s = sub.add_parser("firmware", help="one robot's firmware process (what a real robot runs)")
+    s.add_argument("--robot-id", type=int, required=True)
+    s.add_argument("--scenario", required=True, help="gives the robot's controller, gains, neighbours")
+    s.add_argument("--can-interface", default="socketcan", help="python-can interface (socketcan, cfloop)")
+    s.add_argument("--can-channel", default="can0")
+    s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    s.add_argument("--sensor-port", type=int, default=14600, help="UDP port of the MAVLink sensor link on 127.0.0.1")
+    s.add_argument("--fleet", default="default", help="zenoh key prefix fleet/<fleet>/...")
+    s.add_argument("--zenoh-listen", action="append", help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447)")
+    s.add_argument("--zenoh-connect", action="append", help="zenoh endpoint of a peer or router (repeatable)")
+    s.add_argument("--eds", help="the drives' EDS file (default: the bundled cf-wheel-drive.eds)")
+    s.add_argument("--stats", help="write loop and zenoh statistics here at exit (JSON)")
+    s.set_defaults(func=cmd_firmware)
+    s = sub.add_parser("robot-sim", help="the simulated hardware process (started by `fleet run`)")
+    s.add_argument("--spec", required=True)
+    s.set_defaults(func=cmd_robot_sim)
+    s = sub.add_parser("vcan", help="create or delete SocketCAN vcan links (needs root and the vcan module)")
+    s.add_argument("action", choices=("up", "down"))
+    s.add_argument("count", type=int, nargs="?", default=4)
+    s.set_defaults(func=cmd_vcan)
     return p
 
 

@@ -1,0 +1,133 @@
+"""The zenoh neighbour exchange: publish own state, hear the fleet, know who is alive.
+
+Keys: ``fleet/<fleet>/robot/<id>/state`` (firmware.messages wire format) and liveliness tokens
+``fleet/<fleet>/alive/<id>``. A robot whose token disappears (process gone, or its session lease
+expired) is dropped at once, so nobody steers by a dead robot's last message.
+
+Loopback by default: peer mode, multicast scouting off, listening on 127.0.0.1 only; the
+endpoints are parameters so robots on several hosts can be connected (or routed) explicitly.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+
+from firmware.messages import MessageError, RobotState, decode, encode
+
+HISTORY = 8  # states kept per robot for at_seq
+LEASE_MS = 1000  # session lease: a hung peer is declared gone after this
+
+
+def loopback_config(listen: Sequence[str], connect: Sequence[str]) -> zenoh.Config:
+    """A zenoh config that never leaves the given endpoints: no multicast scouting, no default
+    listen on all interfaces."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "true")
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    c.insert_json5("transport/link/tx/keep_alive", "4")
+    c.insert_json5("adminspace/enabled", "false")
+    return c
+
+
+@dataclass
+class LinkStats:
+    published: int = 0
+    received: int = 0
+    rejected: int = 0  # undecodable or wrong schema version
+    lost_events: int = 0  # a neighbour's liveliness went away
+    stale_events: int = 0  # a neighbour was not heard in time (counted by the loop)
+
+
+@dataclass
+class NeighbourLink:
+    fleet: str
+    robot_id: int
+    listen: Sequence[str]
+    connect: Sequence[str]
+    stats: LinkStats = field(default_factory=LinkStats)
+
+    def __post_init__(self) -> None:
+        self._lock = threading.Condition()
+        self._latest: dict[int, RobotState] = {}
+        # A few recent states per robot by sequence: in lockstep a faster neighbour may already
+        # have published tick k while this robot still needs its tick k-1.
+        self._recent: dict[int, deque[RobotState]] = {}
+        self.alive: set[int] = set()
+        self.session = zenoh.open(loopback_config(self.listen, self.connect))
+        prefix = f"fleet/{self.fleet}"
+        self._pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/state")
+        self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", self._on_state)
+        self._alive_sub = self.session.liveliness().declare_subscriber(f"{prefix}/alive/*", self._on_alive, history=True)
+        self._token = self.session.liveliness().declare_token(f"{prefix}/alive/{self.robot_id}")
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            s = decode(bytes(sample.payload.to_bytes()))
+        except MessageError:
+            with self._lock:
+                self.stats.rejected += 1
+            return
+        if s.robot_id == self.robot_id:
+            return
+        with self._lock:
+            self.stats.received += 1
+            old = self._latest.get(s.robot_id)
+            if old is None or s.seq >= old.seq:
+                self._latest[s.robot_id] = s
+            self._recent.setdefault(s.robot_id, deque(maxlen=HISTORY)).append(s)
+            self._lock.notify_all()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        rid = int(str(sample.key_expr).rsplit("/", 1)[1])
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.alive.discard(rid)
+                self._recent.pop(rid, None)
+                if self._latest.pop(rid, None) is not None:
+                    self.stats.lost_events += 1
+            else:
+                self.alive.add(rid)
+            self._lock.notify_all()
+
+    def publish(self, s: RobotState) -> None:
+        self._pub.put(encode(s))
+        self.stats.published += 1
+
+    def latest(self) -> dict[int, RobotState]:
+        with self._lock:
+            return dict(self._latest)
+
+    def at_seq(self, seq: int) -> dict[int, RobotState]:
+        """Each robot's state with exactly this sequence number, where still held."""
+        with self._lock:
+            out = {}
+            for j, recent in self._recent.items():
+                for st in recent:
+                    if st.seq == seq:
+                        out[j] = st
+            return out
+
+    def wait_for(self, ids: Sequence[int], seq: int, timeout_s: float) -> bool:
+        """Block until every robot in ids has published seq (or a later one). Lockstep uses it."""
+        with self._lock:
+            return self._lock.wait_for(
+                lambda: all(j in self._latest and self._latest[j].seq >= seq for j in ids), timeout=timeout_s
+            )
+
+    def wait_alive(self, ids: Sequence[int], timeout_s: float) -> bool:
+        with self._lock:
+            return self._lock.wait_for(lambda: all(j in self.alive for j in ids), timeout=timeout_s)
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self.session.close()

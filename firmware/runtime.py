@@ -1,0 +1,237 @@
+"""The firmware process: one robot's fixed-rate control loop against real buses.
+
+Each tick (DESIGN.md §2): SYNC on the robot's CAN bus -> TPDO feedback from both wheel drives ->
+odometry (v = beta N) and the pose fix from the HIL link -> neighbour states from zenoh -> the
+control law -> RPDO target velocities -> publish own state. If a drive faults or falls silent,
+both wheels are commanded to zero and the robot stays in fault (PX4's "else: stop the vehicle").
+
+Clocks: ``realtime`` — absolute deadlines t0 + k*dt on the monotonic clock (no drift), overruns
+counted; ``lockstep`` — the simulator owns time: tick k's inputs are awaited (bounded) by their
+stamps and sequence numbers, so a run reproduces exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import canopen
+import numpy as np
+
+from firmware.controller import RobotConfig, RobotController
+from firmware.drive_master import DriveMaster
+from firmware.geometry import Pose
+from firmware.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
+from firmware.messages import RobotState
+from firmware.neighbours import NeighbourLink
+from firmware.sensors import SensorLink
+
+LEFT_NODE, RIGHT_NODE = 1, 2
+HEARTBEAT_MS = 100
+STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
+HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
+
+
+@dataclass(frozen=True)
+class Wiring:
+    can_interface: str  # python-can interface: socketcan, cfloop, virtual
+    can_channel: str  # can0, vcan3, robot3
+    eds: Path  # the drives' EDS
+    sensor_host: str
+    sensor_port: int
+    fleet: str
+    zenoh_listen: tuple[str, ...]
+    zenoh_connect: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    clock: str  # realtime | lockstep
+    dt_s: float
+    ticks: int
+    scan_every: int
+    fleet_ids: tuple[int, ...]  # every robot of the fleet (perception filters their returns)
+    lockstep_timeout_s: float = 10.0
+    accel_counts_s2: int = 10_000_000
+    startup_timeout_s: float = 20.0
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    overruns: int = 0
+    period_error_s: list[float] = field(default_factory=list)  # start - deadline, realtime
+    compute_s: list[float] = field(default_factory=list)
+    tpdo_timeouts: int = 0
+    fault: str | None = None
+
+    def summary(self) -> dict[str, object]:
+        def pct(x: list[float], q: float) -> float | None:
+            return float(np.percentile(x, q)) if x else None
+
+        err = [abs(e) for e in self.period_error_s]
+        return {
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "period_error_p50_s": pct(err, 50),
+            "period_error_p99_s": pct(err, 99),
+            "period_error_max_s": max(err) if err else None,
+            "compute_p50_s": pct(self.compute_s, 50),
+            "compute_p99_s": pct(self.compute_s, 99),
+            "tpdo_timeouts": self.tpdo_timeouts,
+            "fault": self.fault,
+        }
+
+
+class Firmware:
+    def __init__(self, cfg: RobotConfig, initial_pose: Pose, wiring: Wiring, opt: LoopOptions) -> None:
+        self.cfg, self.wiring, self.opt = cfg, wiring, opt
+        self.ctrl = RobotController(cfg, initial_pose)
+        self.stats = LoopStats()
+        self._stop = threading.Event()
+        self._missing: set[int] = set()
+        self._pose = initial_pose  # until the first pose fix arrives
+        self._scan_used = -math.inf  # stamp of the last scan given to the controller
+        self._last_status = 0.0
+        self.network = canopen.Network()
+        self.network.connect(interface=wiring.can_interface, channel=wiring.can_channel)
+        self.left = DriveMaster(self.network, LEFT_NODE, wiring.eds)
+        self.right = DriveMaster(self.network, RIGHT_NODE, wiring.eds)
+        self.sensors = SensorLink(wiring.sensor_host, wiring.sensor_port)
+        self.link = NeighbourLink(wiring.fleet, cfg.robot_id, wiring.zenoh_listen, wiring.zenoh_connect)
+
+    def start(self) -> None:
+        """Drives configured and enabled; the fleet's other robots alive on zenoh."""
+        accel = self.opt.accel_counts_s2
+        for d in (self.left, self.right):
+            d.configure(accel, accel, HEARTBEAT_MS)
+            d.start()
+        others = [j for j in self.opt.fleet_ids if j != self.cfg.robot_id]
+        if not self.link.wait_alive(others, self.opt.startup_timeout_s):
+            missing = sorted(set(others) - self.link.alive)
+            raise RuntimeError(f"robots {missing} did not appear on zenoh within {self.opt.startup_timeout_s} s")
+
+    def _heard(self, k: int) -> dict[int, RobotState]:
+        """Lockstep: exactly the states of tick k-1 (deterministic); realtime: the latest."""
+        return self.link.at_seq(k - 1) if self.opt.clock == "lockstep" else self.link.latest()
+
+    # -- the tick ------------------------------------------------------------------------------
+    def _tick(self, k: int, t: float) -> None:
+        lockstep = self.opt.clock == "lockstep"
+        wait = self.opt.lockstep_timeout_s if lockstep else 0.5 * self.opt.dt_s
+        for d in (self.left, self.right):
+            d.expect_feedback()
+        self.network.sync.transmit()
+        if not (self.left.wait_feedback(wait) and self.right.wait_feedback(wait)):
+            self.stats.tpdo_timeouts += 1
+        if lockstep:
+            self.sensors.wait_pose(t, self.opt.lockstep_timeout_s)
+            if k % self.opt.scan_every == 0:
+                self.sensors.wait_scan(t, self.opt.lockstep_timeout_s)
+            others = [j for j in self.opt.fleet_ids if j != self.cfg.robot_id and j in self.link.alive]
+            if k > 0:
+                self.link.wait_for(others, k - 1, self.opt.lockstep_timeout_s)
+        c0 = time.perf_counter()
+        fix = self.sensors.pose
+        if fix is not None:
+            self._pose = fix.pose
+        pose = self._pose
+        scan = self.sensors.scan
+        heard = self._heard(k)
+        if scan is not None and scan.stamp_s > self._scan_used:
+            self.ctrl.observe(t, pose, scan.scan, heard)
+            self._scan_used = scan.stamp_s
+        fb_l, fb_r = self.left.feedback, self.right.feedback
+        measured = twist_from_encoder_rates(fb_r.velocity_counts_per_s, fb_l.velocity_counts_per_s, self.cfg.geometry)
+        self._check_drives()
+        neigh = {j: s for j, s in heard.items() if j in self.cfg.neighbours}
+        self._count_stale(t, neigh)
+        if self.stats.fault is None:
+            cmd = self.ctrl.step(t, pose, measured, neigh, self.opt.dt_s)
+            n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, self.cfg.geometry)
+            self.left.command(n_l)
+            self.right.command(n_r)
+        else:
+            self.left.command(0)
+            self.right.command(0)
+        self.link.publish(self.ctrl.state(t, k, pose, measured))
+        self.stats.compute_s.append(time.perf_counter() - c0)
+        self.stats.ticks += 1
+        now = time.monotonic()
+        if now - self._last_status >= STATUS_PERIOD_S:
+            self._last_status = now
+            line = {"robot": self.cfg.robot_id, "tick": k, "overruns": self.stats.overruns, "fault": self.stats.fault}
+            print(json.dumps(line), flush=True)
+
+    def _check_drives(self) -> None:
+        if self.stats.fault is not None:
+            return
+        for name, d in (("left", self.left), ("right", self.right)):
+            if d.emcy_codes:
+                self.stats.fault = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
+            elif d.heartbeat_age_s > HEARTBEAT_TIMEOUT_S:
+                self.stats.fault = f"{name} drive silent: no heartbeat for {d.heartbeat_age_s:.2f} s"
+            elif d.feedback.tpdo_count and not d.operation_enabled:
+                self.stats.fault = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
+
+    def _count_stale(self, t: float, neigh: dict[int, RobotState]) -> None:
+        missing = {j for j in self.cfg.neighbours if j not in neigh or t - neigh[j].stamp_s > self.cfg.neighbour_timeout_s}
+        self.link.stats.stale_events += len(missing - self._missing)
+        self._missing = missing
+
+    # -- loops ---------------------------------------------------------------------------------
+    def run(self) -> None:
+        if self.opt.clock == "lockstep":
+            for k in range(self.opt.ticks):
+                if self._stop.is_set():
+                    break
+                self._tick(k, k * self.opt.dt_s)
+            return
+        dt = self.opt.dt_s
+        t0 = time.monotonic()
+        wall0 = time.time()
+        k = 0
+        while k < self.opt.ticks and not self._stop.is_set():
+            deadline = t0 + k * dt
+            now = time.monotonic()
+            if now < deadline:
+                time.sleep(deadline - now)
+                now = time.monotonic()
+            self.stats.period_error_s.append(now - deadline)
+            self._tick(k, wall0 + (now - t0))
+            k += 1
+            late = time.monotonic() - (t0 + k * dt)
+            if late > dt:  # missed whole periods: count them, and do not try to catch up in a burst
+                skipped = int(late // dt)
+                self.stats.overruns += skipped
+                k += skipped
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self, stats_path: Path | None) -> None:
+        for d in (self.left, self.right):
+            d.stop()
+        if stats_path is not None:
+            stats_path.write_text(json.dumps({"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}, indent=1))
+        self.link.close()
+        self.sensors.close()
+        self.network.disconnect()
+
+
+def run_firmware(cfg: RobotConfig, pose: Pose, wiring: Wiring, opt: LoopOptions, stats_path: Path | None) -> int:
+    fw = Firmware(cfg, pose, wiring, opt)
+    signal.signal(signal.SIGTERM, lambda *_: fw.stop())
+    signal.signal(signal.SIGINT, lambda *_: fw.stop())
+    try:
+        fw.start()
+        print(json.dumps({"robot": cfg.robot_id, "ready": True}), flush=True)
+        fw.run()
+    finally:
+        fw.close(stats_path)
+    return 0 if fw.stats.fault is None else 3

@@ -1,0 +1,62 @@
+"""A listener on each robot bus: candump-format log (python-can's Logger) and traffic figures."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+BITRATE = 1_000_000  # the bus load is reported against 1 Mbit/s, the usual CANopen drive rate
+
+
+def frame_bits(dlc: int) -> int:
+    """Bits on the wire of a standard data frame, worst-case bit stuffing, plus intermission."""
+    payload = 8 * dlc
+    return 47 + payload + (34 + payload - 1) // 4
+
+
+@dataclass
+class BusMonitor:
+    label: str
+    bus: can.BusABC
+    log_path: Path
+    frames: int = 0
+    errors: int = 0
+    bits: int = 0
+    by_service: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._logger = can.Logger(str(self.log_path))  # .log -> candump format
+        self._notifier = can.Notifier(self.bus, [self._on_message, self._logger])
+
+    def _on_message(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.errors += 1
+            return
+        self.frames += 1
+        self.bits += frame_bits(msg.dlc)
+        svc = _service(msg.arbitration_id)
+        self.by_service[svc] = self.by_service.get(svc, 0) + 1
+
+    def close(self) -> None:
+        self._notifier.stop()
+        self._logger.stop()
+        self.bus.shutdown()
+
+    def summary(self, seconds: float) -> dict[str, object]:
+        return {
+            "frames": self.frames,
+            "errors": self.errors,
+            "bus_load_pct": 100.0 * self.bits / (BITRATE * seconds) if seconds > 0 else None,
+            "frames_by_service": dict(sorted(self.by_service.items())),
+        }
+
+
+def _service(cob: int) -> str:
+    if cob == 0x000:
+        return "NMT"
+    if cob == 0x080:
+        return "SYNC"
+    base = cob & 0x780
+    return {0x080: "EMCY", 0x180: "TPDO1", 0x280: "TPDO2", 0x200: "RPDO1", 0x580: "SDO tx", 0x600: "SDO rx", 0x700: "heartbeat"}.get(base, f"0x{cob:03X}")

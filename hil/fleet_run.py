@@ -1,0 +1,273 @@
+"""`fleet run`: the whole bench as real processes on real buses.
+
+Starts, in order: a listener per CAN bus (candump log, traffic), the robot_sim process, and one
+firmware process per robot; shows live progress; supervises (a process that dies early ends the
+run, and the report says which and why); stops everything it started on Ctrl-C; and writes the
+same report.json as `fleet sim` with engine "hil" plus "loop", "can", "zenoh" sections.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from hil import metrics, report
+from hil.buses import BusSpec, resolve
+from hil.can_monitor import BusMonitor
+from hil.recording import Recording
+from hil.scenario import Scenario
+
+READY_TIMEOUT_S = 60.0  # start-up of a child (imports numpy, zenoh, can; slower in a VM)
+
+
+def free_ports(n: int) -> list[int]:
+    socks = []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen[str]
+    lines: list[dict[str, Any]] = field(default_factory=list)
+    stderr_tail: list[str] = field(default_factory=list)
+    ready: threading.Event = field(default_factory=threading.Event)
+    expected_exit: bool = False
+
+    def start_readers(self) -> None:
+        threading.Thread(target=self._read_out, daemon=True).start()
+        threading.Thread(target=self._read_err, daemon=True).start()
+
+    def _read_out(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            try:
+                msg = json.loads(raw)
+            except json.JSONDecodeError:
+                continue
+            if msg.get("ready"):
+                self.ready.set()
+            self.lines.append(msg)
+
+    def _read_err(self) -> None:
+        assert self.proc.stderr is not None
+        for raw in self.proc.stderr:
+            self.stderr_tail.append(raw.rstrip())
+            del self.stderr_tail[:-20]
+
+
+@dataclass
+class RunResult:
+    report: dict[str, Any]
+    out: Path
+    failure: str | None
+
+
+class Bench:
+    def __init__(self, sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, fleet: str | None = None) -> None:
+        self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
+        self.tag = f"cf{os.getpid()}"
+        self.fleet = fleet or self.tag
+        self.ids = [r.id for r in sc.robots]
+        self.transport, self.buses = resolve(transport, self.ids, self.tag)
+        self.children: list[Child] = []
+        self.monitors: list[BusMonitor] = []
+        self.failure: str | None = None
+        self._stopping = False
+
+    # -- start -----------------------------------------------------------------------------
+    def _spawn(self, name: str, args: list[str]) -> Child:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hil.cli", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,  # Ctrl-C reaches the bench, which stops the children itself
+        )
+        child = Child(name, proc)
+        child.start_readers()
+        self.children.append(child)
+        return child
+
+    def start(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "can").mkdir(exist_ok=True)
+        for rid, bus in zip(self.ids, self.buses):
+            b = can.Bus(interface=bus.interface, channel=bus.channel)
+            self.monitors.append(BusMonitor(bus.label, b, self.out / "can" / f"robot{rid}.log"))
+        ports = free_ports(2 * len(self.ids))
+        hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
+        zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
+        spec = {
+            "scenario": self.scenario_arg,
+            "clock": self.clock,
+            "truth": str(self.out / "truth.npz"),
+            "robots": [
+                {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": "127.0.0.1", "hil_port": hil_ports[rid]}
+                for rid, b in zip(self.ids, self.buses)
+            ],
+        }
+        (self.out / "sim-spec.json").write_text(json.dumps(spec, indent=1))
+        sim = self._spawn("robot_sim", ["robot-sim", "--spec", str(self.out / "sim-spec.json")])
+        self._await_ready([sim])
+        fws = []
+        for rid, b in zip(self.ids, self.buses):
+            listen = f"tcp/127.0.0.1:{zenoh_ports[rid]}"
+            args = [
+                "firmware", "--robot-id", str(rid), "--scenario", self.scenario_arg,
+                "--can-interface", b.interface, "--can-channel", b.channel, "--clock", self.clock,
+                "--sensor-port", str(hil_ports[rid]), "--fleet", self.fleet,
+                "--zenoh-listen", listen, "--stats", str(self.out / f"firmware{rid}.json"),
+            ]  # fmt: skip
+            for j in self.ids:
+                if j != rid:
+                    args += ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_ports[j]}"]
+            fws.append(self._spawn(f"firmware {rid}", args))
+        self._await_ready(fws)
+
+    def _await_ready(self, children: list[Child]) -> None:
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        for c in children:
+            while not c.ready.wait(0.1):
+                if c.proc.poll() is not None:
+                    raise RuntimeError(f"{c.name} exited during start-up ({c.proc.returncode}): {' | '.join(c.stderr_tail[-3:])}")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{c.name} not ready within {READY_TIMEOUT_S} s")
+
+    # -- supervise ---------------------------------------------------------------------------
+    def sim_progress(self) -> dict[str, Any] | None:
+        lines = [m for m in self.children[0].lines if "tick" in m] if self.children else []
+        return lines[-1] if lines else None
+
+    def supervise(self, on_progress: Any = None) -> None:
+        """Until robot_sim finishes: a child that exits early, or with an error, ends the run."""
+        sim = self.children[0]
+        while True:
+            for c in self.children:
+                rc = c.proc.poll()
+                if rc is None or rc == 0:  # 0: finished its ticks (or stopped cleanly by us)
+                    continue
+                if self.failure is None and not self._stopping:
+                    why = " | ".join(c.stderr_tail[-3:]) or "no message"
+                    self.failure = f"{c.name} exited with code {rc}: {why}"
+            if self.failure is not None or (sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)):
+                return
+            if sim.proc.poll() is not None:
+                # The world ended; the firmwares finish their last tick and exit on their own.
+                deadline = time.monotonic() + 15.0
+                while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.children):
+                    time.sleep(0.05)
+                return
+            if on_progress is not None:
+                on_progress(self)
+            time.sleep(0.2)
+
+    def stop(self) -> None:
+        """End every process this bench started, by pid: SIGTERM, then SIGKILL after 5 s."""
+        self._stopping = True
+        for c in self.children:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        for c in self.children:
+            left = max(0.0, deadline - time.monotonic())
+            try:
+                c.proc.wait(timeout=left)
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+        for m in self.monitors:
+            m.close()
+
+    # -- report ------------------------------------------------------------------------------
+    def collect(self) -> dict[str, Any]:
+        truth_path = self.out / "truth.npz"
+        if not truth_path.exists():
+            raise RuntimeError(f"robot_sim wrote no ground truth ({self.failure or 'unknown reason'})")
+        rec, faults = load_truth(truth_path, self.ids, self.sc.dt_s)
+        rep = report.write(self.sc, rec, "hil", self.out)
+        seconds = rec.t[-1] if rec.t else 0.0
+        loop, zen = {}, {}
+        for rid in self.ids:
+            p = self.out / f"firmware{rid}.json"
+            if p.exists():
+                st = json.loads(p.read_text())
+                loop[str(rid)] = st["loop"]
+                zen[str(rid)] = st["zenoh"]
+        rep["loop"] = loop
+        rep["can"] = {str(rid): m.summary(seconds) | {"bus": m.label} for rid, m in zip(self.ids, self.monitors)}
+        rep["zenoh"] = zen
+        rep["transport"] = self.transport
+        rep["clock"] = self.clock
+        rep["failure"] = self.failure
+        rep["sim_faults"] = faults
+        (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+        return rep
+
+
+def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[str, str]]:
+    z = np.load(path)
+    rec = Recording(ids, dt)
+    rec.t = [float(x) for x in z["t"]]
+    for rid in ids:
+        rec.pose[rid] = [tuple(map(float, p)) for p in z[f"pose_{rid}"]]
+        rec.v[rid] = [float(x) for x in z[f"v_{rid}"]]
+        rec.omega[rid] = [float(x) for x in z[f"omega_{rid}"]]
+        rec.clearance[rid] = [float(x) for x in z[f"clearance_{rid}"]]
+        rec.avoiding[rid] = [False] * len(rec.t)  # only the firmware knows; not on the wire
+        rec.path_length_m[rid] = float(z[f"path_{rid}"])
+    rec.collisions = int(z["collisions"])
+    return rec, json.loads(str(z["faults"]))
+
+
+def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:
+    """Largest follower deviation at the sim's last progress line (for the live view)."""
+    poses = {int(k): v for k, v in progress.get("poses", {}).items()}
+    rec = Recording(list(poses), sc.dt_s)
+    rec.t = [progress["t"]]
+    for rid, p in poses.items():
+        rec.pose[rid] = [tuple(p)]
+    devs = metrics.deviations(sc, rec)
+    return max((float(d[-1]) for d in devs.values()), default=None)
+
+
+def run(sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, on_progress: Any = None) -> RunResult:
+    bench = Bench(sc, scenario_arg, out, clock, transport)
+
+    def on_sigint(*_: object) -> None:
+        bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure
+
+    old = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        bench.start()
+        bench.supervise(on_progress)
+    except RuntimeError as e:
+        bench.failure = str(e)
+    finally:
+        signal.signal(signal.SIGINT, old)
+        bench.stop()
+    try:
+        rep = bench.collect()
+    except RuntimeError as e:
+        rep = {"scenario": sc.name, "engine": "hil", "failure": bench.failure or str(e)}
+        (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    return RunResult(rep, out, bench.failure)

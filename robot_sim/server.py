@@ -1,0 +1,252 @@
+"""The robot_sim process: one world, two emulated CiA 402 wheel drives per robot on that robot's
+CAN bus, and a MAVLink HIL link per robot for its range sensor and pose fix.
+
+Clock modes:
+- realtime: the world steps on the wall clock at dt; drives answer SYNC at once with the latest
+  feedback; a drive that hears no RPDO for its watchdog time faults (EMCY).
+- lockstep: the simulator owns time. Tick k's sensor data and TPDOs (answers to the k-th SYNC)
+  carry the state at k*dt; the world advances to k+1 only once every live drive has received its
+  k-th RPDO. A drive whose RPDO does not come within ``lockstep_timeout_s`` of wall time faults
+  (EMCY) and its robot is no longer waited for.
+
+Ground truth is written at the end as an .npz (robot_sim's own contract, read by hil).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import canopen
+import numpy as np
+
+from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
+from robot_sim.hil_link import HilSender
+from robot_sim.world import World
+
+LEFT_NODE, RIGHT_NODE = 1, 2
+
+
+@dataclass(frozen=True)
+class RobotWiring:
+    robot_id: int
+    can_interface: str
+    can_channel: str
+    hil_host: str
+    hil_port: int
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    clock: str  # "realtime" | "lockstep"
+    dt_s: float
+    ticks: int
+    range_sectors: int = 72
+    range_max_m: float = 10.0
+    scan_every: int = 10  # ticks between range scans
+    pose_noise_m: float = 0.0
+    heading_noise_rad: float = 0.0
+    seed: int = 0
+    lockstep_timeout_s: float = 10.0
+    progress_every: int = 50  # ticks between progress lines on stdout
+
+
+@dataclass
+class _Bus:
+    network: canopen.Network
+    drives: tuple[EmulatedDrive, EmulatedDrive]
+    syncs: int = 0
+    answered: int = 0
+    dead: bool = False
+
+
+@dataclass
+class Truth:
+    t: list[float] = field(default_factory=list)
+    pose: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+    v: dict[int, list[float]] = field(default_factory=dict)
+    omega: dict[int, list[float]] = field(default_factory=dict)
+    clearance: dict[int, list[float]] = field(default_factory=dict)
+
+    def sample(self, world: World) -> None:
+        self.t.append(world.t)
+        for rid, r in world.robots.items():
+            self.pose.setdefault(rid, []).append(r.pose_tuple())
+            self.v.setdefault(rid, []).append(r.v)
+            self.omega.setdefault(rid, []).append(r.omega)
+            self.clearance.setdefault(rid, []).append(world.obstacle_clearance(rid))
+
+    def save(self, path: Path, world: World, faults: dict[int, str]) -> None:
+        arrays: dict[str, np.ndarray] = {"t": np.asarray(self.t), "collisions": np.asarray(world.collisions)}
+        for rid in world.robots:
+            arrays[f"pose_{rid}"] = np.asarray(self.pose[rid])
+            arrays[f"v_{rid}"] = np.asarray(self.v[rid])
+            arrays[f"omega_{rid}"] = np.asarray(self.omega[rid])
+            arrays[f"clearance_{rid}"] = np.asarray(self.clearance[rid])
+            arrays[f"path_{rid}"] = np.asarray(world.robots[rid].path_length_m)
+        arrays["faults"] = np.asarray(json.dumps(faults))
+        np.savez(path, **arrays)
+
+
+class SimServer:
+    def __init__(self, world: World, wiring: list[RobotWiring], opt: SimOptions) -> None:
+        self.world = world
+        self.opt = opt
+        self._cv = threading.Condition()
+        self.tick = 0
+        self.buses: dict[int, _Bus] = {}
+        self.hil: dict[int, HilSender] = {}
+        self.faults: dict[int, str] = {}
+        self.truth = Truth()
+        self._stop = threading.Event()
+        for w in wiring:
+            net = canopen.Network()
+            net.connect(interface=w.can_interface, channel=w.can_channel)
+            r = world.robots[w.robot_id]
+            left = EmulatedDrive(net, LEFT_NODE, r.left)
+            right = EmulatedDrive(net, RIGHT_NODE, r.right)
+            bus = _Bus(net, (left, right))
+            if opt.clock == "lockstep":
+                for d in bus.drives:
+                    d.on_rpdo = self._on_rpdo
+                left.on_sync = lambda _d, rid=w.robot_id: self._on_sync(rid)
+                right.on_sync = lambda _d: None  # one SYNC per bus: the left drive counts it
+            self.buses[w.robot_id] = bus
+            self.hil[w.robot_id] = HilSender(w.robot_id, w.hil_host, w.hil_port, opt.pose_noise_m, opt.heading_noise_rad, opt.seed)
+
+    # -- lockstep hooks (CAN notifier threads) ---------------------------------------------
+    def _on_sync(self, rid: int) -> None:
+        with self._cv:
+            bus = self.buses[rid]
+            bus.syncs += 1
+            self._answer(rid, bus)
+
+    def _on_rpdo(self, _drive: EmulatedDrive) -> None:
+        with self._cv:
+            self._cv.notify_all()
+
+    def _answer(self, rid: int, bus: _Bus) -> None:
+        """Answer SYNC number `answered` if the world is at that tick (lock held): that robot's
+        sensor data for the tick first, then the TPDOs. Sent only once the firmware asked (its
+        SYNC), so nothing is lost to a firmware that is still starting."""
+        while bus.answered < bus.syncs and bus.answered == self.tick:
+            self._send_sensors(rid, self.tick)
+            for d in bus.drives:
+                d.send_tpdos()
+            bus.answered += 1
+
+    # -- sensors -----------------------------------------------------------------------------
+    def _send_sensors(self, rid: int, k: int) -> None:
+        t = k * self.opt.dt_s
+        link, r = self.hil[rid], self.world.robots[rid]
+        if k % self.opt.scan_every == 0:
+            link.send_scan(t, self.world.range_scan(rid, self.opt.range_sectors, self.opt.range_max_m), self.opt.range_max_m)
+        link.send_pose(t, r.x, r.y, r.heading, r.v, r.omega)
+
+    def _progress(self, k: int) -> None:
+        if k % self.opt.progress_every and k != self.opt.ticks:
+            return
+        poses = {str(rid): [round(c, 4) for c in r.pose_tuple()] for rid, r in self.world.robots.items()}
+        line = {"tick": k, "t": round(k * self.opt.dt_s, 6), "poses": poses, "collisions": self.world.collisions, "faults": self.faults}
+        print(json.dumps(line), flush=True)
+
+    # -- loops -------------------------------------------------------------------------------
+    def run(self) -> None:
+        if self.opt.clock == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+
+    def _run_lockstep(self) -> None:
+        for k in range(self.opt.ticks + 1):
+            self.truth.sample(self.world)
+            self._progress(k)
+            if k == self.opt.ticks or self._stop.is_set():
+                break
+            with self._cv:
+                self.tick = k
+                for rid, bus in self.buses.items():
+                    self._answer(rid, bus)
+                self._wait_rpdos(k + 1)
+            for bus in self.buses.values():
+                for d in bus.drives:
+                    d.apply_to_motor()
+            self.world.step(self.opt.dt_s)
+
+    def _wait_rpdos(self, count: int) -> None:
+        """Wait (lock held) until every live drive has had `count` RPDOs; fault the late ones."""
+        deadline = time.monotonic() + self.opt.lockstep_timeout_s
+
+        def ready() -> bool:
+            return all(bus.dead or all(d.rpdo_count >= count for d in bus.drives) for bus in self.buses.values())
+
+        while not ready():
+            left = deadline - time.monotonic()
+            if left <= 0 or self._stop.is_set():
+                for rid, bus in self.buses.items():
+                    if not bus.dead and any(d.rpdo_count < count for d in bus.drives):
+                        bus.dead = True
+                        self.faults[rid] = f"no RPDO for tick {count - 1} within {self.opt.lockstep_timeout_s} s"
+                        for d in bus.drives:
+                            d.fault(EMCY_RPDO_TIMEOUT)
+                return
+            self._cv.wait(min(left, 0.5))
+
+    def _run_realtime(self) -> None:
+        dt = self.opt.dt_s
+        start = time.monotonic()
+        for k in range(self.opt.ticks + 1):
+            deadline = start + k * dt
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            self.truth.sample(self.world)
+            self._progress(k)
+            if k == self.opt.ticks or self._stop.is_set():
+                break
+            for rid in self.hil:
+                self._send_sensors(rid, k)
+            now = time.monotonic()
+            for rid, bus in self.buses.items():
+                for d in bus.drives:
+                    if d.check_watchdog(now) and rid not in self.faults:
+                        self.faults[rid] = f"RPDO watchdog on node {d.node_id} at t = {k * dt:.2f} s"
+                    d.apply_to_motor()
+            self.world.step(dt)
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
+
+    def close(self, truth_path: Path | None) -> None:
+        if truth_path is not None:
+            self.truth.save(truth_path, self.world, self.faults)
+        for bus in self.buses.values():
+            for d in bus.drives:
+                d.close()
+            bus.network.disconnect()
+        for link in self.hil.values():
+            link.close()
+
+
+def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: Path) -> int:
+    import signal
+
+    server = SimServer(world, wiring, opt)
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    print(json.dumps({"ready": True}), flush=True)
+    try:
+        server.run()
+    finally:
+        server.close(truth_path)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - started through hil
+    sys.exit("start robot_sim through `fleet run` (hil builds the world from the scenario)")
