@@ -8,6 +8,7 @@ start, then the 402 state machine to *operation enabled* over SDO (controlword 0
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -51,8 +52,10 @@ class DriveMaster:
         self.node_id = node_id
         self.feedback = Feedback()
         self.emcy_codes: list[int] = []
-        self._fresh = threading.Event()  # a TPDO pair arrived since the last SYNC
-        self._tpdo2_seen = False
+        self._fresh = threading.Event()  # the cyclic TPDO arrived since the last SYNC
+        self._cyclic: canopen.pdo.PdoMap | None = None
+        self._rpdo_layout: tuple[int, struct.Struct, list[int]] | None = None
+        self.network = network
 
     # -- start-up -------------------------------------------------------------------------
     def configure(self, accel_counts_s2: int, decel_counts_s2: int, heartbeat_ms: int) -> None:
@@ -67,8 +70,11 @@ class DriveMaster:
         # PDO maps as the EDS declares them; the drive holds the same defaults.
         self.node.tpdo.read(from_od=True)
         self.node.rpdo.read(from_od=True)
-        self.node.tpdo[1].add_callback(self._on_tpdo1)
-        self.node.tpdo[2].add_callback(self._on_tpdo2)
+        # The TPDO sent on every SYNC (transmission type 1) marks a tick's feedback as complete.
+        self._cyclic = next(m for m in self.node.tpdo.map.values() if m.enabled and m.trans_type == 1)
+        for m in self.node.tpdo.map.values():
+            if m.enabled:
+                m.add_callback(self._on_tpdo)
         self.node.emcy.add_callback(lambda err: self.emcy_codes.append(err.code))
 
     def start(self) -> None:
@@ -92,32 +98,40 @@ class DriveMaster:
             time.sleep(0.005)
 
     # -- loop -----------------------------------------------------------------------------
-    def _on_tpdo1(self, m: canopen.pdo.PdoMap) -> None:
-        self.feedback.statusword = m["Statusword"].raw
-        self.feedback.position_counts = m["Position actual value"].raw
-        self.feedback.stamp_s = time.monotonic()
-        self.feedback.tpdo_count += 1
-        if self._tpdo2_seen:
+    def _on_tpdo(self, m: canopen.pdo.PdoMap) -> None:
+        """Any TPDO: take the mapped objects it carries, whichever the EDS put where."""
+        fb = self.feedback
+        for var in m:
+            idx = var.od.index
+            if idx == 0x6041:
+                fb.statusword = var.raw
+            elif idx == 0x606C:
+                fb.velocity_counts_per_s = var.raw
+            elif idx == 0x6064:
+                fb.position_counts = var.raw
+        if m is self._cyclic:
+            fb.stamp_s = time.monotonic()
+            fb.tpdo_count += 1
             self._fresh.set()
-
-    def _on_tpdo2(self, m: canopen.pdo.PdoMap) -> None:
-        self.feedback.velocity_counts_per_s = m["Velocity actual value"].raw
-        self._tpdo2_seen = True
-        self._fresh.set()
 
     def expect_feedback(self) -> None:
         """Call right before SYNC: ``wait_feedback`` then waits for this SYNC's answer."""
         self._fresh.clear()
-        self._tpdo2_seen = False
 
     def wait_feedback(self, timeout_s: float) -> bool:
         return self._fresh.wait(timeout_s)
 
     def command(self, target_counts_per_s: int, enabled: bool = True) -> None:
-        rpdo = self.node.rpdo[1]
-        rpdo["Controlword"].raw = CW_ENABLE_OPERATION if enabled else CW_DISABLE
-        rpdo["Target velocity"].raw = target_counts_per_s if enabled else 0
-        rpdo.transmit()
+        """RPDO1 with controlword and target velocity, laid out as its map (from the EDS) says.
+        Packed here rather than through PdoMap.transmit: this runs every tick, and the map's
+        generic encoding costs more than the rest of the send."""
+        if self._rpdo_layout is None:
+            rpdo = self.node.rpdo[1]
+            fmt = "<" + "".join({(0x6040, 16): "H", (0x60FF, 32): "i"}[(v.od.index, len(v.od))] for v in rpdo)
+            self._rpdo_layout = (rpdo.cob_id, struct.Struct(fmt), [v.od.index for v in rpdo])
+        cob, layout, order = self._rpdo_layout
+        values = {0x6040: CW_ENABLE_OPERATION if enabled else CW_DISABLE, 0x60FF: target_counts_per_s if enabled else 0}
+        self.network.send_message(cob, layout.pack(*(values[i] for i in order)))
 
     @property
     def heartbeat_age_s(self) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -20,6 +21,8 @@ import zenoh
 
 from firmware.messages import MessageError, RobotState, decode, encode
 
+QUEUE = 256  # states buffered between two drains of the loop
+POLL_S = 0.0002  # lockstep: re-check for a neighbour's state this often while waiting
 HISTORY = 8  # states kept per robot for at_seq
 LEASE_MS = 1000  # session lease: a hung peer is declared gone after this
 
@@ -65,10 +68,23 @@ class NeighbourLink:
         self.alive: set[int] = set()
         self.session = zenoh.open(loopback_config(self.listen, self.connect))
         prefix = f"fleet/{self.fleet}"
-        self._pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/state")
-        self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", self._on_state)
+        # BLOCK, not zenoh's default DROP: a lockstep neighbour waits for every single state, and
+        # a dropped one costs a whole wait timeout.
+        self._pub = self.session.declare_publisher(
+            f"{prefix}/robot/{self.robot_id}/state", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        # A channel drained by the control loop, not a callback: callbacks would take the GIL on
+        # zenoh's threads in the middle of the loop's tick, several times per tick.
+        self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", zenoh.handlers.FifoChannel(QUEUE))
         self._alive_sub = self.session.liveliness().declare_subscriber(f"{prefix}/alive/*", self._on_alive, history=True)
         self._token = self.session.liveliness().declare_token(f"{prefix}/alive/{self.robot_id}")
+
+    def _pump(self) -> None:
+        while True:
+            sample = self._sub.try_recv()
+            if sample is None:
+                return
+            self._on_state(sample)
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -104,11 +120,13 @@ class NeighbourLink:
         self.stats.published += 1
 
     def latest(self) -> dict[int, RobotState]:
+        self._pump()
         with self._lock:
             return dict(self._latest)
 
     def at_seq(self, seq: int) -> dict[int, RobotState]:
         """Each robot's state with exactly this sequence number, where still held."""
+        self._pump()
         with self._lock:
             out = {}
             for j, recent in self._recent.items():
@@ -119,10 +137,15 @@ class NeighbourLink:
 
     def wait_for(self, ids: Sequence[int], seq: int, timeout_s: float) -> bool:
         """Block until every robot in ids has published seq (or a later one). Lockstep uses it."""
-        with self._lock:
-            return self._lock.wait_for(
-                lambda: all(j in self._latest and self._latest[j].seq >= seq for j in ids), timeout=timeout_s
-            )
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._pump()
+            with self._lock:
+                if all(j in self._latest and self._latest[j].seq >= seq for j in ids):
+                    return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(POLL_S)
 
     def wait_alive(self, ids: Sequence[int], timeout_s: float) -> bool:
         with self._lock:

@@ -68,6 +68,9 @@ class LoopStats:
     period_error_s: list[float] = field(default_factory=list)  # start - deadline, realtime
     compute_s: list[float] = field(default_factory=list)
     tpdo_timeouts: int = 0
+    # Lockstep inputs that did not come within the timeout (each costs a timeout of wall time and
+    # breaks exact reproducibility; 0 in a healthy run).
+    lockstep_timeouts: dict[str, int] = field(default_factory=lambda: {"pose": 0, "scan": 0, "neighbours": 0})
     fault: str | None = None
 
     def summary(self) -> dict[str, object]:
@@ -84,6 +87,7 @@ class LoopStats:
             "compute_p50_s": pct(self.compute_s, 50),
             "compute_p99_s": pct(self.compute_s, 99),
             "tpdo_timeouts": self.tpdo_timeouts,
+            "lockstep_timeouts": self.lockstep_timeouts,
             "fault": self.fault,
         }
 
@@ -107,14 +111,16 @@ class Firmware:
 
     def start(self) -> None:
         """Drives configured and enabled; the fleet's other robots alive on zenoh."""
-        accel = self.opt.accel_counts_s2
-        for d in (self.left, self.right):
-            d.configure(accel, accel, HEARTBEAT_MS)
-            d.start()
         others = [j for j in self.opt.fleet_ids if j != self.cfg.robot_id]
         if not self.link.wait_alive(others, self.opt.startup_timeout_s):
             missing = sorted(set(others) - self.link.alive)
             raise RuntimeError(f"robots {missing} did not appear on zenoh within {self.opt.startup_timeout_s} s")
+        # Drives last: once enabled they expect cyclic RPDOs, so nothing may stand between
+        # enabling them and the first tick.
+        accel = self.opt.accel_counts_s2
+        for d in (self.left, self.right):
+            d.configure(accel, accel, HEARTBEAT_MS)
+            d.start()
 
     def _heard(self, k: int) -> dict[int, RobotState]:
         """Lockstep: exactly the states of tick k-1 (deterministic); realtime: the latest."""
@@ -130,12 +136,16 @@ class Firmware:
         if not (self.left.wait_feedback(wait) and self.right.wait_feedback(wait)):
             self.stats.tpdo_timeouts += 1
         if lockstep:
-            self.sensors.wait_pose(t, self.opt.lockstep_timeout_s)
-            if k % self.opt.scan_every == 0:
-                self.sensors.wait_scan(t, self.opt.lockstep_timeout_s)
+            timeout = self.opt.lockstep_timeout_s
+            if not self.sensors.wait_pose(t, timeout):
+                self.stats.lockstep_timeouts["pose"] += 1
+            if k % self.opt.scan_every == 0 and not self.sensors.wait_scan(t, timeout):
+                self.stats.lockstep_timeouts["scan"] += 1
             others = [j for j in self.opt.fleet_ids if j != self.cfg.robot_id and j in self.link.alive]
-            if k > 0:
-                self.link.wait_for(others, k - 1, self.opt.lockstep_timeout_s)
+            if k > 0 and not self.link.wait_for(others, k - 1, timeout):
+                self.stats.lockstep_timeouts["neighbours"] += 1
+        if not lockstep:
+            self.sensors.drain()
         c0 = time.perf_counter()
         fix = self.sensors.pose
         if fix is not None:
@@ -151,15 +161,15 @@ class Firmware:
         self._check_drives()
         neigh = {j: s for j, s in heard.items() if j in self.cfg.neighbours}
         self._count_stale(t, neigh)
+        n_r = n_l = 0
         if self.stats.fault is None:
             cmd = self.ctrl.step(t, pose, measured, neigh, self.opt.dt_s)
             n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, self.cfg.geometry)
-            self.left.command(n_l)
-            self.right.command(n_r)
-        else:
-            self.left.command(0)
-            self.right.command(0)
+        # Publish before commanding the wheels: in lockstep the world steps on the last RPDO, and
+        # then every neighbour's state for this tick is already on its way.
         self.link.publish(self.ctrl.state(t, k, pose, measured))
+        self.left.command(n_l)
+        self.right.command(n_r)
         self.stats.compute_s.append(time.perf_counter() - c0)
         self.stats.ticks += 1
         now = time.monotonic()

@@ -5,8 +5,10 @@ ENU world and body FLU frames here, at the boundary."""
 from __future__ import annotations
 
 import math
+import select
 import socket
-import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -46,57 +48,62 @@ def scan_from_obstacle_distance(m: mavlink.MAVLink_obstacle_distance_message) ->
 
 
 class SensorLink:
-    """Listens on a UDP port for the sensor computer's MAVLink stream."""
+    """Reads the sensor computer's MAVLink stream from a UDP port, in the caller's thread: the
+    loop drains it once per tick (realtime) or until the tick's data is in (lockstep), which saves
+    a thread and its wake-ups per message."""
 
     def __init__(self, host: str, port: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((host, port))
-        self.sock.settimeout(0.2)
         self.mav = mavlink.MAVLink(None)
-        self._cv = threading.Condition()
         self.pose: PoseFix | None = None
         self.scan: Scan | None = None
         self.received = 0
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, name="sensor-link", daemon=True)
-        self._thread.start()
 
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data = self.sock.recv(4096)
-            except (TimeoutError, socket.timeout):
-                continue
-            except OSError:
-                return
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except mavlink.MAVError:
-                continue
-            for m in msgs:
-                self._handle(m)
+    def _read(self, timeout_s: float) -> bool:
+        """Handle one datagram if one comes within timeout_s (0: only if already queued)."""
+        ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        if not ready:
+            return False
+        data = self.sock.recv(4096)
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            return True
+        for m in msgs:
+            self._handle(m)
+        return True
+
+    def drain(self) -> None:
+        while self._read(0.0):
+            pass
 
     def _handle(self, m: object) -> None:
-        with self._cv:
-            if isinstance(m, mavlink.MAVLink_odometry_message):
-                self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m))
-            elif isinstance(m, mavlink.MAVLink_obstacle_distance_message):
-                self.scan = Scan(m.time_usec / 1e6, scan_from_obstacle_distance(m))
-            else:
-                return
-            self.received += 1
-            self._cv.notify_all()
+        if isinstance(m, mavlink.MAVLink_odometry_message):
+            self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m))
+        elif isinstance(m, mavlink.MAVLink_obstacle_distance_message):
+            self.scan = Scan(m.time_usec / 1e6, scan_from_obstacle_distance(m))
+        else:
+            return
+        self.received += 1
+
+    def _wait(self, have: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        self.drain()
+        while not have():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self._read(left)
+        return True
 
     def wait_pose(self, stamp_s: float, timeout_s: float) -> bool:
-        """Lockstep: block until the pose fix for this sim time has arrived."""
-        with self._cv:
-            return self._cv.wait_for(lambda: self.pose is not None and self.pose.stamp_s >= stamp_s - 1e-7, timeout_s)
+        """Lockstep: until the pose fix for this sim time has arrived."""
+        return self._wait(lambda: self.pose is not None and self.pose.stamp_s >= stamp_s - 1e-7, timeout_s)
 
     def wait_scan(self, stamp_s: float, timeout_s: float) -> bool:
-        with self._cv:
-            return self._cv.wait_for(lambda: self.scan is not None and self.scan.stamp_s >= stamp_s - 1e-7, timeout_s)
+        return self._wait(lambda: self.scan is not None and self.scan.stamp_s >= stamp_s - 1e-7, timeout_s)
 
     def close(self) -> None:
-        self._stop = True
         self.sock.close()
-        self._thread.join(timeout=1.0)

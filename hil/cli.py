@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -236,6 +237,12 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = parser().parse_args(argv)
+    prof = os.environ.get("CF_PROFILE_DIR")  # developer aid: profile every bench process
+    if prof:
+        import cProfile
+
+        path = Path(prof) / f"{a.command}-{os.getpid()}.prof"
+        return int(cProfile.runctx("a.func(a)", globals(), {"a": a}, str(path)) or 0)
     return int(a.func(a))
 
 

@@ -98,6 +98,7 @@ class Bench:
     def _spawn(self, name: str, args: list[str]) -> Child:
         proc = subprocess.Popen(
             [sys.executable, "-m", "hil.cli", *args],
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -143,6 +144,9 @@ class Bench:
                     args += ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_ports[j]}"]
             fws.append(self._spawn(f"firmware {rid}", args))
         self._await_ready(fws)
+        assert sim.proc.stdin is not None
+        sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
+        sim.proc.stdin.flush()
 
     def _await_ready(self, children: list[Child]) -> None:
         deadline = time.monotonic() + READY_TIMEOUT_S
@@ -172,7 +176,12 @@ class Bench:
             if self.failure is not None or (sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)):
                 return
             if sim.proc.poll() is not None:
-                # The world ended; the firmwares finish their last tick and exit on their own.
+                # The world ended. Lockstep firmwares finish their last tick and exit on their
+                # own; realtime ones run on until told, so tell them.
+                if self.clock == "realtime":
+                    for c in self.children[1:]:
+                        if c.proc.poll() is None:
+                            c.proc.send_signal(signal.SIGTERM)
                 deadline = time.monotonic() + 15.0
                 while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.children):
                     time.sleep(0.05)
@@ -203,7 +212,7 @@ class Bench:
         truth_path = self.out / "truth.npz"
         if not truth_path.exists():
             raise RuntimeError(f"robot_sim wrote no ground truth ({self.failure or 'unknown reason'})")
-        rec, faults = load_truth(truth_path, self.ids, self.sc.dt_s)
+        rec, faults, wall_s = load_truth(truth_path, self.ids, self.sc.dt_s)
         rep = report.write(self.sc, rec, "hil", self.out)
         seconds = rec.t[-1] if rec.t else 0.0
         loop, zen = {}, {}
@@ -220,11 +229,13 @@ class Bench:
         rep["clock"] = self.clock
         rep["failure"] = self.failure
         rep["sim_faults"] = faults
+        rep["wall_s"] = wall_s  # the world's loop, start-up excluded
+        rep["realtime_factor"] = seconds / wall_s if wall_s > 0 else None
         (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
         return rep
 
 
-def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[str, str]]:
+def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[str, str], float]:
     z = np.load(path)
     rec = Recording(ids, dt)
     rec.t = [float(x) for x in z["t"]]
@@ -236,7 +247,7 @@ def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[s
         rec.avoiding[rid] = [False] * len(rec.t)  # only the firmware knows; not on the wire
         rec.path_length_m[rid] = float(z[f"path_{rid}"])
     rec.collisions = int(z["collisions"])
-    return rec, json.loads(str(z["faults"]))
+    return rec, json.loads(str(z["faults"])), float(z["wall_s"])
 
 
 def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:

@@ -37,6 +37,7 @@ def run_robot_sim(spec_path: Path) -> int:
         pose_noise_m=spec.get("pose_noise_m", 0.0),
         heading_noise_rad=spec.get("heading_noise_rad", 0.0),
         lockstep_timeout_s=spec.get("lockstep_timeout_s", 10.0),
+        wait_for_go=spec["clock"] == "realtime",
     )
     return serve(world(sc), wiring, opt, Path(spec["truth"]))
 
@@ -74,7 +75,9 @@ def run_firmware_for(
     opt = LoopOptions(
         clock=clock,
         dt_s=sc.dt_s,
-        ticks=sc.ticks,
+        # Realtime: run on until the bench stops it after the world's last tick (start-up skew
+        # must not leave the world's last ticks without RPDOs); lockstep: exactly the world's ticks.
+        ticks=sc.ticks if clock == "lockstep" else sc.ticks + round(30.0 / sc.dt_s),
         scan_every=scan_every(sc),
         fleet_ids=tuple(r.id for r in sc.robots),
         lockstep_timeout_s=lockstep_timeout_s,

@@ -60,6 +60,12 @@ class EmulatedDrive:
         self.error_code = 0
         self.last_rpdo_s = time.monotonic()
         self.rpdo_count = 0
+        # The RPDO watchdog starts with the first RPDO in operation enabled (as drives do): the
+        # master may enable the drive over SDO some time before its cyclic traffic begins.
+        self._watchdog_armed = False
+        self._maps: dict[int, list[_Mapped]] = {}
+        self._cobs: dict[int, tuple[int, int]] = {}
+        self._sync_count = 0
         self.on_rpdo: Callable[[EmulatedDrive], None] | None = None  # lockstep: the simulator's hook
         self.on_sync: Callable[[EmulatedDrive], None] | None = None  # None: answer SYNC at once
         self.local.add_read_callback(self._sdo_read)
@@ -86,6 +92,9 @@ class EmulatedDrive:
             }.get(index)
 
     def _sdo_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        if 0x1400 <= index <= 0x1BFF:
+            self._maps.clear()
+            self._cobs.clear()
         value = od.decode_raw(data)
         with self._lock:
             if index == 0x6040:
@@ -97,7 +106,15 @@ class EmulatedDrive:
 
     # -- PDOs -----------------------------------------------------------------------------
     def _mapping(self, map_index: int) -> list[_Mapped]:
-        """The PDO mapping as the object dictionary holds it now (SDO may have changed it)."""
+        """The PDO mapping as the object dictionary holds it now; cached until an SDO write
+        touches a PDO object (a drive re-reads its maps on such writes, not on every SYNC)."""
+        cached = self._maps.get(map_index)
+        if cached is not None:
+            return cached
+        self._maps[map_index] = self._read_mapping(map_index)
+        return self._maps[map_index]
+
+    def _read_mapping(self, map_index: int) -> list[_Mapped]:
         count = struct.unpack("<B", self.local.get_data(map_index, 0))[0]
         out = []
         for k in range(1, count + 1):
@@ -120,9 +137,21 @@ class EmulatedDrive:
         """Send TPDO1 and TPDO2 with the current feedback (on SYNC, or when lockstep releases it)."""
         if self.local.nmt.state != "OPERATIONAL":
             return
+        self._sync_count += 1
         for comm, mapping in ((0x1800, 0x1A00), (0x1801, 0x1A01)):
+            cob, every = self._comm(comm)
+            # Transmission type 1..240: every n-th SYNC (CiA 301), counted from the first.
+            if 1 <= every <= 240 and (self._sync_count - 1) % every == 0:
+                self.network.send_message(cob, self._pack(mapping))
+
+    def _comm(self, comm: int) -> tuple[int, int]:
+        """(COB-ID, transmission type) of a TPDO, cached like the maps."""
+        got = self._cobs.get(comm)
+        if got is None:
             cob = struct.unpack("<I", self.local.get_data(comm, 1))[0] & 0x7FF
-            self.network.send_message(cob, self._pack(mapping))
+            kind = struct.unpack("<B", self.local.get_data(comm, 2))[0]
+            got = self._cobs[comm] = (cob, kind)
+        return got
 
     def _sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.on_sync is not None:
@@ -146,6 +175,7 @@ class EmulatedDrive:
                     self.target_velocity = v
             self.last_rpdo_s = time.monotonic()
             self.rpdo_count += 1
+            self._watchdog_armed = self.state == cia402.OPERATION_ENABLED
         if self.on_rpdo is not None:
             self.on_rpdo(self)
 
@@ -172,7 +202,7 @@ class EmulatedDrive:
         now = time.monotonic() if now_s is None else now_s
         limit_ms = struct.unpack("<H", self.local.get_data(0x2000, 0))[0]
         with self._lock:
-            if self.state != cia402.OPERATION_ENABLED or limit_ms == 0:
+            if self.state != cia402.OPERATION_ENABLED or limit_ms == 0 or not self._watchdog_armed:
                 return False
             if now - self.last_rpdo_s <= limit_ms / 1000.0:
                 return False
@@ -182,6 +212,7 @@ class EmulatedDrive:
     def fault(self, code: int) -> None:
         with self._lock:
             self.state = cia402.FAULT
+            self._watchdog_armed = False
             self.error_code = code
             self.target_velocity = 0
         self.network.send_message(0x80 + self.node_id, struct.pack("<HB5x", code, ERROR_REGISTER_COMMUNICATION))

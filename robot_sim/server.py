@@ -29,6 +29,7 @@ from robot_sim.hil_link import HilSender
 from robot_sim.world import World
 
 LEFT_NODE, RIGHT_NODE = 1, 2
+_STALL_S = 0.05  # a gap this long between two world steps means robot_sim itself was stalled
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,7 @@ class SimOptions:
     seed: int = 0
     lockstep_timeout_s: float = 10.0
     progress_every: int = 50  # ticks between progress lines on stdout
+    wait_for_go: bool = False  # realtime: start the clock on a line on stdin
 
 
 @dataclass
@@ -80,8 +82,8 @@ class Truth:
             self.omega.setdefault(rid, []).append(r.omega)
             self.clearance.setdefault(rid, []).append(world.obstacle_clearance(rid))
 
-    def save(self, path: Path, world: World, faults: dict[int, str]) -> None:
-        arrays: dict[str, np.ndarray] = {"t": np.asarray(self.t), "collisions": np.asarray(world.collisions)}
+    def save(self, path: Path, world: World, faults: dict[int, str], wall_s: float) -> None:
+        arrays: dict[str, np.ndarray] = {"t": np.asarray(self.t), "collisions": np.asarray(world.collisions), "wall_s": np.asarray(wall_s)}
         for rid in world.robots:
             arrays[f"pose_{rid}"] = np.asarray(self.pose[rid])
             arrays[f"v_{rid}"] = np.asarray(self.v[rid])
@@ -103,6 +105,7 @@ class SimServer:
         self.faults: dict[int, str] = {}
         self.truth = Truth()
         self._stop = threading.Event()
+        self.wall_s = 0.0
         for w in wiring:
             net = canopen.Network()
             net.connect(interface=w.can_interface, channel=w.can_channel)
@@ -156,10 +159,12 @@ class SimServer:
 
     # -- loops -------------------------------------------------------------------------------
     def run(self) -> None:
+        t0 = time.monotonic()
         if self.opt.clock == "lockstep":
             self._run_lockstep()
         else:
             self._run_realtime()
+        self.wall_s = time.monotonic() - t0  # the world's loop only: start-up is not counted
 
     def _run_lockstep(self) -> None:
         for k in range(self.opt.ticks + 1):
@@ -198,7 +203,11 @@ class SimServer:
 
     def _run_realtime(self) -> None:
         dt = self.opt.dt_s
+        # The bench says "go" once every firmware is up, so that sim time 0 is everyone's tick 0.
+        if self.opt.wait_for_go:
+            sys.stdin.readline()
         start = time.monotonic()
+        last = start
         for k in range(self.opt.ticks + 1):
             deadline = start + k * dt
             delay = deadline - time.monotonic()
@@ -211,9 +220,13 @@ class SimServer:
             for rid in self.hil:
                 self._send_sensors(rid, k)
             now = time.monotonic()
+            # If this process itself was not scheduled for a while, the RPDOs queued up unseen
+            # too: judging the firmware by that gap would fault healthy drives.
+            stalled = now - last > _STALL_S
+            last = now
             for rid, bus in self.buses.items():
                 for d in bus.drives:
-                    if d.check_watchdog(now) and rid not in self.faults:
+                    if not stalled and d.check_watchdog(now) and rid not in self.faults:
                         self.faults[rid] = f"RPDO watchdog on node {d.node_id} at t = {k * dt:.2f} s"
                     d.apply_to_motor()
             self.world.step(dt)
@@ -225,7 +238,7 @@ class SimServer:
 
     def close(self, truth_path: Path | None) -> None:
         if truth_path is not None:
-            self.truth.save(truth_path, self.world, self.faults)
+            self.truth.save(truth_path, self.world, self.faults, self.wall_s)
         for bus in self.buses.values():
             for d in bus.drives:
                 d.close()
