@@ -38,6 +38,7 @@ class LoopbackMulticastBus(can.BusABC):
     def __init__(self, channel: Any, receive_own_messages: bool = False, **kwargs: Any) -> None:
         super().__init__(channel=channel, **kwargs)
         self.channel_info = f"cfloop {channel} (loopback multicast)"
+        self._channel_name = str(channel)  # in received messages: a candump log wants no spaces
         self._own = receive_own_messages
         self._token = (os.getpid() << 24) ^ (id(self) & 0xFFFFFF) ^ int(time.monotonic_ns() & 0xFFFF)
         group, port = channel_address(str(channel))
@@ -83,7 +84,7 @@ class LoopbackMulticastBus(can.BusABC):
                 is_error_frame=bool(flags & _ERROR),
                 dlc=dlc,
                 data=data[:dlc],
-                channel=self.channel_info,
+                channel=self._channel_name,
                 is_rx=token != self._token,
             )
             return msg, False

@@ -10,6 +10,7 @@ from __future__ import annotations
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
@@ -66,6 +67,9 @@ class EmulatedDrive:
         self._maps: dict[int, list[_Mapped]] = {}
         self._cobs: dict[int, tuple[int, int]] = {}
         self._sync_count = 0
+        # (RPDO number, running, target) of the last few RPDOs: lockstep applies exactly the
+        # k-th, even if a later one (the master's shutdown "disable") is already in.
+        self._by_number: deque[tuple[int, bool, int]] = deque(maxlen=8)
         self.on_rpdo: Callable[[EmulatedDrive], None] | None = None  # lockstep: the simulator's hook
         self.on_sync: Callable[[EmulatedDrive], None] | None = None  # None: answer SYNC at once
         self.local.add_read_callback(self._sdo_read)
@@ -175,6 +179,7 @@ class EmulatedDrive:
                     self.target_velocity = v
             self.last_rpdo_s = time.monotonic()
             self.rpdo_count += 1
+            self._by_number.append((self.rpdo_count, self._running(), self.target_velocity))
             self._watchdog_armed = self.state == cia402.OPERATION_ENABLED
         if self.on_rpdo is not None:
             self.on_rpdo(self)
@@ -190,12 +195,20 @@ class EmulatedDrive:
     def statusword(self) -> int:
         return cia402.STATUSWORD[self.state] | cia402.SW_REMOTE
 
-    def apply_to_motor(self) -> None:
+    def _running(self) -> bool:
+        return self.state == cia402.OPERATION_ENABLED and self.mode == MODE_PROFILE_VELOCITY
+
+    def apply_to_motor(self, rpdo_number: int | None = None) -> None:
         """Hand the commanded velocity to the motor: only in operation enabled and velocity mode;
-        every other state brakes the wheel to zero."""
+        every other state brakes the wheel to zero. With ``rpdo_number``, the command as it stood
+        after that RPDO (lockstep)."""
         with self._lock:
-            running = self.state == cia402.OPERATION_ENABLED and self.mode == MODE_PROFILE_VELOCITY
-            self.motor.target_counts_per_s = self.target_velocity if running else 0
+            running, target = self._running(), self.target_velocity
+            if rpdo_number is not None and self.state != cia402.FAULT:
+                for number, was_running, was_target in self._by_number:
+                    if number == rpdo_number:
+                        running, target = was_running, was_target
+            self.motor.target_counts_per_s = target if running else 0
 
     def check_watchdog(self, now_s: float | None = None) -> bool:
         """Fault the drive when no RPDO came for the watchdog time (0x2000, ms). True if it did."""

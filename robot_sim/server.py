@@ -179,7 +179,7 @@ class SimServer:
                 self._wait_rpdos(k + 1)
             for bus in self.buses.values():
                 for d in bus.drives:
-                    d.apply_to_motor()
+                    d.apply_to_motor(None if bus.dead else k + 1)
             self.world.step(self.opt.dt_s)
 
     def _wait_rpdos(self, count: int) -> None:

@@ -1,0 +1,141 @@
+"""The CiA 402 drive on a CAN bus, master and emulated slave, over python-can's in-process
+virtual bus (the same code runs on cfloop and SocketCAN in the fleet tests)."""
+
+import itertools
+import struct
+import time
+from collections.abc import Iterator
+
+import canopen
+import pytest
+
+from firmware.drive_master import DriveError, DriveMaster, state_of
+from robot_sim import cia402
+from robot_sim.drive import EDS_PATH, EMCY_RPDO_TIMEOUT, EmulatedDrive
+from robot_sim.motor import Motor, MotorParams
+
+_channels = itertools.count()
+
+
+@pytest.fixture
+def bench() -> Iterator[tuple[canopen.Network, canopen.Network, EmulatedDrive, Motor]]:
+    ch = f"cia402-{next(_channels)}"
+    slave, master = canopen.Network(), canopen.Network()
+    slave.connect(interface="virtual", channel=ch)
+    master.connect(interface="virtual", channel=ch)
+    motor = Motor(MotorParams(4096, 0.1))
+    drive = EmulatedDrive(slave, 1, motor)
+    yield slave, master, drive, motor
+    drive.close()
+    slave.disconnect()
+    master.disconnect()
+
+
+def test_state_machine_table() -> None:
+    s = cia402.SWITCH_ON_DISABLED
+    s, n = cia402.next_state(s, 0x06, 0)
+    assert (s, n) == (cia402.READY, 2)
+    s, n = cia402.next_state(s, 0x07, 0x06)
+    assert (s, n) == (cia402.SWITCHED_ON, 3)
+    s, n = cia402.next_state(s, 0x0F, 0x07)
+    assert (s, n) == (cia402.OPERATION_ENABLED, 4)
+    assert cia402.next_state(s, 0x02, 0x0F) == (cia402.QUICK_STOP, 11)
+    # Fault reset acts on the rising edge of bit 7 only.
+    assert cia402.next_state(cia402.FAULT, 0x80, 0x80) == (cia402.FAULT, None)
+    assert cia402.next_state(cia402.FAULT, 0x80, 0x00) == (cia402.SWITCH_ON_DISABLED, 15)
+    # canopen's master-side masks agree with the statuswords the drive produces.
+    for name, sw in cia402.STATUSWORD.items():
+        assert state_of(sw | cia402.SW_REMOTE) == name
+
+
+def _enabled(master: canopen.Network) -> DriveMaster:
+    dm = DriveMaster(master, 1, EDS_PATH)
+    dm.configure(100_000, 100_000, heartbeat_ms=20)
+    dm.start()
+    return dm
+
+
+def test_startup_sync_tpdo_rpdo(bench) -> None:
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    assert drive.state == cia402.OPERATION_ENABLED and drive.mode == 3
+    for _ in range(3):
+        dm.expect_feedback()
+        master.sync.transmit()
+        assert dm.wait_feedback(1.0)
+        dm.command(2048)
+        deadline = time.monotonic() + 1.0
+        while drive.target_velocity != 2048 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        drive.apply_to_motor()
+        motor.step(0.01)
+    dm.expect_feedback()
+    master.sync.transmit()
+    assert dm.wait_feedback(1.0)
+    assert dm.feedback.velocity_counts_per_s == 2048  # TPDO1 carries velocity actual
+    assert dm.operation_enabled
+    assert drive.rpdo_count == 3
+
+
+def test_disabled_drive_does_not_turn_the_wheel(bench) -> None:
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    dm.command(5000, enabled=False)  # controlword "disable voltage" with a nonzero target
+    time.sleep(0.05)
+    drive.apply_to_motor()
+    assert motor.target_counts_per_s == 0
+    assert drive.state == cia402.SWITCH_ON_DISABLED
+
+
+def test_rpdo_watchdog_faults_and_sends_emcy(bench) -> None:
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    dm.command(1000)
+    time.sleep(0.05)
+    assert not drive.check_watchdog(time.monotonic())
+    assert drive.check_watchdog(time.monotonic() + 0.2)  # 100 ms watchdog (0x2000) exceeded
+    deadline = time.monotonic() + 1.0
+    while not dm.emcy_codes and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert dm.emcy_codes == [EMCY_RPDO_TIMEOUT]
+    assert drive.state == cia402.FAULT
+    drive.apply_to_motor()
+    assert motor.target_counts_per_s == 0
+    dm.start()  # fault reset (transition 15) and back to operation enabled
+    assert drive.state == cia402.OPERATION_ENABLED and drive.error_code == 0
+
+
+def test_watchdog_waits_for_the_first_rpdo(bench) -> None:
+    slave, master, drive, motor = bench
+    _enabled(master)
+    assert not drive.check_watchdog(time.monotonic() + 10.0)
+
+
+def test_heartbeat_stops_when_the_drive_goes(bench) -> None:
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    time.sleep(0.1)
+    assert dm.heartbeat_age_s < 0.1
+    drive.close()  # heartbeat producer stops, as when the drive loses power
+    time.sleep(0.3)
+    assert dm.heartbeat_age_s > 0.2
+
+
+def test_sdo_reads_come_from_the_eds_and_live_state(bench) -> None:
+    slave, master, drive, motor = bench
+    node = canopen.RemoteNode(1, str(EDS_PATH))
+    master.add_node(node)
+    assert node.sdo[0x1000].raw == 0x00020192  # CiA 402 device
+    assert node.sdo[0x2000].raw == 100  # RPDO watchdog [ms]
+    motor.travel_m = 2 * motor.params.metres_per_count * 1000
+    assert node.sdo[0x6064].raw == 2000
+    assert struct.unpack("<I", drive.local.get_data(0x1A00, 1))[0] == 0x60410010
+
+
+def test_master_reports_a_drive_that_will_not_enable(bench) -> None:
+    slave, master, drive, motor = bench
+    drive.local.add_write_callback(lambda index, subindex, od, data: setattr(drive, "state", cia402.FAULT) if index == 0x6040 else None)
+    dm = DriveMaster(master, 1, EDS_PATH)
+    dm.configure(1, 1, 0)
+    with pytest.raises(DriveError, match="wanted"):
+        dm.start()

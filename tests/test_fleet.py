@@ -1,0 +1,140 @@
+"""Real fleets: robot_sim and one firmware process per robot, on CAN (loopback bus here, SocketCAN
+vcan in the VM), zenoh and MAVLink. Lockstep runs are asserted exactly, realtime ones tolerantly."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from hil import engine_sim, fleet_run, metrics, scenario
+
+pytestmark = pytest.mark.fleet
+
+
+def _sim_metrics(name: str) -> dict:
+    sc = scenario.load(name)
+    return metrics.compute(sc, engine_sim.run(sc))
+
+
+def _run(name: str, out: Path, clock: str, transport: str = "auto") -> dict:
+    sc = scenario.load(name)
+    res = fleet_run.run(sc, name, out, clock, transport)
+    assert res.failure is None, res.failure
+    return res.report
+
+
+def _truth(out: Path) -> dict[str, np.ndarray]:
+    return dict(np.load(out / "truth.npz"))
+
+
+def test_cli_lockstep_two_robots_exact_and_faithful(tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--clock", "lockstep", "--out", str(a)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads((a / "report.json").read_text())
+    rep_b = _run("exp3-enhanced", b, "lockstep")
+    # Lockstep is deterministic: the same run twice gives identical trajectories.
+    ta, tb = _truth(a), _truth(b)
+    for key in ("pose_0", "pose_1", "v_1", "omega_1"):
+        np.testing.assert_array_equal(ta[key], tb[key])
+    # Fidelity against the in-process reference engine.
+    sim = _sim_metrics("exp3-enhanced")
+    assert rep["engine"] == "hil" and rep["ticks"] == 1000
+    assert abs(rep["metrics"]["E_m"] - sim["E_m"]) <= 0.2 * sim["E_m"]
+    assert rep["metrics"]["E_m"] == rep_b["metrics"]["E_m"]
+    for rid in ("0", "1"):
+        loop = rep["loop"][rid]
+        assert loop["ticks"] == 1000 and loop["fault"] is None
+        assert loop["lockstep_timeouts"] == {"pose": 0, "scan": 0, "neighbours": 0}
+        assert rep["zenoh"][rid]["published"] == 1000
+        can_rep = rep["can"][rid]
+        assert can_rep["errors"] == 0 and can_rep["frames_by_service"]["SYNC"] == 1000
+        # One RPDO per drive and tick, plus each drive's "disable" at shutdown; one TPDO1 per drive and SYNC.
+        assert can_rep["frames_by_service"]["RPDO1"] == 2002 and can_rep["frames_by_service"]["TPDO1"] == 2000
+        # The candump log is readable by python-can (and so by can-utils and cantools).
+        frames = list(can.LogReader(str(a / "can" / f"robot{rid}.log")))
+        assert sum(f.arbitration_id == 0x080 for f in frames) == 1000
+    assert (a / "trajectories.png").stat().st_size > 0 and (a / "trajectories.csv").exists()
+
+
+def test_lockstep_square_matches_reference(tmp_path: Path) -> None:
+    rep = _run("square", tmp_path, "lockstep")
+    m, sim = rep["metrics"], _sim_metrics("square")
+    assert m["goal_reached"] and m["collisions"] == 0
+    assert all(d < 0.1 for d in m["final_deviation_m"].values())
+    assert abs(m["formation_error_rms_m"] - sim["formation_error_rms_m"]) <= 0.2 * sim["formation_error_rms_m"]
+    assert all(lp["fault"] is None for lp in rep["loop"].values())
+    assert rep["realtime_factor"] > 1.0  # the benchmark reports the figure; here: faster than real time
+
+
+def test_realtime_two_robots(tmp_path: Path) -> None:
+    rep = _run("exp3-enhanced", tmp_path, "realtime")
+    sim = _sim_metrics("exp3-enhanced")
+    assert rep["sim_faults"] == {}
+    assert abs(rep["metrics"]["E_m"] - sim["E_m"]) <= 0.5 * sim["E_m"]  # timing jitter: tolerant
+    for lp in rep["loop"].values():
+        assert lp["fault"] is None and lp["ticks"] >= 990
+        assert lp["period_error_p50_s"] < 0.005
+
+
+def test_realtime_square(tmp_path: Path) -> None:
+    rep = _run("square", tmp_path, "realtime")
+    m = rep["metrics"]
+    assert m["goal_reached"] and m["collisions"] == 0
+    assert all(d < 0.3 for d in m["final_deviation_m"].values())
+    assert rep["sim_faults"] == {}
+
+
+def test_a_dying_firmware_ends_the_run_and_is_named(tmp_path: Path) -> None:
+    sc = scenario.load("exp3-enhanced")
+    bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto")
+    try:
+        bench.start()
+        time.sleep(1.0)
+        victim = bench.children[2]  # firmware 1
+        os.kill(victim.proc.pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        bench.supervise()
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        bench.stop()
+    assert bench.failure is not None and "firmware 1" in bench.failure and "-9" in bench.failure
+    assert all(c.proc.poll() is not None for c in bench.children)
+    rep = bench.collect()
+    assert rep["failure"] == bench.failure
+
+
+def test_a_silent_drive_faults_the_robot(tmp_path: Path) -> None:
+    """robot_sim killed: the drives' heartbeats stop; each firmware commands zero and stays in
+    fault (it keeps running, as firmware does), and the bench ends the run naming robot_sim."""
+    sc = scenario.load("exp3-enhanced")
+    bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto")
+    try:
+        bench.start()
+        time.sleep(1.0)
+        os.kill(bench.children[0].proc.pid, signal.SIGKILL)
+        time.sleep(1.5)  # > the heartbeat timeout
+        assert all(fw.proc.poll() is None for fw in bench.children[1:])
+        bench.supervise()
+    finally:
+        bench.stop()
+    assert bench.failure is not None and "robot_sim" in bench.failure
+    for rid in ("0", "1"):
+        st = json.loads((tmp_path / f"firmware{rid}.json").read_text())
+        assert "silent" in st["loop"]["fault"]
+
+
+def test_vcan_command_reports_a_kernel_without_can() -> None:
+    from hil.buses import kernel_has_socketcan
+
+    if kernel_has_socketcan():
+        pytest.skip("this kernel has SocketCAN; the vcan tests cover it")  # not CI here: no CAN in CI's kernel
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--transport", "socketcan"], capture_output=True, text=True)
+    assert r.returncode == 2 and "SocketCAN" in r.stderr
