@@ -24,7 +24,8 @@ class DwaParams:
     window_s: float = 0.5  # how far ahead the dynamic window reaches [s]
     horizon_s: float = 2.0  # arc prediction length [s]
     robot_radius_m: float = 0.3
-    safety_margin_m: float = 0.2  # required clearance along the predicted arc [m]
+    safety_margin_m: float = 0.2  # wanted clearance along the predicted arc [m]
+    hard_margin_m: float = 0.1  # never plan an arc closer than this [m] (the wheels lag the plan)
     v_samples: int = 9
     omega_samples: int = 21
     w_clearance: float = 0.6
@@ -33,11 +34,12 @@ class DwaParams:
 
 
 _ORBIT_BAND_M = 0.5  # within reach + this of an obstacle, go round it on a circle
-_ORBIT_STEP_RAD = math.radians(50)  # how far ahead on that circle the sub-goal sits
+_ORBIT_LEAN = 0.2  # outward component of the orbit direction (tangent = 1)
+_ORBIT_LOOKAHEAD_M = 1.5  # the orbit sub-goal sits this far ahead of the robot
 _DETOUR_SPEED_FRACTION = 0.3  # cruise speed while going round an obstacle, of max speed
 
 
-def _arcs(pose: Pose, v: np.ndarray, omega: np.ndarray, horizon_s: float, steps: int = 12) -> np.ndarray:
+def _arcs(pose: Pose, v: np.ndarray, omega: np.ndarray, horizon_s: float, steps: int = 24) -> np.ndarray:
     """Points (samples, steps, 3) of the constant-(v, omega) arcs from pose, v and omega 1-D."""
     t = np.linspace(horizon_s / steps, horizon_s, steps)[None, :]
     v, w = v[:, None], omega[:, None]
@@ -91,12 +93,16 @@ def detour_goal(
     rx, ry = pose.x - o.x, pose.y - o.y
     rd = math.hypot(rx, ry)
     if rd < reach + _ORBIT_BAND_M and rd > 1e-9:
-        # Close in: a sub-goal abeam the obstacle would lie behind the robot or through the margin;
-        # step round on the circle of radius `reach` instead, towards the target's side.
+        # Close in: a sub-goal abeam the obstacle would lie behind the robot or through the margin.
+        # Head along the obstacle's tangent at the robot, towards the target's side, leaning
+        # outwards (more so the deeper inside `reach` it is) so every step gains clearance.
         tx, ty = target[0] - o.x, target[1] - o.y
         turn = 1.0 if rx * ty - ry * tx >= 0 else -1.0
-        a = math.atan2(ry, rx) + turn * _ORBIT_STEP_RAD
-        return o.x + reach * math.cos(a), o.y + reach * math.sin(a)
+        ux, uy = rx / rd, ry / rd  # outward radial
+        lean = _ORBIT_LEAN + max(0.0, reach - rd)
+        dx, dy = -turn * uy + lean * ux, turn * ux + lean * uy
+        dn = math.hypot(dx, dy)
+        return pose.x + _ORBIT_LOOKAHEAD_M * dx / dn, pose.y + _ORBIT_LOOKAHEAD_M * dy / dn
     return o.x + nx * reach, o.y + ny * reach
 
 
@@ -131,10 +137,13 @@ def dwa_command(
     vv, ww = (a.ravel() for a in np.meshgrid(vs, ws, indexing="ij"))
     arcs = _arcs(pose, vv, ww, prm.horizon_s)
     clear = _clearance(arcs, obstacles, prm.robot_radius_m)
-    # Already inside the margin (a sensed circle grew, or the robot was pushed): accept arcs that
-    # get no closer than now, so it can still turn and back out instead of freezing.
-    here = _clearance(np.array([[[pose.x, pose.y, pose.heading]]]), obstacles, prm.robot_radius_m)[0]
-    ok = clear >= min(prm.safety_margin_m, here - 1e-6)
+    # Arcs keeping the safety margin; if there are none (the robot is already inside it, e.g.
+    # skirting an obstacle), arcs keeping the hard floor, the clearance term then steering it
+    # back out. Demanding "no closer than now" instead freezes a robot that must first curve
+    # slightly inwards to get round.
+    ok = clear >= prm.safety_margin_m
+    if not ok.any():
+        ok = clear >= prm.hard_margin_m
     if not ok.any():
         return 0.0, 0.0, True  # boxed in: stop rather than pick the least bad collision
     gx, gy = detour_goal(pose, target, obstacles, prm.robot_radius_m + prm.safety_margin_m)

@@ -57,6 +57,7 @@ class NeighbourLink:
     robot_id: int
     listen: Sequence[str]
     connect: Sequence[str]
+    reliable: bool = False  # lockstep: never drop a state
     stats: LinkStats = field(default_factory=LinkStats)
 
     def __post_init__(self) -> None:
@@ -68,11 +69,11 @@ class NeighbourLink:
         self.alive: set[int] = set()
         self.session = zenoh.open(loopback_config(self.listen, self.connect))
         prefix = f"fleet/{self.fleet}"
-        # BLOCK, not zenoh's default DROP: a lockstep neighbour waits for every single state, and
-        # a dropped one costs a whole wait timeout.
-        self._pub = self.session.declare_publisher(
-            f"{prefix}/robot/{self.robot_id}/state", congestion_control=zenoh.CongestionControl.BLOCK
-        )
+        # Lockstep: BLOCK, since a neighbour waits for every single state and a dropped one costs
+        # a whole wait timeout. Realtime: DROP (zenoh's default): a control loop must never wait
+        # on the network, and a late state is worthless anyway.
+        cc = zenoh.CongestionControl.BLOCK if self.reliable else zenoh.CongestionControl.DROP
+        self._pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/state", congestion_control=cc)
         # A channel drained by the control loop, not a callback: callbacks would take the GIL on
         # zenoh's threads in the middle of the loop's tick, several times per tick.
         self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", zenoh.handlers.FifoChannel(QUEUE))

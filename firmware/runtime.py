@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -59,6 +60,7 @@ class LoopOptions:
     lockstep_timeout_s: float = 10.0
     accel_counts_s2: int = 10_000_000
     startup_timeout_s: float = 20.0
+    rt_priority: int = 0  # realtime: SCHED_FIFO priority of the process (needs root); 0 = normal
 
 
 @dataclass
@@ -107,7 +109,9 @@ class Firmware:
         self.left = DriveMaster(self.network, LEFT_NODE, wiring.eds)
         self.right = DriveMaster(self.network, RIGHT_NODE, wiring.eds)
         self.sensors = SensorLink(wiring.sensor_host, wiring.sensor_port)
-        self.link = NeighbourLink(wiring.fleet, cfg.robot_id, wiring.zenoh_listen, wiring.zenoh_connect)
+        self.link = NeighbourLink(
+            wiring.fleet, cfg.robot_id, wiring.zenoh_listen, wiring.zenoh_connect, reliable=opt.clock == "lockstep"
+        )
 
     def start(self) -> None:
         """Drives configured and enabled; the fleet's other robots alive on zenoh."""
@@ -234,7 +238,22 @@ class Firmware:
         self.network.disconnect()
 
 
+def set_realtime_priority(priority: int) -> bool:
+    """SCHED_FIFO for this process, as robot firmware on a Linux controller runs; False if not
+    permitted (not root, or a container without the capability): the loop still runs, with more
+    jitter, and the report shows it."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError):
+        return False
+    return True
+
+
 def run_firmware(cfg: RobotConfig, pose: Pose, wiring: Wiring, opt: LoopOptions, stats_path: Path | None) -> int:
+    if opt.clock == "realtime":
+        set_realtime_priority(opt.rt_priority)
     fw = Firmware(cfg, pose, wiring, opt)
     signal.signal(signal.SIGTERM, lambda *_: fw.stop())
     signal.signal(signal.SIGINT, lambda *_: fw.stop())

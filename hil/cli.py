@@ -168,7 +168,7 @@ def cmd_firmware(a: argparse.Namespace) -> int:
     return run_firmware_for(
         a.scenario, a.robot_id, a.can_interface, a.can_channel, a.clock, a.sensor_port,
         a.zenoh_listen or ["tcp/127.0.0.1:7447"], a.zenoh_connect or [], a.fleet,
-        Path(a.stats) if a.stats else None, Path(a.eds) if a.eds else None,
+        Path(a.stats) if a.stats else None, Path(a.eds) if a.eds else None, rt_priority=a.rt_priority,
     )  # fmt: skip
 
 
@@ -224,6 +224,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--zenoh-connect", action="append", help="zenoh endpoint of a peer or router (repeatable)")
     s.add_argument("--eds", help="the drives' EDS file (default: the bundled cf-wheel-drive.eds)")
     s.add_argument("--stats", help="write loop and zenoh statistics here at exit (JSON)")
+    s.add_argument("--rt-priority", type=int, default=0, help="realtime: SCHED_FIFO priority 1-99 (needs root); 0 = normal")
     s.set_defaults(func=cmd_firmware)
     s = sub.add_parser("robot-sim", help="the simulated hardware process (started by `fleet run`)")
     s.add_argument("--spec", required=True)

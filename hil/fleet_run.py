@@ -29,6 +29,10 @@ from hil.can_monitor import BusMonitor
 from hil.recording import Recording
 from hil.scenario import Scenario
 
+# Realtime runs ask for SCHED_FIFO (granted to root): firmware above the simulated hardware, both
+# above everything else on the machine. Without the right they run at normal priority.
+FIRMWARE_RT_PRIORITY = 20
+SIM_RT_PRIORITY = 10
 READY_TIMEOUT_S = 60.0  # start-up of a child (imports numpy, zenoh, can; slower in a VM)
 
 
@@ -122,6 +126,7 @@ class Bench:
             "scenario": self.scenario_arg,
             "clock": self.clock,
             "truth": str(self.out / "truth.npz"),
+            "rt_priority": SIM_RT_PRIORITY,
             "robots": [
                 {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": "127.0.0.1", "hil_port": hil_ports[rid]}
                 for rid, b in zip(self.ids, self.buses)
@@ -138,6 +143,7 @@ class Bench:
                 "--can-interface", b.interface, "--can-channel", b.channel, "--clock", self.clock,
                 "--sensor-port", str(hil_ports[rid]), "--fleet", self.fleet,
                 "--zenoh-listen", listen, "--stats", str(self.out / f"firmware{rid}.json"),
+                "--rt-priority", str(FIRMWARE_RT_PRIORITY),
             ]  # fmt: skip
             for j in self.ids:
                 if j != rid:

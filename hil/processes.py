@@ -38,6 +38,7 @@ def run_robot_sim(spec_path: Path) -> int:
         heading_noise_rad=spec.get("heading_noise_rad", 0.0),
         lockstep_timeout_s=spec.get("lockstep_timeout_s", 10.0),
         wait_for_go=spec["clock"] == "realtime",
+        rt_priority=spec.get("rt_priority", 0),
     )
     return serve(world(sc), wiring, opt, Path(spec["truth"]))
 
@@ -55,6 +56,7 @@ def run_firmware_for(
     stats: Path | None,
     eds: Path | None = None,
     lockstep_timeout_s: float = 10.0,
+    rt_priority: int = 0,
 ) -> int:
     sc = load(scenario)
     spec = sc.robot(robot_id)
@@ -81,6 +83,7 @@ def run_firmware_for(
         scan_every=scan_every(sc),
         fleet_ids=tuple(r.id for r in sc.robots),
         lockstep_timeout_s=lockstep_timeout_s,
+        rt_priority=rt_priority,
         accel_counts_s2=_accel_counts(spec.physical.max_wheel_accel_mps2, cfg.geometry.beta),
     )
     return run_firmware(cfg, Pose(*spec.pose), wiring, opt, stats)

@@ -15,6 +15,8 @@ Ground truth is written at the end as an .npz (robot_sim's own contract, read by
 from __future__ import annotations
 
 import json
+import os
+import select
 import sys
 import threading
 import time
@@ -55,6 +57,7 @@ class SimOptions:
     lockstep_timeout_s: float = 10.0
     progress_every: int = 50  # ticks between progress lines on stdout
     wait_for_go: bool = False  # realtime: start the clock on a line on stdin
+    rt_priority: int = 0  # realtime: SCHED_FIFO priority (needs root); 0 = normal
 
 
 @dataclass
@@ -225,8 +228,11 @@ class SimServer:
             stalled = now - last > _STALL_S
             last = now
             for rid, bus in self.buses.items():
+                # Frames still queued on our side of the bus are RPDOs we have not processed, not
+                # RPDOs the firmware failed to send: no watchdog verdict while a backlog exists.
+                backlog = bool(select.select([bus.network.bus], [], [], 0)[0])
                 for d in bus.drives:
-                    if not stalled and d.check_watchdog(now) and rid not in self.faults:
+                    if not (stalled or backlog) and d.check_watchdog(now) and rid not in self.faults:
                         self.faults[rid] = f"RPDO watchdog on node {d.node_id} at t = {k * dt:.2f} s"
                     d.apply_to_motor()
             self.world.step(dt)
@@ -250,6 +256,11 @@ class SimServer:
 def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: Path) -> int:
     import signal
 
+    if opt.clock == "realtime" and opt.rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opt.rt_priority))
+        except (PermissionError, OSError):
+            pass  # runs at normal priority; the run's figures will show the jitter
     server = SimServer(world, wiring, opt)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())

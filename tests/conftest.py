@@ -12,6 +12,19 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "vcan: needs SocketCAN vcan links (run in the QEMU VM where the host has none)")
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Without SocketCAN on this kernel the vcan tests are not collected here: test_vcan.py's
+    VM test runs them inside a VM that has it (deselected, not skipped: they do run)."""
+    from hil.buses import kernel_has_socketcan
+
+    if kernel_has_socketcan():
+        return
+    keep = [i for i in items if "vcan" not in i.keywords]
+    if len(keep) != len(items):
+        config.hook.pytest_deselected(items=[i for i in items if "vcan" in i.keywords])
+        items[:] = keep
+
+
 def _children() -> set[int]:
     """Pids whose parent is this test process (from /proc: no extra dependency)."""
     me = os.getpid()

@@ -79,3 +79,20 @@ def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
     assert [x["role"] for x in rep["robots"]] == ["leader", "follower"]
     for f in ("trajectories.csv", "trajectories.png", "deviation.png"):
         assert (tmp_path / f).stat().st_size > 0
+
+
+@pytest.mark.parametrize("dy", [0.3, 0.6, 0.9])
+def test_square_is_robust_to_where_the_obstacle_sits(dy: float) -> None:
+    """The leader's obstacle moved across robot 3's line: dead ahead is the case where a DWA
+    freezes in front of the obstacle (it did, at dy = 0.6, before the orbit sub-goal)."""
+    import dataclasses
+
+    from hil.scenario import ObstacleSpec
+
+    sc = scenario.load("square")
+    obs = list(sc.obstacles)
+    obs[0] = ObstacleSpec((obs[0].center[0], 50.0 + dy), obs[0].radius)
+    sc = dataclasses.replace(sc, obstacles=tuple(obs))
+    m = metrics.compute(sc, engine_sim.run(sc))
+    assert m["goal_reached"] and m["collisions"] == 0
+    assert all(d < 0.1 for d in m["final_deviation_m"].values())

@@ -1,0 +1,78 @@
+"""The bench on real SocketCAN (vcan). Where the host kernel has no CAN (this project's CI), the
+``vcan``-marked tests are not collected on the host; ``test_vcan_suite_in_vm`` runs them inside
+a QEMU VM with Debian's kernel instead. Under CI=true that VM run must happen: it fails, never
+skips, when the VM cannot be set up."""
+
+import os
+import re
+import sys
+import time
+from pathlib import Path
+
+import canopen
+import pytest
+
+from hil import engine_sim, fleet_run, metrics, scenario, vm
+from hil.buses import kernel_has_socketcan
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.vcan
+def test_cia402_over_socketcan() -> None:
+    from firmware.drive_master import DriveMaster
+    from robot_sim.drive import EDS_PATH, EmulatedDrive
+    from robot_sim.motor import Motor, MotorParams
+
+    slave, master = canopen.Network(), canopen.Network()
+    slave.connect(interface="socketcan", channel="vcan0")
+    master.connect(interface="socketcan", channel="vcan0")
+    motor = Motor(MotorParams(4096, 0.1))
+    drive = EmulatedDrive(slave, 1, motor)
+    try:
+        dm = DriveMaster(master, 1, EDS_PATH)
+        dm.configure(100_000, 100_000, heartbeat_ms=50)
+        dm.start()
+        dm.command(1234)
+        time.sleep(0.2)
+        drive.apply_to_motor()
+        motor.step(0.01)
+        dm.expect_feedback()
+        master.sync.transmit()
+        assert dm.wait_feedback(5.0)
+        assert dm.feedback.velocity_counts_per_s == 1234 and dm.operation_enabled
+    finally:
+        drive.close()
+        slave.disconnect()
+        master.disconnect()
+
+
+@pytest.mark.vcan
+def test_fleet_lockstep_over_vcan(tmp_path: Path) -> None:
+    """Two-robot enhanced following as real processes on vcan0/vcan1 (5 s: the paper's N = 500)."""
+    src = (REPO / "hil" / "scenarios" / "exp3-enhanced.toml").read_text().replace("duration_s = 10.0", "duration_s = 5.0")
+    path = tmp_path / "exp3-short.toml"
+    path.write_text(src)
+    sc = scenario.load(str(path))
+    res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "socketcan")
+    assert res.failure is None, res.failure
+    assert res.report["transport"] == "socketcan"
+    sim_e = metrics.compute(sc, engine_sim.run(sc))["E_m"]
+    assert abs(res.report["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e
+    assert all(c["bus"].startswith("socketcan:vcan") and c["errors"] == 0 for c in res.report["can"].values())
+
+
+def test_vcan_suite_in_vm() -> None:
+    if kernel_has_socketcan():
+        pytest.skip("the host has SocketCAN: the vcan tests run directly")  # never on CI's kernel
+    in_ci = os.environ.get("CI") == "true"
+    try:
+        vm.setup(log=lambda m: print(f"[vm setup] {m}", file=sys.stderr))
+    except vm.VmError as e:
+        if in_ci:
+            raise
+        pytest.skip(f"no VM here ({e}); CI runs it")
+    rc, out = vm.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "tests/test_vcan.py"], cwd=REPO)
+    print(out[-3000:])
+    assert rc == 0, out[-3000:]
+    assert re.search(r"\b2 passed\b", out), out[-3000:]
