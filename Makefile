@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test setup clean
+.PHONY: run reproduce test setup vm-setup bench clean
 
 $(BIN)/fleet: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -13,13 +13,26 @@ $(BIN)/fleet: pyproject.toml
 
 setup: $(BIN)/fleet
 
-# The main job: the paper's experiments, paper vs measured, figures in runs/reproduce/.
+# The main job: the four-robot square on the HIL fleet (robot_sim + one firmware process per
+# robot, CiA 402 drives on CAN, zenoh, MAVLink), report and logs in runs/square-hil/.
 run: setup
+	$(BIN)/fleet run square --out runs/square-hil
+
+# The paper's experiments in the reference engine, paper vs measured, in runs/reproduce/.
+reproduce: setup
 	$(BIN)/fleet reproduce --out runs/reproduce
 
 # The test suite. pytest exits 5 when it collects nothing; that is a failure here too.
 test: setup
 	$(BIN)/python -m pytest -q
+
+# The QEMU VM for the vcan tests where the kernel has no CAN (Debian packages: needs root).
+vm-setup: setup
+	$(BIN)/fleet vm setup
+
+# Timing figures of the HIL fleet (realtime loop health, lockstep speed, CAN load).
+bench: setup
+	$(BIN)/fleet bench --out runs/bench
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -21,7 +21,8 @@ MODE_PROFILE_VELOCITY = 3
 CW_ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
 CW_DISABLE = State402.CW_DISABLE_VOLTAGE
 CW_FAULT_RESET = 0x80
-STATE_TIMEOUT_S = 1.0  # each 402 step must be reflected in the statusword within this
+STATE_TIMEOUT_S = 5.0
+SDO_TIMEOUT_S = 2.0  # each 402 step must be reflected in the statusword within this
 
 
 class DriveError(RuntimeError):
@@ -48,6 +49,10 @@ class Feedback:
 class DriveMaster:
     def __init__(self, network: canopen.Network, node_id: int, eds: Path) -> None:
         self.node = canopen.RemoteNode(node_id, str(eds))
+        # A real drive answers an SDO in a millisecond; the emulated one may share two slow cores
+        # with the whole bench (or run 17x slower in the CI's VM). Waiting longer costs nothing
+        # when the answer comes.
+        self.node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT_S
         network.add_node(self.node)
         self.node_id = node_id
         self.feedback = Feedback()

@@ -12,6 +12,7 @@ stamps and sequence numbers, so a run reproduces exactly.
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -259,6 +260,11 @@ def run_firmware(cfg: RobotConfig, pose: Pose, wiring: Wiring, opt: LoopOptions,
     signal.signal(signal.SIGINT, lambda *_: fw.stop())
     try:
         fw.start()
+        # Everything allocated so far (modules, numpy, zenoh, canopen) lives for the whole run:
+        # freeze it out of the collector, so a full collection in the loop has little to scan
+        # and cannot stall a tick for milliseconds.
+        gc.collect()
+        gc.freeze()
         print(json.dumps({"robot": cfg.robot_id, "ready": True}), flush=True)
         fw.run()
     finally:

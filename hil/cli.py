@@ -194,6 +194,53 @@ def cmd_vcan(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(a: argparse.Namespace) -> int:
+    from hil import bench
+
+    dest = Path(a.out)
+    with err.status("benchmarking") as status:
+        res = bench.run(dest, a.scenario, progress=lambda m: status.update(m))
+    t = Table("figure", "realtime", "lockstep", title=f"HIL fleet timing: {a.scenario}, {res['machine']['cpus']} CPUs")
+    rt, ls = res["realtime"], res["lockstep"]
+
+    def g(e: dict, *keys: str) -> str:
+        v: object = e
+        for k in keys:
+            v = v.get(k) if isinstance(v, dict) else None
+        return "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
+
+    t.add_row("loop overruns", f"{g(rt, 'loop', 'overruns')} ({g(rt, 'loop', 'overrun_pct')} %)", "n/a (no deadlines)")
+    t.add_row("period error p99, worst robot [ms]", g(rt, "loop", "period_error_p99_ms_worst_robot"), "n/a")
+    t.add_row("period error max [ms]", g(rt, "loop", "period_error_max_ms"), "n/a")
+    t.add_row("compute p99, worst robot [ms]", g(rt, "loop", "compute_p99_ms_worst_robot"), g(ls, "loop", "compute_p99_ms_worst_robot"))
+    t.add_row("speed (sim s per wall s)", g(rt, "realtime_factor"), g(ls, "realtime_factor"))
+    t.add_row("CAN bus load per robot bus [%]", json.dumps({k: round(v, 2) for k, v in (rt.get("can_bus_load_pct") or {}).items()}), json.dumps({k: round(v, 2) for k, v in (ls.get("can_bus_load_pct") or {}).items()}))
+    t.add_row("formation error RMS [m]", g(rt, "formation_error_rms_m"), g(ls, "formation_error_rms_m"))
+    t.add_row("failure / drive faults", f"{rt['failure'] or '-'} / {rt.get('sim_faults') or '-'}", f"{ls['failure'] or '-'} / {ls.get('sim_faults') or '-'}")
+    out.print(t)
+    err.print(f"-> {dest}/bench.json")
+    return 0 if not (rt["failure"] or ls["failure"]) else 1
+
+
+def cmd_vm(a: argparse.Namespace) -> int:
+    from hil import vm
+
+    try:
+        if a.action == "setup":
+            vm.setup(log=lambda m: err.print(f"[vm] {m}"))
+            err.print(f"VM ready: kernel {vm.kernel()}")
+            return 0
+        if not a.command:
+            err.print("[bold red]error:[/] give the command to run after --, e.g. `fleet vm run -- ip link`")
+            return EXIT_BAD_INPUT
+        rc, text = vm.run(a.command, cwd=Path.cwd())
+        sys.stdout.write(text)
+        return rc
+    except vm.VmError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet", description="consensus-fleet: leader-follower robot fleet bench")
     sub = p.add_subparsers(dest="command", required=True)
@@ -233,6 +280,14 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("action", choices=("up", "down"))
     s.add_argument("count", type=int, nargs="?", default=4)
     s.set_defaults(func=cmd_vcan)
+    s = sub.add_parser("bench", help="measure the HIL fleet: realtime loop health, lockstep speed, CAN load")
+    s.add_argument("--scenario", default="square")
+    s.add_argument("--out", default="runs/bench")
+    s.set_defaults(func=cmd_bench)
+    s = sub.add_parser("vm", help="a QEMU VM with SocketCAN for kernels without it (setup, or run a command)")
+    s.add_argument("action", choices=("setup", "run"))
+    s.add_argument("command", nargs=argparse.REMAINDER, help="after --: the command to run in the VM (vcan0..vcan3 up)")
+    s.set_defaults(func=cmd_vm)
     return p
 
 

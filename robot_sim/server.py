@@ -14,6 +14,7 @@ Ground truth is written at the end as an .npz (robot_sim's own contract, read by
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
@@ -66,6 +67,7 @@ class _Bus:
     drives: tuple[EmulatedDrive, EmulatedDrive]
     syncs: int = 0
     answered: int = 0
+    answered_at: float = 0.0  # monotonic time the last TPDOs went out
     dead: bool = False
 
 
@@ -144,6 +146,7 @@ class SimServer:
             for d in bus.drives:
                 d.send_tpdos()
             bus.answered += 1
+            bus.answered_at = time.monotonic()
 
     # -- sensors -----------------------------------------------------------------------------
     def _send_sensors(self, rid: int, k: int) -> None:
@@ -186,23 +189,27 @@ class SimServer:
             self.world.step(self.opt.dt_s)
 
     def _wait_rpdos(self, count: int) -> None:
-        """Wait (lock held) until every live drive has had `count` RPDOs; fault the late ones."""
-        deadline = time.monotonic() + self.opt.lockstep_timeout_s
+        """Wait (lock held) until every live drive has had `count` RPDOs; fault the late ones.
 
-        def ready() -> bool:
-            return all(bus.dead or all(d.rpdo_count >= count for d in bus.drives) for bus in self.buses.values())
+        A robot is late when its RPDOs have not come `lockstep_timeout_s` after its TPDOs for the
+        tick went out. One that has not sent this tick's SYNC yet is not late: its firmware may
+        still be starting (that takes long in a VM), and the bench bounds start-up itself.
+        """
 
-        while not ready():
-            left = deadline - time.monotonic()
-            if left <= 0 or self._stop.is_set():
-                for rid, bus in self.buses.items():
-                    if not bus.dead and any(d.rpdo_count < count for d in bus.drives):
-                        bus.dead = True
-                        self.faults[rid] = f"no RPDO for tick {count - 1} within {self.opt.lockstep_timeout_s} s"
-                        for d in bus.drives:
-                            d.fault(EMCY_RPDO_TIMEOUT)
+        def pending(bus: _Bus) -> bool:
+            return not bus.dead and any(d.rpdo_count < count for d in bus.drives)
+
+        while any(pending(b) for b in self.buses.values()):
+            if self._stop.is_set():
                 return
-            self._cv.wait(min(left, 0.5))
+            now = time.monotonic()
+            for rid, bus in self.buses.items():
+                if pending(bus) and bus.answered >= count and now - bus.answered_at > self.opt.lockstep_timeout_s:
+                    bus.dead = True
+                    self.faults[rid] = f"no RPDO for tick {count - 1} within {self.opt.lockstep_timeout_s} s"
+                    for d in bus.drives:
+                        d.fault(EMCY_RPDO_TIMEOUT)
+            self._cv.wait(0.5)
 
     def _run_realtime(self) -> None:
         dt = self.opt.dt_s
@@ -262,6 +269,8 @@ def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: 
         except (PermissionError, OSError):
             pass  # runs at normal priority; the run's figures will show the jitter
     server = SimServer(world, wiring, opt)
+    gc.collect()
+    gc.freeze()  # as in the firmware: keep full collections short during the run
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     print(json.dumps({"ready": True}), flush=True)
