@@ -77,7 +77,7 @@ class RobotController:
             self._planner = ApfPlanner(self._apf_params(), (initial_pose.x, initial_pose.y))
 
     # -- inputs ------------------------------------------------------------------------------
-    def observe(self, t: float, pose: Pose, scan: RangeScan, fleet: Mapping[int, RobotState] = {}) -> None:
+    def observe(self, t: float, pose: Pose, scan: RangeScan, fleet: Mapping[int, RobotState] | None = None) -> None:
         """A new range scan (10 Hz): refresh the obstacle belief used until the next one.
 
         Returns from fleet members (known from the state exchange, every robot's state, not only
@@ -87,7 +87,7 @@ class RobotController:
         """
         others = [
             (s.pose.x, s.pose.y, self.cfg.robot_radius_m + _FLEET_MARGIN_M)
-            for j, s in self.fresh_neighbours(t, fleet).items()
+            for j, s in self.fresh_neighbours(t, fleet or {}).items()
             if j != self.cfg.robot_id
         ]
         self.obstacles = circles_from_scan(pose, scan, others)

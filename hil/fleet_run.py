@@ -24,7 +24,7 @@ import can
 import numpy as np
 
 from hil import metrics, report
-from hil.buses import BusSpec, resolve
+from hil.buses import resolve
 from hil.can_monitor import BusMonitor
 from hil.recording import Recording
 from hil.scenario import Scenario

@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 CACHE = Path(os.environ.get("CF_VM_CACHE", Path.home() / ".cache" / "consensus-fleet" / "vm"))
@@ -52,7 +53,7 @@ def _run(cmd: list[str], **kw: object) -> subprocess.CompletedProcess[str]:
     return r
 
 
-def setup(log: callable = print) -> None:  # type: ignore[valid-type]
+def setup(log: Callable[[str], None] = print) -> None:
     """Install the VM's pieces. Debian packages need root (CI is root; a laptop: sudo)."""
     need = sorted({pkg for tool, pkg in DEBIAN_PACKAGES.items() if shutil.which(tool) is None})
     if need:
@@ -88,9 +89,10 @@ def run(command: list[str], cwd: Path, timeout_s: float = BOOT_TIMEOUT_S) -> tup
     k = kernel()
     assert vng is not None and k is not None
     with tempfile.TemporaryDirectory(prefix="cf-vm-") as share:
-        links = "; ".join(f"ip link add dev vcan{i} type vcan && ip link set up vcan{i}" for i in range(VCAN_LINKS))
         inner = " ".join(_quote(c) for c in command)
-        script = f"modprobe vcan && {links} && cd {_quote(str(cwd))} && {inner}"
+        # The links come from `fleet vcan up`, so the VM exercises that command too.
+        up = f"{_quote(sys.executable)} -m hil.cli vcan up {VCAN_LINKS}"
+        script = f"modprobe vcan && cd {_quote(str(cwd))} && {up} && {inner}"
         # virtme-ng's own exit status and console are not reliable: the guest writes both to a
         # shared folder instead.
         wrapped = f"(sh -c {_quote(script)}) > {share}/out 2>&1; echo $? > {share}/rc"

@@ -138,3 +138,36 @@ def test_vcan_command_reports_a_kernel_without_can() -> None:
         pytest.skip("this kernel has SocketCAN; the vcan tests cover it")  # not CI here: no CAN in CI's kernel
     r = subprocess.run([sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--transport", "socketcan"], capture_output=True, text=True)
     assert r.returncode == 2 and "SocketCAN" in r.stderr
+
+
+def _bench_processes(tag: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if tag in cmd and "hil.cli" in cmd and str(os.getpid()) != d.name:
+                out.append(int(d.name))
+    return out
+
+
+def test_ctrl_c_stops_everything_and_reports(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "square", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "sim-spec.json").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(4.0)  # firmwares up and running
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["failure"] == "interrupted (Ctrl-C)"
+    assert _bench_processes(str(out)) == []  # every child's command line names the run's folder

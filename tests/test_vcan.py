@@ -75,4 +75,12 @@ def test_vcan_suite_in_vm() -> None:
     rc, out = vm.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "tests/test_vcan.py"], cwd=REPO)
     print(out[-3000:])
     assert rc == 0, out[-3000:]
-    assert re.search(r"\b2 passed\b", out), out[-3000:]
+    assert re.search(r"\b3 passed\b", out), out[-3000:]
+
+
+@pytest.mark.vcan
+def test_vcan_links_are_up() -> None:
+    """`fleet vcan up 4` (run by the VM, or by the user on a host with vcan) made working links."""
+    from hil.buses import link_exists
+
+    assert all(link_exists(f"vcan{i}") for i in range(4))
