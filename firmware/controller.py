@@ -76,6 +76,16 @@ class RobotController:
         if isinstance(g, ApfGains):
             self._planner = ApfPlanner(self._apf_params(), (initial_pose.x, initial_pose.y))
 
+    def set_gains(self, gains: Any) -> None:
+        """New gains of the same law, live (the ground station's PARAM_SET); state is kept."""
+        if type(gains) is not type(self.cfg.gains):
+            raise TypeError(f"gains of {type(self.cfg.gains).__name__} expected, got {type(gains).__name__}")
+        self.cfg = replace(self.cfg, gains=gains)
+        if isinstance(gains, PidGains) and self._pid is not None:
+            self._pid.kp, self._pid.ki, self._pid.kd, self._pid.epsilon = gains.kp, gains.ki, gains.kd, gains.epsilon_m
+        if isinstance(gains, ApfGains) and self._planner is not None:
+            self._planner.params = self._apf_params()
+
     # -- inputs ------------------------------------------------------------------------------
     def observe(self, t: float, pose: Pose, scan: RangeScan, fleet: Mapping[int, RobotState] | None = None) -> None:
         """A new range scan (10 Hz): refresh the obstacle belief used until the next one.

@@ -27,6 +27,7 @@ import numpy as np
 
 from firmware.controller import RobotConfig, RobotController
 from firmware.drive_master import DriveMaster
+from firmware.gcs import MODE_HOLD, GroundStationLink
 from firmware.geometry import Pose
 from firmware.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
 from firmware.messages import RobotState
@@ -49,6 +50,8 @@ class Wiring:
     fleet: str
     zenoh_listen: tuple[str, ...]
     zenoh_connect: tuple[str, ...]
+    gcs: tuple[str, int] | None = None  # ground station (host, port); None: no GCS link
+    tlog: Path | None = None  # record the ground-station traffic here
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,7 @@ class Firmware:
         self.left = DriveMaster(self.network, LEFT_NODE, wiring.eds)
         self.right = DriveMaster(self.network, RIGHT_NODE, wiring.eds)
         self.sensors = SensorLink(wiring.sensor_host, wiring.sensor_port)
+        self.gcs = GroundStationLink(cfg.robot_id, *wiring.gcs, cfg.gains, tlog=wiring.tlog) if wiring.gcs else None
         self.link = NeighbourLink(
             wiring.fleet, cfg.robot_id, wiring.zenoh_listen, wiring.zenoh_connect, reliable=opt.clock == "lockstep"
         )
@@ -167,7 +171,14 @@ class Firmware:
         neigh = {j: s for j, s in heard.items() if j in self.cfg.neighbours}
         self._count_stale(t, neigh)
         n_r = n_l = 0
-        if self.stats.fault is None:
+        if self.gcs is not None:
+            gains = self.gcs.poll()
+            if gains is not self.ctrl.cfg.gains:
+                self.ctrl.set_gains(gains)
+        # Disarmed or in HOLD: the wheels get zero and the law does not run (no integrator
+        # wind-up while held).
+        held = self.gcs is not None and (not self.gcs.vehicle.armed or self.gcs.vehicle.mode == MODE_HOLD)
+        if self.stats.fault is None and not held:
             cmd = self.ctrl.step(t, pose, measured, neigh, self.opt.dt_s)
             n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, self.cfg.geometry)
         # Publish before commanding the wheels: in lockstep the world steps on the last RPDO, and
@@ -175,6 +186,8 @@ class Firmware:
         self.link.publish(self.ctrl.state(t, k, pose, measured))
         self.left.command(n_l)
         self.right.command(n_r)
+        if self.gcs is not None:
+            self.gcs.telemetry(t, pose, measured[0], measured[1], self.stats.fault)
         self.stats.compute_s.append(time.perf_counter() - c0)
         self.stats.ticks += 1
         now = time.monotonic()
@@ -236,6 +249,8 @@ class Firmware:
             stats_path.write_text(json.dumps({"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}, indent=1))
         self.link.close()
         self.sensors.close()
+        if self.gcs is not None:
+            self.gcs.close()
         self.network.disconnect()
 
 

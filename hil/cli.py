@@ -137,7 +137,7 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     try:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
-            result = fleet_run.run(sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)))
+            result = fleet_run.run(sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=a.gcs)
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
         return EXIT_BAD_INPUT
@@ -169,7 +169,19 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         a.scenario, a.robot_id, a.can_interface, a.can_channel, a.clock, a.sensor_port,
         a.zenoh_listen or ["tcp/127.0.0.1:7447"], a.zenoh_connect or [], a.fleet,
         Path(a.stats) if a.stats else None, Path(a.eds) if a.eds else None, rt_priority=a.rt_priority,
+        gcs=_endpoint(a.gcs), tlog=Path(a.tlog) if a.tlog else None,
     )  # fmt: skip
+
+
+def _endpoint(text: str) -> tuple[str, int] | None:
+    """HOST:PORT, or none."""
+    if text.lower() == "none":
+        return None
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        err.print(f"[bold red]error:[/] --gcs wants HOST:PORT or none, got {text!r}")
+        sys.exit(EXIT_BAD_INPUT)
+    return host, int(port)
 
 
 def cmd_robot_sim(a: argparse.Namespace) -> int:
@@ -258,6 +270,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="output directory (default runs/<name>-hil)")
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
+    s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT for every robot's MAVLink, or none")
     s.set_defaults(func=cmd_run)
     s = sub.add_parser("firmware", help="one robot's firmware process (what a real robot runs)")
     s.add_argument("--robot-id", type=int, required=True)
@@ -272,6 +285,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--eds", help="the drives' EDS file (default: the bundled cf-wheel-drive.eds)")
     s.add_argument("--stats", help="write loop and zenoh statistics here at exit (JSON)")
     s.add_argument("--rt-priority", type=int, default=0, help="realtime: SCHED_FIFO priority 1-99 (needs root); 0 = normal")
+    s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT the vehicle's MAVLink goes to, or none")
+    s.add_argument("--tlog", help="record the ground-station MAVLink traffic to this .tlog file")
     s.set_defaults(func=cmd_firmware)
     s = sub.add_parser("robot-sim", help="the simulated hardware process (started by `fleet run`)")
     s.add_argument("--spec", required=True)

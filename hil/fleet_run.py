@@ -87,7 +87,10 @@ class RunResult:
 
 
 class Bench:
-    def __init__(self, sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, fleet: str | None = None) -> None:
+    def __init__(
+        self, sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, fleet: str | None = None, gcs: str = "127.0.0.1:14550"
+    ) -> None:
+        self.gcs = gcs
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
         self.tag = f"cf{os.getpid()}"
         self.fleet = fleet or self.tag
@@ -116,6 +119,7 @@ class Bench:
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "can").mkdir(exist_ok=True)
+        (self.out / "mavlink").mkdir(exist_ok=True)
         for rid, bus in zip(self.ids, self.buses):
             b = can.Bus(interface=bus.interface, channel=bus.channel)
             self.monitors.append(BusMonitor(bus.label, b, self.out / "can" / f"robot{rid}.log"))
@@ -143,8 +147,10 @@ class Bench:
                 "--can-interface", b.interface, "--can-channel", b.channel, "--clock", self.clock,
                 "--sensor-port", str(hil_ports[rid]), "--fleet", self.fleet,
                 "--zenoh-listen", listen, "--stats", str(self.out / f"firmware{rid}.json"),
-                "--rt-priority", str(FIRMWARE_RT_PRIORITY),
+                "--rt-priority", str(FIRMWARE_RT_PRIORITY), "--gcs", self.gcs,
             ]  # fmt: skip
+            if self.gcs != "none":
+                args += ["--tlog", str(self.out / "mavlink" / f"robot{rid}.tlog")]
             for j in self.ids:
                 if j != rid:
                     args += ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_ports[j]}"]
@@ -267,8 +273,10 @@ def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:
     return max((float(d[-1]) for d in devs.values()), default=None)
 
 
-def run(sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, on_progress: Any = None) -> RunResult:
-    bench = Bench(sc, scenario_arg, out, clock, transport)
+def run(
+    sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, on_progress: Any = None, gcs: str = "127.0.0.1:14550"
+) -> RunResult:
+    bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs)
 
     def on_sigint(*_: object) -> None:
         bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure

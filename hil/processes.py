@@ -57,6 +57,8 @@ def run_firmware_for(
     eds: Path | None = None,
     lockstep_timeout_s: float = 10.0,
     rt_priority: int = 0,
+    gcs: tuple[str, int] | None = None,
+    tlog: Path | None = None,
 ) -> int:
     sc = load(scenario)
     spec = sc.robot(robot_id)
@@ -73,6 +75,8 @@ def run_firmware_for(
         fleet=fleet,
         zenoh_listen=tuple(zenoh_listen),
         zenoh_connect=tuple(zenoh_connect),
+        gcs=gcs,
+        tlog=tlog,
     )
     opt = LoopOptions(
         clock=clock,

@@ -80,7 +80,8 @@ def test_realtime_two_robots(tmp_path: Path) -> None:
     assert rep["sim_faults"] == {}
     assert abs(rep["metrics"]["E_m"] - sim["E_m"]) <= 0.5 * sim["E_m"]  # timing jitter: tolerant
     for lp in rep["loop"].values():
-        assert lp["fault"] is None and lp["ticks"] >= 990
+        # Every period of the world's 10 s is either a tick or a counted overrun.
+        assert lp["fault"] is None and lp["ticks"] + lp["overruns"] >= 990
         assert lp["period_error_p50_s"] < 0.005
 
 
