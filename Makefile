@@ -9,6 +9,9 @@ $(BIN)/fleet: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	# MAVProxy for the ground-station test, without its map/GUI dependencies (vtk, opencv,
+	# matplotlib): headless it needs only these.
+	$(BIN)/pip install --quiet --no-deps MAVProxy==1.8.75 pyserial defusedxml pynmeagps
 	touch $@
 
 setup: $(BIN)/fleet

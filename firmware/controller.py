@@ -86,6 +86,53 @@ class RobotController:
         if isinstance(gains, ApfGains) and self._planner is not None:
             self._planner.params = self._apf_params()
 
+    # -- the leader's route (the ground station's mission, guided goal) ------------------------
+    @property
+    def drives_route(self) -> bool:
+        """True for a planning leader: it can be given waypoints to drive."""
+        return self._planner is not None
+
+    @property
+    def route_index(self) -> int:
+        """Index of the waypoint the plan point is heading for (len(route) when done)."""
+        return self._waypoint
+
+    def set_route(self, waypoints: Sequence[tuple[float, float]]) -> None:
+        """Drive these waypoints from the first, from where the plan point is now; [] = stop
+        there. The plan point does not jump, so a new route never kicks the robot."""
+        if self._planner is None:
+            raise ValueError(f"robot {self.cfg.robot_id} ({self.cfg.controller}) has no planner to drive a route")
+        self.cfg = replace(self.cfg, waypoints=tuple((float(x), float(y)) for x, y in waypoints))
+        self._waypoint = 0
+        self._planner.history.clear()  # progress towards the old goal says nothing of the new one
+        self._planner.escaping = False
+
+    def formation_error(self, t: float, pose: Pose, heard: Mapping[int, RobotState]) -> float | None:
+        """How far this robot is from its place in the formation [m], judged from what it heard
+        (its slot behind the leader, or relative to its consensus neighbours); None for a robot
+        without a formation reference (the leader) or with no fresh neighbour."""
+        nbrs = self.fresh_neighbours(t, heard)
+        cfg = self.cfg
+        if cfg.role == "leader":
+            return None
+        if cfg.leader_id is not None and not isinstance(cfg.gains, ConsensusGains):
+            leader = nbrs.get(cfg.leader_id)
+            if leader is None:
+                return None
+            tx, ty = follow_point(leader.pose, cfg.follow_offset)
+            return math.hypot(tx - pose.x, ty - pose.y)
+        hx, hy = cfg.formation_offset
+        slots = [
+            (s.pose.x - h_j[0] + hx, s.pose.y - h_j[1] + hy, s.role == "leader")
+            for j, (_, h_j) in cfg.neighbours.items()
+            if (s := nbrs.get(j)) is not None
+        ]
+        lead = [sl for sl in slots if sl[2]]
+        use = lead or slots  # the leader's word is the formation's anchor; else the neighbours' mean
+        if not use:
+            return None
+        return math.fsum(math.hypot(x - pose.x, y - pose.y) for x, y, _ in use) / len(use)
+
     # -- inputs ------------------------------------------------------------------------------
     def observe(self, t: float, pose: Pose, scan: RangeScan, fleet: Mapping[int, RobotState] | None = None) -> None:
         """A new range scan (10 Hz): refresh the obstacle belief used until the next one.

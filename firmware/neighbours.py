@@ -109,9 +109,14 @@ class NeighbourLink:
         with self._lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.alive.discard(rid)
-                self._recent.pop(rid, None)
-                if self._latest.pop(rid, None) is not None:
-                    self.stats.lost_events += 1
+                self.stats.lost_events += rid in self._latest
+                # Realtime: a robot that is gone is forgotten at once, so nobody steers by its
+                # last state. Lockstep: states are asked for by exact tick, so the ones it sent
+                # before leaving stay good — a neighbour that finished its last tick a moment
+                # earlier must not change what this robot computes for its own last tick.
+                if not self.reliable:
+                    self._recent.pop(rid, None)
+                    self._latest.pop(rid, None)
             else:
                 self.alive.add(rid)
             self._lock.notify_all()

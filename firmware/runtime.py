@@ -27,7 +27,9 @@ import numpy as np
 
 from firmware.controller import RobotConfig, RobotController
 from firmware.drive_master import DriveMaster
-from firmware.gcs import MODE_HOLD, GroundStationLink
+from firmware.datum import DEFAULT_DATUM, Datum
+from firmware.gcs import GroundStationLink
+from firmware.mission import Waypoint
 from firmware.geometry import Pose
 from firmware.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
 from firmware.messages import RobotState
@@ -38,6 +40,8 @@ LEFT_NODE, RIGHT_NODE = 1, 2
 HEARTBEAT_MS = 100
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
 HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
+STALL_S = 0.005  # a tick starting this late is recorded with its predecessor's phase times
+MAX_STALLS = 50
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,8 @@ class Wiring:
     zenoh_connect: tuple[str, ...]
     gcs: tuple[str, int] | None = None  # ground station (host, port); None: no GCS link
     tlog: Path | None = None  # record the ground-station traffic here
+    datum: Datum = Datum(*DEFAULT_DATUM)  # where the local frame's origin is on Earth
+    signing_key: bytes | None = None  # MAVLink 2 signing on the ground-station link
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,10 @@ class LoopStats:
     # breaks exact reproducibility; 0 in a healthy run).
     lockstep_timeouts: dict[str, int] = field(default_factory=lambda: {"pose": 0, "scan": 0, "neighbours": 0})
     fault: str | None = None
+    # Realtime ticks that started more than STALL_S late: when (wall clock, to line robots up
+    # against each other), how late, and where the tick before spent its time — a stall that hits
+    # every robot at once is the machine, one inside a phase is that phase.
+    stalls: list[dict[str, object]] = field(default_factory=list)
 
     def summary(self) -> dict[str, object]:
         def pct(x: list[float], q: float) -> float | None:
@@ -95,6 +105,7 @@ class LoopStats:
             "tpdo_timeouts": self.tpdo_timeouts,
             "lockstep_timeouts": self.lockstep_timeouts,
             "fault": self.fault,
+            "stalls": self.stalls[:MAX_STALLS],
         }
 
 
@@ -108,12 +119,18 @@ class Firmware:
         self._pose = initial_pose  # until the first pose fix arrives
         self._scan_used = -math.inf  # stamp of the last scan given to the controller
         self._last_status = 0.0
+        self._phases: list[tuple[str, float]] = []
         self.network = canopen.Network()
         self.network.connect(interface=wiring.can_interface, channel=wiring.can_channel)
         self.left = DriveMaster(self.network, LEFT_NODE, wiring.eds)
         self.right = DriveMaster(self.network, RIGHT_NODE, wiring.eds)
         self.sensors = SensorLink(wiring.sensor_host, wiring.sensor_port)
-        self.gcs = GroundStationLink(cfg.robot_id, *wiring.gcs, cfg.gains, tlog=wiring.tlog) if wiring.gcs else None
+        self.gcs: GroundStationLink | None = None
+        if wiring.gcs is not None:
+            route = [Waypoint(x, y) for x, y in cfg.waypoints] if self.ctrl.drives_route else None
+            self.gcs = GroundStationLink(
+                cfg.robot_id, *wiring.gcs, cfg.gains, route=route, datum=wiring.datum, tlog=wiring.tlog, signing_key=wiring.signing_key
+            )
         self.link = NeighbourLink(
             wiring.fleet, cfg.robot_id, wiring.zenoh_listen, wiring.zenoh_connect, reliable=opt.clock == "lockstep"
         )
@@ -138,12 +155,16 @@ class Firmware:
     # -- the tick ------------------------------------------------------------------------------
     def _tick(self, k: int, t: float) -> None:
         lockstep = self.opt.clock == "lockstep"
+        mark = self._phases
+        mark.clear()
+        mark.append(("start", time.perf_counter()))
         wait = self.opt.lockstep_timeout_s if lockstep else 0.5 * self.opt.dt_s
         for d in (self.left, self.right):
             d.expect_feedback()
         self.network.sync.transmit()
         if not (self.left.wait_feedback(wait) and self.right.wait_feedback(wait)):
             self.stats.tpdo_timeouts += 1
+        mark.append(("can_feedback", time.perf_counter()))
         if lockstep:
             timeout = self.opt.lockstep_timeout_s
             if not self.sensors.wait_pose(t, timeout):
@@ -156,6 +177,7 @@ class Firmware:
         if not lockstep:
             self.sensors.drain()
         c0 = time.perf_counter()
+        mark.append(("sensors", c0))
         fix = self.sensors.pose
         if fix is not None:
             self._pose = fix.pose
@@ -171,23 +193,31 @@ class Firmware:
         neigh = {j: s for j, s in heard.items() if j in self.cfg.neighbours}
         self._count_stale(t, neigh)
         n_r = n_l = 0
+        mark.append(("perception", time.perf_counter()))
         if self.gcs is not None:
             gains = self.gcs.poll()
             if gains is not self.ctrl.cfg.gains:
                 self.ctrl.set_gains(gains)
+            route = self.gcs.take_route()  # a mission, a guided goal, a mode change
+            if route is not None:
+                self.ctrl.set_route([(w.x, w.y) for w in route])
         # Disarmed or in HOLD: the wheels get zero and the law does not run (no integrator
         # wind-up while held).
-        held = self.gcs is not None and (not self.gcs.vehicle.armed or self.gcs.vehicle.mode == MODE_HOLD)
+        held = self.gcs is not None and self.gcs.held
         if self.stats.fault is None and not held:
             cmd = self.ctrl.step(t, pose, measured, neigh, self.opt.dt_s)
             n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, self.cfg.geometry)
+        mark.append(("law", time.perf_counter()))
         # Publish before commanding the wheels: in lockstep the world steps on the last RPDO, and
         # then every neighbour's state for this tick is already on its way.
         self.link.publish(self.ctrl.state(t, k, pose, measured))
+        mark.append(("zenoh_publish", time.perf_counter()))
         self.left.command(n_l)
         self.right.command(n_r)
+        mark.append(("can_command", time.perf_counter()))
         if self.gcs is not None:
-            self.gcs.telemetry(t, pose, measured[0], measured[1], self.stats.fault)
+            self.gcs.telemetry(t, pose, measured[0], measured[1], self.stats.fault, lambda: self.ctrl.formation_error(t, pose, neigh))
+        mark.append(("gcs", time.perf_counter()))
         self.stats.compute_s.append(time.perf_counter() - c0)
         self.stats.ticks += 1
         now = time.monotonic()
@@ -224,6 +254,8 @@ class Firmware:
         t0 = time.monotonic()
         wall0 = time.time()
         k = 0
+        prev: tuple[list[tuple[str, float]], float] = ([], 0.0)
+        cpu = time.process_time()
         while k < self.opt.ticks and not self._stop.is_set():
             deadline = t0 + k * dt
             now = time.monotonic()
@@ -231,7 +263,14 @@ class Firmware:
                 time.sleep(deadline - now)
                 now = time.monotonic()
             self.stats.period_error_s.append(now - deadline)
+            if now - deadline > STALL_S and len(self.stats.stalls) < MAX_STALLS:
+                self.stats.stalls.append(
+                    {"wall_s": wall0 + (now - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": _phase_ms(*prev)}
+                )
             self._tick(k, wall0 + (now - t0))
+            c = time.process_time()
+            prev = (list(self._phases), c - cpu)
+            cpu = c
             k += 1
             late = time.monotonic() - (t0 + k * dt)
             if late > dt:  # missed whole periods: count them, and do not try to catch up in a burst
@@ -246,12 +285,23 @@ class Firmware:
         for d in (self.left, self.right):
             d.stop()
         if stats_path is not None:
-            stats_path.write_text(json.dumps({"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}, indent=1))
+            st = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
+            if self.gcs is not None:
+                st["gcs"] = asdict(self.gcs.stats)
+            stats_path.write_text(json.dumps(st, indent=1))
         self.link.close()
         self.sensors.close()
         if self.gcs is not None:
             self.gcs.close()
         self.network.disconnect()
+
+
+def _phase_ms(marks: list[tuple[str, float]], cpu_s: float) -> dict[str, float]:
+    """A tick's phases in ms, and the process CPU time over that whole period (all threads:
+    zenoh's and python-can's receive threads included)."""
+    out = {name: round(1e3 * (t1 - t0), 3) for (_, t0), (name, t1) in zip(marks, marks[1:])}
+    out["process_cpu"] = round(1e3 * cpu_s, 3)
+    return out
 
 
 def set_realtime_priority(priority: int) -> bool:

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import json
 import platform
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
-from hil import fleet_run, scenario
+from hil import fleet_run, jitter, scenario
 
 
 def _loop_figures(rep: dict[str, Any]) -> dict[str, Any]:
@@ -39,7 +41,13 @@ def run(out: Path, name: str = "square", progress: Any = None) -> dict[str, Any]
     for clock in ("realtime", "lockstep"):
         if progress:
             progress(f"{name} on the HIL fleet, {clock}")
-        res = fleet_run.run(sc, name, out / clock, clock, "auto")
+        probe = _start_probe(out / "jitter.json", sc.duration_s + 60.0) if clock == "realtime" else None
+        try:
+            res = fleet_run.run(sc, name, out / clock, clock, "auto")
+        finally:
+            if probe is not None:
+                probe.terminate()
+                probe.wait()
         rep = res.report
         entry: dict[str, Any] = {"failure": res.failure, "transport": rep.get("transport")}
         if "loop" in rep:
@@ -48,9 +56,38 @@ def run(out: Path, name: str = "square", progress: Any = None) -> dict[str, Any]
             entry["can_bus_load_pct"] = {rid: c["bus_load_pct"] for rid, c in rep["can"].items()}
             entry["formation_error_rms_m"] = rep["metrics"]["formation_error_rms_m"]
             entry["sim_faults"] = rep.get("sim_faults")
+        if probe is not None and (out / "jitter.json").exists():
+            entry["platform"] = _platform_figures(json.loads((out / "jitter.json").read_text()), rep)
         result[clock] = entry
     (out / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+PROBE_PRIORITY = 30  # above every bench process (firmware 20, robot_sim 10)
+LATE_S = 0.010  # a firmware tick this late is an overrun
+
+
+def _start_probe(path: Path, duration_s: float) -> subprocess.Popen[bytes]:
+    """The platform's jitter, measured beside the fleet (hil/jitter.py)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "hil.jitter", "--duration", str(duration_s), "--out", str(path), "--priority", str(PROBE_PRIORITY)]
+    return subprocess.Popen(cmd)
+
+
+def _platform_figures(probe: dict[str, Any], rep: dict[str, Any]) -> dict[str, Any]:
+    """The probe's own lateness, and how many of the fleet's overrun-sized stalls it saw too."""
+    fw = [float(s["wall_s"]) for lp in rep.get("loop", {}).values() for s in lp.get("stalls", []) if s["late_ms"] > 1e3 * LATE_S]
+    probe_times = [t for t, late_ms in probe["stalls"] if late_ms > 1e3 * LATE_S]
+    return {
+        "probe_sched_fifo_priority": probe.get("sched_fifo_priority"),
+        "probe_wakeups": probe["wakeups"],
+        "probe_overruns": probe["overruns"],
+        "probe_overrun_pct": probe["overrun_pct"],
+        "probe_late_max_ms": probe["late_max_ms"],
+        "steal_ms": probe["steal_ms"],
+        "firmware_stalls_over_10ms": len(fw),
+        "of_which_probe_stalled_too": jitter.coincident(fw, probe_times),
+    }
 
 
 def _cpus() -> int:

@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from firmware.datum import DEFAULT_DATUM, Datum, parse_datum
 from hil import engine_sim, report, scenario
 from hil.reproduce import reproduce
 
@@ -113,6 +114,10 @@ def cmd_run(a: argparse.Namespace) -> int:
     from hil.buses import BusError
 
     sc = _load(a.scenario)
+    _endpoint(a.gcs)
+    _datum(a.datum)
+    _signing_key(a.signing_key_file)  # bad input stops here, before any process starts
+    gcs = fleet_run.GcsOptions(a.gcs, a.datum, str(Path(a.signing_key_file).resolve()) if a.signing_key_file else None)
     dest = Path(a.out or f"runs/{sc.name}-hil")
     t0 = time.perf_counter()
 
@@ -137,7 +142,7 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     try:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
-            result = fleet_run.run(sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=a.gcs)
+            result = fleet_run.run(sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs)
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
         return EXIT_BAD_INPUT
@@ -170,6 +175,7 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         a.zenoh_listen or ["tcp/127.0.0.1:7447"], a.zenoh_connect or [], a.fleet,
         Path(a.stats) if a.stats else None, Path(a.eds) if a.eds else None, rt_priority=a.rt_priority,
         gcs=_endpoint(a.gcs), tlog=Path(a.tlog) if a.tlog else None,
+        datum=_datum(a.datum), signing_key=_signing_key(a.signing_key_file),
     )  # fmt: skip
 
 
@@ -182,6 +188,33 @@ def _endpoint(text: str) -> tuple[str, int] | None:
         err.print(f"[bold red]error:[/] --gcs wants HOST:PORT or none, got {text!r}")
         sys.exit(EXIT_BAD_INPUT)
     return host, int(port)
+
+
+def _datum(text: str) -> Datum:
+    try:
+        return parse_datum(text)
+    except ValueError as e:
+        err.print(f"[bold red]error:[/] --datum: {e}")
+        sys.exit(EXIT_BAD_INPUT)
+
+
+def _signing_key(path: str | None) -> bytes | None:
+    """The passphrase in a file (not on the command line, where `ps` shows it) -> the key."""
+    from firmware.gcs import key_from_passphrase
+
+    if path is None:
+        return None
+    try:
+        return key_from_passphrase(Path(path).read_text().strip())
+    except (OSError, ValueError, UnicodeEncodeError) as e:
+        err.print(f"[bold red]error:[/] --signing-key-file {path}: {e}")
+        sys.exit(EXIT_BAD_INPUT)
+
+
+def cmd_gcs(a: argparse.Namespace) -> int:
+    from hil import gcs_cli
+
+    return gcs_cli.main(a.connect, _signing_key(a.signing_key_file), a.wait, a.action)
 
 
 def cmd_robot_sim(a: argparse.Namespace) -> int:
@@ -228,6 +261,13 @@ def cmd_bench(a: argparse.Namespace) -> int:
     t.add_row("speed (sim s per wall s)", g(rt, "realtime_factor"), g(ls, "realtime_factor"))
     t.add_row("CAN bus load per robot bus [%]", json.dumps({k: round(v, 2) for k, v in (rt.get("can_bus_load_pct") or {}).items()}), json.dumps({k: round(v, 2) for k, v in (ls.get("can_bus_load_pct") or {}).items()}))
     t.add_row("formation error RMS [m]", g(rt, "formation_error_rms_m"), g(ls, "formation_error_rms_m"))
+    pf = rt.get("platform") or {}
+    t.add_row(
+        f"platform probe (FIFO {pf.get('probe_sched_fifo_priority', '-')}, does nothing): overruns",
+        f"{g(pf, 'probe_overruns')} ({g(pf, 'probe_overrun_pct')} %), max late {g(pf, 'probe_late_max_ms')} ms, steal {g(pf, 'steal_ms')} ms",
+        "n/a",
+    )
+    t.add_row("firmware stalls > 10 ms / seen by the probe too", f"{g(pf, 'firmware_stalls_over_10ms')} / {g(pf, 'of_which_probe_stalled_too')}", "n/a")
     t.add_row("failure / drive faults", f"{rt['failure'] or '-'} / {rt.get('sim_faults') or '-'}", f"{ls['failure'] or '-'} / {ls.get('sim_faults') or '-'}")
     out.print(t)
     err.print(f"-> {dest}/bench.json")
@@ -253,6 +293,16 @@ def cmd_vm(a: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
 
 
+def _gcs_options(s: argparse.ArgumentParser) -> None:
+    lat, lon, alt = DEFAULT_DATUM
+    s.add_argument("--datum", default=f"{lat},{lon},{alt}", help="LAT,LON,ALT of the local frame's origin (default %(default)s)")
+    s.add_argument(
+        "--signing-key-file",
+        help="file holding the MAVLink 2 signing passphrase (key = SHA-256 of it, as MAVProxy's `signing setup`); "
+        "unsigned commands are then refused",
+    )
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet", description="consensus-fleet: leader-follower robot fleet bench")
     sub = p.add_subparsers(dest="command", required=True)
@@ -271,6 +321,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT for every robot's MAVLink, or none")
+    _gcs_options(s)
     s.set_defaults(func=cmd_run)
     s = sub.add_parser("firmware", help="one robot's firmware process (what a real robot runs)")
     s.add_argument("--robot-id", type=int, required=True)
@@ -287,7 +338,20 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--rt-priority", type=int, default=0, help="realtime: SCHED_FIFO priority 1-99 (needs root); 0 = normal")
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT the vehicle's MAVLink goes to, or none")
     s.add_argument("--tlog", help="record the ground-station MAVLink traffic to this .tlog file")
+    _gcs_options(s)
     s.set_defaults(func=cmd_firmware)
+    s = sub.add_parser(
+        "gcs",
+        help="a terminal ground station: list the fleet's vehicles, arm, set modes, send goals and missions",
+        description="Actions: list | watch | arm ROBOT|all | disarm ROBOT|all | mode ROBOT|all hold|formation|guided | "
+        "goal ROBOT EAST NORTH | mission ROBOT E,N [E,N ...] | params ROBOT | set ROBOT NAME VALUE. "
+        "No action: interactive. ROBOT is the scenario's robot id (MAVLink sysid = id + 1); positions in metres, x east, y north.",
+    )
+    s.add_argument("action", nargs="*", help="the action and its arguments (none: interactive)")
+    s.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink connection string (default %(default)s)")
+    s.add_argument("--signing-key-file", help="file holding the fleet's MAVLink 2 signing passphrase")
+    s.add_argument("--wait", type=float, default=2.0, help="seconds to listen for vehicles before acting (default %(default)s)")
+    s.set_defaults(func=cmd_gcs)
     s = sub.add_parser("robot-sim", help="the simulated hardware process (started by `fleet run`)")
     s.add_argument("--spec", required=True)
     s.set_defaults(func=cmd_robot_sim)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -23,6 +24,7 @@ from typing import Any
 import can
 import numpy as np
 
+from firmware.datum import DEFAULT_DATUM
 from hil import metrics, report
 from hil.buses import resolve
 from hil.can_monitor import BusMonitor
@@ -36,15 +38,33 @@ SIM_RT_PRIORITY = 10
 READY_TIMEOUT_S = 60.0  # start-up of a child (imports numpy, zenoh, can; slower in a VM)
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return 32768, 60999  # Linux's default
+
+
 def free_ports(n: int) -> list[int]:
-    socks = []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
+    """n loopback ports free for both TCP and UDP, chosen below the kernel's ephemeral range: the
+    children bind them a moment later, and in that moment every other socket the bench's
+    processes open (bound to port 0) draws from the ephemeral range, so it cannot take one."""
+    lo, _ = _ephemeral_range()
+    low = max(1024, lo - 12_000)
+    rng = random.Random()  # not seeded: two benches on one machine must not pick alike
+    ports: list[int] = []
+    while len(ports) < n:
+        p = rng.randrange(low, lo)
+        if p in ports:
+            continue
+        try:
+            for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+                with socket.socket(socket.AF_INET, kind) as s:
+                    s.bind(("127.0.0.1", p))
+        except OSError:
+            continue  # in use
+        ports.append(p)
     return ports
 
 
@@ -79,6 +99,19 @@ class Child:
             del self.stderr_tail[:-20]
 
 
+@dataclass(frozen=True)
+class GcsOptions:
+    """Every robot's ground-station link: endpoint HOST:PORT (or none), datum, signing."""
+
+    endpoint: str = "127.0.0.1:14550"
+    datum: str = ",".join(str(x) for x in DEFAULT_DATUM)
+    signing_key_file: str | None = None
+
+    def args(self) -> list[str]:
+        a = ["--gcs", self.endpoint, f"--datum={self.datum}"]  # one word: a southern latitude starts with '-'
+        return a + (["--signing-key-file", self.signing_key_file] if self.signing_key_file else [])
+
+
 @dataclass
 class RunResult:
     report: dict[str, Any]
@@ -88,7 +121,7 @@ class RunResult:
 
 class Bench:
     def __init__(
-        self, sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, fleet: str | None = None, gcs: str = "127.0.0.1:14550"
+        self, sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, fleet: str | None = None, gcs: GcsOptions = GcsOptions()
     ) -> None:
         self.gcs = gcs
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
@@ -147,9 +180,9 @@ class Bench:
                 "--can-interface", b.interface, "--can-channel", b.channel, "--clock", self.clock,
                 "--sensor-port", str(hil_ports[rid]), "--fleet", self.fleet,
                 "--zenoh-listen", listen, "--stats", str(self.out / f"firmware{rid}.json"),
-                "--rt-priority", str(FIRMWARE_RT_PRIORITY), "--gcs", self.gcs,
+                "--rt-priority", str(FIRMWARE_RT_PRIORITY), *self.gcs.args(),
             ]  # fmt: skip
-            if self.gcs != "none":
+            if self.gcs.endpoint != "none":
                 args += ["--tlog", str(self.out / "mavlink" / f"robot{rid}.tlog")]
             for j in self.ids:
                 if j != rid:
@@ -227,16 +260,20 @@ class Bench:
         rec, faults, wall_s = load_truth(truth_path, self.ids, self.sc.dt_s)
         rep = report.write(self.sc, rec, "hil", self.out)
         seconds = rec.t[-1] if rec.t else 0.0
-        loop, zen = {}, {}
+        loop, zen, gcs = {}, {}, {}
         for rid in self.ids:
             p = self.out / f"firmware{rid}.json"
             if p.exists():
                 st = json.loads(p.read_text())
                 loop[str(rid)] = st["loop"]
                 zen[str(rid)] = st["zenoh"]
+                if "gcs" in st:
+                    gcs[str(rid)] = st["gcs"]
         rep["loop"] = loop
         rep["can"] = {str(rid): m.summary(seconds) | {"bus": m.label} for rid, m in zip(self.ids, self.monitors)}
         rep["zenoh"] = zen
+        if gcs:
+            rep["gcs"] = gcs
         rep["transport"] = self.transport
         rep["clock"] = self.clock
         rep["failure"] = self.failure
@@ -274,7 +311,7 @@ def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:
 
 
 def run(
-    sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, on_progress: Any = None, gcs: str = "127.0.0.1:14550"
+    sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, on_progress: Any = None, gcs: GcsOptions = GcsOptions()
 ) -> RunResult:
     bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs)
 

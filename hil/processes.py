@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from firmware.datum import DEFAULT_DATUM, Datum
 from firmware.geometry import Pose
 from firmware.runtime import LoopOptions, Wiring, run_firmware
 from hil.build import robot_config, world
@@ -59,6 +60,8 @@ def run_firmware_for(
     rt_priority: int = 0,
     gcs: tuple[str, int] | None = None,
     tlog: Path | None = None,
+    datum: Datum = Datum(*DEFAULT_DATUM),
+    signing_key: bytes | None = None,
 ) -> int:
     sc = load(scenario)
     spec = sc.robot(robot_id)
@@ -77,6 +80,8 @@ def run_firmware_for(
         zenoh_connect=tuple(zenoh_connect),
         gcs=gcs,
         tlog=tlog,
+        datum=datum,
+        signing_key=signing_key,
     )
     opt = LoopOptions(
         clock=clock,

@@ -2,63 +2,27 @@
 and tuned live (bad values refused), commands acknowledged, disarm stops the robot."""
 
 import math
-import select
 import socket
-import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from firmware.gcs import DEFAULT_DATUM
+from firmware.datum import DEFAULT_DATUM, Datum
+from firmware.gcs import key_from_passphrase
 from firmware.params import EnhancedGains
 from hil import fleet_run, scenario
-from hil.fleet_run import free_ports
+from hil.fleet_run import GcsOptions, free_ports
+from hil.gcs_client import GroundStation
 
 pytestmark = pytest.mark.fleet
 
 
-class GroundStation:
-    """Enough of a ground station: remembers each vehicle's address by sysid, like QGC does."""
-
-    def __init__(self, port: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.addr: dict[int, tuple[str, int]] = {}
-        self.seen: list[Any] = []
-
-    def pump(self, timeout: float) -> None:
-        end = time.monotonic() + timeout
-        while True:
-            left = end - time.monotonic()
-            if left <= 0 or not select.select([self.sock], [], [], left)[0]:
-                return
-            data, addr = self.sock.recvfrom(4096)
-            for m in self.mav.parse_buffer(data) or []:
-                self.addr[m.get_srcSystem()] = addr
-                self.seen.append(m)
-
-    def wait(self, pred: Any, timeout: float = 10.0) -> Any:
-        end = time.monotonic() + timeout
-        start = len(self.seen)
-        while time.monotonic() < end:
-            self.pump(0.1)
-            for m in self.seen[start:]:
-                if pred(m):
-                    return m
-        raise AssertionError("expected message did not come")
-
-    def send(self, sysid: int, msg: Any) -> None:
-        self.sock.sendto(msg.pack(self.mav), self.addr[sysid])
-
-
 def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> None:
     (port,) = free_ports(1)
-    gcs = GroundStation(port)
+    gcs = GroundStation(f"udpin:127.0.0.1:{port}")
     sc = scenario.load("exp3-enhanced")
-    bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto", gcs=f"127.0.0.1:{port}")
+    bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto", gcs=GcsOptions(f"127.0.0.1:{port}"))
     try:
         bench.start()
         # Every robot is a vehicle: sysid = id + 1, a ground rover, armed, FORMATION mode.
@@ -70,39 +34,30 @@ def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> Non
         assert abs(gp.lat / 1e7 - DEFAULT_DATUM[0]) < 0.01 and abs(gp.lon / 1e7 - DEFAULT_DATUM[1]) < 0.01
 
         # Full parameter sync of the follower.
-        start = len(gcs.seen)
-        gcs.send(2, gcs.mav.param_request_list_encode(2, 1))
-        gcs.pump(1.0)
-        got = {m.param_id: m.param_value for m in gcs.seen[start:] if m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == 2}
+        got = gcs.params(2)
         assert set(got) == {"K_V", "K_OMEGA", "K_THETA", "MIN_SPEED_MPS"}
         assert got["K_V"] == pytest.approx(EnhancedGains().k_v)
+        assert gcs.set_param(2, "K_V", 5.0) == pytest.approx(5.0)  # changed live
+        assert gcs.set_param(2, "K_V", math.nan) == pytest.approx(5.0)  # refused: the old value comes back
+        assert gcs.set_param(2, "K_V", -1.0) == pytest.approx(5.0)  # out of bounds: refused
+        assert gcs.params(2)["K_V"] == pytest.approx(5.0)
 
-        def param_set(value: float) -> float:
-            gcs.send(2, gcs.mav.param_set_encode(2, 1, b"K_V", value, mavlink.MAV_PARAM_TYPE_REAL32))
-            return gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "K_V").param_value
-
-        assert param_set(5.0) == pytest.approx(5.0)  # changed live
-        assert param_set(math.nan) == pytest.approx(5.0)  # refused: the old value comes back
-        assert param_set(-1.0) == pytest.approx(5.0)  # out of bounds: refused
-
-        # Every COMMAND_LONG is acknowledged; an unknown one as UNSUPPORTED.
-        gcs.send(2, gcs.mav.command_long_encode(2, 1, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0))
-        ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_NAV_LAND)
-        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        # Every COMMAND_LONG is acknowledged; an unknown one as UNSUPPORTED, a bad one DENIED.
+        assert gcs.command(2, mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_UNSUPPORTED
+        assert gcs.set_mode(2, 7) == mavlink.MAV_RESULT_DENIED
+        assert gcs.command(2, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.5) == mavlink.MAV_RESULT_DENIED
 
         # Disarm: acknowledged, shown in the heartbeat, and the robot stops.
-        gcs.send(2, gcs.mav.command_long_encode(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
-        ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
-        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert gcs.arm(2, False) == mavlink.MAV_RESULT_ACCEPTED
         gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2 and not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        time.sleep(1.0)
+        gcs.pump(1.0)
         lp = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 2)
         assert math.hypot(lp.vx, lp.vy) < 0.05
         lead = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1)
         assert math.hypot(lead.vx, lead.vy) > 3.0  # the leader, still armed, keeps driving at 4 m/s
     finally:
         bench.stop()
-        gcs.sock.close()
+        gcs.close()
     # The ground-station traffic was recorded, readable by pymavlink's tools.
     from pymavlink import mavutil
 
@@ -111,3 +66,97 @@ def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> Non
     while (m := log.recv_match()) is not None:
         kinds.add(m.get_type())
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "PARAM_VALUE", "PARAM_SET", "COMMAND_LONG", "COMMAND_ACK"} <= kinds
+
+
+def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follows(tmp_path: Path) -> None:
+    passphrase = "a fleet's own secret"
+    key_file = tmp_path / "signing.key"
+    key_file.write_text(passphrase + "\n")
+    (port,) = free_ports(1)
+    gcs = GroundStation(f"udpin:127.0.0.1:{port}", signing_key=key_from_passphrase(passphrase))
+    sc = scenario.load("mission")
+    datum = Datum(-33.8568, 151.2153, 5.0)  # a datum of our own: every conversion goes through it
+    opts = GcsOptions(f"127.0.0.1:{port}", "-33.8568,151.2153,5.0", str(key_file))
+    bench = fleet_run.Bench(sc, "mission", tmp_path, "realtime", "auto", gcs=opts)
+    leader = sc.leader.id + 1  # type: ignore[union-attr]
+    followers = [r.id + 1 for r in sc.robots if r.role == "follower"]
+    try:
+        bench.start()
+        gcs.wait_vehicles([leader, *followers], 15.0)  # their heartbeats are signed, or we would not hear them
+        hb = gcs.wait(gcs.of(leader, "GLOBAL_POSITION_INT"))
+        assert abs(hb.lat / 1e7 - datum.lat_deg) < 1e-3 and abs(hb.lon / 1e7 - datum.lon_deg) < 1e-3
+
+        # An unsigned command from elsewhere on the network is dropped unanswered.
+        intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        bad = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        mark = len(gcs.messages)
+        for addr in gcs.conn.clients:
+            intruder.sendto(bad.command_long_encode(0, 0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0).pack(bad), addr)
+        intruder.close()
+        gcs.pump(1.5)
+        assert not [m for m in gcs.messages[mark:] if m.get_type() == "COMMAND_ACK"]
+        assert all(v.armed for v in gcs.vehicles.values())
+
+        # A follower takes no mission; the leader does, in latitude/longitude through the datum.
+        wps = [(4.0, 3.0), (8.0, 3.0)]
+        items = [gcs.waypoint_item(leader, k, datum, e, n) for k, (e, n) in enumerate(wps)]
+        assert gcs.upload_mission(followers[0], items) == mavlink.MAV_MISSION_UNSUPPORTED
+        assert gcs.upload_mission(leader, items) == mavlink.MAV_MISSION_ACCEPTED
+        assert [(m.x, m.y) for m in gcs.download_mission(leader)] == [(m.x, m.y) for m in items]
+        for seq in range(len(wps)):
+            gcs.wait(lambda m, s=seq: gcs.of(leader, "MISSION_ITEM_REACHED")(m) and m.seq == s, 40.0)
+        gcs.wait(lambda m: gcs.of(leader, "MISSION_CURRENT")(m) and m.mission_state == mavlink.MISSION_STATE_COMPLETE)
+        gcs.pump(4.0)  # the formation settles behind the stopped leader
+        lead = gcs.vehicles[leader]
+        assert math.hypot(lead.east - wps[-1][0], lead.north - wps[-1][1]) < 0.6  # type: ignore[operator]
+        for sysid in followers:
+            f = gcs.vehicles[sysid]
+            (hx, hy), (lx, ly) = sc.robot(sysid - 1).formation_offset, sc.leader.formation_offset  # type: ignore[union-attr]
+            want = (lead.east + hx - lx, lead.north + hy - ly)  # type: ignore[operator]
+            assert math.hypot(f.east - want[0], f.north - want[1]) < 0.5  # type: ignore[operator]
+            assert f.formation_error is not None and f.formation_error < 0.5
+    finally:
+        bench.stop()
+        gcs.close()
+    st = fleet_run.json.loads((tmp_path / f"firmware{followers[0] - 1}.json").read_text())
+    assert st["gcs"]["refused_unsigned"] >= 1 and st["gcs"]["commands"] == 0
+
+
+def test_fleet_gcs_command_drives_the_fleet_from_a_terminal(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    (port,) = free_ports(1)
+    sc = scenario.load("mission")
+    bench = fleet_run.Bench(sc, "mission", tmp_path, "realtime", "auto", gcs=GcsOptions(f"127.0.0.1:{port}"))
+
+    def fleet_gcs(*words: str) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, "-m", "hil.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "1.5", *words]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=60, env={**__import__("os").environ, "COLUMNS": "200"})
+
+    try:
+        bench.start()
+        listed = fleet_gcs("list")
+        assert listed.returncode == 0, listed.stderr
+        rows = [line for line in listed.stdout.splitlines() if "FORMATION" in line]
+        assert len(rows) == 3 and all("ACTIVE" in r for r in rows)
+        refused = fleet_gcs("mode", "1", "guided")  # a follower cannot be sent to a goal
+        assert refused.returncode == 1 and "DENIED" in refused.stderr
+        assert fleet_gcs("goal", "1", "x", "2").returncode == 2  # bad input: nothing sent
+        assert fleet_gcs("arm", "9").returncode == 1  # no such robot
+        done = fleet_gcs("goal", "3", "3", "2")
+        assert done.returncode == 0, done.stderr
+        gcs = GroundStation(f"udpin:127.0.0.1:{port}")
+        try:
+            gcs.wait(lambda m: gcs.of(4, "LOCAL_POSITION_NED")(m) and math.hypot(m.y - 3.0, m.x - 2.0) < 0.3, 20.0)
+            assert gcs.vehicles[4].mode == 2  # GUIDED
+        finally:
+            gcs.close()
+        mission = fleet_gcs("mission", "3", "4,2", "5,0")
+        assert mission.returncode == 0 and "ACCEPTED" in mission.stdout, mission.stderr
+        assert fleet_gcs("mode", "3", "formation").returncode == 0
+        assert fleet_gcs("disarm", "all").returncode == 0
+        after = fleet_gcs("list")
+        assert sum(1 for line in after.stdout.splitlines() if " no " in line and "STANDBY" in line) == 3
+    finally:
+        bench.stop()

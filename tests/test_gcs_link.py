@@ -1,0 +1,177 @@
+"""One vehicle's ground-station link on loopback UDP, without a fleet: streams and their
+intervals, requested messages, GUIDED goals, missions with progress, and signing. The vehicle's
+loop is played by the test: it calls poll() and telemetry() with explicit time."""
+
+import threading
+from collections.abc import Iterator
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from firmware.datum import DEFAULT_DATUM, Datum
+from firmware.gcs import CAPABILITIES, GroundStationLink, key_from_passphrase
+from firmware.geometry import Pose
+from firmware.mission import Waypoint
+from firmware.params import ApfGains, ConsensusGains
+from hil.fleet_run import free_ports
+from hil.gcs_client import GcsError, GroundStation
+
+DATUM = Datum(*DEFAULT_DATUM)
+KEY = key_from_passphrase("consensus-fleet test key")
+
+
+class Vehicle:
+    """The link, with a thread that answers whatever comes in (as the firmware's tick would)."""
+
+    def __init__(self, link: GroundStationLink) -> None:
+        self.link = link
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            if select.select([self.link.sock], [], [], 0.02)[0]:
+                with self.lock:
+                    self.link.poll()
+
+    def tick(self, t: float, pose: Pose, formation_error: float | None = None) -> None:
+        with self.lock:
+            self.link.telemetry(t, pose, 0.0, 0.0, None, lambda: formation_error)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.link.close()
+
+
+def make(robot_id: int, gains: object, route: list[Waypoint] | None, key: bytes | None = None) -> Iterator[tuple[GroundStation, Vehicle]]:
+    (port,) = free_ports(1)
+    gs = GroundStation(f"udpin:127.0.0.1:{port}", signing_key=key)
+    v = Vehicle(GroundStationLink(robot_id, "127.0.0.1", port, gains, route=route, datum=DATUM, signing_key=key))
+    v.tick(0.0, Pose(0.0, 0.0, 0.0))
+    gs.wait_vehicles([robot_id + 1], 2.0)
+    try:
+        yield gs, v
+    finally:
+        v.close()
+        gs.close()
+
+
+@pytest.fixture
+def leader() -> Iterator[tuple[GroundStation, Vehicle]]:
+    yield from make(4, ApfGains(), [Waypoint(20.0, 20.0)])
+
+
+@pytest.fixture
+def follower() -> Iterator[tuple[GroundStation, Vehicle]]:
+    yield from make(1, ConsensusGains(), None)
+
+
+def test_first_tick_streams_and_the_origin(leader: tuple[GroundStation, Vehicle]) -> None:
+    gs, v = leader
+    v.tick(0.5, Pose(3.0, 4.0, 0.0))
+    gs.pump(0.3)
+    kinds = {m.get_type() for m in gs.messages if m.get_srcSystem() == 5}
+    assert {"HEARTBEAT", "SYS_STATUS", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "MISSION_CURRENT",
+            "GPS_GLOBAL_ORIGIN", "HOME_POSITION"} <= kinds  # fmt: skip
+    origin = next(m for m in gs.messages if m.get_type() == "GPS_GLOBAL_ORIGIN")
+    assert (origin.latitude, origin.longitude) == (round(DATUM.lat_deg * 1e7), round(DATUM.lon_deg * 1e7))
+    lp = [m for m in gs.messages if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert (lp.x, lp.y) == pytest.approx((4.0, 3.0))  # NED: north first
+    assert "NAMED_VALUE_FLOAT" not in kinds  # the leader has no formation error to show
+
+
+def test_requested_messages_and_intervals(leader: tuple[GroundStation, Vehicle]) -> None:
+    gs, v = leader
+    assert gs.command(5, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
+    av = gs.wait(gs.of(5, "AUTOPILOT_VERSION"), 2.0, since=0)
+    assert av.capabilities == CAPABILITIES
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 and av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    assert not av.capabilities & (M.MAV_PROTOCOL_CAPABILITY_FTP | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
+    assert gs.command(5, M.MAV_CMD_REQUEST_MESSAGE, 9999) == M.MAV_RESULT_DENIED
+
+    gp = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    assert gs.command(5, M.MAV_CMD_SET_MESSAGE_INTERVAL, gp, 500_000) == M.MAV_RESULT_ACCEPTED
+    assert gs.command(5, M.MAV_CMD_GET_MESSAGE_INTERVAL, gp) == M.MAV_RESULT_ACCEPTED
+    assert gs.wait(gs.of(5, "MESSAGE_INTERVAL"), 2.0, since=0).interval_us == 500_000
+    mark = len(gs.messages)
+    for k in range(1, 201):  # two seconds of a 100 Hz loop
+        v.tick(k * 0.01, Pose(0.0, 0.0, 0.0))
+    gs.pump(0.3)
+    counts = {kind: sum(1 for m in gs.messages[mark:] if m.get_type() == kind) for kind in ("GLOBAL_POSITION_INT", "ATTITUDE")}
+    assert counts == {"GLOBAL_POSITION_INT": 4, "ATTITUDE": 20}
+    assert gs.command(5, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == M.MAV_RESULT_DENIED
+
+
+def test_guided_goal_is_taken_and_echoed_only_in_guided(leader: tuple[GroundStation, Vehicle], follower: tuple[GroundStation, Vehicle]) -> None:
+    gs, v = leader
+    ignore = 0b0000_1101_1111_1000
+    gs.send(gs.conn.mav.set_position_target_local_ned_encode(0, 5, 1, M.MAV_FRAME_LOCAL_NED, ignore, 9.0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    gs.pump(0.3)
+    with v.lock:
+        assert v.link.take_route() is None  # FORMATION: a position target is not a command here
+    echo = gs.goal(5, east=2.0, north=9.0)
+    assert (echo.x, echo.y) == pytest.approx((9.0, 2.0))
+    with v.lock:
+        assert v.link.vehicle.mode == 2
+        assert v.link.take_route() == [Waypoint(2.0, 9.0)]
+    gs_f, _ = follower
+    assert gs_f.set_mode(2, "guided") == M.MAV_RESULT_DENIED  # a follower's path is the formation's
+    with pytest.raises(GcsError, match="refused GUIDED"):
+        gs_f.goal(2, 1.0, 1.0)
+
+
+def test_mission_upload_drives_the_route_and_reports_progress(leader: tuple[GroundStation, Vehicle]) -> None:
+    gs, v = leader
+    (initial,) = gs.download_mission(5)  # the scenario's route, as a station shows it
+    assert DATUM.to_local(initial.x / 1e7, initial.y / 1e7) == pytest.approx((20.0, 20.0), abs=0.02)
+    items = [gs.waypoint_item(5, 0, DATUM, 5.0, 0.0), gs.waypoint_item(5, 1, DATUM, 5.0, 5.0, acceptance_m=0.3)]
+    assert gs.upload_mission(5, items) == M.MAV_MISSION_ACCEPTED
+    with v.lock:
+        route = v.link.take_route()
+    assert route is not None and [(round(w.x, 2), round(w.y, 2)) for w in route] == [(5.0, 0.0), (5.0, 5.0)]
+    assert [(m.x, m.y) for m in gs.download_mission(5)] == [(m.x, m.y) for m in items]
+    for k, (x, y) in enumerate([(2.0, 0.0), (4.7, 0.0), (5.0, 2.0), (5.0, 4.8)]):
+        v.tick(1.0 + k, Pose(x, y, 0.0))
+    gs.pump(0.3)
+    assert [m.seq for m in gs.messages if m.get_type() == "MISSION_ITEM_REACHED"] == [0, 1]
+    cur = [m for m in gs.messages if m.get_type() == "MISSION_CURRENT"][-1]
+    assert (cur.total, cur.mission_state) == (2, M.MISSION_STATE_COMPLETE)
+    # Restart at item 1: the route is the rest of the mission.
+    assert gs.command(5, M.MAV_CMD_DO_SET_MISSION_CURRENT, 1) == M.MAV_RESULT_ACCEPTED
+    with v.lock:
+        assert [(round(w.x, 2), round(w.y, 2)) for w in v.link.take_route() or []] == [(5.0, 5.0)]
+    assert gs.command(5, M.MAV_CMD_DO_SET_MISSION_CURRENT, 5) == M.MAV_RESULT_DENIED
+
+
+def test_followers_show_their_formation_error(follower: tuple[GroundStation, Vehicle]) -> None:
+    gs, v = follower
+    v.tick(1.0, Pose(0.0, 0.0, 0.0), formation_error=0.42)
+    nv = gs.wait(gs.of(2, "NAMED_VALUE_FLOAT"), 2.0, since=0)
+    assert nv.name == "FORM_ERR" and nv.value == pytest.approx(0.42)
+    items = [gs.waypoint_item(2, 0, DATUM, 1.0, 1.0)]
+    assert gs.upload_mission(2, items) == M.MAV_MISSION_UNSUPPORTED
+
+
+def test_signed_link_refuses_unsigned_and_badly_signed_commands() -> None:
+    for gs, v in make(4, ApfGains(), [Waypoint(20.0, 20.0)], key=KEY):
+        assert gs.arm(5, False) == M.MAV_RESULT_ACCEPTED  # signed by the right key: obeyed
+        ack = next(m for m in gs.messages if m.get_type() == "COMMAND_ACK")
+        assert ack._signed  # and the vehicle signs what it sends
+        port = gs.conn.port.getsockname()[1]
+        gs.close()
+        for key in (None, key_from_passphrase("not the key")):
+            intruder = GroundStation(f"udpin:127.0.0.1:{port}", signing_key=key)
+            v.tick(2.0, Pose(0.0, 0.0, 0.0))  # the vehicle's heartbeat tells the intruder where it is
+            intruder.wait_vehicles([5], 2.0) if key is None else intruder.pump(0.5)
+            with pytest.raises(GcsError):
+                intruder.command(5, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout=0.4)
+            intruder.close()
+        with v.lock:
+            assert not v.link.vehicle.armed
+            assert v.link.stats.refused_unsigned >= 3 and v.link.stats.bad_signatures >= 3
+        gs.conn = GroundStation(f"udpin:127.0.0.1:{port}").conn  # so make()'s cleanup closes a live socket
