@@ -29,52 +29,28 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from firmware.datum import DEFAULT_DATUM, Datum
-from firmware.geometry import Pose
 from firmware.gcs_streams import Streams
+from firmware.gcs_telemetry import (
+    CAPABILITIES,
+    DEFAULT_INTERVALS_S,
+    MODE_FORMATION,
+    MODE_GUIDED,
+    MODE_HOLD,
+    MODES,
+    Telemetry,
+    VehicleState,
+)
+from firmware.geometry import Pose
 from firmware.mission import MissionProgress, Waypoint
 from firmware.mission_protocol import MissionServer
 from firmware.params import validate
 
-__all__ = ["DEFAULT_DATUM", "Datum", "GroundStationLink", "MODES", "key_from_passphrase"]
+__all__ = ["CAPABILITIES", "DEFAULT_DATUM", "Datum", "GroundStationLink", "MODES", "MODE_FORMATION", "MODE_GUIDED", "MODE_HOLD",
+           "key_from_passphrase"]  # fmt: skip
 
-# custom_mode values of this firmware
-MODE_HOLD = 0  # armed, wheels held at zero
-MODE_FORMATION = 1  # the scenario's law runs; the leader drives its mission
-MODE_GUIDED = 2  # the leader drives to the ground station's goal (SET_POSITION_TARGET_LOCAL_NED)
-MODES = {MODE_HOLD: "HOLD", MODE_FORMATION: "FORMATION", MODE_GUIDED: "GUIDED"}
-
-FIRMWARE_VERSION = (0, 4, 0)
 SIGNING_EPOCH_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us from 2015-01-01
 M = mavlink  # short name for the many message ids below
-
-# What is streamed, and how often by default [s]; 0 = only on REQUEST_MESSAGE.
-DEFAULT_INTERVALS_S = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
-    M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 0.5,
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.0,  # while a guided goal is set
-    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 10.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 10.0,
-    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
-}
-
-# Honest capability bits: what this link actually implements.
-CAPABILITIES = (
-    M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-    | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-)
-
 _XY_IGNORED = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-_POSITION_ONLY = 0b0000_1101_1111_1000  # vx..afz, yaw, yaw rate ignored: a position target
-
 
 def key_from_passphrase(passphrase: str) -> bytes:
     """The 32-byte signing key, derived as MAVProxy's `signing setup PASSPHRASE` derives it."""
@@ -96,13 +72,6 @@ def _ned_to_enu(north: float, east: float) -> tuple[float, float]:
 
 
 @dataclass
-class VehicleState:
-    armed: bool = True
-    mode: int = MODE_FORMATION
-    goal: tuple[float, float] | None = None  # GUIDED target, local ENU [m]
-
-
-@dataclass
 class LinkStats:
     commands: int = 0
     rejected_commands: int = 0  # acknowledged with anything but ACCEPTED
@@ -113,7 +82,7 @@ class LinkStats:
     items_reached: int = 0
 
 
-class GroundStationLink:
+class GroundStationLink(Telemetry):
     def __init__(
         self,
         robot_id: int,
@@ -196,11 +165,6 @@ class GroundStationLink:
         self.mav.send(msg)
 
     # -- what the firmware loop reads --------------------------------------------------------
-    @property
-    def held(self) -> bool:
-        """Disarmed or in HOLD: the wheels get zero and the law does not run."""
-        return not self.vehicle.armed or self.vehicle.mode == MODE_HOLD
-
     def take_route(self) -> list[Waypoint] | None:
         """A new route for the leader's planner since the last call, or None."""
         r, self._route_change = self._route_change, None
@@ -415,94 +379,6 @@ class GroundStationLink:
                 self._send(self._mission_current())
         for msg_id in self.streams.due(t):
             self._send(self._senders[msg_id]())
-
-    def _boot_ms(self) -> int:
-        return int((self._t - (self._t0 or 0.0)) * 1000) & 0xFFFFFFFF
-
-    def _yaw_ned(self) -> float:
-        h = math.pi / 2 - self._pose.heading  # ENU heading from east CCW -> NED yaw from north CW
-        return math.atan2(math.sin(h), math.cos(h))
-
-    def _heartbeat(self) -> Any:
-        flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if self.vehicle.armed else 0)
-        if self.vehicle.mode == MODE_GUIDED:
-            flags |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-        elif self.vehicle.mode == MODE_FORMATION and self.drives_route:
-            flags |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        if self._fault:
-            status = M.MAV_STATE_CRITICAL
-        else:
-            status = M.MAV_STATE_ACTIVE if self.vehicle.armed else M.MAV_STATE_STANDBY
-        return self.mav.heartbeat_encode(M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_GENERIC, flags, self.vehicle.mode, status)
-
-    def _sys_status(self) -> Any:
-        motors = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        health = 0 if self._fault else motors
-        return self.mav.sys_status_encode(motors, motors, health, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
-
-    def _attitude(self) -> Any:
-        return self.mav.attitude_encode(self._boot_ms(), 0.0, 0.0, self._yaw_ned(), 0.0, 0.0, -self._twist[1])
-
-    def _velocity_ne(self) -> tuple[float, float]:
-        v, h = self._twist[0], self._pose.heading
-        return v * math.sin(h), v * math.cos(h)
-
-    def _local_position(self) -> Any:
-        vn, ve = self._velocity_ne()
-        return self.mav.local_position_ned_encode(self._boot_ms(), self._pose.y, self._pose.x, 0.0, vn, ve, 0.0)
-
-    def _global_position(self) -> Any:
-        lat, lon = self.datum.to_global(self._pose.x, self._pose.y)
-        vn, ve = self._velocity_ne()
-        hdg = int(round(math.degrees(self._yaw_ned()) % 360 * 100)) % 36000
-        alt = int(self.datum.alt_m * 1000)
-        return self.mav.global_position_int_encode(
-            self._boot_ms(), round(lat * 1e7), round(lon * 1e7), alt, 0, int(vn * 100), int(ve * 100), 0, hdg
-        )
-
-    def _formation_value(self) -> Any:
-        err = self._formation_error()
-        if err is None:
-            return None  # the leader has no formation error; a follower that heard nobody neither
-        return self.mav.named_value_float_encode(self._boot_ms(), b"FORM_ERR", float(err))
-
-    def _mission_current(self) -> Any:
-        p = self.progress
-        total = len(p.items)
-        if not self.drives_route or total == 0:
-            return self.mav.mission_current_encode(0, 0, M.MISSION_STATE_NO_MISSION)
-        if p.complete:
-            state = M.MISSION_STATE_COMPLETE
-        elif self.vehicle.mode == MODE_FORMATION and not self.held:
-            state = M.MISSION_STATE_ACTIVE
-        else:
-            state = M.MISSION_STATE_PAUSED
-        mission_mode = 1 if self.vehicle.mode == MODE_FORMATION else 0  # 1: the mode that runs missions
-        return self.mav.mission_current_encode(min(p.current, total - 1), total, state, mission_mode)
-
-    def _position_target(self) -> Any:
-        g = self.vehicle.goal
-        if g is None:
-            return None
-        return self.mav.position_target_local_ned_encode(
-            self._boot_ms(), M.MAV_FRAME_LOCAL_NED, _POSITION_ONLY, g[1], g[0], 0.0, 0, 0, 0, 0, 0, 0, 0, 0
-        )
-
-    def _origin(self) -> Any:
-        d = self.datum
-        return self.mav.gps_global_origin_encode(round(d.lat_deg * 1e7), round(d.lon_deg * 1e7), int(d.alt_m * 1000))
-
-    def _home(self) -> Any:
-        d = self.datum
-        q = (1.0, 0.0, 0.0, 0.0)
-        # Home is the datum: the local frame's origin, where positions are measured from.
-        return self.mav.home_position_encode(round(d.lat_deg * 1e7), round(d.lon_deg * 1e7), int(d.alt_m * 1000), 0, 0, 0, q, 0, 0, 0)
-
-    def _version(self) -> Any:
-        major, minor, patch = FIRMWARE_VERSION
-        sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # 255: FIRMWARE_VERSION_TYPE_OFFICIAL
-        zeros = [0] * 8
-        return self.mav.autopilot_version_encode(CAPABILITIES, sw, 0, 0, 0, zeros, zeros, zeros, 0, 0, self.sysid)
 
     def close(self) -> None:
         self.sock.close()

@@ -70,7 +70,7 @@ class LoopOptions:
     lockstep_timeout_s: float = 10.0
     accel_counts_s2: int = 10_000_000
     startup_timeout_s: float = 20.0
-    rt_priority: int = 0  # realtime: SCHED_FIFO priority of the process (needs root); 0 = normal
+    rt_priority: int = 0  # SCHED_FIFO priority of the process (needs root); 0 = normal
 
 
 @dataclass
@@ -318,8 +318,7 @@ def set_realtime_priority(priority: int) -> bool:
 
 
 def run_firmware(cfg: RobotConfig, pose: Pose, wiring: Wiring, opt: LoopOptions, stats_path: Path | None) -> int:
-    if opt.clock == "realtime":
-        set_realtime_priority(opt.rt_priority)
+    set_realtime_priority(opt.rt_priority)  # lockstep too: there wake-up latency sets the speed
     fw = Firmware(cfg, pose, wiring, opt)
     signal.signal(signal.SIGTERM, lambda *_: fw.stop())
     signal.signal(signal.SIGINT, lambda *_: fw.stop())

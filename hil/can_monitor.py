@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
 
 BITRATE = 1_000_000  # the bus load is reported against 1 Mbit/s, the usual CANopen drive rate
+RCVBUF_BYTES = 16 << 20  # ~20 000 frames of backlog: a listener must never drop one
+MONITOR_RT_PRIORITY = 5  # below the fleet's processes, above everything at normal priority
 
 
 def frame_bits(dlc: int) -> int:
@@ -27,10 +31,20 @@ class BusMonitor:
     by_service: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        _grow_receive_buffer(self.bus)
+        self._prioritised = False
         self._logger = can.Logger(str(self.log_path))  # .log -> candump format
         self._notifier = can.Notifier(self.bus, [self._on_message, self._logger])
 
     def _on_message(self, msg: can.Message) -> None:
+        if not self._prioritised:
+            # Runs on the notifier's thread: SCHED_FIFO for that thread alone. A fleet at FIFO
+            # priorities would otherwise starve this listener and its log would miss frames.
+            self._prioritised = True
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(MONITOR_RT_PRIORITY))
+            except (PermissionError, OSError):
+                pass
         if msg.is_error_frame:
             self.errors += 1
             return
@@ -51,6 +65,22 @@ class BusMonitor:
             "bus_load_pct": 100.0 * self.bits / (BITRATE * seconds) if seconds > 0 else None,
             "frames_by_service": dict(sorted(self.by_service.items())),
         }
+
+
+def _grow_receive_buffer(bus: can.BusABC) -> None:
+    """As root, past net.core.rmem_max (SO_RCVBUFFORCE): bursts of a fast lockstep run queue up
+    instead of overflowing the default ~200 KiB."""
+    try:
+        fd = bus.fileno()
+    except NotImplementedError:
+        return  # python-can's virtual bus: no socket, nothing to lose
+    with socket.socket(fileno=os.dup(fd)) as s:
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+            try:
+                s.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+                return
+            except OSError:
+                continue
 
 
 def _service(cob: int) -> str:

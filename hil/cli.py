@@ -335,7 +335,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--zenoh-connect", action="append", help="zenoh endpoint of a peer or router (repeatable)")
     s.add_argument("--eds", help="the drives' EDS file (default: the bundled cf-wheel-drive.eds)")
     s.add_argument("--stats", help="write loop and zenoh statistics here at exit (JSON)")
-    s.add_argument("--rt-priority", type=int, default=0, help="realtime: SCHED_FIFO priority 1-99 (needs root); 0 = normal")
+    s.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority 1-99 (needs root); 0 = normal")
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT the vehicle's MAVLink goes to, or none")
     s.add_argument("--tlog", help="record the ground-station MAVLink traffic to this .tlog file")
     _gcs_options(s)

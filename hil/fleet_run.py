@@ -31,10 +31,13 @@ from hil.can_monitor import BusMonitor
 from hil.recording import Recording
 from hil.scenario import Scenario
 
-# Realtime runs ask for SCHED_FIFO (granted to root): firmware above the simulated hardware, both
-# above everything else on the machine. Without the right they run at normal priority.
+# Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
+# right they run at normal priority. Realtime: the firmware above the simulated hardware (its
+# deadlines are what is measured). Lockstep: the processes are stages of one pipeline, one tick
+# after another, and robot_sim is the hub every stage waits on: it goes first, and its wake-ups
+# set the speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
 FIRMWARE_RT_PRIORITY = 20
-SIM_RT_PRIORITY = 10
+SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
 READY_TIMEOUT_S = 60.0  # start-up of a child (imports numpy, zenoh, can; slower in a VM)
 
 
@@ -163,7 +166,7 @@ class Bench:
             "scenario": self.scenario_arg,
             "clock": self.clock,
             "truth": str(self.out / "truth.npz"),
-            "rt_priority": SIM_RT_PRIORITY,
+            "rt_priority": SIM_RT_PRIORITY[self.clock],
             "robots": [
                 {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": "127.0.0.1", "hil_port": hil_ports[rid]}
                 for rid, b in zip(self.ids, self.buses)

@@ -13,6 +13,7 @@ Registered as the python-can interface ``cfloop`` (entry point in pyproject.toml
 
 from __future__ import annotations
 
+import ctypes
 import os
 import select
 import socket
@@ -26,6 +27,27 @@ import can
 LOOPBACK = "127.0.0.1"
 _FRAME = struct.Struct("<QIBB8s")  # sender token, arbitration id, flags, dlc, data
 _EXTENDED, _REMOTE, _ERROR = 1, 2, 4
+SO_ATTACH_FILTER = 26  # Linux <asm-generic/socket.h>
+
+
+def drop_from_port(sock: socket.socket, port: int) -> Any:
+    """Attach a classic BPF filter so the kernel drops datagrams sent from UDP source ``port``:
+    a member's own frames (multicast loopback hands every sender a copy) never wake its receive
+    thread. Without this each frame sent cost a wake-up, a GIL hand-over and a parse just to be
+    thrown away — in lockstep most of robot_sim's time. Returns the program's buffer, which must
+    outlive the socket; None where the filter cannot be attached (then the token check filters)."""
+    prog = [
+        (0x28, 0, 0, 0),  # ldh [0]: for a UDP socket the filter sees the packet from the UDP header: source port
+        (0x15, 0, 1, port),  # jeq #port ? next : skip one
+        (0x06, 0, 0, 0),  # ret 0: drop
+        (0x06, 0, 0, 0x40000),  # ret: accept the whole datagram
+    ]
+    buf = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *ins) for ins in prog))
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, struct.pack("HL", len(prog), ctypes.addressof(buf)))
+    except OSError:
+        return None
+    return buf
 
 
 def channel_address(channel: str) -> tuple[str, int]:
@@ -53,6 +75,8 @@ class LoopbackMulticastBus(can.BusABC):
         tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
         tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
         tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        tx.bind((LOOPBACK, 0))  # a known source port, for the filter below
+        self._filter = None if receive_own_messages else drop_from_port(rx, tx.getsockname()[1])
         self._rx, self._tx = rx, tx
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:

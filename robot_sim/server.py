@@ -58,7 +58,7 @@ class SimOptions:
     lockstep_timeout_s: float = 10.0
     progress_every: int = 50  # ticks between progress lines on stdout
     wait_for_go: bool = False  # realtime: start the clock on a line on stdin
-    rt_priority: int = 0  # realtime: SCHED_FIFO priority (needs root); 0 = normal
+    rt_priority: int = 0  # SCHED_FIFO priority (needs root); 0 = normal
 
 
 @dataclass
@@ -104,6 +104,7 @@ class SimServer:
         self.world = world
         self.opt = opt
         self._cv = threading.Condition()
+        self._awaited = 0  # lockstep: the RPDO count the world's loop waits for
         self.tick = 0
         self.buses: dict[int, _Bus] = {}
         self.hil: dict[int, HilSender] = {}
@@ -134,8 +135,14 @@ class SimServer:
             self._answer(rid, bus)
 
     def _on_rpdo(self, _drive: EmulatedDrive) -> None:
+        # Wake the world's loop only for the RPDO it is waiting for last: eight per tick would
+        # cost seven wake-ups (and GIL hand-overs) that find it still has to wait.
         with self._cv:
-            self._cv.notify_all()
+            if not self._pending_any(self._awaited):
+                self._cv.notify_all()
+
+    def _pending_any(self, count: int) -> bool:
+        return any(not b.dead and (b.drives[0].rpdo_count < count or b.drives[1].rpdo_count < count) for b in self.buses.values())
 
     def _answer(self, rid: int, bus: _Bus) -> None:
         """Answer SYNC number `answered` if the world is at that tick (lock held): that robot's
@@ -199,6 +206,7 @@ class SimServer:
         def pending(bus: _Bus) -> bool:
             return not bus.dead and any(d.rpdo_count < count for d in bus.drives)
 
+        self._awaited = count
         while any(pending(b) for b in self.buses.values()):
             if self._stop.is_set():
                 return
@@ -263,7 +271,7 @@ class SimServer:
 def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: Path) -> int:
     import signal
 
-    if opt.clock == "realtime" and opt.rt_priority > 0:
+    if opt.rt_priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opt.rt_priority))
         except (PermissionError, OSError):

@@ -55,6 +55,9 @@ def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> Non
         assert math.hypot(lp.vx, lp.vy) < 0.05
         lead = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1)
         assert math.hypot(lead.vx, lead.vy) > 3.0  # the leader, still armed, keeps driving at 4 m/s
+        # Armed again, the follower drives again.
+        assert gcs.arm(2, True) == mavlink.MAV_RESULT_ACCEPTED
+        gcs.wait(lambda m: gcs.of(2, "LOCAL_POSITION_NED")(m) and math.hypot(m.vx, m.vy) > 1.0, 5.0)
     finally:
         bench.stop()
         gcs.close()
@@ -101,11 +104,16 @@ def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follow
         wps = [(4.0, 3.0), (8.0, 3.0)]
         items = [gcs.waypoint_item(leader, k, datum, e, n) for k, (e, n) in enumerate(wps)]
         assert gcs.upload_mission(followers[0], items) == mavlink.MAV_MISSION_UNSUPPORTED
+        # A gain changed live changes what the robot does: the leader's cruise speed 0.8 -> 1.2 m/s.
+        assert gcs.set_param(leader, "SPEED_MPS", 1.2) == pytest.approx(1.2)
+        mark = len(gcs.messages)
         assert gcs.upload_mission(leader, items) == mavlink.MAV_MISSION_ACCEPTED
         assert [(m.x, m.y) for m in gcs.download_mission(leader)] == [(m.x, m.y) for m in items]
         for seq in range(len(wps)):
             gcs.wait(lambda m, s=seq: gcs.of(leader, "MISSION_ITEM_REACHED")(m) and m.seq == s, 40.0)
         gcs.wait(lambda m: gcs.of(leader, "MISSION_CURRENT")(m) and m.mission_state == mavlink.MISSION_STATE_COMPLETE)
+        speeds = [math.hypot(m.vx, m.vy) for m in gcs.messages[mark:] if gcs.of(leader, "LOCAL_POSITION_NED")(m)]
+        assert 1.05 < max(speeds) < 1.4
         gcs.pump(4.0)  # the formation settles behind the stopped leader
         lead = gcs.vehicles[leader]
         assert math.hypot(lead.east - wps[-1][0], lead.north - wps[-1][1]) < 0.6  # type: ignore[operator]

@@ -32,6 +32,26 @@ def test_loopback_bus_sockets_cannot_leave_the_machine() -> None:
         bus.shutdown()
 
 
+def test_loopback_bus_drops_its_own_frames_in_the_kernel() -> None:
+    import select
+
+    a, b = LoopbackMulticastBus(channel="wire-own"), LoopbackMulticastBus(channel="wire-own")
+    own = LoopbackMulticastBus(channel="wire-own", receive_own_messages=True)
+    try:
+        a.send(can.Message(arbitration_id=0x201, data=[7], is_extended_id=False))
+        got = b.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x201 and got.is_rx
+        # The sender's own copy never reached its socket (no wake-up for a frame to throw away)...
+        assert not select.select([a._rx], [], [], 0.2)[0]
+        # ...while a bus that asks for its own frames gets them, marked as sent.
+        own.send(can.Message(arbitration_id=0x202, data=[8], is_extended_id=False))
+        echo = [m for m in (own.recv(1.0), own.recv(1.0)) if m is not None and m.arbitration_id == 0x202]
+        assert echo and not echo[0].is_rx
+    finally:
+        for bus in (a, b, own):
+            bus.shutdown()
+
+
 def test_loopback_bus_between_processes() -> None:
     code = (
         "import can, sys; b = can.Bus(interface='cfloop', channel='wire-xproc'); "
