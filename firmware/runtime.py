@@ -265,7 +265,9 @@ class Firmware:
             self.stats.period_error_s.append(now - deadline)
             if now - deadline > STALL_S and len(self.stats.stalls) < MAX_STALLS:
                 self.stats.stalls.append(
-                    {"wall_s": wall0 + (now - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": _phase_ms(*prev)}
+                    # stamped with the deadline missed, as hil/jitter.py stamps its own: the same
+                    # stall seen by both then has the same time
+                    {"wall_s": wall0 + (deadline - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": _phase_ms(*prev)}
                 )
             self._tick(k, wall0 + (now - t0))
             c = time.process_time()

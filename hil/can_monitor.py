@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import select
 import socket
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,7 +13,6 @@ import can
 
 BITRATE = 1_000_000  # the bus load is reported against 1 Mbit/s, the usual CANopen drive rate
 RCVBUF_BYTES = 16 << 20  # ~20 000 frames of backlog: a listener must never drop one
-MONITOR_RT_PRIORITY = 5  # below the fleet's processes, above everything at normal priority
 
 
 def frame_bits(dlc: int) -> int:
@@ -29,6 +30,10 @@ class BusMonitor:
     errors: int = 0
     bits: int = 0
     by_service: dict[str, int] = field(default_factory=dict)
+    # SCHED_FIFO priority of the listener's thread (0: normal). The bench sets it by clock: a
+    # realtime fleet must not be preempted by its own logger (below it); a lockstep fleet runs
+    # as fast as it can and would starve a lower one until its socket buffer overflows (above it).
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         _grow_receive_buffer(self.bus)
@@ -38,13 +43,12 @@ class BusMonitor:
 
     def _on_message(self, msg: can.Message) -> None:
         if not self._prioritised:
-            # Runs on the notifier's thread: SCHED_FIFO for that thread alone. A fleet at FIFO
-            # priorities would otherwise starve this listener and its log would miss frames.
-            self._prioritised = True
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(MONITOR_RT_PRIORITY))
-            except (PermissionError, OSError):
-                pass
+            self._prioritised = True  # this runs on the notifier's thread: FIFO for it alone
+            if self.rt_priority > 0:
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                except (PermissionError, OSError):
+                    pass
         if msg.is_error_frame:
             self.errors += 1
             return
@@ -52,6 +56,18 @@ class BusMonitor:
         self.bits += frame_bits(msg.dlc)
         svc = _service(msg.arbitration_id)
         self.by_service[svc] = self.by_service.get(svc, 0) + 1
+
+    def drain(self, quiet_s: float = 0.3, limit_s: float = 120.0) -> None:
+        """Until the listener has read everything queued (nothing new for quiet_s): a fast
+        lockstep run can outpace it, and what is still in the socket buffer at the end belongs
+        in the log as much as the rest."""
+        try:
+            fd = self.bus.fileno()
+        except NotImplementedError:
+            return
+        end = time.monotonic() + limit_s
+        while time.monotonic() < end and select.select([fd], [], [], quiet_s)[0]:
+            time.sleep(0.05)  # the notifier's thread is reading
 
     def close(self) -> None:
         self._notifier.stop()

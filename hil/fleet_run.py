@@ -38,6 +38,7 @@ from hil.scenario import Scenario
 # set the speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
 FIRMWARE_RT_PRIORITY = 20
 SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
+MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/can_monitor.py)
 READY_TIMEOUT_S = 60.0  # start-up of a child (imports numpy, zenoh, can; slower in a VM)
 
 
@@ -158,7 +159,7 @@ class Bench:
         (self.out / "mavlink").mkdir(exist_ok=True)
         for rid, bus in zip(self.ids, self.buses):
             b = can.Bus(interface=bus.interface, channel=bus.channel)
-            self.monitors.append(BusMonitor(bus.label, b, self.out / "can" / f"robot{rid}.log"))
+            self.monitors.append(BusMonitor(bus.label, b, self.out / "can" / f"robot{rid}.log", rt_priority=MONITOR_RT_PRIORITY[self.clock]))
         ports = free_ports(2 * len(self.ids))
         hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
         zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
@@ -253,6 +254,7 @@ class Bench:
                 c.proc.kill()
                 c.proc.wait()
         for m in self.monitors:
+            m.drain()
             m.close()
 
     # -- report ------------------------------------------------------------------------------

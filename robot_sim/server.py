@@ -33,6 +33,7 @@ from robot_sim.world import World
 
 LEFT_NODE, RIGHT_NODE = 1, 2
 _STALL_S = 0.05  # a gap this long between two world steps means robot_sim itself was stalled
+_STALL_GRACE_S = 0.25  # and no watchdog verdict this long after one (2.5 watchdog periods)
 
 
 @dataclass(frozen=True)
@@ -226,6 +227,7 @@ class SimServer:
             sys.stdin.readline()
         start = time.monotonic()
         last = start
+        grace_until = start
         for k in range(self.opt.ticks + 1):
             deadline = start + k * dt
             delay = deadline - time.monotonic()
@@ -242,12 +244,17 @@ class SimServer:
             # too: judging the firmware by that gap would fault healthy drives.
             stalled = now - last > _STALL_S
             last = now
+            if stalled:
+                # And for a while after: this loop now catches up on the lost ticks in a burst,
+                # while the firmware (frozen just as long) is only getting its first tick out
+                # and our CAN thread its RPDO in. A drive's watchdog counts time it saw running.
+                grace_until = now + _STALL_GRACE_S
             for rid, bus in self.buses.items():
                 # Frames still queued on our side of the bus are RPDOs we have not processed, not
                 # RPDOs the firmware failed to send: no watchdog verdict while a backlog exists.
                 backlog = bool(select.select([bus.network.bus], [], [], 0)[0])
                 for d in bus.drives:
-                    if not (stalled or backlog) and d.check_watchdog(now) and rid not in self.faults:
+                    if not (stalled or backlog or now < grace_until) and d.check_watchdog(now) and rid not in self.faults:
                         self.faults[rid] = f"RPDO watchdog on node {d.node_id} at t = {k * dt:.2f} s"
                     d.apply_to_motor()
             self.world.step(dt)

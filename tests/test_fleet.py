@@ -72,6 +72,8 @@ def test_lockstep_square_matches_reference(tmp_path: Path) -> None:
     assert abs(m["formation_error_rms_m"] - sim["formation_error_rms_m"]) <= 0.2 * sim["formation_error_rms_m"]
     assert all(lp["fault"] is None for lp in rep["loop"].values())
     assert rep["realtime_factor"] > 1.0  # the benchmark reports the figure; here: faster than real time
+    # The bench's candump listeners kept up with a fleet running flat out: every SYNC is logged.
+    assert all(c["frames_by_service"]["SYNC"] == rep["ticks"] for c in rep["can"].values())
 
 
 def test_realtime_two_robots(tmp_path: Path) -> None:
