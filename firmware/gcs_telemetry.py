@@ -5,7 +5,9 @@ socket, the incoming side and the rates (firmware.gcs_streams)."""
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
+from importlib import metadata
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,7 +23,16 @@ MODE_FORMATION = 1  # the scenario's law runs; the leader drives its mission
 MODE_GUIDED = 2  # the leader drives to the ground station's goal (SET_POSITION_TARGET_LOCAL_NED)
 MODES = {MODE_HOLD: "HOLD", MODE_FORMATION: "FORMATION", MODE_GUIDED: "GUIDED"}
 
-FIRMWARE_VERSION = (0, 4, 0)
+def _package_version() -> tuple[int, int, int]:
+    """The installed package's version, as AUTOPILOT_VERSION's flight_sw_version reports it."""
+    try:
+        nums = [int(re.match(r"\d+", p).group()) for p in metadata.version("consensus-fleet").split(".")[:3]]  # type: ignore[union-attr]
+    except (metadata.PackageNotFoundError, AttributeError, ValueError):
+        return (0, 0, 0)
+    return (nums + [0, 0, 0])[0], (nums + [0, 0, 0])[1], (nums + [0, 0, 0])[2]
+
+
+FIRMWARE_VERSION = _package_version()
 
 # What is streamed, and how often by default [s]; 0 = only on REQUEST_MESSAGE.
 DEFAULT_INTERVALS_S = {

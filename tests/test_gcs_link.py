@@ -92,6 +92,11 @@ def test_requested_messages_and_intervals(leader: tuple[GroundStation, Vehicle])
     assert av.capabilities == CAPABILITIES
     assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 and av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     assert not av.capabilities & (M.MAV_PROTOCOL_CAPABILITY_FTP | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
+    from importlib import metadata
+
+    major, minor, patch = (int(x) for x in metadata.version("consensus-fleet").split(".")[:3])
+    assert av.flight_sw_version == (major << 24) | (minor << 16) | (patch << 8) | 255  # the package's own version, released
+    assert av.uid == 5
     assert gs.command(5, M.MAV_CMD_REQUEST_MESSAGE, 9999) == M.MAV_RESULT_DENIED
 
     gp = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
