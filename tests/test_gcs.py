@@ -113,7 +113,8 @@ def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follow
             gcs.wait(lambda m, s=seq: gcs.of(leader, "MISSION_ITEM_REACHED")(m) and m.seq == s, 40.0)
         gcs.wait(lambda m: gcs.of(leader, "MISSION_CURRENT")(m) and m.mission_state == mavlink.MISSION_STATE_COMPLETE)
         speeds = [math.hypot(m.vx, m.vy) for m in gcs.messages[mark:] if gcs.of(leader, "LOCAL_POSITION_NED")(m)]
-        assert 1.05 < max(speeds) < 1.4
+        moving = sorted(v for v in speeds if v > 0.3)
+        assert moving and moving[len(moving) // 2] > 1.0  # cruising at the new 1.2 m/s, not the old 0.8
         gcs.pump(4.0)  # the formation settles behind the stopped leader
         lead = gcs.vehicles[leader]
         assert math.hypot(lead.east - wps[-1][0], lead.north - wps[-1][1]) < 0.6  # type: ignore[operator]

@@ -7,6 +7,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from dataclasses import fields
@@ -63,7 +64,9 @@ class Console:
 
 
 def test_mavproxy_headless_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> None:
-    exe = shutil.which("mavproxy.py")
+    # beside this interpreter first: the venv's bin/ need not be on PATH (`make test` does not activate it)
+    beside = Path(sys.executable).parent / "mavproxy.py"
+    exe = str(beside) if beside.exists() else shutil.which("mavproxy.py")
     if exe is None:
         if os.environ.get("CI"):
             pytest.fail("mavproxy.py not installed: `make setup` installs it for CI")
