@@ -180,3 +180,15 @@ def test_signed_link_refuses_unsigned_and_badly_signed_commands() -> None:
             assert not v.link.vehicle.armed
             assert v.link.stats.refused_unsigned >= 3 and v.link.stats.bad_signatures >= 3
         gs.conn = GroundStation(f"udpin:127.0.0.1:{port}").conn  # so make()'s cleanup closes a live socket
+
+
+def test_fleet_gcs_interactive_prompt_reports_errors_and_quits() -> None:
+    import subprocess
+    import sys
+
+    (port,) = free_ports(1)
+    cmd = [sys.executable, "-m", "hil.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "0.2"]
+    r = subprocess.run(cmd, input="arm 9\nmode x\nbogus\nquit\n", capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+    assert "robot 9 not heard" in r.stderr and "usage: mode ROBOT" in r.stderr and "unknown action 'bogus'" in r.stderr
+    assert r.stdout.count("sysid") == 4  # the (empty) vehicle table before each prompt
