@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import math
 
-from firmware.controller import RobotConfig
-from firmware.dwa import DwaParams
-from firmware.kinematics import WheelGeometry
+from firmware.control.robot import RobotConfig
+from firmware.laws.dwa import DwaParams
+from firmware.laws.kinematics import WheelGeometry
 from hil.scenario import Physical, RobotSpec, Scenario
 from robot_sim.motor import MotorParams
 from robot_sim.world import BodyParams, Obstacle, SimRobot, World

@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from firmware.datum import DEFAULT_DATUM, Datum, parse_datum
+from firmware.gcs.datum import DEFAULT_DATUM, Datum, parse_datum
 from hil import engine_sim, report, scenario
 from hil.reproduce import reproduce
 
@@ -200,7 +200,7 @@ def _datum(text: str) -> Datum:
 
 def _signing_key(path: str | None) -> bytes | None:
     """The passphrase in a file (not on the command line, where `ps` shows it) -> the key."""
-    from firmware.gcs import key_from_passphrase
+    from firmware.gcs.link import key_from_passphrase
 
     if path is None:
         return None

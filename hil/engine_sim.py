@@ -7,11 +7,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from firmware.controller import RobotController
-from firmware.geometry import Pose
-from firmware.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
-from firmware.messages import RobotState
-from firmware.obstacles import RangeScan
+from firmware.control.robot import RobotController
+from firmware.laws.geometry import Pose
+from firmware.laws.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
+from firmware.wire.neighbour_state import RobotState
+from firmware.laws.obstacles import RangeScan
 from hil.build import robot_config, world
 from hil.recording import Recording
 from hil.scenario import Scenario

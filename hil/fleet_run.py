@@ -24,7 +24,7 @@ from typing import Any
 import can
 import numpy as np
 
-from firmware.datum import DEFAULT_DATUM
+from firmware.gcs.datum import DEFAULT_DATUM
 from hil import metrics, report
 from hil.buses import resolve
 from hil.can_monitor import BusMonitor

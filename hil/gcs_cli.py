@@ -24,7 +24,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from firmware.datum import Datum
+from firmware.gcs.datum import Datum
 from hil.gcs_client import MODE_NUMBERS, RESULT_NAMES, GcsError, GroundStation
 
 EXIT_OK, EXIT_REFUSED, EXIT_BAD_INPUT = 0, 1, 2

@@ -17,7 +17,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
-from firmware.datum import Datum
+from firmware.gcs.datum import Datum
 
 GCS_SYSID, GCS_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER
 MODE_NUMBERS = {"hold": 0, "formation": 1, "guided": 2}  # this firmware's custom modes

@@ -11,9 +11,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from firmware.datum import DEFAULT_DATUM, Datum
-from firmware.geometry import Pose
-from firmware.runtime import LoopOptions, Wiring, run_firmware
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.laws.geometry import Pose
+from firmware.runtime.process import LoopOptions, Wiring, run_firmware
 from hil.build import robot_config, world
 from hil.scenario import Scenario, load
 from robot_sim.drive import EDS_PATH

@@ -14,8 +14,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from firmware.consensus import adjacency, has_spanning_tree
-from firmware.params import GAINS_BY_CONTROLLER, LEADER_CONTROLLERS, validate
+from firmware.laws.consensus import adjacency, has_spanning_tree
+from firmware.control.params import GAINS_BY_CONTROLLER, LEADER_CONTROLLERS, validate
 
 
 class ScenarioError(ValueError):

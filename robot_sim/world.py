@@ -47,7 +47,7 @@ class SimRobot:
     def step(self, dt: float) -> None:
         v_l, v_r = self.left.step(dt), self.right.step(dt)
         v, w = 0.5 * (v_r + v_l), (v_r - v_l) / self.body.wheel_base_m
-        # The same exact arc as firmware.geometry.integrate_unicycle, written again on purpose:
+        # The same exact arc as firmware.laws.geometry.integrate_unicycle, written again on purpose:
         # robot_sim is the world's truth and must not borrow the firmware's model of it.
         dth = w * dt
         if abs(dth) < 1e-9:

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from firmware.apf import ApfParams, ApfPlanner, gradient
-from firmware.dwa import DwaParams, detour_goal, dwa_command
-from firmware.geometry import Pose, integrate_unicycle
-from firmware.obstacles import Circle, RangeScan, circles_from_scan
+from firmware.laws.apf import ApfParams, ApfPlanner, gradient
+from firmware.laws.dwa import DwaParams, detour_goal, dwa_command
+from firmware.laws.geometry import Pose, integrate_unicycle
+from firmware.laws.obstacles import Circle, RangeScan, circles_from_scan
 from robot_sim.motor import MotorParams
 from robot_sim.world import BodyParams, Obstacle, SimRobot, World
 

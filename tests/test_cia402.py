@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import canopen
 import pytest
 
-from firmware.drive_master import DriveError, DriveMaster, state_of
+from firmware.io.drive_master import DriveError, DriveMaster, state_of
 from robot_sim import cia402
 from robot_sim.drive import EDS_PATH, EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.motor import Motor, MotorParams

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from firmware.consensus import (
+from firmware.laws.consensus import (
     PointState,
     adjacency,
     consensus_input,

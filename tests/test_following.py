@@ -5,10 +5,10 @@ import math
 
 import pytest
 
-from firmware.enhanced import enhanced_follow, follow_point, formation_errors, offset_from_polar
-from firmware.following import IntegralSeparationPID, basic_follow, signed_follow_error
-from firmware.geometry import Pose, integrate_unicycle, to_body
-from firmware.tracking import Reference, TrackingGains, track_reference
+from firmware.laws.enhanced import enhanced_follow, follow_point, formation_errors, offset_from_polar
+from firmware.laws.following import IntegralSeparationPID, basic_follow, signed_follow_error
+from firmware.laws.geometry import Pose, integrate_unicycle, to_body
+from firmware.laws.tracking import Reference, TrackingGains, track_reference
 
 
 def test_basic_follow_by_hand() -> None:

@@ -8,11 +8,11 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from firmware.datum import DEFAULT_DATUM, Datum
-from firmware.gcs import CAPABILITIES, GroundStationLink, key_from_passphrase
-from firmware.geometry import Pose
-from firmware.mission import Waypoint
-from firmware.params import ApfGains, ConsensusGains
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.gcs.link import CAPABILITIES, GroundStationLink, key_from_passphrase
+from firmware.laws.geometry import Pose
+from firmware.gcs.mission import Waypoint
+from firmware.control.params import ApfGains, ConsensusGains
 from hil.fleet_run import free_ports
 from hil.gcs_client import GcsError, GroundStation
 

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from firmware.geometry import Pose, from_body, integrate_unicycle, to_body, wrap_angle
-from firmware.kinematics import (
+from firmware.laws.geometry import Pose, from_body, integrate_unicycle, to_body, wrap_angle
+from firmware.laws.kinematics import (
     WheelGeometry,
     encoder_rates_from_twist,
     turning_radius,

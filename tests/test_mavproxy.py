@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from firmware.datum import DEFAULT_DATUM, Datum
-from firmware.params import ApfGains
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.control.params import ApfGains
 from hil import fleet_run, scenario
 from hil.fleet_run import GcsOptions, free_ports
 

@@ -7,11 +7,11 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from firmware.datum import DEFAULT_DATUM, Datum, parse_datum
-from firmware.geometry import Pose
-from firmware.gcs_streams import Streams
-from firmware.mission import MissionProgress, Waypoint, reached
-from firmware.mission_protocol import ITEM_RETRIES, ITEM_TIMEOUT_S, MissionServer
+from firmware.gcs.datum import DEFAULT_DATUM, Datum, parse_datum
+from firmware.laws.geometry import Pose
+from firmware.gcs.streams import Streams
+from firmware.gcs.mission import MissionProgress, Waypoint, reached
+from firmware.gcs.mission_protocol import ITEM_RETRIES, ITEM_TIMEOUT_S, MissionServer
 
 DATUM = Datum(*DEFAULT_DATUM)
 GCS = (255, 190)

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 @pytest.mark.vcan
 def test_cia402_over_socketcan() -> None:
-    from firmware.drive_master import DriveMaster
+    from firmware.io.drive_master import DriveMaster
     from robot_sim.drive import EDS_PATH, EmulatedDrive
     from robot_sim.motor import Motor, MotorParams
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware.geometry import Pose, to_body, wrap_angle
+from firmware.laws.geometry import Pose, to_body, wrap_angle
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from firmware.datum import Datum
-from firmware.mission import DEFAULT_ACCEPTANCE_M, Waypoint
+from firmware.gcs.datum import Datum
+from firmware.gcs.mission import DEFAULT_ACCEPTANCE_M, Waypoint
 
 MAX_ITEMS = 256
 ITEM_TIMEOUT_S = 1.5  # re-request an item not received within this

@@ -25,16 +25,16 @@ from pathlib import Path
 import canopen
 import numpy as np
 
-from firmware.controller import RobotConfig, RobotController
-from firmware.drive_master import DriveMaster
-from firmware.datum import DEFAULT_DATUM, Datum
-from firmware.gcs import GroundStationLink
-from firmware.mission import Waypoint
-from firmware.geometry import Pose
-from firmware.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
-from firmware.messages import RobotState
-from firmware.neighbours import NeighbourLink
-from firmware.sensors import SensorLink
+from firmware.control.robot import RobotConfig, RobotController
+from firmware.io.drive_master import DriveMaster
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.gcs.link import GroundStationLink
+from firmware.gcs.mission import Waypoint
+from firmware.laws.geometry import Pose
+from firmware.laws.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
+from firmware.wire.neighbour_state import RobotState
+from firmware.io.neighbours import NeighbourLink
+from firmware.io.sensors import SensorLink
 
 LEFT_NODE, RIGHT_NODE = 1, 2
 HEARTBEAT_MS = 100

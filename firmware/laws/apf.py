@@ -18,7 +18,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from firmware.obstacles import Circle
+from firmware.laws.obstacles import Circle
 
 
 @dataclass(frozen=True)

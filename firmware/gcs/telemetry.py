@@ -1,6 +1,6 @@
 """What the ground-station link sends: one builder per telemetry message, from the vehicle's
 state as the last tick left it. The base of firmware.gcs.GroundStationLink, which owns the
-socket, the incoming side and the rates (firmware.gcs_streams)."""
+socket, the incoming side and the rates (firmware.gcs.streams)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as M
 
-from firmware.datum import Datum
-from firmware.geometry import Pose
-from firmware.mission import MissionProgress
+from firmware.gcs.datum import Datum
+from firmware.laws.geometry import Pose
+from firmware.gcs.mission import MissionProgress
 
 # custom_mode values of this firmware
 MODE_HOLD = 0  # armed, wheels held at zero

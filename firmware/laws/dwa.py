@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware.geometry import Pose
-from firmware.obstacles import Circle
+from firmware.laws.geometry import Pose
+from firmware.laws.obstacles import Circle
 
 
 @dataclass(frozen=True)

@@ -10,16 +10,16 @@ from typing import Any
 
 import numpy as np
 
-from firmware.apf import ApfParams, ApfPlanner
-from firmware.consensus import PointState, consensus_input, step_point
-from firmware.dwa import DwaParams, dwa_command
-from firmware.enhanced import follow_point, follow_point_reference
-from firmware.following import IntegralSeparationPID, basic_follow, signed_follow_error
-from firmware.geometry import Pose, to_body
-from firmware.kinematics import WheelGeometry
-from firmware.messages import RobotState
-from firmware.obstacles import Circle, RangeScan, circles_from_scan
-from firmware.params import (
+from firmware.laws.apf import ApfParams, ApfPlanner
+from firmware.laws.consensus import PointState, consensus_input, step_point
+from firmware.laws.dwa import DwaParams, dwa_command
+from firmware.laws.enhanced import follow_point, follow_point_reference
+from firmware.laws.following import IntegralSeparationPID, basic_follow, signed_follow_error
+from firmware.laws.geometry import Pose, to_body
+from firmware.laws.kinematics import WheelGeometry
+from firmware.wire.neighbour_state import RobotState
+from firmware.laws.obstacles import Circle, RangeScan, circles_from_scan
+from firmware.control.params import (
     ApfGains,
     BasicGains,
     ConsensusGains,
@@ -27,7 +27,7 @@ from firmware.params import (
     EnhancedGains,
     PidGains,
 )
-from firmware.tracking import Reference, TrackingGains, track_reference
+from firmware.laws.tracking import Reference, TrackingGains, track_reference
 
 _SLOW_MPS = 0.05  # below this a point's direction of motion is noise, not a heading
 _FLEET_MARGIN_M = 0.25  # a return this far outside a fleet member's footprint is still that robot
@@ -37,7 +37,7 @@ _FLEET_MARGIN_M = 0.25  # a return this far outside a fleet member's footprint i
 class RobotConfig:
     robot_id: int
     role: str  # "leader" | "follower"
-    controller: str  # key of firmware.params.GAINS_BY_CONTROLLER
+    controller: str  # key of firmware.control.params.GAINS_BY_CONTROLLER
     gains: Any  # the matching *Gains dataclass
     geometry: WheelGeometry
     robot_radius_m: float = 0.3

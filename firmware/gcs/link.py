@@ -8,7 +8,7 @@ as NAMED_VALUE_FLOAT "FORM_ERR", each at a rate SET_MESSAGE_INTERVAL can change;
 and any of those on REQUEST_MESSAGE.
 In: COMMAND_LONG / COMMAND_INT (every one acknowledged), the PARAM protocol over the controller's
 gains (validated against their bounds), SET_POSITION_TARGET_LOCAL_NED in GUIDED, the mission
-protocol (firmware.mission_protocol). With a key, MAVLink 2 signing: everything sent is signed,
+protocol (firmware.gcs.mission_protocol). With a key, MAVLink 2 signing: everything sent is signed,
 anything received unsigned or badly signed is dropped before it is parsed into a command.
 Frames: ENU inside, NED on this wire.
 """
@@ -28,9 +28,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from firmware.datum import DEFAULT_DATUM, Datum
-from firmware.gcs_streams import Streams
-from firmware.gcs_telemetry import (
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.gcs.streams import Streams
+from firmware.gcs.telemetry import (
     CAPABILITIES,
     DEFAULT_INTERVALS_S,
     MODE_FORMATION,
@@ -40,10 +40,10 @@ from firmware.gcs_telemetry import (
     Telemetry,
     VehicleState,
 )
-from firmware.geometry import Pose
-from firmware.mission import MissionProgress, Waypoint
-from firmware.mission_protocol import MissionServer
-from firmware.params import validate
+from firmware.laws.geometry import Pose
+from firmware.gcs.mission import MissionProgress, Waypoint
+from firmware.gcs.mission_protocol import MissionServer
+from firmware.control.params import validate
 
 __all__ = ["CAPABILITIES", "DEFAULT_DATUM", "Datum", "GroundStationLink", "MODES", "MODE_FORMATION", "MODE_GUIDED", "MODE_HOLD",
            "key_from_passphrase"]  # fmt: skip

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware.geometry import Pose, from_body
+from firmware.laws.geometry import Pose, from_body
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ import math
 import struct
 from dataclasses import dataclass, replace
 
-from firmware.geometry import Pose, integrate_unicycle
+from firmware.laws.geometry import Pose, integrate_unicycle
 
 SCHEMA_VERSION = 1
 

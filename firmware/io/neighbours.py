@@ -1,6 +1,6 @@
 """The zenoh neighbour exchange: publish own state, hear the fleet, know who is alive.
 
-Keys: ``fleet/<fleet>/robot/<id>/state`` (firmware.messages wire format) and liveliness tokens
+Keys: ``fleet/<fleet>/robot/<id>/state`` (firmware.wire.neighbour_state wire format) and liveliness tokens
 ``fleet/<fleet>/alive/<id>``. A robot whose token disappears (process gone, or its session lease
 expired) is dropped at once, so nobody steers by a dead robot's last message.
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from firmware.messages import MessageError, RobotState, decode, encode
+from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
 
 QUEUE = 256  # states buffered between two drains of the loop
 POLL_S = 0.0002  # lockstep: re-check for a neighbour's state this often while waiting

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from firmware.geometry import Pose, wrap_angle
-from firmware.obstacles import RangeScan
+from firmware.laws.geometry import Pose, wrap_angle
+from firmware.laws.obstacles import RangeScan
 
 
 @dataclass(frozen=True)

@@ -85,7 +85,7 @@ class PidGains:
 
 @dataclass(frozen=True)
 class EnhancedGains:
-    """Eq. 10-15 in the tracking form of firmware.tracking."""
+    """Eq. 10-15 in the tracking form of firmware.laws.tracking."""
 
     k_v: float = bounded(10.0, 0.0, 1000.0, "1/s", "along-track gain (paper K_v)")
     k_omega: float = bounded(1.117, 0.0, 1000.0, "1/m^2", "cross-track gain (paper K_omega)")

@@ -7,7 +7,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from firmware.geometry import Pose
+from firmware.laws.geometry import Pose
 
 DEFAULT_ACCEPTANCE_M = 0.5  # a MISSION_ITEM's acceptance radius when it gives 0
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 
-from firmware.geometry import Pose, from_body, to_body
-from firmware.tracking import Reference, TrackingGains, track_reference
+from firmware.laws.geometry import Pose, from_body, to_body
+from firmware.laws.tracking import Reference, TrackingGains, track_reference
 
 
 def offset_from_polar(d_ref: float, phi_ref: float) -> tuple[float, float]:
