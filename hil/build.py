@@ -1,16 +1,32 @@
-"""Scenario -> the pieces both engines are made of: a firmware RobotConfig per robot and the
-robot_sim World. The one place where the scenario's fields meet firmware's and robot_sim's types."""
+"""Scenario -> the pieces both engines are made of: a firmware RobotConfig per robot (and, for
+the HIL fleet, each robot's whole firmware config file), and the robot_sim World. The one place
+where the scenario's fields meet firmware's and robot_sim's types, and where the facts both sides
+must agree on (the drives' node ids, the EDS) are handed to each."""
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from firmware.control.robot import RobotConfig
+from firmware.gcs.datum import DEFAULT_DATUM
 from firmware.laws.dwa import DwaParams
 from firmware.laws.kinematics import WheelGeometry
+from firmware.runtime import config as fwcfg
 from hil.scenario import Physical, RobotSpec, Scenario
+from robot_sim.drive import EDS_PATH
 from robot_sim.motor import MotorParams
 from robot_sim.world import BodyParams, Obstacle, SimRobot, World
+
+# CANopen node ids of each robot's two wheel drives: the firmware's config and robot_sim's spec
+# both take them from here (a real robot's come from its drives' DIP switches or LSS).
+LEFT_NODE, RIGHT_NODE = 1, 2
+HEARTBEAT_MS = 100
+# Real clocks jitter by milliseconds; a realtime neighbour gets a few periods before it is stale.
+REALTIME_NEIGHBOUR_TIMEOUT_S = 0.3
+REALTIME_EXTRA_S = 30.0  # realtime firmwares run on until the bench stops them after the world's last tick
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -18,9 +34,10 @@ def _finite_or_none(x: float) -> float | None:
 
 
 def wheel_geometry(p: Physical) -> WheelGeometry:
-    beta = 2.0 * math.pi * p.wheel_radius_m / p.counts_per_rev
-    limit = None if not math.isfinite(p.max_wheel_speed_mps) else int(p.max_wheel_speed_mps / beta)
-    return WheelGeometry(p.wheel_base_m, p.wheel_radius_m, p.counts_per_rev, limit)
+    geom = WheelGeometry(p.wheel_base_m, p.wheel_radius_m, p.counts_per_rev)
+    if not math.isfinite(p.max_wheel_speed_mps):
+        return geom
+    return WheelGeometry(p.wheel_base_m, p.wheel_radius_m, p.counts_per_rev, int(p.max_wheel_speed_mps / geom.beta))
 
 
 def dwa_params(p: Physical) -> DwaParams:
@@ -35,6 +52,17 @@ def dwa_params(p: Physical) -> DwaParams:
         max_alpha_rps2=2.0 * amax / p.wheel_base_m,
         robot_radius_m=p.radius_m,
     )
+
+
+def scan_every(sc: Scenario) -> int:
+    """Ticks between range scans."""
+    return max(1, round(1.0 / (sc.sensors.range_rate_hz * sc.dt_s)))
+
+
+def neighbour_timeout_s(sc: Scenario) -> float:
+    # Two range-sensor periods plus margin: a neighbour is only stale once it has missed several
+    # ticks, never because of one late message.
+    return max(0.3, 30 * sc.dt_s)
 
 
 def robot_config(sc: Scenario, spec: RobotSpec) -> RobotConfig:
@@ -52,10 +80,97 @@ def robot_config(sc: Scenario, spec: RobotSpec) -> RobotConfig:
         neighbours=nbrs,
         waypoints=sc.waypoints if spec.role == "leader" else (),
         dwa=dwa_params(spec.physical) if spec.dwa else None,
-        # Two range-sensor periods plus margin: a neighbour is only stale once it has missed
-        # several ticks, never because of one late message.
-        neighbour_timeout_s=max(0.3, 30 * sc.dt_s),
+        neighbour_timeout_s=neighbour_timeout_s(sc),
     )
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """Where one firmware's links go."""
+
+    can_interface: str = "socketcan"
+    can_channel: str = "can0"
+    eds: Path = EDS_PATH
+    sensor_port: int = 14600
+    fleet: str = "default"
+    zenoh_listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    zenoh_connect: tuple[str, ...] = ()
+    gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
+    datum: tuple[float, float, float] = DEFAULT_DATUM
+    signing_key_file: str | None = None
+    tlog: str | None = None
+    stats: str | None = None
+
+
+def firmware_config(
+    sc: Scenario, robot_id: int, wiring: Wiring, clock: str, *, rt_priority: int = 0, lockstep_timeout_s: float = 10.0
+) -> fwcfg.FirmwareConfig:
+    """The whole config file of one robot's firmware process."""
+    spec = sc.robot(robot_id)
+    rc = robot_config(sc, spec)
+    timeout = rc.neighbour_timeout_s if clock == "lockstep" else max(rc.neighbour_timeout_s, REALTIME_NEIGHBOUR_TIMEOUT_S)
+    p = spec.physical
+    robot = fwcfg.RobotSection(
+        id=spec.id,
+        role=spec.role,
+        controller=spec.controller,
+        pose=spec.pose,
+        gains={k: float(v) for k, v in asdict(spec.gains).items()},
+        wheel_base_m=p.wheel_base_m,
+        wheel_radius_m=p.wheel_radius_m,
+        counts_per_rev=p.counts_per_rev,
+        max_wheel_counts_per_s=rc.geometry.max_wheel_counts_per_s,
+        radius_m=p.radius_m,
+        leader=spec.leader,
+        follow_offset=spec.follow_offset,
+        formation_offset=spec.formation_offset,
+        neighbours=tuple(fwcfg.Neighbour(j, w, h) for j, (w, h) in rc.neighbours.items()),
+        waypoints=tuple(rc.waypoints),
+        dwa=rc.dwa,
+        neighbour_timeout_s=timeout,
+    )
+    w = wiring
+    gcs = None
+    if w.gcs is not None:
+        gcs = fwcfg.GcsSection(w.gcs[0], w.gcs[1], w.datum, w.signing_key_file, w.tlog)
+    loop = fwcfg.LoopSection(
+        clock=clock,
+        dt_s=sc.dt_s,
+        # Realtime: run on until the bench stops it after the world's last tick (start-up skew
+        # must not leave the world's last ticks without RPDOs); lockstep: exactly the world's ticks.
+        ticks=sc.ticks if clock == "lockstep" else sc.ticks + round(REALTIME_EXTRA_S / sc.dt_s),
+        scan_every=scan_every(sc),
+        fleet_ids=tuple(r.id for r in sc.robots),
+        lockstep_timeout_s=lockstep_timeout_s,
+        rt_priority=rt_priority,
+    )
+    drives = fwcfg.DrivesSection(
+        eds=str(w.eds),
+        can_interface=w.can_interface,
+        can_channel=w.can_channel,
+        left_node=LEFT_NODE,
+        right_node=RIGHT_NODE,
+        accel_counts_s2=_accel_counts(p.max_wheel_accel_mps2, rc.geometry.beta),
+        heartbeat_ms=HEARTBEAT_MS,
+    )
+    cfg = fwcfg.FirmwareConfig(
+        schema=fwcfg.SCHEMA,
+        robot=robot,
+        drives=drives,
+        loop=loop,
+        sensors=fwcfg.SensorSection("127.0.0.1", w.sensor_port),
+        zenoh=fwcfg.ZenohSection(w.fleet, w.zenoh_listen, w.zenoh_connect),
+        gcs=gcs,
+        stats=w.stats,
+    )
+    return fwcfg.parse(json.loads(cfg.to_json()))  # the file as the firmware will read it
+
+
+def _accel_counts(accel_mps2: float, beta: float) -> int:
+    """Profile acceleration for the drive [counts/s^2]; unlimited -> the object's maximum."""
+    if not math.isfinite(accel_mps2):
+        return 0xFFFFFFFF
+    return min(0xFFFFFFFF, int(accel_mps2 / beta))
 
 
 def world(sc: Scenario) -> World:

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import can
 
+from firmware.runtime.realtime import set_realtime_priority
+
 BITRATE = 1_000_000  # the bus load is reported against 1 Mbit/s, the usual CANopen drive rate
 RCVBUF_BYTES = 16 << 20  # ~20 000 frames of backlog: a listener must never drop one
 
@@ -44,11 +46,7 @@ class BusMonitor:
     def _on_message(self, msg: can.Message) -> None:
         if not self._prioritised:
             self._prioritised = True  # this runs on the notifier's thread: FIFO for it alone
-            if self.rt_priority > 0:
-                try:
-                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-                except (PermissionError, OSError):
-                    pass
+            set_realtime_priority(self.rt_priority)
         if msg.is_error_frame:
             self.errors += 1
             return

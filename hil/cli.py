@@ -167,16 +167,42 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 
 def cmd_firmware(a: argparse.Namespace) -> int:
-    from hil.processes import run_firmware_for
+    """Build the robot's firmware config from the scenario, write it, and become the firmware
+    process (exec: the process a robot runs then holds nothing of the bench)."""
+    from hil.build import Wiring, firmware_config
 
-    _load(a.scenario)  # validate before touching any bus
-    return run_firmware_for(
-        a.scenario, a.robot_id, a.can_interface, a.can_channel, a.clock, a.sensor_port,
-        a.zenoh_listen or ["tcp/127.0.0.1:7447"], a.zenoh_connect or [], a.fleet,
-        Path(a.stats) if a.stats else None, Path(a.eds) if a.eds else None, rt_priority=a.rt_priority,
-        gcs=_endpoint(a.gcs), tlog=Path(a.tlog) if a.tlog else None,
-        datum=_datum(a.datum), signing_key=_signing_key(a.signing_key_file),
-    )  # fmt: skip
+    sc = _load(a.scenario)  # validated before touching any bus
+    if a.robot_id not in [r.id for r in sc.robots]:
+        err.print(f"[bold red]error:[/] --robot-id {a.robot_id}: no such robot in {sc.name} (ids: {', '.join(str(r.id) for r in sc.robots)})")
+        return EXIT_BAD_INPUT
+    gcs = _endpoint(a.gcs)
+    datum = _datum(a.datum)
+    if a.signing_key_file:
+        _signing_key(a.signing_key_file)  # readable and a usable passphrase, or exit 2 now
+    wiring = Wiring(
+        can_interface=a.can_interface,
+        can_channel=a.can_channel,
+        sensor_port=a.sensor_port,
+        fleet=a.fleet,
+        zenoh_listen=tuple(a.zenoh_listen or ["tcp/127.0.0.1:7447"]),
+        zenoh_connect=tuple(a.zenoh_connect or []),
+        gcs=gcs,
+        datum=(datum.lat_deg, datum.lon_deg, datum.alt_m),
+        signing_key_file=str(Path(a.signing_key_file).resolve()) if a.signing_key_file else None,
+        tlog=str(Path(a.tlog).resolve()) if a.tlog else None,
+        stats=str(Path(a.stats).resolve()) if a.stats else None,
+        **({"eds": Path(a.eds).resolve()} if a.eds else {}),
+    )
+    cfg = firmware_config(sc, a.robot_id, wiring, a.clock, rt_priority=a.rt_priority)
+    path = Path(a.config_out or f"robot{a.robot_id}.json")
+    path.write_text(cfg.to_json())
+    err.print(f"firmware config for robot {a.robot_id} of {sc.name} -> {path}")
+    if a.write_only:
+        return 0
+    argv = [sys.executable, "-m", "firmware", "--config", str(path)]
+    sys.stdout.flush()
+    os.execv(sys.executable, argv)
+    return 0  # not reached
 
 
 def _endpoint(text: str) -> tuple[str, int] | None:
@@ -338,6 +364,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority 1-99 (needs root); 0 = normal")
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT the vehicle's MAVLink goes to, or none")
     s.add_argument("--tlog", help="record the ground-station MAVLink traffic to this .tlog file")
+    s.add_argument("--config-out", help="where to write the firmware config (default robot<ID>.json here)")
+    s.add_argument("--write-only", action="store_true", help="write the config and exit; run it with `python -m firmware --config FILE`")
     _gcs_options(s)
     s.set_defaults(func=cmd_firmware)
     s = sub.add_parser(

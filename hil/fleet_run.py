@@ -24,8 +24,10 @@ from typing import Any
 import can
 import numpy as np
 
-from firmware.gcs.datum import DEFAULT_DATUM
+from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
+from firmware.runtime.realtime import set_realtime_priority
 from hil import metrics, report
+from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import resolve
 from hil.can_monitor import BusMonitor
 from hil.recording import Recording
@@ -111,9 +113,15 @@ class GcsOptions:
     datum: str = ",".join(str(x) for x in DEFAULT_DATUM)
     signing_key_file: str | None = None
 
-    def args(self) -> list[str]:
-        a = ["--gcs", self.endpoint, f"--datum={self.datum}"]  # one word: a southern latitude starts with '-'
-        return a + (["--signing-key-file", self.signing_key_file] if self.signing_key_file else [])
+    def endpoint_tuple(self) -> tuple[str, int] | None:
+        if self.endpoint.lower() == "none":
+            return None
+        host, _, port = self.endpoint.rpartition(":")
+        return host, int(port)
+
+    def datum_tuple(self) -> tuple[float, float, float]:
+        d = parse_datum(self.datum)
+        return d.lat_deg, d.lon_deg, d.alt_m
 
 
 @dataclass
@@ -139,15 +147,18 @@ class Bench:
         self._stopping = False
 
     # -- start -----------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str]) -> Child:
+    def _spawn(self, name: str, argv: list[str], rt_priority: int = 0) -> Child:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.cli", *args],
+            [sys.executable, *argv],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
             start_new_session=True,  # Ctrl-C reaches the bench, which stops the children itself
         )
+        # Set from outside, as chrt does, before the child's interpreter has started a thread:
+        # every thread it starts inherits the policy.
+        set_realtime_priority(rt_priority, proc.pid)
         child = Child(name, proc)
         child.start_readers()
         self.children.append(child)
@@ -167,31 +178,35 @@ class Bench:
             "scenario": self.scenario_arg,
             "clock": self.clock,
             "truth": str(self.out / "truth.npz"),
-            "rt_priority": SIM_RT_PRIORITY[self.clock],
             "robots": [
-                {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": "127.0.0.1", "hil_port": hil_ports[rid]}
+                {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": "127.0.0.1",
+                 "hil_port": hil_ports[rid], "left_node": LEFT_NODE, "right_node": RIGHT_NODE}
                 for rid, b in zip(self.ids, self.buses)
             ],
-        }
+        }  # fmt: skip
         (self.out / "sim-spec.json").write_text(json.dumps(spec, indent=1))
-        sim = self._spawn("robot_sim", ["robot-sim", "--spec", str(self.out / "sim-spec.json")])
+        sim = self._spawn("robot_sim", ["-m", "hil.cli", "robot-sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock])
         self._await_ready([sim])
         fws = []
+        (self.out / "config").mkdir(exist_ok=True)
         for rid, b in zip(self.ids, self.buses):
-            listen = f"tcp/127.0.0.1:{zenoh_ports[rid]}"
-            args = [
-                "firmware", "--robot-id", str(rid), "--scenario", self.scenario_arg,
-                "--can-interface", b.interface, "--can-channel", b.channel, "--clock", self.clock,
-                "--sensor-port", str(hil_ports[rid]), "--fleet", self.fleet,
-                "--zenoh-listen", listen, "--stats", str(self.out / f"firmware{rid}.json"),
-                "--rt-priority", str(FIRMWARE_RT_PRIORITY), *self.gcs.args(),
-            ]  # fmt: skip
-            if self.gcs.endpoint != "none":
-                args += ["--tlog", str(self.out / "mavlink" / f"robot{rid}.tlog")]
-            for j in self.ids:
-                if j != rid:
-                    args += ["--zenoh-connect", f"tcp/127.0.0.1:{zenoh_ports[j]}"]
-            fws.append(self._spawn(f"firmware {rid}", args))
+            wiring = Wiring(
+                can_interface=b.interface,
+                can_channel=b.channel,
+                sensor_port=hil_ports[rid],
+                fleet=self.fleet,
+                zenoh_listen=(f"tcp/127.0.0.1:{zenoh_ports[rid]}",),
+                zenoh_connect=tuple(f"tcp/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid),
+                gcs=self.gcs.endpoint_tuple(),
+                datum=self.gcs.datum_tuple(),
+                signing_key_file=self.gcs.signing_key_file,
+                tlog=str(self.out / "mavlink" / f"robot{rid}.tlog") if self.gcs.endpoint != "none" else None,
+                stats=str(self.out / f"firmware{rid}.json"),
+            )
+            cfg = firmware_config(self.sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY)
+            path = self.out / "config" / f"robot{rid}.json"
+            path.write_text(cfg.to_json())
+            fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)]))
         self._await_ready(fws)
         assert sim.proc.stdin is not None
         sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from firmware.runtime.realtime import set_realtime_priority
+
 STALL_S = 0.005  # a wake-up this late is recorded (the firmware's threshold too)
 
 
@@ -82,13 +84,7 @@ def main() -> int:
     p.add_argument("--period", type=float, default=0.01)
     p.add_argument("--priority", type=int, default=30, help="SCHED_FIFO priority (0: normal scheduling)")
     a = p.parse_args()
-    fifo = False
-    if a.priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.priority))
-            fifo = True
-        except (PermissionError, OSError):
-            pass
+    fifo = set_realtime_priority(a.priority)
     stopped = False
 
     def on_term(*_: object) -> None:

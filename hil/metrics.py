@@ -19,16 +19,20 @@ from typing import Any
 
 import numpy as np
 
+from firmware.control.registry import FOLLOW_POINT, law
 from hil.recording import Recording
 from hil.scenario import Scenario
 
-LEADER_FOLLOWER = ("basic", "pid", "enhanced")
+
+def _follows_a_point(controller: str) -> bool:
+    """A leader-follower law: its place is a follow point behind its leader (the registry says)."""
+    return law(controller).reference == FOLLOW_POINT
 
 
 def desired_positions(sc: Scenario, rec: Recording, rid: int) -> np.ndarray:
     """(samples, 2) desired world position of follower ``rid``."""
     spec = sc.robot(rid)
-    if spec.controller in LEADER_FOLLOWER:
+    if _follows_a_point(spec.controller):
         lp = np.asarray(rec.pose[spec.leader])  # type: ignore[index]
         f, l = spec.follow_offset
         c, s = np.cos(lp[:, 2]), np.sin(lp[:, 2])
@@ -69,7 +73,7 @@ def _first_stay_below(x: np.ndarray, tol: float, hold: int) -> int | None:
 def speed_settling(sc: Scenario, rec: Recording) -> tuple[float | None, float | None]:
     """Table 1 criterion for a one-leader, one-follower scenario: (time [s], distance [m])."""
     followers = [r for r in sc.robots if r.role == "follower"]
-    if len(followers) != 1 or followers[0].controller not in ("basic", "pid"):
+    if len(followers) != 1 or not law(followers[0].controller).speed_settling:
         return None, None
     f = followers[0]
     err = np.abs(np.asarray(rec.v[f.id]) - np.asarray(rec.v[f.leader]))  # type: ignore[index]
@@ -83,7 +87,7 @@ def speed_settling(sc: Scenario, rec: Recording) -> tuple[float | None, float | 
 
 def e_metric(sc: Scenario, devs: dict[int, np.ndarray]) -> float | None:
     """Paper Eq. 16 over samples 0..N-1 (the state seen at each of the first N control steps)."""
-    lf = [r for r in sc.robots if r.controller in LEADER_FOLLOWER]
+    lf = [r for r in sc.robots if _follows_a_point(r.controller)]
     if len(lf) != 1:
         return None
     d = devs[lf[0].id]

@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from firmware.laws.consensus import adjacency, has_spanning_tree
-from firmware.control.params import GAINS_BY_CONTROLLER, LEADER_CONTROLLERS, validate
+from firmware.control.params import validate
+from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
 
 
 class ScenarioError(ValueError):
@@ -187,12 +188,13 @@ def _robot(d: Any, path: str, phys: Physical) -> RobotSpec:
     if role not in ("leader", "follower"):
         raise _fail(f"{path}.role", f"must be 'leader' or 'follower', got {role!r}")
     ctrl = d["controller"]
-    if ctrl not in GAINS_BY_CONTROLLER:
-        raise _fail(f"{path}.controller", f"unknown controller {ctrl!r} (known: {', '.join(GAINS_BY_CONTROLLER)})")
-    if (ctrl in LEADER_CONTROLLERS) != (role == "leader"):
-        want = "a leader" if ctrl in LEADER_CONTROLLERS else "a follower"
-        raise _fail(f"{path}.controller", f"{ctrl!r} is a law for {want}, but role is {role!r}")
-    gains = _dataclass_from(GAINS_BY_CONTROLLER[ctrl], d.get("gains", {}), f"{path}.gains")
+    known = laws()
+    if ctrl not in known:
+        raise _fail(f"{path}.controller", f"unknown controller {ctrl!r} (known: {', '.join(known)})")
+    spec = known[ctrl]
+    if spec.role != role:
+        raise _fail(f"{path}.controller", f"{ctrl!r} is a law for a {spec.role}, but role is {role!r}")
+    gains = _dataclass_from(spec.gains, d.get("gains", {}), f"{path}.gains")
     problems = validate(gains)
     if problems:
         field_name, why = problems[0]
@@ -201,7 +203,7 @@ def _robot(d: Any, path: str, phys: Physical) -> RobotSpec:
     leader = d.get("leader")
     if leader is not None:
         leader = _int(leader, f"{path}.leader")
-    if ctrl in ("basic", "pid", "enhanced") and leader is None:
+    if NEEDS_LEADER in spec.needs and leader is None:
         raise _fail(f"{path}.leader", f"controller {ctrl!r} follows a leader: give its id")
     dwa = d.get("dwa", False)
     if not isinstance(dwa, bool):
@@ -245,9 +247,9 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
                 raise _fail(f"robots[{k}].leader", f"no other robot with id {r.leader}")
             if not any(i == r.id and j == r.leader for i, j, _ in edges):
                 edges.append((r.id, r.leader, 1.0))  # following a robot means hearing it
-        if r.controller == "consensus" and not any(i == r.id for i, _, _ in edges):
-            raise _fail(f"robots[{k}]", f"consensus follower {r.id} has no in-neighbour in graph.edges")
-    if any(r.controller == "consensus" for r in robots):
+        if NEEDS_IN_NEIGHBOUR in laws()[r.controller].needs and not any(i == r.id for i, _, _ in edges):
+            raise _fail(f"robots[{k}]", f"{r.controller} follower {r.id} has no in-neighbour in graph.edges")
+    if any(NEEDS_IN_NEIGHBOUR in laws()[r.controller].needs for r in robots):
         index = {rid: k for k, rid in enumerate(ids)}
         a = adjacency(len(ids), [(index[i], index[j], w) for i, j, w in edges])
         if not has_spanning_tree(a):
@@ -257,8 +259,8 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
     if "goal" in doc:
         waypoints = waypoints + (tuple(_vec(doc["goal"], "goal", 2)),)
     for k, r in enumerate(robots):
-        if r.controller == "apf" and not waypoints:
-            raise _fail(f"robots[{k}].controller", "an 'apf' leader needs a goal or waypoints")
+        if NEEDS_ROUTE in laws()[r.controller].needs and not waypoints:
+            raise _fail(f"robots[{k}].controller", f"an {r.controller!r} leader needs a goal or waypoints")
     desc = doc.get("description", "")
     if not isinstance(desc, str):
         raise _fail("description", "must be a string")

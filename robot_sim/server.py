@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import gc
 import json
-import os
 import select
 import sys
 import threading
@@ -31,7 +30,6 @@ from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import HilSender
 from robot_sim.world import World
 
-LEFT_NODE, RIGHT_NODE = 1, 2
 _STALL_S = 0.05  # a gap this long between two world steps means robot_sim itself was stalled
 _STALL_GRACE_S = 0.25  # and no watchdog verdict this long after one (2.5 watchdog periods)
 
@@ -43,6 +41,8 @@ class RobotWiring:
     can_channel: str
     hil_host: str
     hil_port: int
+    left_node: int  # the drives' CANopen node ids, as the firmware's config has them
+    right_node: int
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,6 @@ class SimOptions:
     lockstep_timeout_s: float = 10.0
     progress_every: int = 50  # ticks between progress lines on stdout
     wait_for_go: bool = False  # realtime: start the clock on a line on stdin
-    rt_priority: int = 0  # SCHED_FIFO priority (needs root); 0 = normal
 
 
 @dataclass
@@ -117,8 +116,8 @@ class SimServer:
             net = canopen.Network()
             net.connect(interface=w.can_interface, channel=w.can_channel)
             r = world.robots[w.robot_id]
-            left = EmulatedDrive(net, LEFT_NODE, r.left)
-            right = EmulatedDrive(net, RIGHT_NODE, r.right)
+            left = EmulatedDrive(net, w.left_node, r.left)
+            right = EmulatedDrive(net, w.right_node, r.right)
             bus = _Bus(net, (left, right))
             if opt.clock == "lockstep":
                 for d in bus.drives:
@@ -278,11 +277,7 @@ class SimServer:
 def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: Path) -> int:
     import signal
 
-    if opt.rt_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opt.rt_priority))
-        except (PermissionError, OSError):
-            pass  # runs at normal priority; the run's figures will show the jitter
+    # Its real-time priority, if any, is set from outside by the bench that starts it (chrt-like).
     server = SimServer(world, wiring, opt)
     gc.collect()
     gc.freeze()  # as in the firmware: keep full collections short during the run

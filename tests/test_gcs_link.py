@@ -12,7 +12,8 @@ from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from firmware.gcs.link import CAPABILITIES, GroundStationLink, key_from_passphrase
 from firmware.laws.geometry import Pose
 from firmware.gcs.mission import Waypoint
-from firmware.control.params import ApfGains, ConsensusGains
+from firmware.control.controllers.apf import ApfGains
+from firmware.control.controllers.consensus import ConsensusGains
 from hil.fleet_run import free_ports
 from hil.gcs_client import GcsError, GroundStation
 

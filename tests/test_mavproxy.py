@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from firmware.control.params import ApfGains
+from firmware.control.controllers.apf import ApfGains
 from hil import fleet_run, scenario
 from hil.fleet_run import GcsOptions, free_ports
 

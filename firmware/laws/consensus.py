@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm
 
 FloatArray = NDArray[np.float64]
 
@@ -107,6 +106,8 @@ def discretize_zoh(a: FloatArray, b: FloatArray, dt: float) -> tuple[FloatArray,
 
     Uses the block-matrix identity expm([[A, B], [0, 0]] dt) = [[A_d, B_d], [0, I]].
     """
+    from scipy.linalg import expm  # here, not at the top: the firmware's loop never calls this
+
     n, m = b.shape
     block = np.zeros((n + m, n + m))
     block[:n, :n] = a

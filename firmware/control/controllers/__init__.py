@@ -1,0 +1,2 @@
+"""One module per control law (the scenario's ``controller``), each registered with
+firmware.control.registry. ``_base`` holds what they share."""

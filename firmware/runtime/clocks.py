@@ -1,0 +1,80 @@
+"""The two clocks that drive the firmware's tick.
+
+- realtime: absolute deadlines t0 + k*dt on the monotonic clock (no drift); a tick that starts
+  late is measured, whole missed periods are counted as overruns and skipped (no catch-up burst);
+  the tick gets the measured time since the previous tick as its dt, bounded to
+  [DT_MIN_FACTOR, DT_MAX_FACTOR] x nominal, as PX4 constrains its dt: a law integrates over the
+  time that really passed, and one absurd gap (a stall, a clock step) cannot kick it.
+- lockstep: the simulator owns time; tick k runs at t = k*dt with the nominal dt, once its inputs
+  are in (the firmware waits on them, bounded), so a run reproduces exactly.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from firmware.runtime.stats import MAX_STALLS, LoopStats
+
+STALL_S = 0.005  # a tick starting this late is recorded with its predecessor's phase times
+DT_MIN_FACTOR = 0.5
+DT_MAX_FACTOR = 5.0
+
+TickFn = Callable[[int, float, float], None]  # (k, t, dt)
+
+
+def bounded_dt(measured_s: float, nominal_s: float) -> tuple[float, bool]:
+    """(dt to use, whether it had to be clamped)."""
+    lo, hi = DT_MIN_FACTOR * nominal_s, DT_MAX_FACTOR * nominal_s
+    dt = min(hi, max(lo, measured_s))
+    return dt, dt != measured_s
+
+
+def run_lockstep(tick: TickFn, ticks: int, dt: float, stopped: Callable[[], bool]) -> None:
+    for k in range(ticks):
+        if stopped():
+            return
+        tick(k, k * dt, dt)
+
+
+def run_realtime(
+    tick: TickFn,
+    ticks: int,
+    dt: float,
+    stopped: Callable[[], bool],
+    stats: LoopStats,
+    last_phases: Callable[[float], dict[str, float]],
+) -> None:
+    """``last_phases(cpu_s)``: the phase times of the tick just run, for the stall record."""
+    t0 = time.monotonic()
+    wall0 = time.time()
+    k = 0
+    prev_start: float | None = None
+    prev_phases: dict[str, float] = {}
+    cpu = time.process_time()
+    while k < ticks and not stopped():
+        deadline = t0 + k * dt
+        now = time.monotonic()
+        if now < deadline:
+            time.sleep(deadline - now)
+            now = time.monotonic()
+        stats.period_error_s.append(now - deadline)
+        if now - deadline > STALL_S and len(stats.stalls) < MAX_STALLS:
+            stats.stalls.append(
+                # stamped with the deadline missed, as hil/jitter.py stamps its own: the same
+                # stall seen by both then has the same time
+                {"wall_s": wall0 + (deadline - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": prev_phases}
+            )
+        step, clamped = (dt, False) if prev_start is None else bounded_dt(now - prev_start, dt)
+        stats.dt_clamped += clamped
+        prev_start = now
+        tick(k, wall0 + (now - t0), step)
+        c = time.process_time()
+        prev_phases = last_phases(c - cpu)
+        cpu = c
+        k += 1
+        late = time.monotonic() - (t0 + k * dt)
+        if late > dt:  # missed whole periods: count them, and do not try to catch up in a burst
+            skipped = int(late // dt)
+            stats.overruns += skipped
+            k += skipped

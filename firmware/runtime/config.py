@@ -1,0 +1,281 @@
+"""The firmware's configuration file: everything one robot's firmware process needs (the robot
+and its law, the drives' wiring, the sensor link, zenoh, the ground station, the loop), in one
+JSON document, validated on load. The bench writes one per robot (``DIR/config/robot<id>.json``),
+``fleet firmware`` writes one from a scenario for a real robot, and ``python -m firmware --config
+FILE`` runs it. README.md ("The firmware config file") documents it field by field.
+
+Errors name the field by its path (``robot.gains.k_v: ...``) and raise ConfigError; nothing
+starts on a bad file. Secrets are never in it: the signing key is a path to a key file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import types
+import typing
+from dataclasses import MISSING, asdict, dataclass, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from firmware.control.params import validate
+from firmware.control.registry import laws
+from firmware.control.robot import RobotConfig
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.laws.dwa import DwaParams
+from firmware.laws.geometry import Pose
+from firmware.laws.kinematics import WheelGeometry
+
+SCHEMA = 1
+CLOCKS = ("realtime", "lockstep")
+
+
+class ConfigError(ValueError):
+    """An invalid firmware config; the message starts with the offending field's path."""
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    id: int  # j: a robot this one receives from
+    weight: float  # a_ij > 0
+    formation_offset: tuple[float, float]  # h_j [m], world frame
+
+
+@dataclass(frozen=True)
+class RobotSection:
+    id: int
+    role: str  # "leader" | "follower"
+    controller: str  # a law of firmware.control.registry
+    pose: tuple[float, float, float]  # initial x [m], y [m], heading [rad] (CCW from east)
+    gains: dict[str, float]  # the law's gains; missing ones take their defaults
+    wheel_base_m: float = 0.5
+    wheel_radius_m: float = 0.1
+    counts_per_rev: int = 4096
+    max_wheel_counts_per_s: int | None = None  # the drive's limit on |target velocity|
+    radius_m: float = 0.3  # footprint
+    leader: int | None = None
+    follow_offset: tuple[float, float] = (0.0, 0.0)  # [m] (forward, left) in the leader's frame
+    formation_offset: tuple[float, float] = (0.0, 0.0)  # h_i [m]
+    neighbours: tuple[Neighbour, ...] = ()
+    waypoints: tuple[tuple[float, float], ...] = ()
+    dwa: DwaParams | None = None  # local obstacle avoidance; None = off
+    neighbour_timeout_s: float = 0.3
+
+
+@dataclass(frozen=True)
+class DrivesSection:
+    eds: str  # the drives' EDS file (the drive's own object dictionary)
+    can_interface: str = "socketcan"  # python-can interface: socketcan, cfloop, virtual
+    can_channel: str = "can0"
+    left_node: int = 1
+    right_node: int = 2
+    accel_counts_s2: int = 0xFFFFFFFF  # profile acceleration / deceleration (0x6083 / 0x6084)
+    heartbeat_ms: int = 100  # producer heartbeat time asked of each drive (0x1017)
+
+
+@dataclass(frozen=True)
+class SensorSection:
+    host: str = "127.0.0.1"  # where the MAVLink sensor link (ODOMETRY, OBSTACLE_DISTANCE) arrives
+    port: int = 14600
+
+
+@dataclass(frozen=True)
+class ZenohSection:
+    fleet: str = "default"  # key prefix fleet/<fleet>/...
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class GcsSection:
+    host: str = "127.0.0.1"
+    port: int = 14550
+    datum: tuple[float, float, float] = DEFAULT_DATUM  # lat [deg], lon [deg], alt [m] of the local origin
+    signing_key_file: str | None = None  # a file holding the passphrase; None: unsigned
+    tlog: str | None = None  # record the ground-station traffic here
+
+
+@dataclass(frozen=True)
+class LoopSection:
+    clock: str  # realtime | lockstep
+    dt_s: float
+    ticks: int
+    scan_every: int = 10  # ticks between range scans (lockstep waits for each)
+    fleet_ids: tuple[int, ...] = ()  # every robot of the fleet (start-up waits for them on zenoh)
+    lockstep_timeout_s: float = 10.0
+    startup_timeout_s: float = 20.0
+    rt_priority: int = 0  # SCHED_FIFO priority (needs root); 0 = normal
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    schema: int
+    robot: RobotSection
+    drives: DrivesSection
+    loop: LoopSection
+    sensors: SensorSection = SensorSection()
+    zenoh: ZenohSection = ZenohSection()
+    gcs: GcsSection | None = None  # None: no ground-station link
+    stats: str | None = None  # write loop, zenoh and gcs statistics here at exit (JSON)
+
+    # -- what the firmware's pieces take ---------------------------------------------------
+    def robot_config(self) -> RobotConfig:
+        r = self.robot
+        spec = laws()[r.controller]
+        return RobotConfig(
+            robot_id=r.id,
+            role=r.role,
+            controller=r.controller,
+            gains=spec.gains(**r.gains),
+            geometry=WheelGeometry(r.wheel_base_m, r.wheel_radius_m, r.counts_per_rev, r.max_wheel_counts_per_s),
+            robot_radius_m=r.radius_m,
+            leader_id=r.leader,
+            follow_offset=r.follow_offset,
+            formation_offset=r.formation_offset,
+            neighbours={n.id: (n.weight, n.formation_offset) for n in r.neighbours},
+            waypoints=r.waypoints,
+            dwa=r.dwa,
+            neighbour_timeout_s=r.neighbour_timeout_s,
+        )
+
+    @property
+    def initial_pose(self) -> Pose:
+        return Pose(*self.robot.pose)
+
+    @property
+    def datum(self) -> Datum:
+        return Datum(*(self.gcs.datum if self.gcs else DEFAULT_DATUM))
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1, allow_nan=False) + "\n"
+
+
+# -- loading -----------------------------------------------------------------------------------
+def load(path: str | Path) -> FirmwareConfig:
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: not valid JSON: {e}") from None
+    return parse(doc)
+
+
+def parse(doc: Any) -> FirmwareConfig:
+    cfg: FirmwareConfig = _build(FirmwareConfig, doc, "")
+    if cfg.schema != SCHEMA:
+        raise ConfigError(f"schema: version {cfg.schema}, this firmware reads {SCHEMA}")
+    _check(cfg)
+    return cfg
+
+
+def _fail(path: str, why: str) -> ConfigError:
+    return ConfigError(f"{path or '<top>'}: {why}")
+
+
+def _build(tp: Any, v: Any, path: str) -> Any:
+    """A value of type ``tp`` from JSON, or ConfigError naming ``path``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if v is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _build(inner, v, path)
+    if is_dataclass(tp):
+        if not isinstance(v, dict):
+            raise _fail(path, f"must be an object, got {type(v).__name__}")
+        hints = typing.get_type_hints(tp)
+        names = {f.name for f in fields(tp)}
+        for key in v:
+            if key not in names:
+                raise _fail(_join(path, key), f"unknown field (allowed: {', '.join(sorted(names))})")
+        out = {}
+        for f in fields(tp):
+            if f.name in v:
+                out[f.name] = _build(hints[f.name], v[f.name], _join(path, f.name))
+            elif f.default is MISSING and f.default_factory is MISSING:
+                raise _fail(_join(path, f.name), "missing (required)")
+        return tp(**out)
+    if origin is tuple:
+        if not isinstance(v, list):
+            raise _fail(path, f"must be a list, got {v!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_build(args[0], x, f"{path}[{k}]") for k, x in enumerate(v))
+        if len(v) != len(args):
+            raise _fail(path, f"must be a list of {len(args)}, got {len(v)}")
+        return tuple(_build(a, x, f"{path}[{k}]") for k, (a, x) in enumerate(zip(args, v)))
+    if origin is dict:
+        if not isinstance(v, dict):
+            raise _fail(path, f"must be an object, got {type(v).__name__}")
+        return {str(k): _build(args[1], x, _join(path, k)) for k, x in v.items()}
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise _fail(path, f"must be true or false, got {v!r}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise _fail(path, f"must be an integer, got {v!r}")
+        return v
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise _fail(path, f"must be a finite number, got {v!r}")
+        return float(v)
+    if tp is str:
+        if not isinstance(v, str):
+            raise _fail(path, f"must be a string, got {v!r}")
+        return v
+    raise TypeError(f"config type {tp!r} at {path} has no reader")  # a bug here, not in the file
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _check(cfg: FirmwareConfig) -> None:
+    """What types alone do not say."""
+    r, d, lp = cfg.robot, cfg.drives, cfg.loop
+    known = laws()
+    if r.role not in ("leader", "follower"):
+        raise _fail("robot.role", f"must be 'leader' or 'follower', got {r.role!r}")
+    if r.controller not in known:
+        raise _fail("robot.controller", f"unknown controller {r.controller!r} (known: {', '.join(known)})")
+    spec = known[r.controller]
+    if spec.role != r.role:
+        raise _fail("robot.controller", f"{r.controller!r} is a law for a {spec.role}, but role is {r.role!r}")
+    names = {f.name for f in fields(spec.gains)}
+    for k in r.gains:
+        if k not in names:
+            raise _fail(f"robot.gains.{k}", f"not a gain of {r.controller!r} (its gains: {', '.join(sorted(names))})")
+    for name, why in validate(spec.gains(**r.gains)):
+        raise _fail(f"robot.gains.{name}", why)
+    for name in ("wheel_base_m", "wheel_radius_m", "radius_m", "neighbour_timeout_s"):
+        if getattr(r, name) <= 0:
+            raise _fail(f"robot.{name}", f"must be > 0, got {getattr(r, name)}")
+    if r.counts_per_rev < 1 or (r.max_wheel_counts_per_s is not None and r.max_wheel_counts_per_s < 1):
+        raise _fail("robot.counts_per_rev", "counts per revolution and the wheel limit must be >= 1")
+    for k, n in enumerate(r.neighbours):
+        if n.weight <= 0 or n.id == r.id:
+            raise _fail(f"robot.neighbours[{k}]", "needs a weight > 0 and another robot's id")
+    for name, node in (("left_node", d.left_node), ("right_node", d.right_node)):
+        if not 1 <= node <= 127:
+            raise _fail(f"drives.{name}", f"a CANopen node id is 1..127, got {node}")
+    if d.left_node == d.right_node:
+        raise _fail("drives.right_node", "the two drives need different node ids")
+    if not 0 <= d.accel_counts_s2 <= 0xFFFFFFFF or not 0 <= d.heartbeat_ms <= 0xFFFF:
+        raise _fail("drives", "accel_counts_s2 is u32 and heartbeat_ms u16 on the drive")
+    if lp.clock not in CLOCKS:
+        raise _fail("loop.clock", f"must be one of {', '.join(CLOCKS)}, got {lp.clock!r}")
+    if not 0 < lp.dt_s <= 1 or lp.ticks < 1 or lp.scan_every < 1:
+        raise _fail("loop", "dt_s must be in (0, 1] s, ticks and scan_every >= 1")
+    if lp.lockstep_timeout_s <= 0 or lp.startup_timeout_s <= 0 or not 0 <= lp.rt_priority <= 99:
+        raise _fail("loop", "time-outs must be > 0 s and rt_priority in 0..99")
+    for name, port in (("sensors.port", cfg.sensors.port), ("gcs.port", cfg.gcs.port if cfg.gcs else 1)):
+        if not 1 <= port <= 65535:
+            raise _fail(name, f"must be a UDP port 1..65535, got {port}")
+    if cfg.gcs is not None:
+        try:
+            Datum(*cfg.gcs.datum)
+        except ValueError as e:
+            raise _fail("gcs.datum", str(e)) from None

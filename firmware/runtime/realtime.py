@@ -1,0 +1,20 @@
+"""SCHED_FIFO for a process, as robot firmware on a Linux controller runs: the one place the
+project sets a real-time priority (the firmware on itself; the bench on robot_sim, its CAN
+listeners and the jitter probe)."""
+
+from __future__ import annotations
+
+import os
+
+
+def set_realtime_priority(priority: int, pid: int = 0) -> bool:
+    """SCHED_FIFO ``priority`` (1..99) for ``pid`` (0: this process's calling thread, and every
+    thread it starts from now on). False if not permitted (not root, or a container without the
+    capability) or priority <= 0: things still run, with more jitter, and the reports show it."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError):
+        return False
+    return True
