@@ -151,7 +151,7 @@ def _bench_processes(tag: str) -> list[int]:
                 cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
             except OSError:
                 continue
-            if tag in cmd and "hil.cli" in cmd and str(os.getpid()) != d.name:
+            if tag in cmd and ("hil.cli" in cmd or "-m firmware" in cmd) and str(os.getpid()) != d.name:
                 out.append(int(d.name))
     return out
 

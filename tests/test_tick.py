@@ -1,0 +1,119 @@
+"""The pure tick (firmware.control.tick) with fake inputs, no buses: what the firmware process and
+the reference engine both call. And the clocks' dt bounds."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from firmware.control.controllers.enhanced import EnhancedGains
+from firmware.control.controllers.pid import PidGains
+from firmware.control.registry import law, laws
+from firmware.control.robot import RobotConfig
+from firmware.control.tick import GroundCommands, RobotTick, TickInputs
+from firmware.laws.geometry import Pose
+from firmware.laws.kinematics import WheelGeometry, encoder_rates_from_twist
+from firmware.runtime.clocks import DT_MAX_FACTOR, DT_MIN_FACTOR, bounded_dt
+from firmware.wire.neighbour_state import RobotState
+
+GEOM = WheelGeometry(0.5, 0.1, 4096)
+DT = 0.01
+
+
+def _follower(controller: str = "enhanced", gains: object = EnhancedGains()) -> RobotTick:
+    cfg = RobotConfig(
+        robot_id=1, role="follower", controller=controller, gains=gains, geometry=GEOM,
+        leader_id=0, follow_offset=(0.0, -2.0), neighbours={0: (1.0, (0.0, 0.0))},
+    )  # fmt: skip
+    return RobotTick(cfg, Pose(2.0, -2.0, math.pi / 2))
+
+
+def _leader_state(t: float, seq: int, y: float = 0.0, v: float = 1.0) -> RobotState:
+    return RobotState(0, seq, t, Pose(0.0, y, math.pi / 2), v, 0.0, "leader", (0.0, y), (0.0, v))
+
+
+def _inputs(k: int, heard: dict, **kw: object) -> TickInputs:
+    base = dict(k=k, t=k * DT, dt=DT, wheel_counts_per_s=(0, 0), pose_fix=None, scan=None, heard=heard)
+    base.update(kw)
+    return TickInputs(**base)  # type: ignore[arg-type]
+
+
+def test_follower_in_place_drives_with_the_leader() -> None:
+    tick = _follower()
+    tick.step(_inputs(0, {}, pose_fix=Pose(2.0, 0.0, math.pi / 2)))  # 2 m to the leader's right
+    out = tick.step(_inputs(1, {0: _leader_state(0.01, 0)}))
+    # On its follow point, same heading: the feed-forward alone, the leader's speed, both wheels equal.
+    n = encoder_rates_from_twist(1.0, 0.0, GEOM)
+    assert out.wheel_targets == (n[1], n[0]) and out.wheel_targets[0] > 0
+    assert out.command is not None and not out.command.degraded
+    assert out.state.robot_id == 1 and out.state.seq == 1 and out.state.stamp_s == pytest.approx(0.01)
+    assert out.newly_stale == ()
+
+
+def test_encoder_feedback_becomes_the_published_twist() -> None:
+    tick = _follower()
+    left, right = 1000, 3000
+    out = tick.step(_inputs(0, {}, wheel_counts_per_s=(left, right)))
+    beta = GEOM.beta
+    assert out.measured == pytest.approx((0.5 * beta * (left + right), beta * (right - left) / 0.5))
+    assert (out.state.v, out.state.omega) == out.measured
+
+
+def test_a_lost_leader_is_reported_once_and_the_follower_stops() -> None:
+    tick = _follower()
+    tick.step(_inputs(1, {0: _leader_state(0.0, 0)}))
+    out = tick.step(_inputs(2, {}))
+    assert out.newly_stale == (0,) and out.wheel_targets == (0, 0)
+    assert out.command is not None and out.command.degraded
+    assert tick.step(_inputs(3, {})).newly_stale == ()  # still missing: not a new event
+
+
+def test_old_state_counts_as_stale() -> None:
+    tick = _follower()
+    old = _leader_state(0.0, 0)
+    out = tick.step(_inputs(100, {0: old}))  # 1 s later, timeout 0.3 s
+    assert out.newly_stale == (0,) and out.command is not None and out.command.degraded
+
+
+def test_hold_and_fault_zero_the_wheels_and_freeze_the_law() -> None:
+    tick = _follower("pid", PidGains())
+    near = {0: _leader_state(0.0, 0)}  # the follow point 2 m ahead: inside the integral band
+    held = tick.step(_inputs(1, near, ground=GroundCommands(held=True)))
+    assert held.wheel_targets == (0, 0) and held.command is None
+    law_state = tick.ctrl.law.pid  # type: ignore[attr-defined]
+    assert law_state.integral == 0.0  # no wind-up while held
+    faulted = tick.step(_inputs(2, near, fault="left drive EMCY 0x8250"))
+    assert faulted.wheel_targets == (0, 0) and faulted.command is None
+    running = tick.step(_inputs(3, {0: _leader_state(0.02, 2)}))
+    assert running.wheel_targets != (0, 0) and law_state.integral != 0.0
+
+
+def test_ground_station_gains_change_the_law_live() -> None:
+    tick = _follower()
+    heard = {0: _leader_state(0.0, 0, y=1.0)}  # the follow point ahead: the along-track gain matters
+    slow = tick.step(_inputs(1, heard, ground=GroundCommands(gains=EnhancedGains(k_v=1.0))))
+    assert "gains changed" in slow.events and tick.cfg.gains.k_v == 1.0
+    fast = tick.step(_inputs(1, heard, ground=GroundCommands(gains=EnhancedGains(k_v=20.0))))
+    assert fast.command is not None and slow.command is not None and fast.command.v > slow.command.v
+
+
+def test_the_pose_fix_is_kept_until_the_next() -> None:
+    tick = _follower()
+    tick.step(_inputs(0, {}, pose_fix=Pose(5.0, 6.0, 0.0)))
+    out = tick.step(_inputs(1, {}))
+    assert out.pose == Pose(5.0, 6.0, 0.0) and out.state.pose == out.pose
+
+
+def test_registry_knows_every_law_and_its_needs() -> None:
+    assert set(laws()) == {"constant", "apf", "basic", "pid", "enhanced", "consensus"}
+    assert law("pid").reference == "follow_point" and "leader" in law("pid").needs
+    assert law("consensus").reference == "formation" and law("apf").role == "leader"
+    with pytest.raises(ValueError, match="unknown controller"):
+        law("warp")
+
+
+def test_measured_dt_is_bounded() -> None:
+    assert bounded_dt(0.011, DT) == (0.011, False)
+    assert bounded_dt(1.0, DT) == (pytest.approx(DT_MAX_FACTOR * DT), True)  # a stall: bounded
+    assert bounded_dt(0.0, DT) == (pytest.approx(DT_MIN_FACTOR * DT), True)
