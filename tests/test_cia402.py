@@ -139,3 +139,86 @@ def test_master_reports_a_drive_that_will_not_enable(bench) -> None:
     dm.configure(1, 1, 0)
     with pytest.raises(DriveError, match="wanted"):
         dm.start()
+
+
+class _DriveClock:
+    """The drive's own time on a thread, as robot_sim's loop gives it: every 10 ms the RPDO
+    watchdog is checked, the command goes to the motor, and the motor moves."""
+
+    def __init__(self, drive: EmulatedDrive, motor: Motor) -> None:
+        import threading
+
+        self.drive, self.motor = drive, motor
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.01):
+            self.drive.check_watchdog()
+            self.drive.apply_to_motor()
+            self.motor.step(0.01)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def _wait_until(cond, timeout_s: float = 2.0) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+def test_canopen_basenode402_drives_the_emulated_drive(bench) -> None:
+    """canopen's own CiA 402 master, unchanged, as a user would drive a real drive with it."""
+    slave, master, drive, motor = bench
+    clock = _DriveClock(drive, motor)
+    node = canopen.BaseNode402(1, str(EDS_PATH))
+    master.add_node(node)
+    master.sync.start(0.01)  # the SYNC producer: the drive's TPDOs (statusword, velocity) follow it
+    try:
+        node.nmt.state = "PRE-OPERATIONAL"
+        node.setup_402_state_machine()  # uploads the PDO maps from the drive
+        assert 0x6041 in node.tpdo_values and 0x6040 in node.rpdo_pointers
+        assert node.sdo[0x6502].raw & 0x04  # supported drive modes: profile velocity
+        node.op_mode = "PROFILED VELOCITY"
+        assert node.op_mode == "PROFILED VELOCITY" and drive.mode == 3
+        node.nmt.state = "OPERATIONAL"
+        node.state = "OPERATION ENABLED"
+        assert node.state == "OPERATION ENABLED" and drive.state == cia402.OPERATION_ENABLED
+        # A target velocity through the drive's RPDO, sent cyclically as a master does.
+        node.rpdo[1]["Target velocity"].raw = 2048
+        node.rpdo[1].start(0.01)
+        assert _wait_until(lambda: node.tpdo[1]["Velocity actual value"].raw == 2048)  # through its TPDO
+        assert motor.velocity_counts_per_s == 2048
+        # RPDO silence longer than the watchdog (0x2000 = 100 ms): fault, EMCY, wheel stopped.
+        node.rpdo[1].stop()
+        assert _wait_until(lambda: node.state == "FAULT")
+        assert _wait_until(lambda: bool(node.emcy.active)) and node.emcy.active[-1].code == EMCY_RPDO_TIMEOUT
+        assert _wait_until(lambda: motor.velocity_counts_per_s == 0)
+        # The master comes back (cyclic RPDO again, target 0), and BaseNode402's own way out:
+        # fault reset (transition 15) up to operation enabled. (Once started, canopen treats the
+        # RPDO as periodic and only updates the cyclic task's data, so it must be running.)
+        node.rpdo[1]["Target velocity"].raw = 0
+        node.rpdo[1].start(0.01)
+        node.state = "OPERATION ENABLED"
+        assert node.state == "OPERATION ENABLED" and drive.error_code == 0
+        node.rpdo[1]["Target velocity"].raw = -1024
+        assert _wait_until(lambda: node.tpdo[1]["Velocity actual value"].raw == -1024)  # and it drives again
+    finally:
+        node.rpdo[1].stop()
+        master.sync.stop()
+        clock.close()
+
+
+def test_identity_and_device_objects_a_master_reads(bench) -> None:
+    slave, master, drive, motor = bench
+    node = canopen.RemoteNode(1, str(EDS_PATH))
+    master.add_node(node)
+    assert node.sdo[0x1008].raw == "cf-wheel-drive"  # segmented SDO upload
+    assert node.sdo[0x1005].raw == 0x80 and node.sdo[0x1018][1].raw == 0x0CF1
+    assert node.sdo[0x6502].raw == 0x04
