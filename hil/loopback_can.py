@@ -5,7 +5,9 @@ Each channel is a UDP multicast group joined on 127.0.0.1 only, sent with IP_MUL
 127.0.0.1 and IP_MULTICAST_TTL = 0, so no datagram is ever handed to a network interface other
 than loopback. (python-can's own ``udp_multicast`` sends on the default interface, which is why it
 is not used.) Every member of a channel sees every frame, like a real bus; a bus does not see its
-own frames unless ``receive_own_messages`` is set, like SocketCAN.
+own frames unless ``receive_own_messages`` is set, like SocketCAN. Classic and CAN FD frames
+(up to 64 bytes, bit rate switch and error state indicator kept) travel as sent; a frame that no
+bus could carry (9 bytes classic, 13 bytes FD) is refused with ``CanOperationError``.
 
 Registered as the python-can interface ``cfloop`` (entry point in pyproject.toml), so
 ``can.Bus(interface="cfloop", channel="robot0")`` and canopen's ``Network.connect`` work with it.
@@ -25,8 +27,12 @@ from typing import Any
 import can
 
 LOOPBACK = "127.0.0.1"
-_FRAME = struct.Struct("<QIBB8s")  # sender token, arbitration id, flags, dlc, data
-_EXTENDED, _REMOTE, _ERROR = 1, 2, 4
+# A datagram: sender token, arbitration id, flags, dlc, then the payload (0..8 bytes classic,
+# up to 64 for CAN FD). The dlc travels apart from the payload: a remote frame has a dlc and no data.
+_HEADER = struct.Struct("<QIBB")
+_EXTENDED, _REMOTE, _ERROR, _FD, _BRS, _ESI = 1, 2, 4, 8, 16, 32
+FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))  # ISO 11898-1 CAN FD payload sizes
+_MAX_DATAGRAM = _HEADER.size + 64
 SO_ATTACH_FILTER = 26  # Linux <asm-generic/socket.h>
 
 
@@ -80,10 +86,19 @@ class LoopbackMulticastBus(can.BusABC):
         self._rx, self._tx = rx, tx
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Sends classic and CAN FD frames as they are (length, BRS and ESI kept); a frame no
+        CAN bus could carry is refused with CanOperationError, never cut to fit."""
+        data = bytes(msg.data)
+        if msg.is_fd:
+            if len(data) not in FD_LENGTHS or msg.is_remote_frame:
+                raise can.CanOperationError(f"cfloop: a CAN FD frame carries 0-8, 12, 16, 20, 24, 32, 48 or 64 bytes and no RTR; got {len(data)}")
+        elif len(data) > 8 or msg.dlc > 8:
+            raise can.CanOperationError(f"cfloop: a classic CAN frame carries at most 8 bytes, got {max(len(data), msg.dlc)} (send it with is_fd=True)")
         flags = (_EXTENDED if msg.is_extended_id else 0) | (_REMOTE if msg.is_remote_frame else 0)
-        flags |= _ERROR if msg.is_error_frame else 0
-        data = bytes(msg.data).ljust(8, b"\0")[:8]
-        self._tx.sendto(_FRAME.pack(self._token, msg.arbitration_id, flags, msg.dlc, data), self._dest)
+        flags |= (_ERROR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
+        flags |= (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0)
+        payload = b"" if msg.is_remote_frame else data
+        self._tx.sendto(_HEADER.pack(self._token, msg.arbitration_id, flags, msg.dlc) + payload, self._dest)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -92,10 +107,10 @@ class LoopbackMulticastBus(can.BusABC):
             ready, _, _ = select.select([self._rx], [], [], wait)
             if not ready:
                 return None, False
-            raw = self._rx.recv(64)
-            if len(raw) != _FRAME.size:
+            raw = self._rx.recv(_MAX_DATAGRAM + 1)
+            if not _HEADER.size <= len(raw) <= _MAX_DATAGRAM:
                 continue  # not ours
-            token, arb, flags, dlc, data = _FRAME.unpack(raw)
+            token, arb, flags, dlc = _HEADER.unpack_from(raw)
             if token == self._token and not self._own:
                 if deadline is not None and time.monotonic() >= deadline:
                     return None, False
@@ -106,8 +121,11 @@ class LoopbackMulticastBus(can.BusABC):
                 is_extended_id=bool(flags & _EXTENDED),
                 is_remote_frame=bool(flags & _REMOTE),
                 is_error_frame=bool(flags & _ERROR),
+                is_fd=bool(flags & _FD),
+                bitrate_switch=bool(flags & _BRS),
+                error_state_indicator=bool(flags & _ESI),
                 dlc=dlc,
-                data=data[:dlc],
+                data=raw[_HEADER.size :],
                 channel=self._channel_name,
                 is_rx=token != self._token,
             )

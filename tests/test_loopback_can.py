@@ -1,0 +1,129 @@
+"""The `cfloop` python-can backend checked the way python-can's own back2back suite checks a
+backend: two buses on one channel, each direction, every kind of frame (classic, extended,
+remote, short, CAN FD with and without bit rate switch), timestamps, fileno, own messages,
+periodic sends, thread safety and filters; and frames no bus could carry refused, not cut."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+
+import can
+import pytest
+
+_channels = itertools.count()
+TIMEOUT = 0.5
+
+
+@pytest.fixture
+def pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    ch = f"b2b-{next(_channels)}"
+    a, b = can.Bus(interface="cfloop", channel=ch), can.Bus(interface="cfloop", channel=ch)
+    yield a, b
+    a.shutdown()
+    b.shutdown()
+
+
+def _same(got: can.Message | None, sent: can.Message) -> None:
+    assert got is not None, "nothing received"
+    for attr in ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch",
+                 "error_state_indicator", "dlc"):  # fmt: skip
+        assert getattr(got, attr) == getattr(sent, attr), attr
+    if not sent.is_remote_frame:
+        assert bytes(got.data) == bytes(sent.data)
+    assert got.is_rx
+
+
+FRAMES = {
+    "standard": dict(arbitration_id=0x100, is_extended_id=False, data=[1, 2, 3, 4, 5, 6, 7, 8]),
+    "extended": dict(arbitration_id=0x123456, is_extended_id=True, data=[10, 11, 12, 13, 14, 15, 16, 17]),
+    "remote": dict(arbitration_id=0x200, is_extended_id=False, is_remote_frame=True, dlc=4),
+    "short": dict(arbitration_id=0x300, is_extended_id=False, data=[4, 5, 6]),
+    "empty": dict(arbitration_id=0x301, is_extended_id=False, data=[]),
+    "fd64": dict(arbitration_id=0x56789, is_extended_id=True, is_fd=True, data=[0xFF] * 64),
+    "fd48_brs": dict(arbitration_id=0x98765, is_extended_id=True, is_fd=True, bitrate_switch=True, data=[0xA5] * 48),
+    "fd12_esi": dict(arbitration_id=0x7FF, is_extended_id=False, is_fd=True, error_state_indicator=True, data=list(range(12))),
+}
+
+
+@pytest.mark.parametrize("kind", FRAMES)
+def test_frames_cross_both_ways(pair, kind: str) -> None:  # type: ignore[no-untyped-def]
+    a, b = pair
+    msg = can.Message(**FRAMES[kind])
+    a.send(msg)
+    _same(b.recv(TIMEOUT), msg)
+    assert a.recv(0) is None  # a bus does not hear itself
+    msg.arbitration_id += 1
+    b.send(msg)
+    _same(a.recv(TIMEOUT), msg)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(arbitration_id=0x10, data=list(range(9)), check=False),  # 9 bytes classic
+        dict(arbitration_id=0x10, is_fd=True, data=list(range(13)), check=False),  # no such FD length
+        dict(arbitration_id=0x10, is_fd=True, data=list(range(65)), check=False),
+    ],
+)
+def test_frames_no_bus_could_carry_are_refused(pair, bad: dict) -> None:  # type: ignore[no-untyped-def]
+    a, b = pair
+    with pytest.raises(can.CanOperationError, match="cfloop"):
+        a.send(can.Message(**bad))
+    assert b.recv(0.05) is None
+
+
+def test_no_message_and_double_shutdown(pair) -> None:  # type: ignore[no-untyped-def]
+    a, _ = pair
+    assert a.recv(0.05) is None
+    a.shutdown()  # and the fixture's shutdown after it: no error
+
+
+def test_fileno_and_timestamps(pair) -> None:  # type: ignore[no-untyped-def]
+    a, b = pair
+    assert a.fileno() > 0
+    b.send(can.Message())
+    time.sleep(0.01)
+    b.send(can.Message())
+    m1, m2 = a.recv(TIMEOUT), a.recv(TIMEOUT)
+    assert m1 is not None and m2 is not None
+    assert abs(m1.timestamp - time.time()) < 1.0  # absolute (epoch) time, as python-can wants
+    assert (m1.timestamp % 1) + (m2.timestamp % 1) > 0  # sub-second resolution
+    assert m2.timestamp > m1.timestamp
+
+
+def test_own_messages_when_asked_and_unique_instances(pair) -> None:  # type: ignore[no-untyped-def]
+    a, b = pair
+    with can.Bus(interface="cfloop", channel=a.channel_info.split()[1], receive_own_messages=True) as own:
+        msg = can.Message(arbitration_id=0x300, is_extended_id=False, data=[2, 1, 3])
+        own.send(msg)
+        ra, rb, ro = a.recv(TIMEOUT), b.recv(TIMEOUT), own.recv(TIMEOUT)
+        assert ra is not None and rb is not None and ro is not None and not ro.is_rx
+        ra.data[0] = 4
+        assert rb.data[0] == 2 and ro.data[0] == 2  # each bus its own Message
+
+
+def test_send_periodic_stops_after_its_duration(pair) -> None:  # type: ignore[no-untyped-def]
+    a, b = pair
+    for duration, period in [(0.01, 0.003), (0.1, 0.011)]:
+        got = []
+        b.send_periodic(can.Message(), period, duration)
+        while (m := a.recv(period + 0.1)) is not None:
+            got.append(m)
+        assert got and got[-1].timestamp - got[0].timestamp < duration + 0.05
+
+
+def test_thread_safe_bus_concurrent_writes_and_filters() -> None:
+    ch = f"b2b-{next(_channels)}"
+    with can.ThreadSafeBus(interface="cfloop", channel=ch) as tx, can.ThreadSafeBus(interface="cfloop", channel=ch) as rx:
+        rx.set_filters([{"can_id": 0x123, "can_mask": 0xFF, "extended": True}])
+        keep = can.Message(arbitration_id=0x123, is_extended_id=True, data=[254, 255, 1, 2])
+        drop = can.Message(arbitration_id=0x02, is_extended_id=True, data=[1, 2, 3])
+        with ThreadPoolExecutor(16) as pool:
+            list(pool.map(tx.send, [keep, drop] * 200))
+        got = []
+        while (m := rx.recv(0.2)) is not None:
+            got.append(m)
+        assert len(got) == 200 and all(m.arbitration_id == 0x123 and bytes(m.data) == bytes(keep.data) for m in got)
