@@ -226,7 +226,7 @@ def _datum(text: str) -> Datum:
 
 def _signing_key(path: str | None) -> bytes | None:
     """The passphrase in a file (not on the command line, where `ps` shows it) -> the key."""
-    from firmware.gcs.link import key_from_passphrase
+    from firmware.gcs.signing import key_from_passphrase
 
     if path is None:
         return None

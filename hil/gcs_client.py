@@ -18,10 +18,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from firmware.gcs.datum import Datum
+from firmware.gcs.modes import MODE_NUMBERS, MODES
 
 GCS_SYSID, GCS_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER
-MODE_NUMBERS = {"hold": 0, "formation": 1, "guided": 2}  # this firmware's custom modes
-MODE_NAMES = {v: k.upper() for k, v in MODE_NUMBERS.items()}
+MODE_NAMES = MODES  # this firmware's custom modes, by number
 RESULT_NAMES = {k: v.name for k, v in M.enums["MAV_RESULT"].items()}
 
 

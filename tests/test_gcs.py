@@ -9,7 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from firmware.gcs.link import key_from_passphrase
+from firmware.gcs.signing import key_from_passphrase
 from firmware.control.controllers.enhanced import EnhancedGains
 from hil import fleet_run, scenario
 from hil.fleet_run import GcsOptions, free_ports

@@ -9,7 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from firmware.gcs.link import CAPABILITIES, GroundStationLink, key_from_passphrase
+from firmware.gcs.link import CAPABILITIES, GroundStationLink
+from firmware.gcs.signing import key_from_passphrase
 from firmware.laws.geometry import Pose
 from firmware.gcs.mission import Waypoint
 from firmware.control.controllers.apf import ApfGains

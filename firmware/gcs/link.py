@@ -15,7 +15,6 @@ Frames: ENU inside, NED on this wire.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import select
 import socket
@@ -28,35 +27,21 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from firmware.control.params import validate
+from firmware.gcs import commands, signing
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from firmware.gcs.streams import Streams
-from firmware.gcs.telemetry import (
-    CAPABILITIES,
-    DEFAULT_INTERVALS_S,
-    MODE_FORMATION,
-    MODE_GUIDED,
-    MODE_HOLD,
-    MODES,
-    Telemetry,
-    VehicleState,
-)
-from firmware.laws.geometry import Pose
 from firmware.gcs.mission import MissionProgress, Waypoint
 from firmware.gcs.mission_protocol import MissionServer
-from firmware.control.params import validate
+from firmware.gcs.modes import MODE_FORMATION, MODE_GUIDED
+from firmware.gcs.signing import key_from_passphrase
+from firmware.gcs.streams import Streams
+from firmware.gcs.telemetry import CAPABILITIES, DEFAULT_INTERVALS_S, STREAMS, Snapshot, VehicleState
+from firmware.laws.geometry import Pose
 
-__all__ = ["CAPABILITIES", "DEFAULT_DATUM", "Datum", "GroundStationLink", "MODES", "MODE_FORMATION", "MODE_GUIDED", "MODE_HOLD",
-           "key_from_passphrase"]  # fmt: skip
+__all__ = ["CAPABILITIES", "GroundStationLink", "key_from_passphrase"]
 
-SIGNING_EPOCH_S = 1_420_070_400  # MAVLink 2 signing timestamps count 10 us from 2015-01-01
 M = mavlink  # short name for the many message ids below
 _XY_IGNORED = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-
-def key_from_passphrase(passphrase: str) -> bytes:
-    """The 32-byte signing key, derived as MAVProxy's `signing setup PASSPHRASE` derives it."""
-    if not passphrase:
-        raise ValueError("an empty signing passphrase is no key")
-    return hashlib.sha256(passphrase.encode("ascii")).digest()
 
 
 def param_id(name: str) -> str:
@@ -82,7 +67,7 @@ class LinkStats:
     items_reached: int = 0
 
 
-class GroundStationLink(Telemetry):
+class GroundStationLink:
     def __init__(
         self,
         robot_id: int,
@@ -109,12 +94,7 @@ class GroundStationLink(Telemetry):
         self.mav = mavlink.MAVLink(self, srcSystem=self.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
         if signing_key is not None:
-            if len(signing_key) != 32:
-                raise ValueError("a MAVLink 2 signing key is 32 bytes")
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.allow_unsigned_callback = None  # refuse everything unsigned
-            self.mav.signing.link_id = 0
+            signing.enable(self.mav, signing_key)
         self.gains = gains
         self.datum = datum
         self.vehicle = VehicleState()
@@ -131,19 +111,6 @@ class GroundStationLink(Telemetry):
         self._twist = (0.0, 0.0)
         self._fault: str | None = None
         self._formation_error: Callable[[], float | None] = lambda: None
-        self._senders: dict[int, Callable[[], Any]] = {
-            M.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
-            M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
-            M.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
-            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position,
-            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position,
-            M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._formation_value,
-            M.MAVLINK_MSG_ID_MISSION_CURRENT: self._mission_current,
-            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._position_target,
-            M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._origin,
-            M.MAVLINK_MSG_ID_HOME_POSITION: self._home,
-            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._version,
-        }
 
     # pymavlink writes through this
     def write(self, buf: bytes) -> None:
@@ -154,17 +121,19 @@ class GroundStationLink(Telemetry):
         if self._tlog is not None:
             self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
 
-    def _send(self, msg: Any) -> None:
+    def send(self, msg: Any) -> None:
         if msg is None:
             return
         if self.mav.signing.sign_outgoing:
-            # Signing timestamps must not fall behind the wall clock, or a station that met us
-            # earlier takes every packet for a replay; pymavlink only adds 1 per packet.
-            wall = int((time.time() - SIGNING_EPOCH_S) * 1e5)
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, wall)
+            signing.keep_timestamp_current(self.mav)
         self.mav.send(msg)
 
     # -- what the firmware loop reads --------------------------------------------------------
+    @property
+    def held(self) -> bool:
+        """Disarmed or in HOLD: the wheels get zero and the law does not run."""
+        return self.vehicle.held
+
     def take_route(self) -> list[Waypoint] | None:
         """A new route for the leader's planner since the last call, or None."""
         r, self._route_change = self._route_change, None
@@ -190,7 +159,7 @@ class GroundStationLink(Telemetry):
                 self._handle(m, now)
             self.stats.bad_signatures += self.mav.signing.badsig_count - bad
         for reply in self.missions.poll(now):
-            self._send(reply)
+            self.send(reply)
         return self.gains
 
     def _for_me(self, m: Any) -> bool:
@@ -200,102 +169,35 @@ class GroundStationLink(Telemetry):
         if not self._for_me(m):
             return
         kind = m.get_type()
-        if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            self.stats.commands += 1
-            result = self._command(m)
-            if result != M.MAV_RESULT_ACCEPTED:
-                self.stats.rejected_commands += 1
-            self._send(self.mav.command_ack_encode(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
-            if result == M.MAV_RESULT_ACCEPTED:
-                self._after_command(m)
-        elif kind == "PARAM_REQUEST_LIST":
-            names = self._names()
-            for k, name in enumerate(names):
-                self._send_param(name, k, len(names))
-        elif kind == "PARAM_REQUEST_READ":
-            names = self._names()
-            name = names[m.param_index] if 0 <= m.param_index < len(names) else m.param_id.rstrip("\0").lower()
-            if name in names:
-                self._send_param(name, names.index(name), len(names))
-        elif kind == "PARAM_SET":
-            self._param_set(m.param_id.rstrip("\0").lower(), float(m.param_value))
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            self._position_target_in(m)
-        elif kind == "MISSION_SET_CURRENT":
-            self._set_current(m.seq)
-            self._send(self._mission_current())
+        handler = self._HANDLERS.get(kind)
+        if handler is not None:
+            handler(self, m)
         elif kind.startswith("MISSION_"):
             for reply in self.missions.handle(m, now):
-                self._send(reply)
+                self.send(reply)
 
-    # -- commands -----------------------------------------------------------------------------
-    def _command(self, m: Any) -> int:
-        c = m.command
-        if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            if m.param1 not in (0.0, 1.0):
-                return M.MAV_RESULT_DENIED
-            self.vehicle.armed = m.param1 == 1.0
-            return M.MAV_RESULT_ACCEPTED
-        if c == M.MAV_CMD_DO_SET_MODE:
-            mode = int(m.param2) if math.isfinite(m.param2) else -1
-            if not int(m.param1 if math.isfinite(m.param1) else 0) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or mode not in MODES:
-                return M.MAV_RESULT_DENIED
-            if mode == MODE_GUIDED and not self.drives_route:
-                return M.MAV_RESULT_DENIED  # a follower's path is the formation's, not a goal's
-            return M.MAV_RESULT_ACCEPTED
-        if c == M.MAV_CMD_MISSION_START:
-            first = int(m.param1) if math.isfinite(m.param1) else -1
-            ok = self.drives_route and 0 <= first < len(self.missions.items)
-            return M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
-        if c == M.MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = int(m.param1) if math.isfinite(m.param1) else -1
-            ok = self.drives_route and 0 <= seq < len(self.missions.items)
-            return M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
-        if c == M.MAV_CMD_DO_REPOSITION:
-            if not self.drives_route:
-                return M.MAV_RESULT_DENIED
-            return M.MAV_RESULT_ACCEPTED if self._reposition_target(m) is not None else M.MAV_RESULT_DENIED
-        if c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return M.MAV_RESULT_ACCEPTED if self.streams.set_interval(int(m.param1), m.param2) else M.MAV_RESULT_DENIED
-        if c == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            return M.MAV_RESULT_ACCEPTED if self.streams.known(int(m.param1)) else M.MAV_RESULT_DENIED
-        if c == M.MAV_CMD_REQUEST_MESSAGE:
-            return M.MAV_RESULT_ACCEPTED if int(m.param1) in self._senders else M.MAV_RESULT_DENIED
-        if c == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            return M.MAV_RESULT_ACCEPTED
-        return M.MAV_RESULT_UNSUPPORTED
+    def _command(self, m: Any) -> None:
+        self.stats.commands += 1
+        result = commands.result_of(self, m)
+        if result != M.MAV_RESULT_ACCEPTED:
+            self.stats.rejected_commands += 1
+        self.send(self.mav.command_ack_encode(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+        if result == M.MAV_RESULT_ACCEPTED:
+            commands.apply(self, m)
 
-    def _after_command(self, m: Any) -> None:
-        """The effects of an accepted command, after its ACK (a requested message follows it)."""
-        c = m.command
-        if c == M.MAV_CMD_DO_SET_MODE:
-            self._set_mode(int(m.param2))
-        elif c == M.MAV_CMD_MISSION_START:
-            self._set_current(int(m.param1))
-            self._set_mode(MODE_FORMATION)
-        elif c == M.MAV_CMD_DO_SET_MISSION_CURRENT:
-            self._set_current(int(m.param1))
-        elif c == M.MAV_CMD_DO_REPOSITION:
-            self.vehicle.goal = self._reposition_target(m)
-            self._set_mode(MODE_GUIDED)
-        elif c == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            self._send(self.mav.message_interval_encode(int(m.param1), self.streams.interval_us(int(m.param1))))
-        elif c == M.MAV_CMD_REQUEST_MESSAGE:
-            self._send(self._senders[int(m.param1)]())
-        elif c == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._send(self._version())
+    def _mission_set_current(self, m: Any) -> None:
+        self.set_current(m.seq)
+        self.send_now(M.MAVLINK_MSG_ID_MISSION_CURRENT)
 
-    def _reposition_target(self, m: Any) -> tuple[float, float] | None:
-        """DO_REPOSITION's lat/lon (QGroundControl's "go to here"), local ENU, or None if invalid."""
-        if m.get_type() == "COMMAND_INT":
-            lat, lon = m.x / 1e7, m.y / 1e7
-        else:
-            lat, lon = m.param5, m.param6
-        if not (math.isfinite(lat) and math.isfinite(lon) and -90 < lat < 90 and -180 <= lon <= 180):
-            return None
-        return self.datum.to_local(lat, lon)
+    # -- what commands change -------------------------------------------------------------------
+    def can_send(self, msg_id: int) -> bool:
+        return msg_id in STREAMS
 
-    def _set_mode(self, mode: int) -> None:
+    def send_now(self, msg_id: int) -> None:
+        """One message, now (REQUEST_MESSAGE, an echo, a change of state)."""
+        self.send(STREAMS[msg_id][0](self.mav, self.snapshot()))
+
+    def set_mode(self, mode: int) -> None:
         if mode == self.vehicle.mode:
             if mode == MODE_GUIDED:
                 self._route_change = [Waypoint(*self.vehicle.goal)] if self.vehicle.goal else []
@@ -309,7 +211,7 @@ class GroundStationLink(Telemetry):
             self.progress.restart(self._pose, min(self.progress.current, len(self.progress.items)))
             self._route_change = list(self.progress.items[self.progress.current :])
 
-    def _set_current(self, seq: int) -> None:
+    def set_current(self, seq: int) -> None:
         if not self.drives_route or not 0 <= seq < len(self.progress.items):
             return
         self.progress.restart(self._pose, seq)
@@ -339,7 +241,7 @@ class GroundStationLink(Telemetry):
             return
         self.vehicle.goal = goal
         self._route_change = [Waypoint(*goal)]
-        self._send(self._position_target())
+        self.send_now(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
 
     # -- parameters ---------------------------------------------------------------------------
     def _names(self) -> list[str]:
@@ -347,9 +249,21 @@ class GroundStationLink(Telemetry):
 
     def _send_param(self, name: str, index: int, count: int) -> None:
         value = float(getattr(self.gains, name))
-        self._send(self.mav.param_value_encode(param_id(name).encode(), value, M.MAV_PARAM_TYPE_REAL32, count, index))
+        self.send(self.mav.param_value_encode(param_id(name).encode(), value, M.MAV_PARAM_TYPE_REAL32, count, index))
 
-    def _param_set(self, name: str, value: float) -> None:
+    def _param_list(self, m: Any) -> None:
+        names = self._names()
+        for k, name in enumerate(names):
+            self._send_param(name, k, len(names))
+
+    def _param_read(self, m: Any) -> None:
+        names = self._names()
+        name = names[m.param_index] if 0 <= m.param_index < len(names) else m.param_id.rstrip("\0").lower()
+        if name in names:
+            self._send_param(name, names.index(name), len(names))
+
+    def _param_set(self, m: Any) -> None:
+        name, value = m.param_id.rstrip("\0").lower(), float(m.param_value)
         names = self._names()
         if name not in names:
             return  # unknown parameter: no PARAM_VALUE, as the protocol says
@@ -360,7 +274,25 @@ class GroundStationLink(Telemetry):
             self.stats.rejected_params += 1  # the old value is re-sent below: the GCS sees the refusal
         self._send_param(name, names.index(name), len(names))
 
+    # Incoming messages by type; the mission protocol's MISSION_* go to the mission server.
+    _HANDLERS: dict[str, Callable[[GroundStationLink, Any], None]] = {
+        "COMMAND_LONG": _command,
+        "COMMAND_INT": _command,
+        "PARAM_REQUEST_LIST": _param_list,
+        "PARAM_REQUEST_READ": _param_read,
+        "PARAM_SET": _param_set,
+        "SET_POSITION_TARGET_LOCAL_NED": _position_target_in,
+        "MISSION_SET_CURRENT": _mission_set_current,
+    }
+
     # -- outgoing -----------------------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        boot_ms = int((self._t - (self._t0 or 0.0)) * 1000) & 0xFFFFFFFF
+        return Snapshot(
+            self.sysid, boot_ms, self._pose, self._twist, self._fault, self.vehicle, self.progress,
+            self.drives_route, self.datum, self._formation_error,
+        )  # fmt: skip
+
     def telemetry(
         self, t: float, pose: Pose, v: float, omega: float, fault: str | None, formation_error: Callable[[], float | None] | None = None
     ) -> None:
@@ -375,10 +307,13 @@ class GroundStationLink(Telemetry):
         if self.drives_route and self.vehicle.mode == MODE_FORMATION:
             for seq in self.progress.update(pose):
                 self.stats.items_reached += 1
-                self._send(self.mav.mission_item_reached_encode(seq))
-                self._send(self._mission_current())
-        for msg_id in self.streams.due(t):
-            self._send(self._senders[msg_id]())
+                self.send(self.mav.mission_item_reached_encode(seq))
+                self.send_now(M.MAVLINK_MSG_ID_MISSION_CURRENT)
+        due = self.streams.due(t)
+        if due:
+            snap = self.snapshot()
+            for msg_id in due:
+                self.send(STREAMS[msg_id][0](self.mav, snap))
 
     def close(self) -> None:
         self.sock.close()

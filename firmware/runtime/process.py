@@ -24,7 +24,8 @@ from pathlib import Path
 import canopen
 
 from firmware.control.tick import GroundCommands, RobotTick, TickInputs, TickOutputs
-from firmware.gcs.link import GroundStationLink, key_from_passphrase
+from firmware.gcs.link import GroundStationLink
+from firmware.gcs.signing import key_from_passphrase
 from firmware.gcs.mission import Waypoint
 from firmware.io.drive_master import DriveMaster
 from firmware.io.neighbours import NeighbourLink
