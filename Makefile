@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run reproduce test setup vm-setup bench clean
+.PHONY: run reproduce test lint setup vm-setup bench clean
 
 $(BIN)/fleet: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -28,6 +28,11 @@ reproduce: setup
 # The test suite. pytest exits 5 when it collects nothing; that is a failure here too.
 test: setup
 	$(BIN)/python -m pytest -q
+
+# Lint: ruff check and ruff format (configured in pyproject.toml); fails on any finding.
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 
 # The QEMU VM for the vcan tests where the kernel has no CAN (Debian packages: needs root).
 vm-setup: setup

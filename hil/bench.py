@@ -70,7 +70,17 @@ LATE_S = 0.010  # a firmware tick this late is an overrun
 def _start_probe(path: Path, duration_s: float) -> subprocess.Popen[bytes]:
     """The platform's jitter, measured beside the fleet (hil/jitter.py)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "hil.jitter", "--duration", str(duration_s), "--out", str(path), "--priority", str(PROBE_PRIORITY)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hil.jitter",
+        "--duration",
+        str(duration_s),
+        "--out",
+        str(path),
+        "--priority",
+        str(PROBE_PRIORITY),
+    ]
     return subprocess.Popen(cmd)
 
 

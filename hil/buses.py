@@ -72,7 +72,11 @@ def resolve(transport: str, robot_ids: list[int], run_tag: str) -> tuple[str, li
     if transport not in TRANSPORTS:
         raise BusError(f"unknown transport {transport!r} (choose from {', '.join(TRANSPORTS)})")
     if transport == "auto":
-        transport = "socketcan" if kernel_has_socketcan() and all(link_exists(f"{VCAN_PREFIX}{i}") for i in range(len(robot_ids))) else "loopback"
+        transport = (
+            "socketcan"
+            if kernel_has_socketcan() and all(link_exists(f"{VCAN_PREFIX}{i}") for i in range(len(robot_ids)))
+            else "loopback"
+        )
     if transport == "socketcan":
         if not kernel_has_socketcan():
             raise BusError("this kernel has no SocketCAN (CONFIG_CAN unset): use --transport loopback")

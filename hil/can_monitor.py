@@ -103,4 +103,12 @@ def _service(cob: int) -> str:
     if cob == 0x080:
         return "SYNC"
     base = cob & 0x780
-    return {0x080: "EMCY", 0x180: "TPDO1", 0x280: "TPDO2", 0x200: "RPDO1", 0x580: "SDO tx", 0x600: "SDO rx", 0x700: "heartbeat"}.get(base, f"0x{cob:03X}")
+    return {
+        0x080: "EMCY",
+        0x180: "TPDO1",
+        0x280: "TPDO2",
+        0x200: "RPDO1",
+        0x580: "SDO tx",
+        0x600: "SDO rx",
+        0x700: "heartbeat",
+    }.get(base, f"0x{cob:03X}")

@@ -129,8 +129,11 @@ def cmd_run(a: argparse.Namespace) -> int:
         if prog is not None:
             fe = fleet_run.formation_error_now(sc, prog)
             rate = prog["t"] / max(time.perf_counter() - t0, 1e-9)
-            t.add_row("robot_sim", f"t = {prog['t']:.2f} / {sc.duration_s:g} s ({rate:.2f}x real time), "
-                      f"formation error {'-' if fe is None else f'{fe:.3f} m'}, collisions {prog['collisions']}")
+            t.add_row(
+                "robot_sim",
+                f"t = {prog['t']:.2f} / {sc.duration_s:g} s ({rate:.2f}x real time), "
+                f"formation error {'-' if fe is None else f'{fe:.3f} m'}, collisions {prog['collisions']}",
+            )
         for c in bench.children[1:]:
             st = [m for m in c.lines if "tick" in m]
             last = st[-1] if st else {}
@@ -142,7 +145,9 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     try:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
-            result = fleet_run.run(sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs)
+            result = fleet_run.run(
+                sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs
+            )
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
         return EXIT_BAD_INPUT
@@ -159,9 +164,15 @@ def cmd_run(a: argparse.Namespace) -> int:
         for rid, lp in rep["loop"].items():
             c = rep["can"].get(rid, {})
             p99 = lp["period_error_p99_s"]
-            lt.add_row(rid, str(lp["ticks"]), str(lp["overruns"]), "-" if p99 is None else f"{1e3 * p99:.3f}",
-                       f"{1e3 * lp['compute_p99_s']:.3f}" if lp["compute_p99_s"] is not None else "-",
-                       f"{c.get('bus_load_pct', 0):.1f}", str(lp["fault"] or "-"))
+            lt.add_row(
+                rid,
+                str(lp["ticks"]),
+                str(lp["overruns"]),
+                "-" if p99 is None else f"{1e3 * p99:.3f}",
+                f"{1e3 * lp['compute_p99_s']:.3f}" if lp["compute_p99_s"] is not None else "-",
+                f"{c.get('bus_load_pct', 0):.1f}",
+                str(lp["fault"] or "-"),
+            )
         out.print(lt)
     return 1 if result.failure else 0
 
@@ -173,7 +184,10 @@ def cmd_firmware(a: argparse.Namespace) -> int:
 
     sc = _load(a.scenario)  # validated before touching any bus
     if a.robot_id not in [r.id for r in sc.robots]:
-        err.print(f"[bold red]error:[/] --robot-id {a.robot_id}: no such robot in {sc.name} (ids: {', '.join(str(r.id) for r in sc.robots)})")
+        err.print(
+            f"[bold red]error:[/] --robot-id {a.robot_id}: no such robot in {sc.name} "
+            f"(ids: {', '.join(str(r.id) for r in sc.robots)})"
+        )
         return EXIT_BAD_INPUT
     gcs = _endpoint(a.gcs)
     datum = _datum(a.datum)
@@ -283,18 +297,33 @@ def cmd_bench(a: argparse.Namespace) -> int:
     t.add_row("loop overruns", f"{g(rt, 'loop', 'overruns')} ({g(rt, 'loop', 'overrun_pct')} %)", "n/a (no deadlines)")
     t.add_row("period error p99, worst robot [ms]", g(rt, "loop", "period_error_p99_ms_worst_robot"), "n/a")
     t.add_row("period error max [ms]", g(rt, "loop", "period_error_max_ms"), "n/a")
-    t.add_row("compute p99, worst robot [ms]", g(rt, "loop", "compute_p99_ms_worst_robot"), g(ls, "loop", "compute_p99_ms_worst_robot"))
+    t.add_row(
+        "compute p99, worst robot [ms]", g(rt, "loop", "compute_p99_ms_worst_robot"), g(ls, "loop", "compute_p99_ms_worst_robot")
+    )
     t.add_row("speed (sim s per wall s)", g(rt, "realtime_factor"), g(ls, "realtime_factor"))
-    t.add_row("CAN bus load per robot bus [%]", json.dumps({k: round(v, 2) for k, v in (rt.get("can_bus_load_pct") or {}).items()}), json.dumps({k: round(v, 2) for k, v in (ls.get("can_bus_load_pct") or {}).items()}))
+    t.add_row(
+        "CAN bus load per robot bus [%]",
+        json.dumps({k: round(v, 2) for k, v in (rt.get("can_bus_load_pct") or {}).items()}),
+        json.dumps({k: round(v, 2) for k, v in (ls.get("can_bus_load_pct") or {}).items()}),
+    )
     t.add_row("formation error RMS [m]", g(rt, "formation_error_rms_m"), g(ls, "formation_error_rms_m"))
     pf = rt.get("platform") or {}
     t.add_row(
         f"platform probe (FIFO {pf.get('probe_sched_fifo_priority', '-')}, does nothing): overruns",
-        f"{g(pf, 'probe_overruns')} ({g(pf, 'probe_overrun_pct')} %), max late {g(pf, 'probe_late_max_ms')} ms, steal {g(pf, 'steal_ms')} ms",
+        f"{g(pf, 'probe_overruns')} ({g(pf, 'probe_overrun_pct')} %), max late {g(pf, 'probe_late_max_ms')} ms, "
+        f"steal {g(pf, 'steal_ms')} ms",
         "n/a",
     )
-    t.add_row("firmware stalls > 10 ms / seen by the probe too", f"{g(pf, 'firmware_stalls_over_10ms')} / {g(pf, 'of_which_probe_stalled_too')}", "n/a")
-    t.add_row("failure / drive faults", f"{rt['failure'] or '-'} / {rt.get('sim_faults') or '-'}", f"{ls['failure'] or '-'} / {ls.get('sim_faults') or '-'}")
+    t.add_row(
+        "firmware stalls > 10 ms / seen by the probe too",
+        f"{g(pf, 'firmware_stalls_over_10ms')} / {g(pf, 'of_which_probe_stalled_too')}",
+        "n/a",
+    )
+    t.add_row(
+        "failure / drive faults",
+        f"{rt['failure'] or '-'} / {rt.get('sim_faults') or '-'}",
+        f"{ls['failure'] or '-'} / {ls.get('sim_faults') or '-'}",
+    )
     out.print(t)
     err.print(f"-> {dest}/bench.json")
     return 0 if not (rt["failure"] or ls["failure"]) else 1
@@ -365,7 +394,9 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT the vehicle's MAVLink goes to, or none")
     s.add_argument("--tlog", help="record the ground-station MAVLink traffic to this .tlog file")
     s.add_argument("--config-out", help="where to write the firmware config (default robot<ID>.json here)")
-    s.add_argument("--write-only", action="store_true", help="write the config and exit; run it with `python -m firmware --config FILE`")
+    s.add_argument(
+        "--write-only", action="store_true", help="write the config and exit; run it with `python -m firmware --config FILE`"
+    )
     _gcs_options(s)
     s.set_defaults(func=cmd_firmware)
     s = sub.add_parser(
@@ -373,7 +404,8 @@ def parser() -> argparse.ArgumentParser:
         help="a terminal ground station: list the fleet's vehicles, arm, set modes, send goals and missions",
         description="Actions: list | watch | arm ROBOT|all | disarm ROBOT|all | mode ROBOT|all hold|formation|guided | "
         "goal ROBOT EAST NORTH | mission ROBOT E,N [E,N ...] | params ROBOT | set ROBOT NAME VALUE. "
-        "No action: interactive. ROBOT is the scenario's robot id (MAVLink sysid = id + 1); positions in metres, x east, y north.",
+        "No action: interactive. ROBOT is the scenario's robot id (MAVLink sysid = id + 1); "
+        "positions in metres, x east, y north.",
     )
     s.add_argument("action", nargs="*", help="the action and its arguments (none: interactive)")
     s.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink connection string (default %(default)s)")

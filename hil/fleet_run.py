@@ -133,7 +133,14 @@ class RunResult:
 
 class Bench:
     def __init__(
-        self, sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, fleet: str | None = None, gcs: GcsOptions = GcsOptions()
+        self,
+        sc: Scenario,
+        scenario_arg: str,
+        out: Path,
+        clock: str,
+        transport: str,
+        fleet: str | None = None,
+        gcs: GcsOptions = GcsOptions(),
     ) -> None:
         self.gcs = gcs
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
@@ -170,7 +177,9 @@ class Bench:
         (self.out / "mavlink").mkdir(exist_ok=True)
         for rid, bus in zip(self.ids, self.buses):
             b = can.Bus(interface=bus.interface, channel=bus.channel)
-            self.monitors.append(BusMonitor(bus.label, b, self.out / "can" / f"robot{rid}.log", rt_priority=MONITOR_RT_PRIORITY[self.clock]))
+            self.monitors.append(
+                BusMonitor(bus.label, b, self.out / "can" / f"robot{rid}.log", rt_priority=MONITOR_RT_PRIORITY[self.clock])
+            )
         ports = free_ports(2 * len(self.ids))
         hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
         zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
@@ -185,7 +194,9 @@ class Bench:
             ],
         }  # fmt: skip
         (self.out / "sim-spec.json").write_text(json.dumps(spec, indent=1))
-        sim = self._spawn("robot_sim", ["-m", "hil.cli", "robot-sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock])
+        sim = self._spawn(
+            "robot_sim", ["-m", "hil.cli", "robot-sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock]
+        )
         self._await_ready([sim])
         fws = []
         (self.out / "config").mkdir(exist_ok=True)
@@ -237,7 +248,9 @@ class Bench:
                 if self.failure is None and not self._stopping:
                     why = " | ".join(c.stderr_tail[-3:]) or "no message"
                     self.failure = f"{c.name} exited with code {rc}: {why}"
-            if self.failure is not None or (sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)):
+            if self.failure is not None or (
+                sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)
+            ):
                 return
             if sim.proc.poll() is not None:
                 # The world ended. Lockstep firmwares finish their last tick and exit on their
@@ -331,7 +344,13 @@ def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:
 
 
 def run(
-    sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, on_progress: Any = None, gcs: GcsOptions = GcsOptions()
+    sc: Scenario,
+    scenario_arg: str,
+    out: Path,
+    clock: str,
+    transport: str,
+    on_progress: Any = None,
+    gcs: GcsOptions = GcsOptions(),
 ) -> RunResult:
     bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs)
 

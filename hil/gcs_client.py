@@ -173,9 +173,15 @@ class GroundStation:
         ignore = 0b0000_1101_1111_1000  # position only
         for _ in range(3):
             mark = len(self.messages)
-            self.send(self.conn.mav.set_position_target_local_ned_encode(0, sysid, 1, M.MAV_FRAME_LOCAL_NED, ignore, north, east, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+            self.send(
+                self.conn.mav.set_position_target_local_ned_encode(
+                    0, sysid, 1, M.MAV_FRAME_LOCAL_NED, ignore, north, east, 0, 0, 0, 0, 0, 0, 0, 0, 0
+                )
+            )
             try:
-                return self.wait(lambda m: self.of(sysid, "POSITION_TARGET_LOCAL_NED")(m) and abs(m.x - north) < 1e-3, 2.0, since=mark)
+                return self.wait(
+                    lambda m: self.of(sysid, "POSITION_TARGET_LOCAL_NED")(m) and abs(m.x - north) < 1e-3, 2.0, since=mark
+                )
             except GcsError:
                 continue
         raise GcsError(f"vehicle {sysid} did not take the goal")
@@ -196,7 +202,9 @@ class GroundStation:
         """PARAM_SET; the value the vehicle now holds (the old one if it refused)."""
         mark = len(self.messages)
         self.send(self.conn.mav.param_set_encode(sysid, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32))
-        return float(self.wait(lambda m: self.of(sysid, "PARAM_VALUE")(m) and m.param_id == name, timeout, since=mark).param_value)
+        return float(
+            self.wait(lambda m: self.of(sysid, "PARAM_VALUE")(m) and m.param_id == name, timeout, since=mark).param_value
+        )
 
     # -- missions -----------------------------------------------------------------------------
     def upload_mission(self, sysid: int, items: Sequence[Any], timeout: float = 3.0) -> int:
@@ -205,7 +213,9 @@ class GroundStation:
         self.send(self.conn.mav.mission_count_encode(sysid, 1, len(items), M.MAV_MISSION_TYPE_MISSION))
         while True:
             m = self.wait(
-                lambda m: m.get_srcSystem() == sysid and m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"),
+                lambda m: (
+                    m.get_srcSystem() == sysid and m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+                ),
                 timeout,
                 since=mark,
             )
@@ -222,7 +232,9 @@ class GroundStation:
         for seq in range(count):
             mark = len(self.messages)
             self.send(self.conn.mav.mission_request_int_encode(sysid, 1, seq, M.MAV_MISSION_TYPE_MISSION))
-            items.append(self.wait(lambda m: self.of(sysid, "MISSION_ITEM_INT")(m) and m.seq == seq, timeout, since=mark))
+            items.append(
+                self.wait(lambda m, seq=seq: self.of(sysid, "MISSION_ITEM_INT")(m) and m.seq == seq, timeout, since=mark)
+            )
         self.send(self.conn.mav.mission_ack_encode(sysid, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION))
         return items
 

@@ -91,9 +91,13 @@ class LoopbackMulticastBus(can.BusABC):
         data = bytes(msg.data)
         if msg.is_fd:
             if len(data) not in FD_LENGTHS or msg.is_remote_frame:
-                raise can.CanOperationError(f"cfloop: a CAN FD frame carries 0-8, 12, 16, 20, 24, 32, 48 or 64 bytes and no RTR; got {len(data)}")
+                raise can.CanOperationError(
+                    f"cfloop: a CAN FD frame carries 0-8, 12, 16, 20, 24, 32, 48 or 64 bytes and no RTR; got {len(data)}"
+                )
         elif len(data) > 8 or msg.dlc > 8:
-            raise can.CanOperationError(f"cfloop: a classic CAN frame carries at most 8 bytes, got {max(len(data), msg.dlc)} (send it with is_fd=True)")
+            raise can.CanOperationError(
+                f"cfloop: a classic CAN frame carries at most 8 bytes, got {max(len(data), msg.dlc)} (send it with is_fd=True)"
+            )
         flags = (_EXTENDED if msg.is_extended_id else 0) | (_REMOTE if msg.is_remote_frame else 0)
         flags |= (_ERROR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
         flags |= (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0)

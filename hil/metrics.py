@@ -34,9 +34,9 @@ def desired_positions(sc: Scenario, rec: Recording, rid: int) -> np.ndarray:
     spec = sc.robot(rid)
     if _follows_a_point(spec.controller):
         lp = np.asarray(rec.pose[spec.leader])  # type: ignore[index]
-        f, l = spec.follow_offset
+        fwd, left = spec.follow_offset
         c, s = np.cos(lp[:, 2]), np.sin(lp[:, 2])
-        return np.stack([lp[:, 0] + c * f - s * l, lp[:, 1] + s * f + c * l], axis=1)
+        return np.stack([lp[:, 0] + c * fwd - s * left, lp[:, 1] + s * fwd + c * left], axis=1)
     leader = sc.leader
     if leader is not None:
         anchor = rec.xy(leader.id) - np.asarray(leader.formation_offset)
@@ -46,11 +46,7 @@ def desired_positions(sc: Scenario, rec: Recording, rid: int) -> np.ndarray:
 
 
 def deviations(sc: Scenario, rec: Recording) -> dict[int, np.ndarray]:
-    return {
-        r.id: np.hypot(*(rec.xy(r.id) - desired_positions(sc, rec, r.id)).T)
-        for r in sc.robots
-        if r.role == "follower"
-    }
+    return {r.id: np.hypot(*(rec.xy(r.id) - desired_positions(sc, rec, r.id)).T) for r in sc.robots if r.role == "follower"}
 
 
 def _first_stay_below(x: np.ndarray, tol: float, hold: int) -> int | None:

@@ -43,7 +43,9 @@ def write_trajectories(rec: Recording, path: Path) -> None:
         for k, t in enumerate(rec.t):
             for rid in rec.robot_ids:
                 x, y, h = rec.pose[rid][k]
-                w.writerow([f"{t:.4f}", rid, f"{x:.6f}", f"{y:.6f}", f"{h:.6f}", f"{rec.v[rid][k]:.6f}", f"{rec.omega[rid][k]:.6f}"])
+                w.writerow(
+                    [f"{t:.4f}", rid, f"{x:.6f}", f"{y:.6f}", f"{h:.6f}", f"{rec.v[rid][k]:.6f}", f"{rec.omega[rid][k]:.6f}"]
+                )
 
 
 def write(sc: Scenario, rec: Recording, engine: str, out: Path) -> dict[str, Any]:

@@ -18,6 +18,7 @@ TABLE1 = [  # (scenario, V [m/s], k2, paper settling distance [m], paper settlin
 PAPER_E_ENHANCED_M = 0.3334
 PAPER_E_PID_M = 0.7863
 
+
 def _run(name: str, out: Path, progress: Callable[[str], None]) -> tuple[scenario.Scenario, Any, dict[str, Any]]:
     progress(name)
     sc = scenario.load(name)

@@ -14,39 +14,55 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from firmware.laws.consensus import adjacency, has_spanning_tree
-from firmware.control.params import validate
+from pymavlink.dialects.v20 import common as _mavlink
+
+from firmware.control.params import bound_of, bounded, bounded_int, check, validate
 from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
+from firmware.laws.consensus import adjacency, has_spanning_tree
 
 
 class ScenarioError(ValueError):
     """An invalid scenario; the message starts with the offending field's path."""
 
 
+# The MAVLink sensor link carries at most this many range sectors (OBSTACLE_DISTANCE.distances).
+MAX_SECTORS = dict(
+    zip(_mavlink.MAVLink_obstacle_distance_message.ordered_fieldnames, _mavlink.MAVLink_obstacle_distance_message.array_lengths)
+)["distances"]
+
+
 @dataclass(frozen=True)
 class Physical:
-    wheel_base_m: float = 0.5
-    wheel_radius_m: float = 0.1
-    counts_per_rev: int = 4096
-    radius_m: float = 0.3  # footprint radius (collisions, range sensor) [m]
-    motor_time_constant_s: float = 0.0  # 0 = ideal wheel speed response
-    max_wheel_speed_mps: float = math.inf
-    max_wheel_accel_mps2: float = math.inf
+    wheel_base_m: float = bounded(0.5, 0.0, 100.0, "m", "distance between the wheels", low_open=True)
+    wheel_radius_m: float = bounded(0.1, 0.0, 10.0, "m", "wheel radius", low_open=True)
+    counts_per_rev: int = bounded_int(4096, 1, 2**31 - 1, "counts", "encoder counts per wheel revolution")
+    radius_m: float = bounded(0.3, 0.0, 100.0, "m", "footprint radius (collisions, range sensor)", low_open=True)
+    motor_time_constant_s: float = bounded(0.0, 0.0, 100.0, "s", "first-order lag of the wheel speed; 0 = ideal")
+    max_wheel_speed_mps: float = bounded(
+        math.inf, 0.0, 1000.0, "m/s", "wheel speed limit; inf = none", low_open=True, allow_inf=True
+    )
+    max_wheel_accel_mps2: float = bounded(
+        math.inf, 0.0, 1e4, "m/s^2", "wheel acceleration limit; inf = none", low_open=True, allow_inf=True
+    )
 
 
 @dataclass(frozen=True)
 class Sensors:
-    range_sectors: int = 72
-    range_max_m: float = 10.0
-    range_rate_hz: float = 10.0
+    range_sectors: int = bounded_int(
+        MAX_SECTORS, 1, MAX_SECTORS, "sectors", "range sensor sectors (OBSTACLE_DISTANCE carries 72)"
+    )
+    range_max_m: float = bounded(10.0, 0.0, 655.0, "m", "range sensor reach (uint16 centimetres on the wire)", low_open=True)
+    range_rate_hz: float = bounded(10.0, 0.0, 1000.0, "Hz", "range scans per second", low_open=True)
 
 
 @dataclass(frozen=True)
 class MetricsSpec:
-    e_window_ticks: int = 500  # N of the paper's E metric
-    formation_tolerance_m: float = 0.5  # formation settled: every deviation below this ...
-    formation_hold_s: float = 2.0  # ... for this long
-    settle_speed_tolerance_mps: float = 0.005  # Table 1 settling: |v_follower - v_leader| below this
+    e_window_ticks: int = bounded_int(500, 1, 10**9, "ticks", "N of the paper's E metric")
+    formation_tolerance_m: float = bounded(0.5, 0.0, 1e3, "m", "formation settled: every deviation below this ...", low_open=True)
+    formation_hold_s: float = bounded(2.0, 0.0, 1e6, "s", "... for this long")
+    settle_speed_tolerance_mps: float = bounded(
+        0.005, 0.0, 10.0, "m/s", "Table 1 settling: |v_follower - v_leader| below this", low_open=True
+    )
 
 
 @dataclass(frozen=True)
@@ -149,29 +165,24 @@ def _vec(v: Any, path: str, n: int) -> tuple[float, ...]:
 
 
 def _dataclass_from(cls: type, d: Any, path: str, base: Any = None) -> Any:
+    """A settings dataclass from a TOML table: unknown fields refused, each value checked
+    against the bounds its field declares (firmware.control.params), the first problem named."""
     names = {f.name for f in fields(cls)}
     d = _table(d, path, names)
     values = {} if base is None else {f.name: getattr(base, f.name) for f in fields(cls)}
     for f in fields(cls):
-        if f.name in d:
-            raw = d[f.name]
-            if f.type in (int, "int"):
-                values[f.name] = _int(raw, f"{path}.{f.name}")
-            else:
-                values[f.name] = _num(raw, f"{path}.{f.name}")
+        if f.name not in d:
+            continue
+        raw, b = d[f.name], bound_of(cls, f.name)
+        why = check(b, raw) if b is not None else None
+        if why is not None:
+            raise _fail(f"{path}.{f.name}", why)
+        values[f.name] = int(raw) if b is not None and b.integer else float(raw)
     return cls(**values)
 
 
 def _physical(d: Any, path: str, base: Physical) -> Physical:
-    p = _dataclass_from(Physical, d, path, base)
-    for name in ("wheel_base_m", "wheel_radius_m", "radius_m", "max_wheel_speed_mps", "max_wheel_accel_mps2"):
-        if getattr(p, name) <= 0:
-            raise _fail(f"{path}.{name}", f"must be > 0, got {getattr(p, name)}")
-    if p.counts_per_rev < 1:
-        raise _fail(f"{path}.counts_per_rev", "must be >= 1")
-    if p.motor_time_constant_s < 0 or not math.isfinite(p.motor_time_constant_s):
-        raise _fail(f"{path}.motor_time_constant_s", "must be finite and >= 0")
-    return p
+    return _dataclass_from(Physical, d, path, base)
 
 
 _ROBOT_KEYS = {"id", "role", "controller", "gains", "pose", "physical", "leader", "follow_offset", "formation_offset", "dwa"}
@@ -314,14 +325,7 @@ def _obstacle(d: Any, path: str) -> ObstacleSpec:
 
 
 def _sensors(d: Any) -> Sensors:
-    s = _dataclass_from(Sensors, d, "sensors")
-    if not 1 <= s.range_sectors <= 72:
-        raise _fail("sensors.range_sectors", "must be in 1..72 (OBSTACLE_DISTANCE carries 72)")
-    if s.range_max_m <= 0 or s.range_max_m > 655.0:
-        raise _fail("sensors.range_max_m", "must be in (0, 655] m (uint16 centimetres on the wire)")
-    if s.range_rate_hz <= 0:
-        raise _fail("sensors.range_rate_hz", "must be > 0")
-    return s
+    return _dataclass_from(Sensors, d, "sensors")
 
 
 # -- loading ---------------------------------------------------------------------------------

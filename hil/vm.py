@@ -1,5 +1,5 @@
 """SocketCAN where the kernel has none: a QEMU VM (software emulation) booting Debian's kernel
-with the host's own file system as its root, through virtme-ng (DESIGN.md §6).
+with the host's own file system as its root, through virtme-ng (docs/architecture.md, "The machines").
 
 ``fleet vm setup`` installs what it needs (Debian packages as root, the kernel package unpacked
 into a cache folder); ``fleet vm run -- CMD...`` runs a command in the VM with vcan0..vcan3 up and
@@ -99,7 +99,10 @@ def run(command: list[str], cwd: Path, timeout_s: float = BOOT_TIMEOUT_S) -> tup
         env = {**os.environ, "PATH": f"{Path(vng).parent}:{os.environ.get('PATH', '')}", "PYTHONDONTWRITEBYTECODE": "1"}
         try:
             subprocess.run(
-                [vng, "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share, "--run", str(k), "--user", "root", "--exec", wrapped],
+                # fmt: off
+                [vng, "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share,
+                 "--run", str(k), "--user", "root", "--exec", wrapped],
+                # fmt: on
                 capture_output=True, text=True, timeout=timeout_s, env=env, cwd=str(cwd),
             )  # fmt: skip
         except subprocess.TimeoutExpired as e:

@@ -125,7 +125,11 @@ class EmulatedDrive:
             entry = struct.unpack("<I", self.local.get_data(map_index, k))[0]
             idx, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
             obj = self.od[idx] if isinstance(self.od[idx], ODVariable) else self.od[idx][sub]
-            signed = obj.data_type in (canopen.objectdictionary.INTEGER8, canopen.objectdictionary.INTEGER16, canopen.objectdictionary.INTEGER32)
+            signed = obj.data_type in (
+                canopen.objectdictionary.INTEGER8,
+                canopen.objectdictionary.INTEGER16,
+                canopen.objectdictionary.INTEGER32,
+            )
             out.append(_Mapped(idx, sub, _FMT[(signed, bits)]))
         return out
 

@@ -14,7 +14,10 @@ import socket
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-SECTORS = 72
+# The sectors OBSTACLE_DISTANCE carries, read from the MAVLink definition (not written here again).
+SECTORS = dict(
+    zip(mavlink.MAVLink_obstacle_distance_message.ordered_fieldnames, mavlink.MAVLink_obstacle_distance_message.array_lengths)
+)["distances"]
 SENSOR_COMPONENT = mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE
 
 
@@ -30,7 +33,9 @@ class _UdpWriter:
 class HilSender:
     """One per robot; sysid = robot id + 1 as the robot's own vehicle, sensor component id."""
 
-    def __init__(self, robot_id: int, host: str, port: int, pose_noise_m: float = 0.0, heading_noise_rad: float = 0.0, seed: int = 0) -> None:
+    def __init__(
+        self, robot_id: int, host: str, port: int, pose_noise_m: float = 0.0, heading_noise_rad: float = 0.0, seed: int = 0
+    ) -> None:
         self._out = _UdpWriter((host, port))
         self.mav = mavlink.MAVLink(self._out, srcSystem=robot_id + 1, srcComponent=SENSOR_COMPONENT)
         self.pose_noise_m = pose_noise_m
@@ -48,7 +53,15 @@ class HilSender:
         inc = 360.0 / n
         self.mav.send(
             self.mav.obstacle_distance_encode(
-                int(round(t_s * 1e6)), mavlink.MAV_DISTANCE_SENSOR_LASER, dist, int(inc), 0, max_cm, inc, 0.0, mavlink.MAV_FRAME_BODY_FRD
+                int(round(t_s * 1e6)),
+                mavlink.MAV_DISTANCE_SENSOR_LASER,
+                dist,
+                int(inc),
+                0,
+                max_cm,
+                inc,
+                0.0,
+                mavlink.MAV_FRAME_BODY_FRD,
             )
         )
 

@@ -27,7 +27,7 @@ import canopen
 import numpy as np
 
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
-from robot_sim.hil_link import HilSender
+from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.world import World
 
 _STALL_S = 0.05  # a gap this long between two world steps means robot_sim itself was stalled
@@ -50,7 +50,7 @@ class SimOptions:
     clock: str  # "realtime" | "lockstep"
     dt_s: float
     ticks: int
-    range_sectors: int = 72
+    range_sectors: int = SECTORS
     range_max_m: float = 10.0
     scan_every: int = 10  # ticks between range scans
     pose_noise_m: float = 0.0
@@ -88,7 +88,11 @@ class Truth:
             self.clearance.setdefault(rid, []).append(world.obstacle_clearance(rid))
 
     def save(self, path: Path, world: World, faults: dict[int, str], wall_s: float) -> None:
-        arrays: dict[str, np.ndarray] = {"t": np.asarray(self.t), "collisions": np.asarray(world.collisions), "wall_s": np.asarray(wall_s)}
+        arrays: dict[str, np.ndarray] = {
+            "t": np.asarray(self.t),
+            "collisions": np.asarray(world.collisions),
+            "wall_s": np.asarray(wall_s),
+        }
         for rid in world.robots:
             arrays[f"pose_{rid}"] = np.asarray(self.pose[rid])
             arrays[f"v_{rid}"] = np.asarray(self.v[rid])
@@ -125,7 +129,9 @@ class SimServer:
                 left.on_sync = lambda _d, rid=w.robot_id: self._on_sync(rid)
                 right.on_sync = lambda _d: None  # one SYNC per bus: the left drive counts it
             self.buses[w.robot_id] = bus
-            self.hil[w.robot_id] = HilSender(w.robot_id, w.hil_host, w.hil_port, opt.pose_noise_m, opt.heading_noise_rad, opt.seed)
+            self.hil[w.robot_id] = HilSender(
+                w.robot_id, w.hil_host, w.hil_port, opt.pose_noise_m, opt.heading_noise_rad, opt.seed
+            )
 
     # -- lockstep hooks (CAN notifier threads) ---------------------------------------------
     def _on_sync(self, rid: int) -> None:
@@ -167,7 +173,13 @@ class SimServer:
         if k % self.opt.progress_every and k != self.opt.ticks:
             return
         poses = {str(rid): [round(c, 4) for c in r.pose_tuple()] for rid, r in self.world.robots.items()}
-        line = {"tick": k, "t": round(k * self.opt.dt_s, 6), "poses": poses, "collisions": self.world.collisions, "faults": self.faults}
+        line = {
+            "tick": k,
+            "t": round(k * self.opt.dt_s, 6),
+            "poses": poses,
+            "collisions": self.world.collisions,
+            "faults": self.faults,
+        }
         print(json.dumps(line), flush=True)
 
     # -- loops -------------------------------------------------------------------------------

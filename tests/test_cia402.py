@@ -134,7 +134,9 @@ def test_sdo_reads_come_from_the_eds_and_live_state(bench) -> None:
 
 def test_master_reports_a_drive_that_will_not_enable(bench) -> None:
     slave, master, drive, motor = bench
-    drive.local.add_write_callback(lambda index, subindex, od, data: setattr(drive, "state", cia402.FAULT) if index == 0x6040 else None)
+    drive.local.add_write_callback(
+        lambda index, subindex, od, data: setattr(drive, "state", cia402.FAULT) if index == 0x6040 else None
+    )
     dm = DriveMaster(master, 1, EDS_PATH)
     dm.configure(1, 1, 0)
     with pytest.raises(DriveError, match="wanted"):

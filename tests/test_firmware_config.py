@@ -59,7 +59,9 @@ def test_a_bad_config_names_its_field(edit, field: str) -> None:  # type: ignore
 
 
 def test_firmware_process_imports_nothing_of_the_bench(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "firmware", "--help"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "firmware", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0 and "--config" in r.stdout
     imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
     assert not {m for m in imported if m.split(".")[0] in BENCH_ONLY}
@@ -75,7 +77,9 @@ def test_firmware_process_imports_nothing_of_the_bench(tmp_path: Path) -> None:
 def test_cli_checks_a_config_and_refuses_a_bad_one(tmp_path: Path) -> None:
     good, bad = tmp_path / "good.json", tmp_path / "bad.json"
     good.write_text(json.dumps(_doc()))
-    r = subprocess.run([sys.executable, "-m", "firmware", "--config", str(good), "--check"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "firmware", "--config", str(good), "--check"], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0 and json.loads(r.stdout)["robot"]["id"] == 1
     doc = _doc()
     doc["loop"]["dt_s"] = "fast"

@@ -36,7 +36,12 @@ def _truth(out: Path) -> dict[str, np.ndarray]:
 
 def test_cli_lockstep_two_robots_exact_and_faithful(tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--clock", "lockstep", "--out", str(a)], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--clock", "lockstep", "--out", str(a)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     rep = json.loads((a / "report.json").read_text())
     rep_b = _run("exp3-enhanced", b, "lockstep")
@@ -139,7 +144,9 @@ def test_vcan_command_reports_a_kernel_without_can() -> None:
 
     if kernel_has_socketcan():
         pytest.skip("this kernel has SocketCAN; the vcan tests cover it")  # not CI here: no CAN in CI's kernel
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--transport", "socketcan"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--transport", "socketcan"], capture_output=True, text=True
+    )
     assert r.returncode == 2 and "SocketCAN" in r.stderr
 
 
@@ -158,7 +165,12 @@ def _bench_processes(tag: str) -> list[int]:
 
 def test_ctrl_c_stops_everything_and_reports(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "square", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "run", "square", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 60
         while not (out / "sim-spec.json").exists() and time.monotonic() < deadline:

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from firmware.control.controllers.enhanced import EnhancedGains
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from firmware.gcs.signing import key_from_passphrase
-from firmware.control.controllers.enhanced import EnhancedGains
 from hil import fleet_run, scenario
 from hil.fleet_run import GcsOptions, free_ports
 from hil.gcs_client import GroundStation
@@ -49,7 +49,11 @@ def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> Non
 
         # Disarm: acknowledged, shown in the heartbeat, and the robot stops.
         assert gcs.arm(2, False) == mavlink.MAV_RESULT_ACCEPTED
-        gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2 and not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        gcs.wait(
+            lambda m: (
+                m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2 and not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            )
+        )
         gcs.pump(1.0)
         lp = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 2)
         assert math.hypot(lp.vx, lp.vy) < 0.05
@@ -94,7 +98,9 @@ def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follow
         bad = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         mark = len(gcs.messages)
         for addr in gcs.conn.clients:
-            intruder.sendto(bad.command_long_encode(0, 0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0).pack(bad), addr)
+            intruder.sendto(
+                bad.command_long_encode(0, 0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0).pack(bad), addr
+            )
         intruder.close()
         gcs.pump(1.5)
         assert not [m for m in gcs.messages[mark:] if m.get_type() == "COMMAND_ACK"]

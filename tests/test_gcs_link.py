@@ -8,13 +8,13 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from firmware.gcs.link import CAPABILITIES, GroundStationLink
-from firmware.gcs.signing import key_from_passphrase
-from firmware.laws.geometry import Pose
-from firmware.gcs.mission import Waypoint
 from firmware.control.controllers.apf import ApfGains
 from firmware.control.controllers.consensus import ConsensusGains
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.gcs.link import CAPABILITIES, GroundStationLink
+from firmware.gcs.mission import Waypoint
+from firmware.gcs.signing import key_from_passphrase
+from firmware.laws.geometry import Pose
 from hil.fleet_run import free_ports
 from hil.gcs_client import GcsError, GroundStation
 
@@ -50,7 +50,9 @@ class Vehicle:
         self.link.close()
 
 
-def make(robot_id: int, gains: object, route: list[Waypoint] | None, key: bytes | None = None) -> Iterator[tuple[GroundStation, Vehicle]]:
+def make(
+    robot_id: int, gains: object, route: list[Waypoint] | None, key: bytes | None = None
+) -> Iterator[tuple[GroundStation, Vehicle]]:
     (port,) = free_ports(1)
     gs = GroundStation(f"udpin:127.0.0.1:{port}", signing_key=key)
     v = Vehicle(GroundStationLink(robot_id, "127.0.0.1", port, gains, route=route, datum=DATUM, signing_key=key))
@@ -114,10 +116,16 @@ def test_requested_messages_and_intervals(leader: tuple[GroundStation, Vehicle])
     assert gs.command(5, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == M.MAV_RESULT_DENIED
 
 
-def test_guided_goal_is_taken_and_echoed_only_in_guided(leader: tuple[GroundStation, Vehicle], follower: tuple[GroundStation, Vehicle]) -> None:
+def test_guided_goal_is_taken_and_echoed_only_in_guided(
+    leader: tuple[GroundStation, Vehicle], follower: tuple[GroundStation, Vehicle]
+) -> None:
     gs, v = leader
     ignore = 0b0000_1101_1111_1000
-    gs.send(gs.conn.mav.set_position_target_local_ned_encode(0, 5, 1, M.MAV_FRAME_LOCAL_NED, ignore, 9.0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    gs.send(
+        gs.conn.mav.set_position_target_local_ned_encode(
+            0, 5, 1, M.MAV_FRAME_LOCAL_NED, ignore, 9.0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     gs.pump(0.3)
     with v.lock:
         assert v.link.take_route() is None  # FORMATION: a position target is not a command here

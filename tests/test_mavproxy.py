@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from firmware.control.controllers.apf import ApfGains
+from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from hil import fleet_run, scenario
 from hil.fleet_run import GcsOptions, free_ports
 
@@ -27,7 +27,9 @@ class Console:
     """MAVProxy's console on pipes: type a line, wait for what it prints."""
 
     def __init__(self, args: list[str], cwd: Path) -> None:
-        self.proc = subprocess.Popen(args, cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+        self.proc = subprocess.Popen(
+            args, cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+        )
         self.text = ""
         self._lock = threading.Lock()
         threading.Thread(target=self._read, daemon=True).start()
@@ -80,7 +82,15 @@ def test_mavproxy_headless_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> 
         bench.start()
         state = tmp_path / "mavproxy"
         state.mkdir()
-        con = Console([exe, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={state}", "--default-modules=cmdlong,param,wp,arm,mode,log"], state)
+        con = Console(
+            [
+                exe,
+                f"--master=udpin:127.0.0.1:{port}",
+                f"--state-basedir={state}",
+                "--default-modules=cmdlong,param,wp,arm,mode,log",
+            ],
+            state,
+        )
         for r in sc.robots:
             con.expect(rf"Detected vehicle {r.id + 1}:1")
         mark = len(con.text)
@@ -98,7 +108,9 @@ def test_mavproxy_headless_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> 
         con.expect(r"DO_SET_MODE: ACCEPTED", after=mark)
         mark = len(con.text)
         con.type("wp list")
-        lat, lon = (float(x) for x in con.expect(r"16 6 ([0-9.]+) ([0-9.]+)", after=mark).groups())  # NAV_WAYPOINT, relative-alt frame
+        lat, lon = (
+            float(x) for x in con.expect(r"16 6 ([0-9.]+) ([0-9.]+)", after=mark).groups()
+        )  # NAV_WAYPOINT, relative-alt frame
         east, north = Datum(*DEFAULT_DATUM).to_local(lat, lon)
         assert (east, north) == pytest.approx(sc.waypoints[-1], abs=0.02)  # the leader's route, through the datum
     finally:

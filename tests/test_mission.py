@@ -8,10 +8,10 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum, parse_datum
-from firmware.laws.geometry import Pose
-from firmware.gcs.streams import Streams
 from firmware.gcs.mission import MissionProgress, Waypoint, reached
 from firmware.gcs.mission_protocol import ITEM_RETRIES, ITEM_TIMEOUT_S, MissionServer
+from firmware.gcs.streams import Streams
+from firmware.laws.geometry import Pose
 
 DATUM = Datum(*DEFAULT_DATUM)
 GCS = (255, 190)
@@ -63,9 +63,13 @@ class Harness:
         (m,) = self.mav.parse_buffer(msg.pack(self.gcs))
         return [self.gcs.parse_buffer(r.pack(self.mav))[0] for r in self.server.handle(m, now)]
 
-    def item(self, seq: int, east: float, north: float, command: int = M.MAV_CMD_NAV_WAYPOINT, frame: int = M.MAV_FRAME_GLOBAL_INT) -> Any:
+    def item(
+        self, seq: int, east: float, north: float, command: int = M.MAV_CMD_NAV_WAYPOINT, frame: int = M.MAV_FRAME_GLOBAL_INT
+    ) -> Any:
         lat, lon = DATUM.to_global(east, north)
-        return self.gcs.mission_item_int_encode(5, 1, seq, frame, command, 0, 1, 0, 0.8, 0, math.nan, round(lat * 1e7), round(lon * 1e7), 0)
+        return self.gcs.mission_item_int_encode(
+            5, 1, seq, frame, command, 0, 1, 0, 0.8, 0, math.nan, round(lat * 1e7), round(lon * 1e7), 0
+        )
 
 
 def test_mission_upload_then_download_returns_the_same_items() -> None:
@@ -103,7 +107,9 @@ def test_mission_upload_then_download_returns_the_same_items() -> None:
         (M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_INT, 950_000_000, M.MAV_MISSION_INVALID_PARAM5_X),
     ],
 )
-def test_a_bad_item_refuses_the_whole_upload_and_keeps_the_old_mission(command: int, frame: int, lat_e7: Any, expected: int) -> None:
+def test_a_bad_item_refuses_the_whole_upload_and_keeps_the_old_mission(
+    command: int, frame: int, lat_e7: Any, expected: int
+) -> None:
     h = Harness()
     h.server.load([Waypoint(1.0, 1.0)])
     h.send(h.gcs.mission_count_encode(5, 1, 2))
@@ -122,7 +128,7 @@ def test_upload_timeouts_re_request_then_give_up() -> None:
     h.send(h.gcs.mission_count_encode(5, 1, 3), now=0.0)
     assert h.server.poll(ITEM_TIMEOUT_S / 2) == []
     t = 0.0
-    for k in range(ITEM_RETRIES):
+    for _ in range(ITEM_RETRIES):
         t += ITEM_TIMEOUT_S
         (r,) = h.server.poll(t)
         assert r.get_type() == "MISSION_REQUEST_INT" and r.seq == 0

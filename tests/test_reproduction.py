@@ -66,7 +66,9 @@ def test_sim_is_deterministic() -> None:
 
 
 def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "sim", "exp3-enhanced", "--out", str(tmp_path)], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "hil.cli", "sim", "exp3-enhanced", "--out", str(tmp_path)], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "report.json").read_text())
     assert tuple(rep) == REPORT_KEYS and rep["engine"] == "sim" and rep["ticks"] == 1000

@@ -72,7 +72,9 @@ def test_vcan_suite_in_vm() -> None:
         if in_ci:
             raise
         pytest.skip(f"no VM here ({e}); CI runs it")
-    rc, out = vm.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "tests/test_vcan.py"], cwd=REPO)
+    rc, out = vm.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "tests/test_vcan.py"], cwd=REPO
+    )
     print(out[-3000:])
     assert rc == 0, out[-3000:]
     assert re.search(r"\b3 passed\b", out), out[-3000:]

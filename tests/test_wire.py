@@ -10,10 +10,10 @@ import can
 import numpy as np
 import pytest
 
-from firmware.laws.geometry import Pose
-from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
 from firmware.io.neighbours import NeighbourLink
 from firmware.io.sensors import SensorLink
+from firmware.laws.geometry import Pose
+from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
 from hil.fleet_run import free_ports
 from hil.loopback_can import LoopbackMulticastBus, channel_address
 from robot_sim.hil_link import HilSender

@@ -121,11 +121,7 @@ class RobotController:
 
     def fresh_neighbours(self, t: float, heard: Mapping[int, RobotState]) -> dict[int, RobotState]:
         """Neighbour states young enough to use, dead-reckoned to t."""
-        return {
-            j: s.predicted(t)
-            for j, s in heard.items()
-            if t - s.stamp_s <= self.cfg.neighbour_timeout_s and s.is_finite()
-        }
+        return {j: s.predicted(t) for j, s in heard.items() if t - s.stamp_s <= self.cfg.neighbour_timeout_s and s.is_finite()}
 
     # -- the law -----------------------------------------------------------------------------
     def step(

@@ -72,13 +72,17 @@ COMMANDS: dict[int, CommandSpec] = {
     M.MAV_CMD_DO_SET_MODE: CommandSpec(_mode_check, lambda link, m: link.set_mode(int(m.param2))),
     M.MAV_CMD_MISSION_START: CommandSpec(_mission_item_check, _mission_start),
     M.MAV_CMD_DO_SET_MISSION_CURRENT: CommandSpec(_mission_item_check, lambda link, m: link.set_current(int(m.param1))),
-    M.MAV_CMD_DO_REPOSITION: CommandSpec(lambda link, m: link.drives_route and _reposition_target(link, m) is not None, _reposition),
+    M.MAV_CMD_DO_REPOSITION: CommandSpec(
+        lambda link, m: link.drives_route and _reposition_target(link, m) is not None, _reposition
+    ),
     M.MAV_CMD_SET_MESSAGE_INTERVAL: CommandSpec(lambda link, m: link.streams.set_interval(_int(m.param1), m.param2)),
     M.MAV_CMD_GET_MESSAGE_INTERVAL: CommandSpec(
         lambda link, m: link.streams.known(_int(m.param1)),
         lambda link, m: link.send(link.mav.message_interval_encode(int(m.param1), link.streams.interval_us(int(m.param1)))),
     ),
-    M.MAV_CMD_REQUEST_MESSAGE: CommandSpec(lambda link, m: link.can_send(_int(m.param1)), lambda link, m: link.send_now(int(m.param1))),
+    M.MAV_CMD_REQUEST_MESSAGE: CommandSpec(
+        lambda link, m: link.can_send(_int(m.param1)), lambda link, m: link.send_now(int(m.param1))
+    ),
     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: CommandSpec(
         lambda link, m: True, lambda link, m: link.send_now(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     ),

@@ -40,6 +40,7 @@ from firmware.laws.geometry import Pose
 
 __all__ = ["CAPABILITIES", "GroundStationLink", "key_from_passphrase"]
 
+_DEFAULT_DATUM = Datum(*DEFAULT_DATUM)
 M = mavlink  # short name for the many message ids below
 _XY_IGNORED = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
 
@@ -76,7 +77,7 @@ class GroundStationLink:
         gains: Any,
         *,
         route: list[Waypoint] | None = None,
-        datum: Datum = Datum(*DEFAULT_DATUM),
+        datum: Datum = _DEFAULT_DATUM,
         tlog: Path | None = None,
         signing_key: bytes | None = None,
     ) -> None:
@@ -294,7 +295,13 @@ class GroundStationLink:
         )  # fmt: skip
 
     def telemetry(
-        self, t: float, pose: Pose, v: float, omega: float, fault: str | None, formation_error: Callable[[], float | None] | None = None
+        self,
+        t: float,
+        pose: Pose,
+        v: float,
+        omega: float,
+        fault: str | None,
+        formation_error: Callable[[], float | None] | None = None,
     ) -> None:
         """Once a tick: mission progress, then whatever stream is due. formation_error is asked
         only when its message is due (it costs a pass over the neighbours)."""

@@ -90,7 +90,15 @@ def from_waypoint(wp: Waypoint, datum: Datum) -> Item:
     """The scenario's own waypoints, so a ground station downloads the route the leader drives."""
     lat, lon = datum.to_global(wp.x, wp.y)
     params = (0.0, wp.acceptance_m, 0.0, math.nan)  # yaw NaN: the rover's heading is its own
-    return Item(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 1, params, round(lat * 1e7), round(lon * 1e7), 0.0)
+    return Item(
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink.MAV_CMD_NAV_WAYPOINT,
+        1,
+        params,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        0.0,
+    )
 
 
 @dataclass
@@ -151,7 +159,11 @@ class MissionServer:
         if up.retries >= ITEM_RETRIES:
             self._upload = None
             self.refused += 1
-            return [self.mav.mission_ack_encode(*up.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_TYPE_MISSION)]
+            return [
+                self.mav.mission_ack_encode(
+                    *up.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED, mavlink.MAV_MISSION_TYPE_MISSION
+                )
+            ]
         up.retries += 1
         up.deadline = now + ITEM_TIMEOUT_S
         return [self.mav.mission_request_int_encode(*up.partner, len(up.items), mavlink.MAV_MISSION_TYPE_MISSION)]
@@ -206,6 +218,22 @@ class MissionServer:
         if float_form:
             scale = 1e7 if it.frame in GLOBAL_FRAMES else 1e4
             return self.mav.mission_item_encode(
-                dst[0], dst[1], seq, it.frame, it.command, 0, it.autocontinue, p1, p2, p3, p4, it.x / scale, it.y / scale, it.z, mtype
+                dst[0],
+                dst[1],
+                seq,
+                it.frame,
+                it.command,
+                0,
+                it.autocontinue,
+                p1,
+                p2,
+                p3,
+                p4,
+                it.x / scale,
+                it.y / scale,
+                it.z,
+                mtype,
             )
-        return self.mav.mission_item_int_encode(dst[0], dst[1], seq, it.frame, it.command, 0, it.autocontinue, p1, p2, p3, p4, it.x, it.y, it.z, mtype)
+        return self.mav.mission_item_int_encode(
+            dst[0], dst[1], seq, it.frame, it.command, 0, it.autocontinue, p1, p2, p3, p4, it.x, it.y, it.z, mtype
+        )

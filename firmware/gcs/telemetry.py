@@ -120,7 +120,9 @@ def global_position(mav: Any, s: Snapshot) -> Any:
     vn, ve = _velocity_ne(s)
     hdg = int(round(math.degrees(_yaw_ned(s.pose)) % 360 * 100)) % 36000
     alt = int(s.datum.alt_m * 1000)
-    return mav.global_position_int_encode(s.boot_ms, round(lat * 1e7), round(lon * 1e7), alt, 0, int(vn * 100), int(ve * 100), 0, hdg)
+    return mav.global_position_int_encode(
+        s.boot_ms, round(lat * 1e7), round(lon * 1e7), alt, 0, int(vn * 100), int(ve * 100), 0, hdg
+    )
 
 
 def formation_value(mav: Any, s: Snapshot) -> Any:
@@ -149,7 +151,9 @@ def position_target(mav: Any, s: Snapshot) -> Any:
     g = s.vehicle.goal
     if g is None:
         return None
-    return mav.position_target_local_ned_encode(s.boot_ms, M.MAV_FRAME_LOCAL_NED, _POSITION_ONLY, g[1], g[0], 0.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    return mav.position_target_local_ned_encode(
+        s.boot_ms, M.MAV_FRAME_LOCAL_NED, _POSITION_ONLY, g[1], g[0], 0.0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
 
 
 def origin(mav: Any, s: Snapshot) -> Any:

@@ -88,7 +88,11 @@ class DriveMaster:
         sw = self.node.sdo[0x6041].raw
         if state_of(sw) == "FAULT":
             self._step(CW_FAULT_RESET, "SWITCH ON DISABLED")
-        for cw, want in ((State402.CW_SHUTDOWN, "READY TO SWITCH ON"), (State402.CW_SWITCH_ON, "SWITCHED ON"), (CW_ENABLE_OPERATION, "OPERATION ENABLED")):
+        for cw, want in (
+            (State402.CW_SHUTDOWN, "READY TO SWITCH ON"),
+            (State402.CW_SWITCH_ON, "SWITCHED ON"),
+            (CW_ENABLE_OPERATION, "OPERATION ENABLED"),
+        ):
             self._step(cw, want)
 
     def _step(self, cw: int, want: str) -> None:

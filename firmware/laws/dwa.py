@@ -58,9 +58,7 @@ def _clearance(arcs: np.ndarray, obstacles: Sequence[Circle], robot_radius: floa
     return (d - ob[None, None, :, 2] - robot_radius).min(axis=(1, 2))
 
 
-def detour_goal(
-    pose: Pose, target: tuple[float, float], obstacles: Sequence[Circle], clearance_m: float
-) -> tuple[float, float]:
+def detour_goal(pose: Pose, target: tuple[float, float], obstacles: Sequence[Circle], clearance_m: float) -> tuple[float, float]:
     """The target, or, when an obstacle blocks the straight line to it, a sub-goal beside that
     obstacle's near side. Plain DWA scores heading to a target hidden straight behind an obstacle
     best by standing still; a sub-goal on the tangent gives it somewhere to go."""

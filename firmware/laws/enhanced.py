@@ -26,17 +26,15 @@ def follow_point(leader: Pose, offset: tuple[float, float]) -> tuple[float, floa
     return from_body(leader, offset[0], offset[1])
 
 
-def follow_point_reference(
-    leader: Pose, v_leader: float, omega_leader: float, offset: tuple[float, float]
-) -> Reference:
+def follow_point_reference(leader: Pose, v_leader: float, omega_leader: float, offset: tuple[float, float]) -> Reference:
     """The follow point as a moving reference: the feed-forward of the leader's motion.
 
     A point rigidly attached to the leader at body offset (f, l) moves with velocity
     v_j * t + omega_j * (-l, f) in the leader frame; its speed and direction are the reference.
     """
     px, py = follow_point(leader, offset)
-    f, l = offset
-    vx_body, vy_body = v_leader - omega_leader * l, omega_leader * f
+    fwd, left = offset
+    vx_body, vy_body = v_leader - omega_leader * left, omega_leader * fwd
     speed = math.hypot(vx_body, vy_body)
     # A reversing leader makes this point the opposite way: the follower then turns round, which
     # is what a rigid formation asks of it.

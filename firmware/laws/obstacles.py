@@ -53,9 +53,7 @@ def _fit_circle(pts: np.ndarray) -> tuple[float, float, float] | None:
     return float(cx), float(cy), float(np.sqrt(r2))
 
 
-def circles_from_scan(
-    pose: Pose, scan: RangeScan, ignore_near: Sequence[tuple[float, float, float]] = ()
-) -> list[Circle]:
+def circles_from_scan(pose: Pose, scan: RangeScan, ignore_near: Sequence[tuple[float, float, float]] = ()) -> list[Circle]:
     """Cluster consecutive hits into circles (centre pushed behind the visible arc).
 
     ``ignore_near`` lists (x, y, r) discs whose returns are dropped, e.g. the leader's planner
@@ -83,7 +81,11 @@ def circles_from_scan(
     full_circle = abs(n * scan.increment_rad - 2 * math.pi) < 1e-6
     if full_circle and len(clusters) > 1:  # the run crossing the last -> first sector is one object
         first, last = clusters[0], clusters[-1]
-        if first[0][0] == 0 and last[-1][0] == n - 1 and math.hypot(first[0][2] - last[-1][2], first[0][3] - last[-1][3]) < _GAP_M:
+        if (
+            first[0][0] == 0
+            and last[-1][0] == n - 1
+            and math.hypot(first[0][2] - last[-1][2], first[0][3] - last[-1][3]) < _GAP_M
+        ):
             clusters[0] = last + first
             clusters.pop()
     return [_circle(pose, c, scan.increment_rad) for c in clusters]

@@ -25,8 +25,8 @@ import canopen
 
 from firmware.control.tick import GroundCommands, RobotTick, TickInputs, TickOutputs
 from firmware.gcs.link import GroundStationLink
-from firmware.gcs.signing import key_from_passphrase
 from firmware.gcs.mission import Waypoint
+from firmware.gcs.signing import key_from_passphrase
 from firmware.io.drive_master import DriveMaster
 from firmware.io.neighbours import NeighbourLink
 from firmware.io.sensors import SensorLink

@@ -58,7 +58,16 @@ class MessageError(ValueError):
 
 def encode(s: RobotState) -> bytes:
     return _WIRE.pack(
-        SCHEMA_VERSION, s.robot_id, s.seq, s.stamp_s, *s.pose, s.v, s.omega, _ROLES.index(s.role), *s.ref_position, *s.ref_velocity
+        SCHEMA_VERSION,
+        s.robot_id,
+        s.seq,
+        s.stamp_s,
+        *s.pose,
+        s.v,
+        s.omega,
+        _ROLES.index(s.role),
+        *s.ref_position,
+        *s.ref_velocity,
     )
 
 

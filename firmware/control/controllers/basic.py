@@ -18,7 +18,9 @@ class BasicGains:
     k2: float = bounded(0.5, 0.0, 100.0, "1/s", "linear gain on the distance")
 
 
-@register("basic", role="follower", gains=BasicGains, reference=FOLLOW_POINT, needs=frozenset({NEEDS_LEADER}), speed_settling=True)
+@register(
+    "basic", role="follower", gains=BasicGains, reference=FOLLOW_POINT, needs=frozenset({NEEDS_LEADER}), speed_settling=True
+)
 class BasicFollower(Law):
     """Follower: omega = k1 atan2(y, x), v = k2 |(x, y)| to the follow point."""
 

@@ -1,0 +1,63 @@
+"""The import rules of docs/architecture.md §1, read from the source: what a folder name promises
+(laws and the tick have no clock and no I/O; firmware and robot_sim never import each other, nor
+the bench)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+IO_AND_CLOCKS = {"can", "canopen", "zenoh", "pymavlink", "socket", "select", "threading", "time", "subprocess", "signal"}
+
+# package -> first-party prefixes it may import (anything else first-party is a violation)
+ALLOWED = {
+    "firmware.laws": ("firmware.laws",),
+    "firmware.wire": ("firmware.wire", "firmware.laws.geometry"),
+    "firmware.control": ("firmware.control", "firmware.laws", "firmware.wire"),
+    "firmware.io": ("firmware.io", "firmware.laws", "firmware.wire", "firmware.control.params"),
+    "firmware.gcs": ("firmware.gcs", "firmware.laws", "firmware.wire", "firmware.control.params"),
+    "firmware.runtime": ("firmware",),
+    "firmware": ("firmware",),  # firmware/__main__.py
+    "robot_sim": ("robot_sim",),
+}
+PURE = ("firmware.laws", "firmware.control", "firmware.wire")
+
+
+def _modules(top: str) -> list[tuple[str, Path]]:
+    out = []
+    for path in sorted((ROOT / top).rglob("*.py")):
+        rel = path.relative_to(ROOT).with_suffix("")
+        parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+        out.append((".".join(parts), path))
+    return out
+
+
+def _imports(path: Path) -> set[str]:
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+    return names
+
+
+def _package(module: str) -> str:
+    return next(p for p in sorted(ALLOWED, key=len, reverse=True) if module == p or module.startswith(p + "."))
+
+
+@pytest.mark.parametrize("module, path", _modules("firmware") + _modules("robot_sim"), ids=lambda x: str(x))
+def test_import_rules(module: str, path: Path) -> None:
+    pkg = _package(module)
+    first_party = {n for n in _imports(path) if n.split(".")[0] in ("firmware", "robot_sim", "hil")}
+    # `from firmware.gcs import commands` names the module firmware.gcs.commands: judge the deepest name
+    bad = {n for n in first_party if not any(n == a or n.startswith(a + ".") for a in ALLOWED[pkg])}
+    bad = {n for n in bad if not any(m.startswith(n + ".") and m not in bad for m in first_party)}
+    assert not bad, f"{module} ({pkg}) imports {sorted(bad)}"
+    if pkg in PURE:
+        roots = {n.split(".")[0] for n in _imports(path)}
+        assert not roots & IO_AND_CLOCKS, f"{module} is pure but imports {sorted(roots & IO_AND_CLOCKS)}"
