@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 from firmware.laws.consensus import PointState
 from firmware.laws.dwa import dwa_command
+from firmware.laws.enhanced import follow_point
 from firmware.laws.geometry import Pose
 from firmware.laws.obstacles import Circle
 from firmware.wire.neighbour_state import RobotState
@@ -52,6 +53,14 @@ class Law:
 
     def step(self, x: LawInput) -> Command:
         raise NotImplementedError
+
+    def leader_target(self, x: LawInput) -> tuple[RobotState, tuple[float, float]] | None:
+        """Leader-follower laws: the leader's fresh state and the follow point (its pose +
+        follow_offset in its frame), or None when the leader is not heard: then the law stops."""
+        leader = x.neighbours.get(self.cfg.leader_id)  # type: ignore[arg-type]
+        if leader is None:
+            return None
+        return leader, follow_point(leader.pose, self.cfg.follow_offset)
 
     def avoid(self, x: LawInput, desired: tuple[float, float], target: tuple[float, float]) -> Command:
         """The law's (v, omega), or DWA's replacement when its arc would hit an obstacle."""

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from firmware.control.controllers._base import Command, Law, LawInput
 from firmware.control.params import bounded
 from firmware.control.registry import FOLLOW_POINT, NEEDS_LEADER, register
-from firmware.laws.enhanced import follow_point
 from firmware.laws.following import basic_follow
 from firmware.laws.geometry import to_body
 
@@ -26,9 +25,9 @@ class BasicFollower(Law):
 
     def step(self, x: LawInput) -> Command:
         g: BasicGains = self.cfg.gains
-        leader = x.neighbours.get(self.cfg.leader_id)  # type: ignore[arg-type]
-        if leader is None:
+        found = self.leader_target(x)
+        if found is None:
             return Command(0.0, 0.0, degraded=True)
-        target = follow_point(leader.pose, self.cfg.follow_offset)
+        _, target = found
         fwd, left = to_body(x.pose, *target)
         return Command(*basic_follow(fwd, left, g.k1, g.k2))

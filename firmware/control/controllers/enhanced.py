@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from firmware.control.controllers._base import Command, Law, LawInput
 from firmware.control.params import bounded
 from firmware.control.registry import FOLLOW_POINT, NEEDS_LEADER, register
-from firmware.laws.enhanced import follow_point, follow_point_reference
+from firmware.laws.enhanced import follow_point_reference
 from firmware.laws.tracking import TrackingGains, track_reference
 
 
@@ -26,10 +26,10 @@ class EnhancedFollower(Law):
 
     def step(self, x: LawInput) -> Command:
         g: EnhancedGains = self.cfg.gains
-        leader = x.neighbours.get(self.cfg.leader_id)  # type: ignore[arg-type]
-        if leader is None:
+        found = self.leader_target(x)
+        if found is None:
             return Command(0.0, 0.0, degraded=True)
-        target = follow_point(leader.pose, self.cfg.follow_offset)
+        leader, target = found
         ref = follow_point_reference(leader.pose, leader.v, leader.omega, self.cfg.follow_offset)
         tg = TrackingGains(g.k_v, g.k_omega, g.k_theta, g.min_speed_mps)
         return self.avoid(x, track_reference(x.pose, ref, tg), target)

@@ -9,7 +9,6 @@ from typing import Any
 from firmware.control.controllers._base import SLOW_MPS, Command, Law, LawInput
 from firmware.control.params import bounded
 from firmware.control.registry import FOLLOW_POINT, NEEDS_LEADER, register
-from firmware.laws.enhanced import follow_point
 from firmware.laws.following import IntegralSeparationPID, signed_follow_error
 from firmware.laws.geometry import Pose, to_body
 
@@ -39,11 +38,11 @@ class PidFollower(Law):
 
     def step(self, x: LawInput) -> Command:
         g: PidGains = self.cfg.gains
-        leader = x.neighbours.get(self.cfg.leader_id)  # type: ignore[arg-type]
-        if leader is None:
+        found = self.leader_target(x)
+        if found is None:
             self.pid.reset()  # no wind-up on a leader that is not there
             return Command(0.0, 0.0, degraded=True)
-        target = follow_point(leader.pose, self.cfg.follow_offset)
+        leader, target = found
         e, bearing = signed_follow_error(*to_body(x.pose, *target))
         v = self.pid.step(e, x.dt)
         w = g.k1 * bearing
