@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+EXIT_STARTUP = 1
 EXIT_BAD_INPUT = 2
 
 
@@ -34,9 +35,16 @@ def main(argv: list[str] | None = None) -> int:
     if a.check:
         sys.stdout.write(cfg.to_json())
         return 0
+    from firmware.io.drive_master import DriveError
     from firmware.runtime.process import run_firmware
 
-    return run_firmware(cfg)
+    try:
+        return run_firmware(cfg)
+    except (DriveError, RuntimeError, OSError) as e:
+        # Start-up that cannot complete (a drive that will not enable, peers that never appear,
+        # a bus or port that cannot be opened): one line saying what, for a person or the bench.
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_STARTUP
 
 
 if __name__ == "__main__":
