@@ -65,16 +65,11 @@ class RobotController:
         """True for a planning leader: it can be given waypoints to drive."""
         return self.law.drives_route
 
-    @property
-    def route_index(self) -> int:
-        """Index of the waypoint the plan point is heading for (len(route) when done)."""
-        return getattr(self.law, "waypoint", 0)
-
     def set_route(self, waypoints: Sequence[tuple[float, float]]) -> None:
         if not self.law.drives_route:
             raise ValueError(f"robot {self.cfg.robot_id} ({self.cfg.controller}) has no planner to drive a route")
         self.cfg = replace(self.cfg, waypoints=tuple((float(x), float(y)) for x, y in waypoints))
-        self.law.set_route(self.cfg.waypoints)  # type: ignore[attr-defined]
+        self.law.set_route(self.cfg.waypoints)
 
     def formation_error(self, t: float, pose: Pose, heard: Mapping[int, RobotState]) -> float | None:
         """How far this robot is from its place in the formation [m], judged from what it heard

@@ -21,18 +21,18 @@ import socket
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from firmware.control.params import validate
 from firmware.gcs import commands, signing
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from firmware.gcs.mission import MissionProgress, Waypoint
 from firmware.gcs.mission_protocol import MissionServer
 from firmware.gcs.modes import MODE_FORMATION, MODE_GUIDED
+from firmware.gcs.parameters import ParamServer
 from firmware.gcs.signing import key_from_passphrase
 from firmware.gcs.streams import Streams
 from firmware.gcs.telemetry import CAPABILITIES, DEFAULT_INTERVALS_S, STREAMS, Snapshot, VehicleState
@@ -43,14 +43,6 @@ __all__ = ["CAPABILITIES", "GroundStationLink", "key_from_passphrase"]
 _DEFAULT_DATUM = Datum(*DEFAULT_DATUM)
 M = mavlink  # short name for the many message ids below
 _XY_IGNORED = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-
-
-def param_id(name: str) -> str:
-    """MAVLink param ids are at most 16 characters; the gains' field names fit."""
-    pid = name.upper()
-    if len(pid) > 16:
-        raise ValueError(f"parameter name {name!r} longer than 16 characters")
-    return pid
 
 
 def _ned_to_enu(north: float, east: float) -> tuple[float, float]:
@@ -96,7 +88,7 @@ class GroundStationLink:
         self.mav.robust_parsing = True
         if signing_key is not None:
             signing.enable(self.mav, signing_key)
-        self.gains = gains
+        self.params = ParamServer(self.mav, gains)
         self.datum = datum
         self.vehicle = VehicleState()
         self.stats = LinkStats()
@@ -245,43 +237,23 @@ class GroundStationLink:
         self.send_now(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
 
     # -- parameters ---------------------------------------------------------------------------
-    def _names(self) -> list[str]:
-        return [f.name for f in fields(self.gains)]
+    @property
+    def gains(self) -> Any:
+        return self.params.gains
 
-    def _send_param(self, name: str, index: int, count: int) -> None:
-        value = float(getattr(self.gains, name))
-        self.send(self.mav.param_value_encode(param_id(name).encode(), value, M.MAV_PARAM_TYPE_REAL32, count, index))
-
-    def _param_list(self, m: Any) -> None:
-        names = self._names()
-        for k, name in enumerate(names):
-            self._send_param(name, k, len(names))
-
-    def _param_read(self, m: Any) -> None:
-        names = self._names()
-        name = names[m.param_index] if 0 <= m.param_index < len(names) else m.param_id.rstrip("\0").lower()
-        if name in names:
-            self._send_param(name, names.index(name), len(names))
-
-    def _param_set(self, m: Any) -> None:
-        name, value = m.param_id.rstrip("\0").lower(), float(m.param_value)
-        names = self._names()
-        if name not in names:
-            return  # unknown parameter: no PARAM_VALUE, as the protocol says
-        candidate = replace(self.gains, **{name: value})
-        if not validate(candidate):
-            self.gains = candidate
-        else:
-            self.stats.rejected_params += 1  # the old value is re-sent below: the GCS sees the refusal
-        self._send_param(name, names.index(name), len(names))
+    def _param(self, m: Any) -> None:
+        handle = {"PARAM_REQUEST_LIST": self.params.request_list, "PARAM_REQUEST_READ": self.params.request_read}
+        for reply in handle.get(m.get_type(), self.params.set)(m):
+            self.send(reply)
+        self.stats.rejected_params = self.params.rejected
 
     # Incoming messages by type; the mission protocol's MISSION_* go to the mission server.
     _HANDLERS: dict[str, Callable[[GroundStationLink, Any], None]] = {
         "COMMAND_LONG": _command,
         "COMMAND_INT": _command,
-        "PARAM_REQUEST_LIST": _param_list,
-        "PARAM_REQUEST_READ": _param_read,
-        "PARAM_SET": _param_set,
+        "PARAM_REQUEST_LIST": _param,
+        "PARAM_REQUEST_READ": _param,
+        "PARAM_SET": _param,
         "SET_POSITION_TARGET_LOCAL_NED": _position_target_in,
         "MISSION_SET_CURRENT": _mission_set_current,
     }

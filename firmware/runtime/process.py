@@ -18,11 +18,12 @@ import math
 import signal
 import threading
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import canopen
 
+from firmware.control.robot import RobotConfig
 from firmware.control.tick import GroundCommands, RobotTick, TickInputs, TickOutputs
 from firmware.gcs.link import GroundStationLink
 from firmware.gcs.mission import Waypoint
@@ -41,8 +42,50 @@ HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is
 EXIT_FAULT = 3
 
 
+@dataclass
+class Links:
+    """The firmware's links to the world: the CAN bus with both drives' masters, the sensor link,
+    the fleet, the ground station. Tests hand the firmware fakes of these."""
+
+    network: canopen.Network  # its SYNC producer; the drives' masters are on it
+    left: DriveMaster
+    right: DriveMaster
+    sensors: SensorLink
+    neighbours: NeighbourLink
+    gcs: GroundStationLink | None
+
+    def close(self) -> None:
+        """Everything but the drives, which the firmware stops first (wheels to zero)."""
+        self.neighbours.close()
+        self.sensors.close()
+        if self.gcs is not None:
+            self.gcs.close()
+        self.network.disconnect()
+
+
+def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> Links:
+    d = cfg.drives
+    network = canopen.Network()
+    network.connect(interface=d.can_interface, channel=d.can_channel)
+    left = DriveMaster(network, d.left_node, Path(d.eds))
+    right = DriveMaster(network, d.right_node, Path(d.eds))
+    sensors = SensorLink(cfg.sensors.host, cfg.sensors.port)
+    gcs = None
+    if cfg.gcs is not None:
+        g = cfg.gcs
+        route = [Waypoint(x, y) for x, y in robot.waypoints] if drives_route else None
+        key = key_from_passphrase(Path(g.signing_key_file).read_text().strip()) if g.signing_key_file else None
+        tlog = Path(g.tlog) if g.tlog else None
+        gcs = GroundStationLink(
+            robot.robot_id, g.host, g.port, robot.gains, route=route, datum=cfg.datum, tlog=tlog, signing_key=key
+        )
+    z = cfg.zenoh
+    neighbours = NeighbourLink(z.fleet, robot.robot_id, z.listen, z.connect, reliable=cfg.loop.clock == "lockstep")
+    return Links(network, left, right, sensors, neighbours, gcs)
+
+
 class Firmware:
-    def __init__(self, cfg: FirmwareConfig) -> None:
+    def __init__(self, cfg: FirmwareConfig, links: Links | None = None) -> None:
         self.cfg = cfg
         self.lockstep = cfg.loop.clock == "lockstep"
         robot = cfg.robot_config()
@@ -52,24 +95,11 @@ class Firmware:
         self._stop = threading.Event()
         self._scan_used = -math.inf  # stamp of the last scan given to the tick
         self._last_status = 0.0
-        d = cfg.drives
-        self.network = canopen.Network()
-        self.network.connect(interface=d.can_interface, channel=d.can_channel)
-        self.left = DriveMaster(self.network, d.left_node, Path(d.eds))
-        self.right = DriveMaster(self.network, d.right_node, Path(d.eds))
-        self.sensors = SensorLink(cfg.sensors.host, cfg.sensors.port)
-        self.gcs: GroundStationLink | None = None
-        if cfg.gcs is not None:
-            g = cfg.gcs
-            ctrl = self.tick.ctrl
-            route = [Waypoint(x, y) for x, y in robot.waypoints] if ctrl.drives_route else None
-            key = key_from_passphrase(Path(g.signing_key_file).read_text().strip()) if g.signing_key_file else None
-            self.gcs = GroundStationLink(
-                robot.robot_id, g.host, g.port, robot.gains, route=route, datum=cfg.datum,
-                tlog=Path(g.tlog) if g.tlog else None, signing_key=key,
-            )  # fmt: skip
-        z = cfg.zenoh
-        self.link = NeighbourLink(z.fleet, robot.robot_id, z.listen, z.connect, reliable=self.lockstep)
+        self.links = links if links is not None else open_links(cfg, robot, self.tick.ctrl.drives_route)
+        ln = self.links
+        self.network, self.left, self.right, self.sensors, self.link, self.gcs = (
+            ln.network, ln.left, ln.right, ln.sensors, ln.neighbours, ln.gcs,
+        )  # fmt: skip
 
     @property
     def others(self) -> list[int]:
@@ -202,17 +232,13 @@ class Firmware:
 
     def close(self) -> None:
         for d in (self.left, self.right):
-            d.stop()
+            d.stop()  # wheels to zero first: statistics can wait
         if self.cfg.stats is not None:
             st = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
             if self.gcs is not None:
                 st["gcs"] = asdict(self.gcs.stats)
             Path(self.cfg.stats).write_text(json.dumps(st, indent=1))
-        self.link.close()
-        self.sensors.close()
-        if self.gcs is not None:
-            self.gcs.close()
-        self.network.disconnect()
+        self.links.close()
 
 
 def run_firmware(cfg: FirmwareConfig) -> int:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
@@ -53,6 +53,10 @@ class Law:
 
     def step(self, x: LawInput) -> Command:
         raise NotImplementedError
+
+    # A planning leader overrides this (drives_route = True).
+    def set_route(self, waypoints: Sequence[tuple[float, float]]) -> None:
+        raise ValueError(f"{type(self).__name__} drives no route")
 
     def leader_target(self, x: LawInput) -> tuple[RobotState, tuple[float, float]] | None:
         """Leader-follower laws: the leader's fresh state and the follow point (its pose +

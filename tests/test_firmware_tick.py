@@ -1,0 +1,153 @@
+"""The firmware process's tick with fake links (no CAN, no zenoh, no sockets), as ros2_controllers
+test a controller against fake interfaces: what it reads from each link, what it writes, and drive
+supervision. Between the pure tick's tests (test_tick.py) and the whole-fleet tests."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+from firmware.io.drive_master import Feedback
+from firmware.io.neighbours import LinkStats
+from firmware.io.sensors import PoseFix
+from firmware.laws.geometry import Pose
+from firmware.runtime.config import parse
+from firmware.runtime.process import Firmware, Links
+from firmware.wire.neighbour_state import RobotState
+from hil import scenario
+from hil.build import Wiring, firmware_config
+
+ENABLED = 0x0237  # statusword: operation enabled, remote
+
+
+@dataclass
+class FakeDrive:
+    velocity: int = 0
+    feedback: Feedback = field(default_factory=Feedback)
+    commands: list[int] = field(default_factory=list)
+    emcy_codes: list[int] = field(default_factory=list)
+    heartbeat_age_s: float = 0.01
+    answers: bool = True
+
+    def __post_init__(self) -> None:
+        self.feedback = Feedback(statusword=ENABLED, velocity_counts_per_s=self.velocity, tpdo_count=1)
+
+    @property
+    def operation_enabled(self) -> bool:
+        return self.feedback.statusword & 0x6F == 0x27
+
+    def expect_feedback(self) -> None: ...
+
+    def wait_feedback(self, timeout_s: float) -> bool:
+        return self.answers
+
+    def command(self, n: int) -> None:
+        self.commands.append(n)
+
+    def stop(self) -> None: ...
+
+
+@dataclass
+class FakeSensors:
+    pose: PoseFix | None = None
+    scan: object = None
+    waited: list[float] = field(default_factory=list)
+
+    def drain(self) -> None: ...
+
+    def wait_pose(self, t: float, timeout_s: float) -> bool:
+        self.waited.append(t)
+        return True
+
+    def wait_scan(self, t: float, timeout_s: float) -> bool:
+        return True
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class FakeNeighbours:
+    states: list[RobotState] = field(default_factory=list)
+    published: list[RobotState] = field(default_factory=list)
+    alive: set[int] = field(default_factory=set)
+    waited_for: list[tuple[list[int], int]] = field(default_factory=list)
+    stats: LinkStats = field(default_factory=LinkStats)
+
+    def latest(self) -> dict[int, RobotState]:
+        return {s.robot_id: s for s in sorted(self.states, key=lambda s: s.seq)}
+
+    def at_seq(self, seq: int) -> dict[int, RobotState]:
+        return {s.robot_id: s for s in self.states if s.seq == seq}
+
+    def wait_for(self, ids: list[int], seq: int, timeout_s: float) -> bool:
+        self.waited_for.append((list(ids), seq))
+        return True
+
+    def publish(self, s: RobotState) -> None:
+        self.published.append(s)
+
+    def close(self) -> None: ...
+
+
+def _firmware(clock: str) -> tuple[Firmware, Links, list[int]]:
+    sc = scenario.load("exp3-enhanced")  # robot 0 leads at 4 m/s, robot 1 follows 2 m to its right
+    cfg = parse(json.loads(firmware_config(sc, 1, Wiring(gcs=None), clock).to_json()))
+    syncs: list[int] = []
+    net = SimpleNamespace(sync=SimpleNamespace(transmit=lambda: syncs.append(1)), disconnect=lambda: None)
+    links = Links(net, FakeDrive(), FakeDrive(), FakeSensors(), FakeNeighbours(alive={0}), None)  # type: ignore[arg-type]
+    return Firmware(cfg, links), links, syncs
+
+
+def _leader(seq: int, t: float) -> RobotState:
+    return RobotState(0, seq, t, Pose(0.0, 4.0 * t, math.pi / 2), 4.0, 0.0, "leader", (0.0, 4.0 * t), (0.0, 4.0))
+
+
+def test_a_tick_reads_every_link_and_writes_both_drives_and_the_fleet() -> None:
+    fw, links, syncs = _firmware("realtime")
+    links.sensors.pose = PoseFix(0.0, Pose(4.0, 0.0, math.pi / 2))
+    links.neighbours.states = [_leader(0, 0.0)]
+    fw.run_tick(1, 0.01, 0.01)
+    assert syncs == [1]  # one SYNC per tick
+    (state,) = links.neighbours.published
+    assert state.robot_id == 1 and state.seq == 1 and state.pose == Pose(4.0, 0.0, math.pi / 2)
+    n_l, n_r = links.left.commands[-1], links.right.commands[-1]
+    assert n_l > 0 and n_r > 0  # the follower drives off after its leader
+    assert fw.stats.ticks == 1 and fw.stats.fault is None
+
+
+def test_lockstep_uses_exactly_the_previous_ticks_states() -> None:
+    fw, links, _ = _firmware("lockstep")
+    links.sensors.pose = PoseFix(0.05, Pose(4.0, 0.0, math.pi / 2))
+    links.neighbours.states = [_leader(4, 0.04), _leader(5, 0.05)]  # a faster leader already sent tick 5
+    fw.run_tick(5, 0.05, 0.01)
+    assert links.neighbours.waited_for == [([0], 4)] and links.sensors.waited == [0.05]
+    assert fw.tick._neighbours[0].seq == 4  # tick k steers by tick k-1, whatever else has arrived
+
+
+def test_a_faulted_drive_stops_both_wheels_for_good() -> None:
+    fw, links, _ = _firmware("realtime")
+    links.neighbours.states = [_leader(0, 0.0)]
+    links.sensors.pose = PoseFix(0.0, Pose(4.0, -3.0, math.pi / 2))
+    fw.run_tick(1, 0.01, 0.01)
+    assert links.left.commands[-1] != 0
+    links.right.emcy_codes.append(0x8250)
+    fw.run_tick(2, 0.02, 0.01)
+    assert fw.stats.fault == "right drive EMCY 0x8250"
+    assert links.left.commands[-1] == 0 and links.right.commands[-1] == 0
+    links.right.emcy_codes.clear()  # the fault stays until restart
+    fw.run_tick(3, 0.03, 0.01)
+    assert links.left.commands[-1] == 0 and fw.stats.fault == "right drive EMCY 0x8250"
+
+
+def test_a_silent_drive_and_a_missing_tpdo_are_seen() -> None:
+    fw, links, _ = _firmware("realtime")
+    links.left.answers = False
+    fw.run_tick(0, 0.0, 0.01)
+    assert fw.stats.tpdo_timeouts == 1 and fw.stats.fault is None
+    links.left.heartbeat_age_s = 0.5
+    fw.run_tick(1, 0.01, 0.01)
+    assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent")
+    links.right.feedback.statusword = 0x0218  # and a drive in FAULT would have been caught too
+    assert not links.right.operation_enabled
