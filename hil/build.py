@@ -161,6 +161,7 @@ def firmware_config(
         sensors=fwcfg.SensorSection("127.0.0.1", w.sensor_port),
         zenoh=fwcfg.ZenohSection(w.fleet, w.zenoh_listen, w.zenoh_connect),
         gcs=gcs,
+        network=None if sc.network.ideal else fwcfg.NetworkSection.of(sc.network),
         stats=w.stats,
     )
     return fwcfg.parse(json.loads(cfg.to_json()))  # the file as the firmware will read it

@@ -31,6 +31,23 @@ def _load(name: str) -> scenario.Scenario:
         sys.exit(EXIT_BAD_INPUT)
 
 
+def _impaired(sc: scenario.Scenario, a: argparse.Namespace) -> scenario.Scenario:
+    """--loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]."""
+    try:
+        return scenario.with_network(sc, a.loss, a.delay_ms, a.jitter_ms, a.seed)
+    except scenario.ScenarioError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        sys.exit(EXIT_BAD_INPUT)
+
+
+def _network_options(s: argparse.ArgumentParser) -> None:
+    g = s.add_argument_group("network impairment (over the scenario's [network]; README: 'Impaired networks')")
+    g.add_argument("--loss", type=float, help="probability a neighbour message is lost, 0..1")
+    g.add_argument("--delay-ms", type=float, help="latency of every neighbour message [ms]")
+    g.add_argument("--jitter-ms", type=float, help="extra latency, uniform in [0, J] per message [ms]")
+    g.add_argument("--seed", type=int, help="seed of the losses and jitter (same seed, same messages lost)")
+
+
 def cmd_scenarios(_: argparse.Namespace) -> int:
     t = Table("name", "robots", "duration [s]", "description")
     for name in scenario.builtin_names():
@@ -41,7 +58,7 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
-    sc = _load(a.scenario)
+    sc = _impaired(_load(a.scenario), a)
     dest = Path(a.out or f"runs/{sc.name}-sim")
     t0 = time.perf_counter()
     with Progress(
@@ -113,7 +130,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     from hil import fleet_run
     from hil.buses import BusError
 
-    sc = _load(a.scenario)
+    sc = _impaired(_load(a.scenario), a)
     _endpoint(a.gcs)
     _datum(a.datum)
     _signing_key(a.signing_key_file)  # bad input stops here, before any process starts
@@ -366,6 +383,7 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="run a scenario in the in-process reference engine")
     s.add_argument("scenario", help="built-in name (see `fleet scenarios`) or path to a .toml file")
     s.add_argument("--out", help="output directory (default runs/<name>-sim)")
+    _network_options(s)
     s.set_defaults(func=cmd_sim)
     s = sub.add_parser("reproduce", help="run the paper's experiments and compare with its numbers")
     s.add_argument("--out", default="runs/reproduce", help="output directory (default runs/reproduce)")
@@ -377,6 +395,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT for every robot's MAVLink, or none")
     _gcs_options(s)
+    _network_options(s)
     s.set_defaults(func=cmd_run)
     s = sub.add_parser("firmware", help="one robot's firmware process (what a real robot runs)")
     s.add_argument("--robot-id", type=int, required=True)

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import asdict
 
 from firmware.control.tick import RobotTick, TickInputs
+from firmware.io.radio import Inbox
 from firmware.laws.geometry import Pose
 from firmware.laws.obstacles import RangeScan
 from firmware.wire.neighbour_state import RobotState
@@ -28,6 +30,8 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
     every = scan_every(sc)
     inc = 2.0 * math.pi / sc.sensors.range_sectors
     avoiding = {rid: False for rid in ticks}
+    # The simulated radio (firmware.io.radio), as the HIL firmwares run it: off on an ideal network.
+    inboxes = None if sc.network.ideal else {rid: Inbox(sc.network, rid) for rid in ticks}
     for k in range(sc.ticks + 1):
         t = k * sc.dt_s
         _sample(rec, w, t, avoiding)
@@ -40,25 +44,34 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
             if k % every == 0:
                 ranges = w.range_scan(rid, sc.sensors.range_sectors, sc.sensors.range_max_m)
                 scan = RangeScan(list(ranges), 0.0, inc, sc.sensors.range_max_m)
+            own = Pose(*sim.pose_tuple())  # pose fix: ground truth every tick in this engine
+            heard = published if inboxes is None else inboxes[rid].deliver(t, own)
             out = tick.step(
                 TickInputs(
                     k=k,
                     t=t,
                     dt=sc.dt_s,
                     wheel_counts_per_s=(sim.left.velocity_counts_per_s, sim.right.velocity_counts_per_s),
-                    pose_fix=Pose(*sim.pose_tuple()),  # ground truth every tick in this engine
+                    pose_fix=own,
                     scan=scan,
-                    heard=published,
+                    heard=heard,
                 )
             )
             avoiding[rid] = out.command is not None and out.command.avoiding
             sim.left.target_counts_per_s, sim.right.target_counts_per_s = out.wheel_targets
             outgoing[rid] = out.state
         published = outgoing
+        if inboxes is not None:
+            for s in outgoing.values():  # on the air now; usable from the next tick at the earliest
+                for rid, box in inboxes.items():
+                    if rid != s.robot_id:
+                        box.offer(s, s.stamp_s + sc.dt_s)
         w.step(sc.dt_s)
         if progress is not None and (k % 100 == 0 or k == sc.ticks - 1):
             progress(k + 1, sc.ticks)
     rec.collisions = w.collisions
+    if inboxes is not None:
+        rec.network = {rid: asdict(box.stats) for rid, box in inboxes.items()}
     rec.path_length_m = {rid: r.path_length_m for rid, r in w.robots.items()}
     return rec
 

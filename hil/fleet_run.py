@@ -293,18 +293,22 @@ class Bench:
         rec, faults, wall_s = load_truth(truth_path, self.ids, self.sc.dt_s)
         rep = report.write(self.sc, rec, "hil", self.out)
         seconds = rec.t[-1] if rec.t else 0.0
-        loop, zen, gcs = {}, {}, {}
+        loop, zen, gcs, net = {}, {}, {}, {}
         for rid in self.ids:
             p = self.out / f"firmware{rid}.json"
             if p.exists():
                 st = json.loads(p.read_text())
                 loop[str(rid)] = st["loop"]
                 zen[str(rid)] = st["zenoh"]
+                if "network" in st:
+                    net[str(rid)] = st["network"]
                 if "gcs" in st:
                     gcs[str(rid)] = st["gcs"]
         rep["loop"] = loop
         rep["can"] = {str(rid): m.summary(seconds) | {"bus": m.label} for rid, m in zip(self.ids, self.monitors)}
         rep["zenoh"] = zen
+        if net:
+            rep["network"] = net  # the simulated radio, per receiver: dropped, of which partitioned, delayed
         if gcs:
             rep["gcs"] = gcs
         rep["transport"] = self.transport

@@ -32,7 +32,7 @@ def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
             for r in sc.robots
         ],
         "metrics": metrics.compute(sc, rec),
-    }
+    } | ({"network": {str(k): v for k, v in rec.network.items()}} if rec.network else {})
 
 
 def write_trajectories(rec: Recording, path: Path) -> None:

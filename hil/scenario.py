@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as _mavlink
 
 from firmware.control.params import bound_of, bounded, bounded_int, check, validate
 from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
+from firmware.io.radio import LinkQuality, NetworkModel, Partition, RadioRange
 from firmware.laws.consensus import adjacency, has_spanning_tree
 
 
@@ -98,6 +99,7 @@ class Scenario:
     goal_tolerance_m: float
     sensors: Sensors
     metrics: MetricsSpec
+    network: NetworkModel = NetworkModel()  # the neighbour exchange's simulated radio; ideal by default
 
     @property
     def ticks(self) -> int:
@@ -188,7 +190,7 @@ def _physical(d: Any, path: str, base: Physical) -> Physical:
 _ROBOT_KEYS = {"id", "role", "controller", "gains", "pose", "physical", "leader", "follow_offset", "formation_offset", "dwa"}
 _TOP_KEYS = {
     "name", "description", "dt_s", "duration_s", "robots", "graph", "obstacles", "goal", "waypoints",
-    "goal_tolerance_m", "physical", "sensors", "metrics",
+    "goal_tolerance_m", "physical", "sensors", "metrics", "network",
 }  # fmt: skip
 
 
@@ -290,6 +292,7 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
         goal_tolerance_m=_num(doc.get("goal_tolerance_m", 0.5), "goal_tolerance_m", 0.0, strict_low=True),
         sensors=_sensors(doc.get("sensors", {})),
         metrics=_dataclass_from(MetricsSpec, doc.get("metrics", {}), "metrics"),
+        network=_network(doc.get("network", {}), set(ids)),
     )
 
 
@@ -326,6 +329,73 @@ def _obstacle(d: Any, path: str) -> ObstacleSpec:
 
 def _sensors(d: Any) -> Sensors:
     return _dataclass_from(Sensors, d, "sensors")
+
+
+_LINK_KEYS = {"loss", "delay_ms", "jitter_ms"}
+
+
+def _quality(d: dict[str, Any], path: str, base: LinkQuality) -> LinkQuality:
+    loss = _num(d["loss"], f"{path}.loss", 0.0, 1.0) if "loss" in d else base.loss
+    delay = _num(d["delay_ms"], f"{path}.delay_ms", 0.0, 1e6) / 1e3 if "delay_ms" in d else base.delay_s
+    jitter = _num(d["jitter_ms"], f"{path}.jitter_ms", 0.0, 1e6) / 1e3 if "jitter_ms" in d else base.jitter_s
+    return LinkQuality(loss, delay, jitter)
+
+
+def _network(d: Any, ids: set[int]) -> NetworkModel:
+    """[network]: the simulated radio between the firmwares (firmware.io.radio)."""
+    d = _table(d, "network", _LINK_KEYS | {"seed", "links", "radio", "partitions"})
+    seed = _int(d.get("seed", 0), "network.seed")
+    default = _quality(d, "network", LinkQuality())
+    links: dict[tuple[int, int], LinkQuality] = {}
+    for k, raw in enumerate(_list(d.get("links", []), "network.links")):
+        p = f"network.links[{k}]"
+        e = _table(raw, p, _LINK_KEYS | {"from", "to"}, {"from", "to"})
+        a, b = _int(e["from"], f"{p}.from"), _int(e["to"], f"{p}.to")
+        for key, node in (("from", a), ("to", b)):
+            if node not in ids:
+                raise _fail(f"{p}.{key}", f"no robot with id {node}")
+        if a == b or (a, b) in links:
+            raise _fail(p, f"a link {a} -> {b} between two robots, once")
+        links[(a, b)] = _quality(e, p, default)
+    radio = None
+    if "radio" in d:
+        r = _table(d["radio"], "network.radio", {"range_m", "near_m"}, {"range_m"})
+        rng = _num(r["range_m"], "network.radio.range_m", 0.0, 1e6, strict_low=True)
+        near = _num(r.get("near_m", 0.0), "network.radio.near_m", 0.0, rng)
+        if near >= rng:
+            raise _fail("network.radio.near_m", f"must be below range_m ({rng})")
+        radio = RadioRange(rng, near)
+    parts = []
+    for k, raw in enumerate(_list(d.get("partitions", []), "network.partitions")):
+        p = f"network.partitions[{k}]"
+        e = _table(raw, p, {"start_s", "end_s", "groups"}, {"start_s", "end_s", "groups"})
+        start, end = _num(e["start_s"], f"{p}.start_s", 0.0), _num(e["end_s"], f"{p}.end_s", 0.0)
+        if end <= start:
+            raise _fail(f"{p}.end_s", f"must be after start_s ({start})")
+        groups, seen = [], set()
+        for g_k, g in enumerate(_list(e["groups"], f"{p}.groups")):
+            members = [_int(x, f"{p}.groups[{g_k}]") for x in _list(g, f"{p}.groups[{g_k}]")]
+            for rid in members:
+                if rid not in ids:
+                    raise _fail(f"{p}.groups[{g_k}]", f"no robot with id {rid}")
+                if rid in seen:
+                    raise _fail(f"{p}.groups[{g_k}]", f"robot {rid} is in two groups")
+                seen.add(rid)
+            groups.append(frozenset(members))
+        parts.append(Partition(start, end, tuple(groups)))
+    return NetworkModel(seed, default, links, radio, tuple(parts))
+
+
+def with_network(sc: Scenario, loss: float | None, delay_ms: float | None, jitter_ms: float | None, seed: int | None) -> Scenario:
+    """The command line's --loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]
+    defaults (per-link settings stay); ScenarioError names the option."""
+    n, q = sc.network, sc.network.default
+    q = LinkQuality(
+        q.loss if loss is None else _num(loss, "--loss", 0.0, 1.0),
+        q.delay_s if delay_ms is None else _num(delay_ms, "--delay-ms", 0.0, 1e6) / 1e3,
+        q.jitter_s if jitter_ms is None else _num(jitter_ms, "--jitter-ms", 0.0, 1e6) / 1e3,
+    )
+    return replace(sc, network=replace(n, default=q, seed=n.seed if seed is None else seed))
 
 
 # -- loading ---------------------------------------------------------------------------------

@@ -74,6 +74,7 @@ class FakeNeighbours:
     alive: set[int] = field(default_factory=set)
     waited_for: list[tuple[list[int], int]] = field(default_factory=list)
     stats: LinkStats = field(default_factory=LinkStats)
+    inbox: None = None  # no simulated radio
 
     def latest(self) -> dict[int, RobotState]:
         return {s.robot_id: s for s in sorted(self.states, key=lambda s: s.seq)}

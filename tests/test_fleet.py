@@ -186,3 +186,22 @@ def test_ctrl_c_stops_everything_and_reports(tmp_path: Path) -> None:
     rep = json.loads((out / "report.json").read_text())
     assert rep["failure"] == "interrupted (Ctrl-C)"
     assert _bench_processes(str(out)) == []  # every child's command line names the run's folder
+
+
+def test_lockstep_under_an_impaired_network_is_exact_and_equals_the_reference(tmp_path: Path) -> None:
+    """The simulated radio drops and delays the same messages in the HIL fleet as in the reference
+    engine (same seed), and a lockstep run under it reproduces exactly."""
+    sc = scenario.with_network(scenario.load("exp3-enhanced"), 0.2, 50.0, 10.0, 4)
+    runs = []
+    for name in ("a", "b"):
+        res = fleet_run.run(sc, "exp3-enhanced", tmp_path / name, "lockstep", "auto")
+        assert res.failure is None, res.failure
+        runs.append(res.report)
+    ta, tb = _truth(tmp_path / "a"), _truth(tmp_path / "b")
+    np.testing.assert_array_equal(ta["pose_1"], tb["pose_1"])
+    assert runs[0]["network"] == runs[1]["network"] and runs[0]["network"]["1"]["dropped"] > 100
+    ref = engine_sim.run(sc)
+    np.testing.assert_allclose(ta["pose_1"][:, :2], np.asarray(ref.pose[1])[:, :2], atol=1e-4)
+    assert runs[0]["network"]["1"] == ref.network[1]  # the very same messages lost and delayed
+    ideal = engine_sim.run(scenario.load("exp3-enhanced"))
+    assert np.max(np.abs(np.asarray(ideal.pose[1]) - np.asarray(ref.pose[1]))) > 1e-3  # and it did change the run

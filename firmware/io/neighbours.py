@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from firmware.io.radio import Inbox, NetworkModel
+from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
 
 QUEUE = 256  # states buffered between two drains of the loop
@@ -58,6 +60,8 @@ class NeighbourLink:
     listen: Sequence[str]
     connect: Sequence[str]
     reliable: bool = False  # lockstep: never drop a state
+    radio: NetworkModel | None = None  # the bench's simulated radio (firmware.io.radio); None: off
+    dt_s: float = 0.0  # lockstep: a state is usable from its stamp + dt (the next tick) on
     stats: LinkStats = field(default_factory=LinkStats)
 
     def __post_init__(self) -> None:
@@ -67,6 +71,7 @@ class NeighbourLink:
         # have published tick k while this robot still needs its tick k-1.
         self._recent: dict[int, deque[RobotState]] = {}
         self.alive: set[int] = set()
+        self.inbox = None if self.radio is None or self.radio.ideal else Inbox(self.radio, self.robot_id)
         self.session = zenoh.open(loopback_config(self.listen, self.connect))
         prefix = f"fleet/{self.fleet}"
         # Lockstep: BLOCK, since a neighbour waits for every single state and a dropped one costs
@@ -102,6 +107,8 @@ class NeighbourLink:
             if old is None or s.seq >= old.seq:
                 self._latest[s.robot_id] = s
             self._recent.setdefault(s.robot_id, deque(maxlen=HISTORY)).append(s)
+            if self.inbox is not None:
+                self.inbox.offer(s, s.stamp_s + self.dt_s if self.reliable else time.time())
             self._lock.notify_all()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -117,6 +124,8 @@ class NeighbourLink:
                 if not self.reliable:
                     self._recent.pop(rid, None)
                     self._latest.pop(rid, None)
+                    if self.inbox is not None:
+                        self.inbox.forget(rid)
             else:
                 self.alive.add(rid)
             self._lock.notify_all()
@@ -129,6 +138,13 @@ class NeighbourLink:
         self._pump()
         with self._lock:
             return dict(self._latest)
+
+    def delivered(self, t: float, own: Pose | None) -> dict[int, RobotState]:
+        """Through the simulated radio: each robot's newest state that has arrived by t."""
+        assert self.inbox is not None
+        self._pump()
+        with self._lock:
+            return self.inbox.deliver(t, own)
 
     def at_seq(self, seq: int) -> dict[int, RobotState]:
         """Each robot's state with exactly this sequence number, where still held."""

@@ -22,6 +22,7 @@ from firmware.control.params import validate
 from firmware.control.registry import laws
 from firmware.control.robot import RobotConfig
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
+from firmware.io.radio import LinkQuality, NetworkModel, Partition, RadioRange
 from firmware.laws.dwa import DwaParams
 from firmware.laws.geometry import Pose
 from firmware.laws.kinematics import WheelGeometry
@@ -96,6 +97,59 @@ class GcsSection:
 
 
 @dataclass(frozen=True)
+class LinkSection:
+    sender: int
+    receiver: int
+    loss: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class PartitionSection:
+    start_s: float
+    end_s: float
+    groups: tuple[tuple[int, ...], ...]
+
+
+@dataclass(frozen=True)
+class NetworkSection:
+    """The simulated radio on the neighbour exchange (firmware.io.radio); absent on a real robot."""
+
+    seed: int = 0
+    loss: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    links: tuple[LinkSection, ...] = ()
+    radio: RadioRange | None = None
+    partitions: tuple[PartitionSection, ...] = ()
+
+    def model(self) -> NetworkModel:
+        return NetworkModel(
+            seed=self.seed,
+            default=LinkQuality(self.loss, self.delay_s, self.jitter_s),
+            links={(k.sender, k.receiver): LinkQuality(k.loss, k.delay_s, k.jitter_s) for k in self.links},
+            radio=self.radio,
+            partitions=tuple(Partition(p.start_s, p.end_s, tuple(frozenset(g) for g in p.groups)) for p in self.partitions),
+        )
+
+    @staticmethod
+    def of(m: NetworkModel) -> NetworkSection:
+        q = m.default
+        return NetworkSection(
+            seed=m.seed,
+            loss=q.loss,
+            delay_s=q.delay_s,
+            jitter_s=q.jitter_s,
+            links=tuple(LinkSection(a, b, v.loss, v.delay_s, v.jitter_s) for (a, b), v in sorted(m.links.items())),
+            radio=m.radio,
+            partitions=tuple(
+                PartitionSection(p.start_s, p.end_s, tuple(tuple(sorted(g)) for g in p.groups)) for p in m.partitions
+            ),
+        )
+
+
+@dataclass(frozen=True)
 class LoopSection:
     clock: str  # realtime | lockstep
     dt_s: float
@@ -116,6 +170,7 @@ class FirmwareConfig:
     sensors: SensorSection = SensorSection()
     zenoh: ZenohSection = ZenohSection()
     gcs: GcsSection | None = None  # None: no ground-station link
+    network: NetworkSection | None = None  # None: the network as it is (no simulated radio)
     stats: str | None = None  # write loop, zenoh and gcs statistics here at exit (JSON)
 
     # -- what the firmware's pieces take ---------------------------------------------------
@@ -274,8 +329,24 @@ def _check(cfg: FirmwareConfig) -> None:
     for name, port in (("sensors.port", cfg.sensors.port), ("gcs.port", cfg.gcs.port if cfg.gcs else 1)):
         if not 1 <= port <= 65535:
             raise _fail(name, f"must be a UDP port 1..65535, got {port}")
+    if cfg.network is not None:
+        _check_network(cfg.network)
     if cfg.gcs is not None:
         try:
             Datum(*cfg.gcs.datum)
         except ValueError as e:
             raise _fail("gcs.datum", str(e)) from None
+
+
+def _check_network(n: NetworkSection) -> None:
+    for path, q in [("network", n), *((f"network.links[{k}]", q) for k, q in enumerate(n.links))]:
+        if not 0.0 <= q.loss <= 1.0:
+            raise _fail(f"{path}.loss", f"a probability in [0, 1], got {q.loss}")
+        if q.delay_s < 0 or q.jitter_s < 0:
+            raise _fail(path, "delay_s and jitter_s must be >= 0")
+    if n.radio is not None and not 0 <= n.radio.near_m < n.radio.range_m:
+        raise _fail("network.radio", "needs 0 <= near_m < range_m")
+    for k, p in enumerate(n.partitions):
+        members = [r for g in p.groups for r in g]
+        if p.end_s <= p.start_s or len(members) != len(set(members)):
+            raise _fail(f"network.partitions[{k}]", "needs end_s > start_s and groups that do not overlap")

@@ -31,6 +31,7 @@ from firmware.gcs.signing import key_from_passphrase
 from firmware.io.drive_master import DriveMaster
 from firmware.io.neighbours import NeighbourLink
 from firmware.io.sensors import SensorLink
+from firmware.laws.geometry import Pose
 from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
 from firmware.runtime.realtime import set_realtime_priority
@@ -80,7 +81,9 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
             robot.robot_id, g.host, g.port, robot.gains, route=route, datum=cfg.datum, tlog=tlog, signing_key=key
         )
     z = cfg.zenoh
-    neighbours = NeighbourLink(z.fleet, robot.robot_id, z.listen, z.connect, reliable=cfg.loop.clock == "lockstep")
+    radio = cfg.network.model() if cfg.network is not None else None
+    lockstep = cfg.loop.clock == "lockstep"
+    neighbours = NeighbourLink(z.fleet, robot.robot_id, z.listen, z.connect, reliable=lockstep, radio=radio, dt_s=cfg.loop.dt_s)
     return Links(network, left, right, sensors, neighbours, gcs)
 
 
@@ -142,7 +145,7 @@ class Firmware:
             wheel_counts_per_s=wheels,
             pose_fix=fix.pose if fix is not None else None,
             scan=scan.scan if new_scan else None,  # type: ignore[union-attr]
-            heard=self._heard(k),
+            heard=self._heard(k, t, fix.pose if fix is not None else None),
             ground=self._ground_commands(),
             fault=self.stats.fault,
         )
@@ -182,8 +185,11 @@ class Firmware:
         if k > 0 and not self.link.wait_for(alive, k - 1, timeout):
             lt["neighbours"] += 1
 
-    def _heard(self, k: int) -> dict[int, RobotState]:
-        """Lockstep: exactly the states of tick k-1 (deterministic); realtime: the latest."""
+    def _heard(self, k: int, t: float, own: Pose | None) -> dict[int, RobotState]:
+        """Lockstep: exactly the states of tick k-1 (deterministic); realtime: the latest. With
+        the bench's simulated radio: what it has delivered by t (firmware.io.radio)."""
+        if self.link.inbox is not None:
+            return self.link.delivered(t, own if own is not None else self.tick.pose)
         return self.link.at_seq(k - 1) if self.lockstep else self.link.latest()
 
     def _ground_commands(self) -> GroundCommands:
@@ -235,6 +241,8 @@ class Firmware:
             d.stop()  # wheels to zero first: statistics can wait
         if self.cfg.stats is not None:
             st = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
+            if self.link.inbox is not None:
+                st["network"] = asdict(self.link.inbox.stats)
             if self.gcs is not None:
                 st["gcs"] = asdict(self.gcs.stats)
             Path(self.cfg.stats).write_text(json.dumps(st, indent=1))
