@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict
 
 from firmware.control.tick import RobotTick, TickInputs
 from firmware.io.radio import Inbox
@@ -71,7 +70,7 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
             progress(k + 1, sc.ticks)
     rec.collisions = w.collisions
     if inboxes is not None:
-        rec.network = {rid: asdict(box.stats) for rid, box in inboxes.items()}
+        rec.network = {rid: box.stats.summary() for rid, box in inboxes.items()}
     rec.path_length_m = {rid: r.path_length_m for rid, r in w.robots.items()}
     return rec
 

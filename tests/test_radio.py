@@ -77,6 +77,15 @@ def test_range_and_partitions_cut_links() -> None:
     assert radio.fate(0, 1, 0, 0.0, 5.0) == 0.0 and radio.fate(0, 1, 0, 0.0, 31.0) is None
     assert _run(radio, 10, sender_x=40.0)[-1] == {}
     assert _run(radio, 10, sender_x=5.0)[-1][0].seq == 8
+    far, near, mid = Inbox(radio, 1), Inbox(radio, 1), Inbox(radio, 1)
+    for k in range(400):
+        far.offer(_state(0, k, 40.0), k * DT + DT)
+        near.offer(_state(0, k, 5.0), k * DT + DT)
+        mid.offer(_state(0, k, 25.0), k * DT + DT)  # 3/4 of the way from near_m to range_m: 75 % lost
+    for box in (far, near, mid):
+        box.deliver(1e9, Pose(0.0, 0.0, 0.0))
+    assert far.stats.summary()["edge_up"] == {"0": 0.0} and near.stats.summary()["edge_up"] == {"0": 1.0}
+    assert 0.17 < mid.stats.edge_up["0"] < 0.33
     part = NetworkModel(partitions=(Partition(0.03, 0.06, (frozenset({0}), frozenset({1}))),))
     got = _run(part, 12)
     assert [g[0].seq for g in got[1:]] == [0, 1, 2, 2, 2, 2, 6, 7, 8, 9, 10]  # seqs 3-5 sent inside the window

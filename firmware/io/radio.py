@@ -110,6 +110,24 @@ class RadioStats:
     dropped: int = 0  # lost to loss, range or a partition
     partitioned: int = 0  # of which: a partition
     delayed: int = 0  # delivered later than the unimpaired network would have
+    # Per sender (the edge sender -> this receiver): fraction of its states that got through, the
+    # edge's up-time as the digraph sees it (with [network.radio] it falls as robots drift apart).
+    edge_up: dict[str, float] = field(default_factory=dict)
+    _tried: dict[int, int] = field(default_factory=dict, repr=False)
+    _through: dict[int, int] = field(default_factory=dict, repr=False)
+
+    def count(self, sender: int, through: bool) -> None:
+        self._tried[sender] = self._tried.get(sender, 0) + 1
+        self._through[sender] = self._through.get(sender, 0) + through
+        self.edge_up[str(sender)] = self._through[sender] / self._tried[sender]
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "dropped": self.dropped,
+            "partitioned": self.partitioned,
+            "delayed": self.delayed,
+            "edge_up": dict(sorted(self.edge_up.items())),
+        }
 
 
 @dataclass
@@ -153,6 +171,7 @@ class Inbox:
                 s = m.state
                 dist = None if own is None else math.hypot(s.pose.x - own.x, s.pose.y - own.y)
                 delay = self.model.fate(s.robot_id, self.receiver, s.seq, s.stamp_s, dist)
+                self.stats.count(s.robot_id, delay is not None)
                 if delay is None:
                     self.stats.dropped += 1
                     self.stats.partitioned += self.model.partitioned(s.robot_id, self.receiver, s.stamp_s)

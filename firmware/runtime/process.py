@@ -242,7 +242,7 @@ class Firmware:
         if self.cfg.stats is not None:
             st = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
             if self.link.inbox is not None:
-                st["network"] = asdict(self.link.inbox.stats)
+                st["network"] = self.link.inbox.stats.summary()
             if self.gcs is not None:
                 st["gcs"] = asdict(self.gcs.stats)
             Path(self.cfg.stats).write_text(json.dumps(st, indent=1))
