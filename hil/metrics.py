@@ -91,6 +91,29 @@ def e_metric(sc: Scenario, devs: dict[int, np.ndarray]) -> float | None:
     return float(d[:n].mean())
 
 
+def partition_effects(sc: Scenario, rec: Recording, devs: dict[int, np.ndarray]) -> list[dict[str, Any]]:
+    """Per network partition: the formation error RMS inside its window, and the time from its
+    end until every follower's deviation is below formation_tolerance_m for formation_hold_s
+    (None: it never re-formed in the run)."""
+    if not devs:
+        return []
+    t = np.asarray(rec.t)
+    worst = np.stack(list(devs.values())).max(axis=0)
+    stacked = np.stack(list(devs.values()))
+    hold = max(1, round(sc.metrics.formation_hold_s / sc.dt_s))
+    out = []
+    for p in sc.network.partitions:
+        inside = (t >= p.start_s) & (t < p.end_s)
+        rms = float(np.sqrt(np.mean(stacked[:, inside] ** 2))) if inside.any() else None
+        after = np.nonzero(t >= p.end_s)[0]
+        reform = None
+        if len(after):
+            i = _first_stay_below(worst[after[0] :], sc.metrics.formation_tolerance_m, hold)
+            reform = None if i is None else float(t[after[0] + i] - p.end_s)
+        out.append({"start_s": p.start_s, "end_s": p.end_s, "formation_error_rms_m": rms, "reform_time_s": reform})
+    return out
+
+
 def compute(sc: Scenario, rec: Recording) -> dict[str, Any]:
     devs = deviations(sc, rec)
     goal = sc.goal
@@ -124,4 +147,4 @@ def compute(sc: Scenario, rec: Recording) -> dict[str, Any]:
         "E_m": e_metric(sc, devs),
         "settling_time_s": st,
         "settling_distance_m": sd,
-    }
+    } | ({"partitions": partition_effects(sc, rec, devs)} if sc.network.partitions else {})

@@ -129,3 +129,20 @@ def test_reference_engine_under_loss_delay_and_jitter_keeps_the_square() -> None
     assert all(d > 0 for d in drops) and math.isclose(sum(drops) / (4 * 3 * sc.ticks), 0.2, abs_tol=0.02)
     again = engine_sim.run(sc)
     assert again.pose == rec.pose  # seeded: the same run twice
+
+
+def test_a_partition_hurts_the_formation_and_the_report_says_how_long_it_took_to_reform() -> None:
+    import dataclasses
+
+    base = scenario.load("exp3-enhanced")  # the follower keeps 2 m to the leader's right at 4 m/s
+    cut = Partition(3.0, 4.0, (frozenset({0}), frozenset({1})))
+    sc = dataclasses.replace(base, network=NetworkModel(partitions=(cut,)))
+    m = metrics.compute(sc, engine_sim.run(sc))
+    (p,) = m["partitions"]
+    ideal = metrics.compute(base, engine_sim.run(base))
+    assert "partitions" not in ideal
+    # Deaf to its leader the follower stops (its leader's state goes stale after 0.3 s) and falls behind...
+    assert p["formation_error_rms_m"] > 1.0
+    # ...and catches up once the link is back.
+    assert p["reform_time_s"] is not None and 0.0 < p["reform_time_s"] < 6.0
+    assert m["collisions"] == 0
