@@ -81,6 +81,7 @@ def robot_config(sc: Scenario, spec: RobotSpec) -> RobotConfig:
         waypoints=sc.waypoints if spec.role == "leader" else (),
         dwa=dwa_params(spec.physical) if spec.dwa else None,
         neighbour_timeout_s=neighbour_timeout_s(sc),
+        fleet_leader=sc.leader.id if sc.leader is not None and spec.role == "follower" else None,
     )
 
 
@@ -128,6 +129,7 @@ def firmware_config(
         waypoints=tuple(rc.waypoints),
         dwa=rc.dwa,
         neighbour_timeout_s=timeout,
+        fleet_leader=rc.fleet_leader,
     )
     w = wiring
     gcs = None
@@ -163,6 +165,7 @@ def firmware_config(
         gcs=gcs,
         network=None if sc.network.ideal else fwcfg.NetworkSection.of(sc.network),
         stats=w.stats,
+        kill_at_tick=next((f.tick(sc.dt_s) for f in sc.faults if f.kind == "kill" and f.robot == robot_id), None),
     )
     return fwcfg.parse(json.loads(cfg.to_json()))  # the file as the firmware will read it
 

@@ -163,8 +163,9 @@ def cmd_run(a: argparse.Namespace) -> int:
     try:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
             result = fleet_run.run(
-                sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs
-            )
+                sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs,
+                on_robot_failure=a.on_robot_failure,
+            )  # fmt: skip
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
         return EXIT_BAD_INPUT
@@ -394,6 +395,10 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT for every robot's MAVLink, or none")
+    s.add_argument(
+        "--on-robot-failure", choices=("continue", "stop"), default="continue",
+        help="a robot whose firmware dies leaves the fleet and the run goes on (continue, default), or the run ends (stop)",
+    )  # fmt: skip
     _gcs_options(s)
     _network_options(s)
     s.set_defaults(func=cmd_run)

@@ -15,7 +15,7 @@ from firmware.laws.obstacles import RangeScan
 from firmware.wire.neighbour_state import RobotState
 from hil.build import robot_config, scan_every, world
 from hil.recording import Recording
-from hil.scenario import Scenario
+from hil.scenario import DRIVE_FAULT_EMCY, Scenario
 from robot_sim.world import World
 
 ProgressFn = Callable[[int, int], None]
@@ -31,6 +31,7 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
     avoiding = {rid: False for rid in ticks}
     # The simulated radio (firmware.io.radio), as the HIL firmwares run it: off on an ideal network.
     inboxes = None if sc.network.ideal else {rid: Inbox(sc.network, rid) for rid in ticks}
+    faults = _Faults(sc)
     for k in range(sc.ticks + 1):
         t = k * sc.dt_s
         _sample(rec, w, t, avoiding)
@@ -39,12 +40,16 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
         outgoing: dict[int, RobotState] = {}
         for rid, tick in ticks.items():
             sim = w.robots[rid]
+            if faults.dead(rid, k):  # killed: publishes nothing, its drives stop (as robot_sim's do)
+                sim.left.target_counts_per_s = sim.right.target_counts_per_s = 0
+                continue
+            dropout = faults.dropout(rid, t)
             scan = None
-            if k % every == 0:
+            if k % every == 0 and not dropout:
                 ranges = w.range_scan(rid, sc.sensors.range_sectors, sc.sensors.range_max_m)
                 scan = RangeScan(list(ranges), 0.0, inc, sc.sensors.range_max_m)
-            own = Pose(*sim.pose_tuple())  # pose fix: ground truth every tick in this engine
-            heard = published if inboxes is None else inboxes[rid].deliver(t, own)
+            own = None if dropout else Pose(*sim.pose_tuple())  # pose fix: ground truth every tick here
+            heard = published if inboxes is None else inboxes[rid].deliver(t, own if own is not None else tick.pose)
             out = tick.step(
                 TickInputs(
                     k=k,
@@ -54,10 +59,13 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
                     pose_fix=own,
                     scan=scan,
                     heard=heard,
+                    fault=faults.drive_fault(rid, k),
                 )
             )
             avoiding[rid] = out.command is not None and out.command.avoiding
             sim.left.target_counts_per_s, sim.right.target_counts_per_s = out.wheel_targets
+            for side in faults.faulted_drives(rid, k):  # a drive in FAULT holds its wheel at zero
+                getattr(sim, side).target_counts_per_s = 0
             outgoing[rid] = out.state
         published = outgoing
         if inboxes is not None:
@@ -69,10 +77,37 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
         if progress is not None and (k % 100 == 0 or k == sc.ticks - 1):
             progress(k + 1, sc.ticks)
     rec.collisions = w.collisions
+    rec.deaths = {f.robot: {"fate": "ended in fault (planned)", "t_s": f.at_s} for f in faults.drives}
+    rec.deaths |= {rid: {"fate": "killed (planned)", "t_s": k * sc.dt_s} for rid, k in faults.kill.items()}
     if inboxes is not None:
         rec.network = {rid: box.stats.summary() for rid, box in inboxes.items()}
     rec.path_length_m = {rid: r.path_length_m for rid, r in w.robots.items()}
     return rec
+
+
+class _Faults:
+    """The scenario's planned faults, as the HIL fleet applies them (the same tick, the same
+    effect): kill -> the robot is gone from that tick; drive_fault -> EMCY from that drive, the
+    robot in fault; sensor_dropout -> no pose fix and no scan in the window."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.dt = sc.dt_s
+        self.kill = {f.robot: f.tick(sc.dt_s) for f in sc.faults if f.kind == "kill"}
+        self.drives = [f for f in sc.faults if f.kind == "drive_fault"]
+        self.dropouts = [f for f in sc.faults if f.kind == "sensor_dropout"]
+
+    def dead(self, rid: int, k: int) -> bool:
+        return rid in self.kill and k >= self.kill[rid]
+
+    def dropout(self, rid: int, t: float) -> bool:
+        return any(f.robot == rid and f.active(t) for f in self.dropouts)
+
+    def faulted_drives(self, rid: int, k: int) -> list[str]:
+        return [f.drive for f in self.drives if f.robot == rid and k >= f.tick(self.dt)]
+
+    def drive_fault(self, rid: int, k: int) -> str | None:
+        first = min((f for f in self.drives if f.robot == rid and k >= f.tick(self.dt)), key=lambda f: f.at_s, default=None)
+        return None if first is None else f"{first.drive} drive EMCY 0x{DRIVE_FAULT_EMCY:04X}"
 
 
 def _sample(rec: Recording, w: World, t: float, avoiding: dict[int, bool]) -> None:

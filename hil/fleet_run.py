@@ -26,12 +26,12 @@ import numpy as np
 
 from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
 from firmware.runtime.realtime import set_realtime_priority
-from hil import metrics, report
+from hil import fates, metrics, report
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import resolve
 from hil.can_monitor import BusMonitor
 from hil.recording import Recording
-from hil.scenario import Scenario
+from hil.scenario import DRIVE_FAULT_EMCY, Scenario
 
 # Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
 # right they run at normal priority. Realtime: the firmware above the simulated hardware (its
@@ -41,6 +41,7 @@ from hil.scenario import Scenario
 FIRMWARE_RT_PRIORITY = 20
 SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
 MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/can_monitor.py)
+EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
 READY_TIMEOUT_S = 60.0  # start-up of a child (imports numpy, zenoh, can; slower in a VM)
 
 
@@ -82,6 +83,7 @@ class Child:
     stderr_tail: list[str] = field(default_factory=list)
     ready: threading.Event = field(default_factory=threading.Event)
     expected_exit: bool = False
+    robot: int | None = None  # a firmware's robot id
 
     def start_readers(self) -> None:
         threading.Thread(target=self._read_out, daemon=True).start()
@@ -96,6 +98,7 @@ class Child:
                 continue
             if msg.get("ready"):
                 self.ready.set()
+            msg["_rx_wall_s"] = time.time()  # when the bench read it (maps robot_sim's sim time to the wall)
             self.lines.append(msg)
 
     def _read_err(self) -> None:
@@ -141,8 +144,12 @@ class Bench:
         transport: str,
         fleet: str | None = None,
         gcs: GcsOptions = GcsOptions(),
+        on_robot_failure: str = "continue",
     ) -> None:
         self.gcs = gcs
+        self.on_robot_failure = on_robot_failure  # continue: a robot that dies leaves the fleet; stop: ends the run
+        self.fates: dict[int, dict[str, Any]] = {}  # robots whose firmware exited before the end
+        self.planned_kills = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
         self.tag = f"cf{os.getpid()}"
         self.fleet = fleet or self.tag
@@ -154,7 +161,7 @@ class Bench:
         self._stopping = False
 
     # -- start -----------------------------------------------------------------------------
-    def _spawn(self, name: str, argv: list[str], rt_priority: int = 0) -> Child:
+    def _spawn(self, name: str, argv: list[str], rt_priority: int = 0, robot: int | None = None) -> Child:
         proc = subprocess.Popen(
             [sys.executable, *argv],
             stdin=subprocess.PIPE,
@@ -166,7 +173,7 @@ class Bench:
         # Set from outside, as chrt does, before the child's interpreter has started a thread:
         # every thread it starts inherits the policy.
         set_realtime_priority(rt_priority, proc.pid)
-        child = Child(name, proc)
+        child = Child(name, proc, robot=robot)
         child.start_readers()
         self.children.append(child)
         return child
@@ -192,6 +199,7 @@ class Bench:
                  "hil_port": hil_ports[rid], "left_node": LEFT_NODE, "right_node": RIGHT_NODE}
                 for rid, b in zip(self.ids, self.buses)
             ],
+            "faults": sim_faults(self.sc),
         }  # fmt: skip
         (self.out / "sim-spec.json").write_text(json.dumps(spec, indent=1))
         sim = self._spawn(
@@ -217,7 +225,7 @@ class Bench:
             cfg = firmware_config(self.sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY)
             path = self.out / "config" / f"robot{rid}.json"
             path.write_text(cfg.to_json())
-            fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)]))
+            fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid))
         self._await_ready(fws)
         assert sim.proc.stdin is not None
         sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
@@ -247,7 +255,10 @@ class Bench:
                     continue
                 if self.failure is None and not self._stopping:
                     why = " | ".join(c.stderr_tail[-3:]) or "no message"
-                    self.failure = f"{c.name} exited with code {rc}: {why}"
+                    if c.robot is None or self.on_robot_failure == "stop":
+                        self.failure = f"{c.name} exited with code {rc}: {why}"
+                    elif c.robot not in self.fates:
+                        self._robot_left(c, rc, why)
             if self.failure is not None or (
                 sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)
             ):
@@ -266,6 +277,58 @@ class Bench:
             if on_progress is not None:
                 on_progress(self)
             time.sleep(0.2)
+
+    def _robot_left(self, c: Child, rc: int, why: str) -> None:
+        """A firmware died and the run goes on: its fate is recorded; in lockstep robot_sim is
+        told, so the world does not wait for a robot that is gone (in realtime the drives' RPDO
+        watchdog finds out by itself, as on a real robot)."""
+        rid = c.robot
+        assert rid is not None
+        prog = self.sim_progress()
+        t_s = prog["t"] if prog else None
+        if rc == EXIT_FAULT:  # it ran its ticks to the end, in fault (a drive faulted or fell silent)
+            plan = next((f for f in self.sc.faults if f.robot == rid and f.kind == "drive_fault"), None)
+            planned, fate = plan is not None, "ended in fault (planned)" if plan else "ended in fault (unplanned)"
+            t_s = plan.at_s if plan else None  # when the fault came: the loop's report says
+        else:
+            planned = rid in self.planned_kills and rc == -signal.SIGKILL
+            fate = "killed (planned)" if planned else "died (unplanned)"
+            t_s = self.planned_kills[rid] if planned else t_s
+        self.fates[rid] = {
+            "fate": fate,
+            "exit_code": rc,
+            "t_s": t_s,
+            "why": None if planned else why,
+        }
+        if self.clock == "lockstep":
+            sim = self.children[0]
+            if sim.proc.poll() is None and sim.proc.stdin is not None:
+                try:
+                    sim.proc.stdin.write(f"dead {rid}\n")
+                    sim.proc.stdin.flush()
+                except OSError:
+                    pass  # robot_sim is gone too; supervision sees to that
+
+    def _deaths(self) -> dict[int, dict[str, Any]]:
+        """The fates, a realtime kill's time taken from the firmware's last words (its wall clock
+        mapped to sim time through robot_sim's progress)."""
+        out = {}
+        for rid, f in self.fates.items():
+            f = dict(f)
+            child = next(c for c in self.children if c.robot == rid)
+            last = next((m for m in reversed(child.lines) if "kill" in m), None)
+            if last is not None and self.clock == "realtime":
+                f["t_s"] = fates.sim_time_at(self.children[0].lines, last["wall_s"])
+            out[rid] = f
+        return out
+
+    @property
+    def unplanned_deaths(self) -> list[str]:
+        return [
+            f"robot {rid} {f['fate']} (exit {f['exit_code']}): {f['why']}"
+            for rid, f in self.fates.items()
+            if not f["fate"].endswith("(planned)")
+        ]
 
     def stop(self) -> None:
         """End every process this bench started, by pid: SIGTERM, then SIGKILL after 5 s."""
@@ -311,6 +374,8 @@ class Bench:
             rep["network"] = net  # the simulated radio, per receiver: dropped, of which partitioned, delayed
         if gcs:
             rep["gcs"] = gcs
+        if self.sc.faults or self.fates:
+            rep["fates"] = fates.fates(self.sc, rec, self._deaths())
         rep["transport"] = self.transport
         rep["clock"] = self.clock
         rep["failure"] = self.failure
@@ -319,6 +384,17 @@ class Bench:
         rep["realtime_factor"] = seconds / wall_s if wall_s > 0 else None
         (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
         return rep
+
+
+def sim_faults(sc: Scenario) -> list[tuple[int, int, int, str, int, int]]:
+    """The planned faults robot_sim plays, in its spec's terms (robot_sim.server.SimOptions.faults)."""
+    node = {"left": LEFT_NODE, "right": RIGHT_NODE}
+    out = []
+    for f in sc.faults:
+        if f.kind in ("drive_fault", "sensor_dropout"):
+            start = f.tick(sc.dt_s)
+            out.append((f.robot, start, start + round(f.duration_s / sc.dt_s), f.kind, node[f.drive], DRIVE_FAULT_EMCY))
+    return out
 
 
 def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[str, str], float]:
@@ -355,8 +431,9 @@ def run(
     transport: str,
     on_progress: Any = None,
     gcs: GcsOptions = GcsOptions(),
+    on_robot_failure: str = "continue",
 ) -> RunResult:
-    bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs)
+    bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure)
 
     def on_sigint(*_: object) -> None:
         bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure
@@ -375,4 +452,9 @@ def run(
     except RuntimeError as e:
         rep = {"scenario": sc.name, "engine": "hil", "failure": bench.failure or str(e)}
         (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
-    return RunResult(rep, out, bench.failure)
+    # A robot that died unplanned fails the run, but only now: the run went on and wrote everything.
+    failure = bench.failure or ("; ".join(bench.unplanned_deaths) or None)
+    if failure != rep.get("failure"):
+        rep["failure"] = failure
+        (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    return RunResult(rep, out, failure)

@@ -29,5 +29,6 @@ def run_robot_sim(spec_path: Path) -> int:
         heading_noise_rad=spec.get("heading_noise_rad", 0.0),
         lockstep_timeout_s=spec.get("lockstep_timeout_s", 10.0),
         wait_for_go=spec["clock"] == "realtime",
+        faults=tuple(tuple(f) for f in spec.get("faults", [])),  # type: ignore[misc]
     )
     return serve(world(sc), wiring, opt, Path(spec["truth"]))

@@ -21,6 +21,7 @@ class Recording:
     avoiding: dict[int, list[bool]] = field(default_factory=dict)  # DWA engaged on this tick
     path_length_m: dict[int, float] = field(default_factory=dict)
     collisions: int = 0
+    deaths: dict[int, dict[str, object]] = field(default_factory=dict)  # reference engine: the planned kills
     network: dict[int, dict[str, object]] = field(default_factory=dict)  # per receiver: the radio's drops, delays, edge up-time
 
     def __post_init__(self) -> None:

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from hil import metrics, plots
+from hil import fates, metrics, plots
 from hil.recording import Recording
 from hil.scenario import Scenario
 
@@ -15,24 +15,28 @@ REPORT_KEYS = ("scenario", "engine", "dt_s", "duration_s", "ticks", "robots", "m
 
 
 def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
-    return {
-        "scenario": sc.name,
-        "engine": engine,
-        "dt_s": sc.dt_s,
-        "duration_s": sc.duration_s,
-        "ticks": len(rec.t) - 1,
-        "robots": [
-            {
-                "id": r.id,
-                "role": r.role,
-                "controller": r.controller,
-                "final_pose": list(rec.pose[r.id][-1]),
-                "path_length_m": rec.path_length_m.get(r.id, 0.0),
-            }
-            for r in sc.robots
-        ],
-        "metrics": metrics.compute(sc, rec),
-    } | ({"network": {str(k): v for k, v in rec.network.items()}} if rec.network else {})
+    return (
+        {
+            "scenario": sc.name,
+            "engine": engine,
+            "dt_s": sc.dt_s,
+            "duration_s": sc.duration_s,
+            "ticks": len(rec.t) - 1,
+            "robots": [
+                {
+                    "id": r.id,
+                    "role": r.role,
+                    "controller": r.controller,
+                    "final_pose": list(rec.pose[r.id][-1]),
+                    "path_length_m": rec.path_length_m.get(r.id, 0.0),
+                }
+                for r in sc.robots
+            ],
+            "metrics": metrics.compute(sc, rec),
+        }
+        | ({"network": {str(k): v for k, v in rec.network.items()}} if rec.network else {})
+        | ({"fates": fates.fates(sc, rec, rec.deaths)} if sc.faults and engine == "sim" else {})
+    )
 
 
 def write_trajectories(rec: Recording, path: Path) -> None:

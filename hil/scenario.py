@@ -86,6 +86,29 @@ class ObstacleSpec:
     radius: float
 
 
+FAULT_KINDS = ("kill", "drive_fault", "sensor_dropout")
+DRIVE_FAULT_EMCY = 0x2310  # CiA 301/402: continuous over-current, device output side
+_TIMED_FAULTS = ("sensor_dropout",)  # these need duration_s
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """A planned fault: at at_s, robot's firmware is killed (SIGKILL), or one of its drives faults
+    (EMCY), or its pose fix and range scan stop for duration_s."""
+
+    robot: int
+    at_s: float
+    kind: str
+    duration_s: float = 0.0
+    drive: str = "left"  # drive_fault: which wheel
+
+    def tick(self, dt: float) -> int:
+        return round(self.at_s / dt)
+
+    def active(self, t: float) -> bool:
+        return self.at_s - 1e-9 <= t < self.at_s + self.duration_s - 1e-9
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -100,6 +123,7 @@ class Scenario:
     sensors: Sensors
     metrics: MetricsSpec
     network: NetworkModel = NetworkModel()  # the neighbour exchange's simulated radio; ideal by default
+    faults: tuple[FaultSpec, ...] = ()
 
     @property
     def ticks(self) -> int:
@@ -190,7 +214,7 @@ def _physical(d: Any, path: str, base: Physical) -> Physical:
 _ROBOT_KEYS = {"id", "role", "controller", "gains", "pose", "physical", "leader", "follow_offset", "formation_offset", "dwa"}
 _TOP_KEYS = {
     "name", "description", "dt_s", "duration_s", "robots", "graph", "obstacles", "goal", "waypoints",
-    "goal_tolerance_m", "physical", "sensors", "metrics", "network",
+    "goal_tolerance_m", "physical", "sensors", "metrics", "network", "faults",
 }  # fmt: skip
 
 
@@ -293,6 +317,7 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
         sensors=_sensors(doc.get("sensors", {})),
         metrics=_dataclass_from(MetricsSpec, doc.get("metrics", {}), "metrics"),
         network=_network(doc.get("network", {}), set(ids)),
+        faults=_faults(doc.get("faults", []), set(ids), duration),
     )
 
 
@@ -384,6 +409,31 @@ def _network(d: Any, ids: set[int]) -> NetworkModel:
             groups.append(frozenset(members))
         parts.append(Partition(start, end, tuple(groups)))
     return NetworkModel(seed, default, links, radio, tuple(parts))
+
+
+def _faults(d: Any, ids: set[int], duration: float) -> tuple[FaultSpec, ...]:
+    out = []
+    for k, raw in enumerate(_list(d, "faults")):
+        p = f"faults[{k}]"
+        e = _table(raw, p, {"robot", "at_s", "kind", "duration_s", "drive"}, {"robot", "at_s", "kind"})
+        rid = _int(e["robot"], f"{p}.robot")
+        if rid not in ids:
+            raise _fail(f"{p}.robot", f"no robot with id {rid}")
+        kind = e["kind"]
+        if kind not in FAULT_KINDS:
+            raise _fail(f"{p}.kind", f"one of {', '.join(FAULT_KINDS)}, got {kind!r}")
+        at = _num(e["at_s"], f"{p}.at_s", 0.0, duration, strict_low=True)
+        dur = _num(e["duration_s"], f"{p}.duration_s", 0.0, 1e6, strict_low=True) if "duration_s" in e else 0.0
+        if kind in _TIMED_FAULTS and dur <= 0:
+            raise _fail(f"{p}.duration_s", f"a {kind} needs a duration")
+        drive = e.get("drive", "left")
+        if drive not in ("left", "right"):
+            raise _fail(f"{p}.drive", f"'left' or 'right', got {drive!r}")
+        out.append(FaultSpec(rid, at, kind, dur, drive))
+    killed = [f.robot for f in out if f.kind == "kill"]
+    if len(killed) != len(set(killed)):
+        raise _fail("faults", "a robot can be killed once")
+    return tuple(out)
 
 
 def with_network(sc: Scenario, loss: float | None, delay_ms: float | None, jitter_ms: float | None, seed: int | None) -> Scenario:

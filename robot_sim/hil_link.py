@@ -99,5 +99,27 @@ class HilSender:
             )
         )
 
+    def send_pose_lost(self, t_s: float) -> None:
+        """The localisation has failed (a sensor dropout): ODOMETRY with quality -1, as MAVLink
+        says an estimator reports failure, and no position."""
+        nan = math.nan
+        self.mav.send(
+            self.mav.odometry_encode(
+                int(round(t_s * 1e6)), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, nan, nan, 0.0,
+                [nan, nan, nan, nan], nan, nan, nan, nan, nan, nan, [nan] * 21, [nan] * 21, 0,
+                mavlink.MAV_ESTIMATOR_TYPE_VISION, -1,
+            )
+        )  # fmt: skip
+
+    def send_scan_lost(self, t_s: float, max_range_m: float) -> None:
+        """The range sensor gives nothing (a dropout): every sector UINT16_MAX, 'unknown'."""
+        max_cm = min(int(max_range_m * 100), 65534)
+        self.mav.send(
+            self.mav.obstacle_distance_encode(
+                int(round(t_s * 1e6)), mavlink.MAV_DISTANCE_SENSOR_LASER, [65535] * SECTORS, 5, 0, max_cm, 5.0, 0.0,
+                mavlink.MAV_FRAME_BODY_FRD,
+            )
+        )  # fmt: skip
+
     def close(self) -> None:
         self._out.sock.close()

@@ -59,6 +59,9 @@ class SimOptions:
     lockstep_timeout_s: float = 10.0
     progress_every: int = 50  # ticks between progress lines on stdout
     wait_for_go: bool = False  # realtime: start the clock on a line on stdin
+    # Planned faults robot_sim itself plays: (robot, from tick, until tick, kind, node id, EMCY code)
+    # with kind "drive_fault" (the node faults at the tick) or "sensor_dropout" (no fix, no scan).
+    faults: tuple[tuple[int, int, int, str, int, int], ...] = ()
 
 
 @dataclass
@@ -150,11 +153,39 @@ class SimServer:
     def _pending_any(self, count: int) -> bool:
         return any(not b.dead and (b.drives[0].rpdo_count < count or b.drives[1].rpdo_count < count) for b in self.buses.values())
 
+    def _inject(self, rid: int, k: int) -> None:
+        """Planned drive faults of tick k, before its TPDOs: the EMCY precedes them on the bus."""
+        for robot, start, _, kind, node, code in self.opt.faults:
+            if robot == rid and start == k and kind == "drive_fault":
+                next(d for d in self.buses[rid].drives if d.node_id == node).fault(code)
+                self.faults.setdefault(rid, f"planned drive fault on node {node} at t = {k * self.opt.dt_s:.2f} s")
+
+    def robot_gone(self, rid: int) -> None:
+        """The bench saw this robot's firmware exit: its drives get what a silent master earns
+        (RPDO time-out, EMCY) now, and the world no longer waits for it (lockstep)."""
+        with self._cv:
+            bus = self.buses.get(rid)
+            if bus is None or bus.dead:
+                return
+            bus.dead = True
+            self.faults.setdefault(rid, f"firmware gone at t = {self.tick * self.opt.dt_s:.2f} s")
+            for d in bus.drives:
+                d.fault(EMCY_RPDO_TIMEOUT)
+            self._cv.notify_all()
+
+    def _read_commands(self) -> None:
+        """Lines from the bench on stdin: 'dead <robot id>'."""
+        for line in sys.stdin:
+            words = line.split()
+            if len(words) == 2 and words[0] == "dead" and words[1].isdigit():
+                self.robot_gone(int(words[1]))
+
     def _answer(self, rid: int, bus: _Bus) -> None:
         """Answer SYNC number `answered` if the world is at that tick (lock held): that robot's
         sensor data for the tick first, then the TPDOs. Sent only once the firmware asked (its
         SYNC), so nothing is lost to a firmware that is still starting."""
         while bus.answered < bus.syncs and bus.answered == self.tick:
+            self._inject(rid, self.tick)
             self._send_sensors(rid, self.tick)
             for d in bus.drives:
                 d.send_tpdos()
@@ -165,6 +196,13 @@ class SimServer:
     def _send_sensors(self, rid: int, k: int) -> None:
         t = k * self.opt.dt_s
         link, r = self.hil[rid], self.world.robots[rid]
+        if any(
+            robot == rid and start <= k < end and kind == "sensor_dropout" for robot, start, end, kind, _, _ in self.opt.faults
+        ):
+            if k % self.opt.scan_every == 0:
+                link.send_scan_lost(t, self.opt.range_max_m)
+            link.send_pose_lost(t)
+            return
         if k % self.opt.scan_every == 0:
             link.send_scan(t, self.world.range_scan(rid, self.opt.range_sectors, self.opt.range_max_m), self.opt.range_max_m)
         link.send_pose(t, r.x, r.y, r.heading, r.v, r.omega)
@@ -192,6 +230,7 @@ class SimServer:
         self.wall_s = time.monotonic() - t0  # the world's loop only: start-up is not counted
 
     def _run_lockstep(self) -> None:
+        threading.Thread(target=self._read_commands, daemon=True).start()
         for k in range(self.opt.ticks + 1):
             self.truth.sample(self.world)
             self._progress(k)
@@ -249,6 +288,7 @@ class SimServer:
             if k == self.opt.ticks or self._stop.is_set():
                 break
             for rid in self.hil:
+                self._inject(rid, k)
                 self._send_sensors(rid, k)
             now = time.monotonic()
             # If this process itself was not scheduled for a while, the RPDOs queued up unseen

@@ -102,7 +102,7 @@ def test_realtime_square(tmp_path: Path) -> None:
 
 def test_a_dying_firmware_ends_the_run_and_is_named(tmp_path: Path) -> None:
     sc = scenario.load("exp3-enhanced")
-    bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto")
+    bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto", on_robot_failure="stop")
     try:
         bench.start()
         time.sleep(1.0)
@@ -205,3 +205,79 @@ def test_lockstep_under_an_impaired_network_is_exact_and_equals_the_reference(tm
     assert runs[0]["network"]["1"] == ref.network[1]  # the very same messages lost and delayed
     ideal = engine_sim.run(scenario.load("exp3-enhanced"))
     assert np.max(np.abs(np.asarray(ideal.pose[1]) - np.asarray(ref.pose[1]))) > 1e-3  # and it did change the run
+
+
+FAULTS = """
+[[faults]]
+robot = 2
+at_s = 4.0
+kind = "kill"
+
+[[faults]]
+robot = 3
+at_s = 5.0
+kind = "sensor_dropout"
+duration_s = 1.0
+
+[[faults]]
+robot = 1
+at_s = 8.0
+kind = "drive_fault"
+drive = "right"
+"""
+
+
+def test_planned_faults_in_lockstep_equal_the_reference_and_the_run_goes_on(tmp_path: Path) -> None:
+    from importlib import resources
+
+    text = resources.files("hil.scenarios").joinpath("square.toml").read_text().replace("duration_s = 130.0", "duration_s = 12.0")
+    path = tmp_path / "square-faults.toml"
+    path.write_text(text + FAULTS)
+    sc = scenario.load(str(path))
+    res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "auto")
+    assert res.failure is None, res.failure  # only planned faults: a clean run
+    rep = res.report
+    fates = rep["fates"]["robots"]
+    assert fates["2"]["fate"] == "killed (planned)" and fates["2"]["t_s"] == 4.0
+    assert fates["1"]["fate"] == "ended in fault (planned)" and fates["3"]["fate"] == fates["4"]["fate"] == "ran to the end"
+    assert rep["loop"]["1"]["fault"] == "right drive EMCY 0x2310" and rep["loop"]["3"]["fault"] is None
+    assert all(lp["lockstep_timeouts"] == {"pose": 0, "scan": 0, "neighbours": 0} for lp in rep["loop"].values())
+    ref = engine_sim.run(sc)
+    truth = _truth(tmp_path / "run")
+    for rid in (1, 2, 3, 4):  # the same faults at the same ticks in both engines
+        np.testing.assert_allclose(truth[f"pose_{rid}"][:, :2], np.asarray(ref.pose[rid])[:, :2], atol=1e-3)
+
+
+def test_an_unplanned_death_does_not_end_the_run_but_fails_it(tmp_path: Path) -> None:
+    sc = scenario.load("exp3-enhanced")
+    bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto")
+    try:
+        bench.start()
+        time.sleep(2.0)
+        os.kill(bench.children[2].proc.pid, signal.SIGKILL)  # firmware 1, unannounced
+        bench.supervise()
+    finally:
+        bench.stop()
+    assert bench.failure is None  # the run went on to the world's end
+    rep = bench.collect()
+    f = rep["fates"]["robots"]["1"]
+    assert f["fate"] == "died (unplanned)" and f["exit_code"] == -9
+    assert rep["ticks"] == sc.ticks and bench.unplanned_deaths  # -> exit code 1 from `fleet run`
+    # Its drives' RPDO watchdog (100 ms) stopped the wheels; unlimited wheels stop at once.
+    assert "watchdog" in rep["sim_faults"]["1"]
+
+
+def test_a_planned_kill_in_realtime_stops_the_wheels_within_the_watchdog(tmp_path: Path) -> None:
+    path = tmp_path / "kill.toml"
+    from importlib import resources
+
+    path.write_text(
+        resources.files("hil.scenarios").joinpath("exp3-enhanced.toml").read_text()
+        + '\n[[faults]]\nrobot = 1\nat_s = 5.0\nkind = "kill"\n'
+    )
+    res = fleet_run.run(scenario.load(str(path)), str(path), tmp_path / "run", "realtime", "auto")
+    assert res.failure is None, res.failure
+    f = res.report["fates"]["robots"]["1"]
+    assert f["fate"] == "killed (planned)" and f["t_s"] is not None
+    # The timing figure itself is reported (README); here only that the watchdog, not the end of the run, stopped it.
+    assert f["wheels_stopped_after_s"] is not None and f["wheels_stopped_after_s"] < 1.0

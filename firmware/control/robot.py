@@ -38,6 +38,7 @@ class RobotConfig:
     waypoints: Sequence[tuple[float, float]] = ()  # [m] the leader's goal(s), in order
     dwa: DwaParams | None = None  # local obstacle avoidance on/off
     neighbour_timeout_s: float = 0.3  # older neighbour data is dropped, never steered by
+    fleet_leader: int | None = None  # the fleet's leader; a formation follower holds when it loses it
 
     @property
     def spec(self) -> LawSpec:

@@ -16,8 +16,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from firmware.control.registry import FORMATION
 from firmware.control.robot import Command, RobotConfig, RobotController
-from firmware.laws.geometry import Pose
+from firmware.laws.geometry import Pose, integrate_unicycle
 from firmware.laws.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
 from firmware.laws.obstacles import RangeScan
 from firmware.wire.neighbour_state import RobotState
@@ -41,7 +42,7 @@ class TickInputs:
     t: float  # [s] control time
     dt: float  # [s] since the previous tick (nominal in lockstep, measured and bounded in realtime)
     wheel_counts_per_s: tuple[int, int]  # (left, right) velocity actual from the drives
-    pose_fix: Pose | None  # the localisation fix, None: keep the last one
+    pose_fix: Pose | None  # a new localisation fix, None: dead-reckon from the last one on the encoders
     scan: RangeScan | None  # a range scan new this tick, None: keep the obstacle belief
     heard: Mapping[int, RobotState]  # the fleet's states (perception); the law uses its in-neighbours
     ground: GroundCommands = NO_COMMANDS
@@ -74,13 +75,13 @@ class RobotTick:
 
     def step(self, x: TickInputs) -> TickOutputs:
         cfg = self.ctrl.cfg
-        if x.pose_fix is not None:
-            self.pose = x.pose_fix
+        left, right = x.wheel_counts_per_s
+        measured = twist_from_encoder_rates(right, left, cfg.geometry)
+        # No fix this tick (a sensor dropout, a late message): odometry carries the pose on.
+        self.pose = x.pose_fix if x.pose_fix is not None else integrate_unicycle(self.pose, *measured, x.dt)
         pose = self.pose
         if x.scan is not None:
             self.ctrl.observe(x.t, pose, x.scan, x.heard)
-        left, right = x.wheel_counts_per_s
-        measured = twist_from_encoder_rates(right, left, cfg.geometry)
         neigh = {j: s for j, s in x.heard.items() if j in cfg.neighbours}
         self._neighbours = neigh
         missing = {j for j in cfg.neighbours if j not in neigh or x.t - neigh[j].stamp_s > cfg.neighbour_timeout_s}
@@ -94,10 +95,15 @@ class RobotTick:
         if g.route is not None:
             self.ctrl.set_route(g.route)
             events.append(f"route of {len(g.route)} waypoints")
+        # A formation follower that has lost the fleet's leader holds where it is: without the
+        # formation's anchor it cannot know where its place goes (leader-follower laws stop by themselves).
+        leader_lost = cfg.fleet_leader in missing and cfg.fleet_leader in cfg.neighbours and cfg.spec.reference == FORMATION
+        if leader_lost and cfg.fleet_leader in newly:
+            events.append(f"leader {cfg.fleet_leader} lost: HOLD")
         cmd = None
         n_l = n_r = 0
         # Disarmed, in HOLD or faulted: zero, and the law does not run (no wind-up while held).
-        if x.fault is None and not g.held:
+        if x.fault is None and not g.held and not leader_lost:
             cmd = self.ctrl.step(x.t, pose, measured, neigh, x.dt)
             n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, cfg.geometry)
         state = self.ctrl.state(x.t, x.k, pose, measured)

@@ -158,12 +158,13 @@ class NeighbourLink:
             return out
 
     def wait_for(self, ids: Sequence[int], seq: int, timeout_s: float) -> bool:
-        """Block until every robot in ids has published seq (or a later one). Lockstep uses it."""
+        """Block until every robot in ids that is still alive has published seq (or a later one).
+        Lockstep uses it; a robot whose liveliness goes while we wait is not waited for."""
         deadline = time.monotonic() + timeout_s
         while True:
             self._pump()
             with self._lock:
-                if all(j in self._latest and self._latest[j].seq >= seq for j in ids):
+                if all(j in self._latest and self._latest[j].seq >= seq for j in ids if j in self.alive):
                     return True
             if time.monotonic() >= deadline:
                 return False

@@ -20,13 +20,13 @@ from firmware.laws.obstacles import RangeScan
 @dataclass(frozen=True)
 class PoseFix:
     stamp_s: float
-    pose: Pose
+    pose: Pose | None  # None: the estimator reported failure (quality -1) or sent no finite position
 
 
 @dataclass(frozen=True)
 class Scan:
     stamp_s: float
-    scan: RangeScan
+    scan: RangeScan | None  # None: every sector unknown (the sensor gave nothing)
 
 
 def pose_from_odometry(m: mavlink.MAVLink_odometry_message) -> Pose:
@@ -81,9 +81,11 @@ class SensorLink:
 
     def _handle(self, m: object) -> None:
         if isinstance(m, mavlink.MAVLink_odometry_message):
-            self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m))
+            valid = m.quality != -1 and all(math.isfinite(v) for v in (m.x, m.y, *m.q))
+            self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m) if valid else None)
         elif isinstance(m, mavlink.MAVLink_obstacle_distance_message):
-            self.scan = Scan(m.time_usec / 1e6, scan_from_obstacle_distance(m))
+            known = any(d != 65535 for d in m.distances)
+            self.scan = Scan(m.time_usec / 1e6, scan_from_obstacle_distance(m) if known else None)
         else:
             return
         self.received += 1

@@ -61,6 +61,7 @@ class RobotSection:
     waypoints: tuple[tuple[float, float], ...] = ()
     dwa: DwaParams | None = None  # local obstacle avoidance; None = off
     neighbour_timeout_s: float = 0.3
+    fleet_leader: int | None = None  # the fleet's leader: a formation follower holds when it loses it
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,7 @@ class FirmwareConfig:
     gcs: GcsSection | None = None  # None: no ground-station link
     network: NetworkSection | None = None  # None: the network as it is (no simulated radio)
     stats: str | None = None  # write loop, zenoh and gcs statistics here at exit (JSON)
+    kill_at_tick: int | None = None  # failure injection (the bench's planned kill): SIGKILL itself at this tick
 
     # -- what the firmware's pieces take ---------------------------------------------------
     def robot_config(self) -> RobotConfig:
@@ -191,6 +193,7 @@ class FirmwareConfig:
             waypoints=r.waypoints,
             dwa=r.dwa,
             neighbour_timeout_s=r.neighbour_timeout_s,
+            fleet_leader=r.fleet_leader,
         )
 
     @property

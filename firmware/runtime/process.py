@@ -15,6 +15,7 @@ from __future__ import annotations
 import gc
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -97,6 +98,7 @@ class Firmware:
         self.phases = PhaseTimer()
         self._stop = threading.Event()
         self._scan_used = -math.inf  # stamp of the last scan given to the tick
+        self._fix_used = -math.inf  # and of the last pose fix
         self._last_status = 0.0
         self.links = links if links is not None else open_links(cfg, robot, self.tick.ctrl.drives_route)
         ln = self.links
@@ -123,6 +125,11 @@ class Firmware:
 
     # -- one tick: inputs from the links, the pure tick, outputs to the links ----------------------
     def run_tick(self, k: int, t: float, dt: float) -> None:
+        if k == self.cfg.kill_at_tick:
+            # Failure injection, as PX4's `failure` command: the bench's planned kill, at an exact
+            # tick so that a lockstep run with it reproduces; the process dies as under kill -9.
+            print(json.dumps({"robot": self.cfg.robot.id, "kill": k, "wall_s": time.time()}), flush=True)
+            os.kill(os.getpid(), signal.SIGKILL)
         ph = self.phases
         ph.start(time.perf_counter())
         wheels = self._read_drives()
@@ -137,15 +144,19 @@ class Firmware:
         new_scan = scan is not None and scan.stamp_s > self._scan_used
         if new_scan:
             self._scan_used = scan.stamp_s  # type: ignore[union-attr]
+        new_fix = fix is not None and fix.stamp_s > self._fix_used
+        if new_fix:
+            self._fix_used = fix.stamp_s  # type: ignore[union-attr]
+        pose_fix = fix.pose if new_fix else None  # type: ignore[union-attr]
         self._check_drives()
         inputs = TickInputs(
             k=k,
             t=t,
             dt=dt,
             wheel_counts_per_s=wheels,
-            pose_fix=fix.pose if fix is not None else None,
+            pose_fix=pose_fix,
             scan=scan.scan if new_scan else None,  # type: ignore[union-attr]
-            heard=self._heard(k, t, fix.pose if fix is not None else None),
+            heard=self._heard(k, t, pose_fix),
             ground=self._ground_commands(),
             fault=self.stats.fault,
         )

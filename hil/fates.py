@@ -1,0 +1,75 @@
+"""What became of each robot in a run with faults: its fate, when its wheels stopped after it
+died (from ground truth), and whether the survivors' digraph still lets consensus converge.
+Shared by both engines' reports."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from firmware.laws.consensus import adjacency, has_spanning_tree
+from hil.recording import Recording
+from hil.scenario import Scenario
+
+STILL_MPS = 1e-3  # slower than this (and turning slower than this in rad/s) is stopped
+
+
+def wheels_stopped_after(rec: Recording, rid: int, t_dead: float) -> float | None:
+    """Seconds from t_dead until the robot stopped for good (None: it never did in the run)."""
+    t = np.asarray(rec.t)
+    moving = (np.abs(np.asarray(rec.v[rid])) >= STILL_MPS) | (np.abs(np.asarray(rec.omega[rid])) >= STILL_MPS)
+    after = np.nonzero(t >= t_dead - 1e-9)[0]
+    if not len(after):
+        return None
+    still_from = after[0]
+    moving_after = np.nonzero(moving[after])[0]
+    if len(moving_after):
+        still_from = after[moving_after[-1]] + 1
+    if still_from >= len(t):
+        return None
+    # v is the speed over the previous tick: the sample where it first reads zero ends the motion.
+    return max(0.0, float(t[still_from] - t_dead))
+
+
+def spanning_tree_without(sc: Scenario, lost: set[int]) -> bool:
+    """Whether the digraph of the survivors still has a directed spanning tree."""
+    alive = [r.id for r in sc.robots if r.id not in lost]
+    index = {rid: k for k, rid in enumerate(alive)}
+    edges = [(index[i], index[j], w) for i, j, w in sc.edges if i in index and j in index]
+    return bool(alive) and has_spanning_tree(adjacency(len(alive), edges))
+
+
+def sim_time_at(progress: list[dict[str, Any]], wall_s: float) -> float | None:
+    """robot_sim's sim time at a wall-clock instant, from its progress lines as the bench read them."""
+    pts = [(m["_rx_wall_s"], m["t"]) for m in progress if "t" in m and "_rx_wall_s" in m]
+    if len(pts) < 2:
+        return None
+    walls, ts = zip(*pts)
+    return float(np.interp(wall_s, walls, ts))
+
+
+def fates(sc: Scenario, rec: Recording, deaths: Mapping[int, dict[str, Any]]) -> dict[str, Any]:
+    """{"robots": {id: fate}, "after_losses": [...]}; deaths: id -> {"fate", "t_s", ...}."""
+    robots: dict[str, Any] = {}
+    for r in sc.robots:
+        d = dict(deaths.get(r.id, {"fate": "ran to the end"}))
+        if r.id in deaths and d.get("t_s") is not None:
+            d["wheels_stopped_after_s"] = wheels_stopped_after(rec, r.id, d["t_s"])
+        robots[str(r.id)] = d
+    order = sorted((d["t_s"] if d.get("t_s") is not None else float("inf"), rid) for rid, d in deaths.items())
+    lost: set[int] = set()
+    after = []
+    for t_s, rid in order:
+        lost.add(rid)
+        leader = sc.leader
+        after.append(
+            {
+                "lost": sorted(lost),
+                "t_s": None if t_s == float("inf") else t_s,
+                "spanning_tree": spanning_tree_without(sc, lost),
+                "leader_lost": leader is not None and leader.id in lost,
+            }
+        )
+    return {"robots": robots, "after_losses": after}
