@@ -63,6 +63,8 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
                 )
             )
             avoiding[rid] = out.command is not None and out.command.avoiding
+            rec.neighbour_age_s.setdefault(rid, []).extend(out.neighbour_ages)
+            rec.missing.setdefault(rid, []).extend({"t_s": t, "robot": j} for j in out.newly_stale)
             sim.left.target_counts_per_s, sim.right.target_counts_per_s = out.wheel_targets
             for side in faults.faulted_drives(rid, k):  # a drive in FAULT holds its wheel at zero
                 getattr(sim, side).target_counts_per_s = 0

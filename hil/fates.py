@@ -4,7 +4,7 @@ Shared by both engines' reports."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -50,8 +50,37 @@ def sim_time_at(progress: list[dict[str, Any]], wall_s: float) -> float | None:
     return float(np.interp(wall_s, walls, ts))
 
 
-def fates(sc: Scenario, rec: Recording, deaths: Mapping[int, dict[str, Any]]) -> dict[str, Any]:
-    """{"robots": {id: fate}, "after_losses": [...]}; deaths: id -> {"fate", "t_s", ...}."""
+def noticed(
+    sc: Scenario,
+    deaths: Mapping[int, dict[str, Any]],
+    missing: Mapping[int, list[dict[str, float]]],
+    to_sim: Callable[[float], float | None] = lambda t: t,
+) -> dict[str, float | None]:
+    """For each robot that died and each robot receiving from it ("i<-j"): seconds from the death
+    until i counted j missing (None: it never did). ``missing`` holds each robot's own events, in
+    its own clock (``to_sim`` maps a realtime firmware's wall clock to sim time)."""
+    out: dict[str, float | None] = {}
+    for j, d in sorted(deaths.items()):
+        if d.get("t_s") is None or not str(d.get("fate", "")).startswith(("killed", "died")):
+            continue
+        for r in sc.robots:
+            if r.id == j or j not in sc.in_neighbours(r.id):
+                continue
+            seen = [to_sim(e["t_s"]) for e in missing.get(r.id, []) if e["robot"] == j]
+            late = [t - d["t_s"] for t in seen if t is not None and t >= d["t_s"] - 1e-9]
+            out[f"{r.id}<-{j}"] = min(late) if late else None
+    return out
+
+
+def fates(
+    sc: Scenario,
+    rec: Recording,
+    deaths: Mapping[int, dict[str, Any]],
+    missing: Mapping[int, list[dict[str, float]]] | None = None,
+    to_sim: Callable[[float], float | None] = lambda t: t,
+) -> dict[str, Any]:
+    """{"robots": {id: fate}, "after_losses": [...], "noticed_after_s": {...}}; deaths: id ->
+    {"fate", "t_s", ...}."""
     robots: dict[str, Any] = {}
     for r in sc.robots:
         d = dict(deaths.get(r.id, {"fate": "ran to the end"}))
@@ -72,4 +101,4 @@ def fates(sc: Scenario, rec: Recording, deaths: Mapping[int, dict[str, Any]]) ->
                 "leader_lost": leader is not None and leader.id in lost,
             }
         )
-    return {"robots": robots, "after_losses": after}
+    return {"robots": robots, "after_losses": after, "noticed_after_s": noticed(sc, deaths, missing or {}, to_sim)}

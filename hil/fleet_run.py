@@ -375,7 +375,10 @@ class Bench:
         if gcs:
             rep["gcs"] = gcs
         if self.sc.faults or self.fates:
-            rep["fates"] = fates.fates(self.sc, rec, self._deaths())
+            missing = {int(rid): lp.get("missing", []) for rid, lp in loop.items()}
+            progress = self.children[0].lines
+            to_sim = (lambda t: fates.sim_time_at(progress, t)) if self.clock == "realtime" else (lambda t: t)
+            rep["fates"] = fates.fates(self.sc, rec, self._deaths(), missing, to_sim)
         rep["transport"] = self.transport
         rep["clock"] = self.clock
         rep["failure"] = self.failure

@@ -21,6 +21,8 @@ class Recording:
     avoiding: dict[int, list[bool]] = field(default_factory=dict)  # DWA engaged on this tick
     path_length_m: dict[int, float] = field(default_factory=dict)
     collisions: int = 0
+    neighbour_age_s: dict[int, list[float]] = field(default_factory=dict)  # reference engine, per robot
+    missing: dict[int, list[dict[str, float]]] = field(default_factory=dict)  # {"t_s", "robot"} per robot
     deaths: dict[int, dict[str, object]] = field(default_factory=dict)  # reference engine: the planned kills
     network: dict[int, dict[str, object]] = field(default_factory=dict)  # per receiver: the radio's drops, delays, edge up-time
 

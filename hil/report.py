@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hil import fates, metrics, plots
 from hil.recording import Recording
 from hil.scenario import Scenario
@@ -15,28 +17,44 @@ REPORT_KEYS = ("scenario", "engine", "dt_s", "duration_s", "ticks", "robots", "m
 
 
 def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
-    return (
-        {
-            "scenario": sc.name,
-            "engine": engine,
-            "dt_s": sc.dt_s,
-            "duration_s": sc.duration_s,
-            "ticks": len(rec.t) - 1,
-            "robots": [
-                {
-                    "id": r.id,
-                    "role": r.role,
-                    "controller": r.controller,
-                    "final_pose": list(rec.pose[r.id][-1]),
-                    "path_length_m": rec.path_length_m.get(r.id, 0.0),
-                }
-                for r in sc.robots
-            ],
-            "metrics": metrics.compute(sc, rec),
+    rep: dict[str, Any] = {
+        "scenario": sc.name,
+        "engine": engine,
+        "dt_s": sc.dt_s,
+        "duration_s": sc.duration_s,
+        "ticks": len(rec.t) - 1,
+        "robots": [
+            {
+                "id": r.id,
+                "role": r.role,
+                "controller": r.controller,
+                "final_pose": list(rec.pose[r.id][-1]),
+                "path_length_m": rec.path_length_m.get(r.id, 0.0),
+            }
+            for r in sc.robots
+        ],
+        "metrics": metrics.compute(sc, rec),
+    }
+    if rec.network:
+        rep["network"] = {str(k): v for k, v in rec.network.items()}
+    if engine == "sim" and sc.faults:  # the HIL bench adds its own, from the processes' fates
+        rep["fates"] = fates.fates(sc, rec, rec.deaths, rec.missing)
+    if rec.neighbour_age_s and (sc.faults or not sc.network.ideal):  # the HIL's are in "loop"
+        rep["neighbours"] = _neighbour_ages(rec)
+    return rep
+
+
+def _neighbour_ages(rec: Recording) -> dict[str, dict[str, float | None]]:
+    """The reference engine's in-neighbour state ages per robot: t - stamp of each state used."""
+    out = {}
+    for rid, ages in rec.neighbour_age_s.items():
+        a = np.asarray(ages)
+        out[str(rid)] = {
+            "neighbour_age_p50_s": float(np.percentile(a, 50)) if len(a) else None,
+            "neighbour_age_p99_s": float(np.percentile(a, 99)) if len(a) else None,
+            "neighbour_age_max_s": float(a.max()) if len(a) else None,
         }
-        | ({"network": {str(k): v for k, v in rec.network.items()}} if rec.network else {})
-        | ({"fates": fates.fates(sc, rec, rec.deaths)} if sc.faults and engine == "sim" else {})
-    )
+    return out
 
 
 def write_trajectories(rec: Recording, path: Path) -> None:

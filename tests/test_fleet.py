@@ -13,7 +13,7 @@ import can
 import numpy as np
 import pytest
 
-from hil import engine_sim, fleet_run, metrics, scenario
+from hil import engine_sim, fates, fleet_run, metrics, scenario
 
 pytestmark = pytest.mark.fleet
 
@@ -237,12 +237,16 @@ def test_planned_faults_in_lockstep_equal_the_reference_and_the_run_goes_on(tmp_
     res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "auto")
     assert res.failure is None, res.failure  # only planned faults: a clean run
     rep = res.report
-    fates = rep["fates"]["robots"]
-    assert fates["2"]["fate"] == "killed (planned)" and fates["2"]["t_s"] == 4.0
-    assert fates["1"]["fate"] == "ended in fault (planned)" and fates["3"]["fate"] == fates["4"]["fate"] == "ran to the end"
+    fate = rep["fates"]["robots"]
+    assert fate["2"]["fate"] == "killed (planned)" and fate["2"]["t_s"] == 4.0
+    assert fate["1"]["fate"] == "ended in fault (planned)" and fate["3"]["fate"] == fate["4"]["fate"] == "ran to the end"
     assert rep["loop"]["1"]["fault"] == "right drive EMCY 0x2310" and rep["loop"]["3"]["fault"] is None
     assert all(lp["lockstep_timeouts"] == {"pose": 0, "scan": 0, "neighbours": 0} for lp in rep["loop"].values())
     ref = engine_sim.run(sc)
+    # The survivors that hear robot 2 counted it missing on the next tick, in both engines.
+    assert rep["fates"]["noticed_after_s"] == fates.fates(sc, ref, ref.deaths, ref.missing)["noticed_after_s"]
+    assert rep["fates"]["noticed_after_s"]["1<-2"] == pytest.approx(sc.dt_s)
+    assert rep["loop"]["1"]["neighbour_age_max_s"] == pytest.approx(sc.dt_s)  # lockstep: always last tick's
     truth = _truth(tmp_path / "run")
     for rid in (1, 2, 3, 4):  # the same faults at the same ticks in both engines
         np.testing.assert_allclose(truth[f"pose_{rid}"][:, :2], np.asarray(ref.pose[rid])[:, :2], atol=1e-3)

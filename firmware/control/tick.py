@@ -57,6 +57,7 @@ class TickOutputs:
     measured: tuple[float, float]  # (v [m/s], omega [rad/s]) from the encoders
     command: Command | None  # the law's command; None when held or faulted
     newly_stale: tuple[int, ...] = ()  # in-neighbours that went missing or stale this tick
+    neighbour_ages: tuple[float, ...] = ()  # [s] t - stamp of each in-neighbour state heard
     events: tuple[str, ...] = field(default_factory=tuple)  # what changed, for logs and reports
 
 
@@ -107,7 +108,8 @@ class RobotTick:
             cmd = self.ctrl.step(x.t, pose, measured, neigh, x.dt)
             n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, cfg.geometry)
         state = self.ctrl.state(x.t, x.k, pose, measured)
-        return TickOutputs((n_l, n_r), state, pose, measured, cmd, newly, tuple(events))
+        ages = tuple(x.t - s.stamp_s for s in neigh.values())
+        return TickOutputs((n_l, n_r), state, pose, measured, cmd, newly, ages, tuple(events))
 
     def formation_error(self, t: float) -> float | None:
         """The follower's distance from its place, from what the last tick heard."""

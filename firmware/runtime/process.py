@@ -42,6 +42,7 @@ from firmware.wire.neighbour_state import RobotState
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
 HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
 EXIT_FAULT = 3
+KILL_FLUSH_S = 0.05
 
 
 @dataclass
@@ -128,6 +129,9 @@ class Firmware:
         if k == self.cfg.kill_at_tick:
             # Failure injection, as PX4's `failure` command: the bench's planned kill, at an exact
             # tick so that a lockstep run with it reproduces; the process dies as under kill -9.
+            # First a moment for zenoh to put last tick's state on the wire (puts are sent from
+            # its own threads): the fleet must have what the robot published before it died.
+            time.sleep(KILL_FLUSH_S)
             print(json.dumps({"robot": self.cfg.robot.id, "kill": k, "wall_s": time.time()}), flush=True)
             os.kill(os.getpid(), signal.SIGKILL)
         ph = self.phases
@@ -163,6 +167,8 @@ class Firmware:
         ph.mark("inputs", time.perf_counter())
         out = self.tick.step(inputs)
         self.link.stats.stale_events += len(out.newly_stale)
+        self.stats.neighbour_age_s.extend(out.neighbour_ages)
+        self.stats.missing.extend({"t_s": t, "robot": j} for j in out.newly_stale)
         ph.mark("law", time.perf_counter())
         self._actuate(out)
         ph.mark("outputs", time.perf_counter())

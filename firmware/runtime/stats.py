@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MAX_STALLS = 50
+MAX_MISSING = 200
 
 
 @dataclass
@@ -22,6 +23,8 @@ class LoopStats:
     # breaks exact reproducibility; 0 in a healthy run).
     lockstep_timeouts: dict[str, int] = field(default_factory=lambda: {"pose": 0, "scan": 0, "neighbours": 0})
     fault: str | None = None
+    neighbour_age_s: list[float] = field(default_factory=list)  # t - stamp of every in-neighbour state used
+    missing: list[dict[str, float]] = field(default_factory=list)  # {"t_s", "robot"}: an in-neighbour went missing
     # Realtime ticks that started more than STALL_S late: when (wall clock, to line robots up
     # against each other), how late, and where the tick before spent its time — a stall that hits
     # every robot at once is the machine, one inside a phase is that phase.
@@ -44,6 +47,10 @@ class LoopStats:
             "tpdo_timeouts": self.tpdo_timeouts,
             "lockstep_timeouts": self.lockstep_timeouts,
             "fault": self.fault,
+            "neighbour_age_p50_s": pct(self.neighbour_age_s, 50),
+            "neighbour_age_p99_s": pct(self.neighbour_age_s, 99),
+            "neighbour_age_max_s": max(self.neighbour_age_s) if self.neighbour_age_s else None,
+            "missing": self.missing[:MAX_MISSING],
             "stalls": self.stalls[:MAX_STALLS],
         }
 
