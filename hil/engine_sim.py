@@ -15,7 +15,7 @@ from firmware.laws.obstacles import RangeScan
 from firmware.wire.neighbour_state import RobotState
 from hil.build import robot_config, scan_every, world
 from hil.recording import Recording
-from hil.scenario import DRIVE_FAULT_EMCY, Scenario
+from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 from robot_sim.world import World
 
 ProgressFn = Callable[[int, int], None]
@@ -79,6 +79,7 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
         if progress is not None and (k % 100 == 0 or k == sc.ticks - 1):
             progress(k + 1, sc.ticks)
     rec.collisions = w.collisions
+    rec.not_played = [f"{f.kind} of robot {f.robot} at {f.at_s:g} s" for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]
     rec.deaths = {f.robot: {"fate": "ended in fault (planned)", "t_s": f.at_s} for f in faults.drives}
     rec.deaths |= {rid: {"fate": "killed (planned)", "t_s": k * sc.dt_s} for rid, k in faults.kill.items()}
     if inboxes is not None:

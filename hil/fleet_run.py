@@ -28,10 +28,10 @@ from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
 from firmware.runtime.realtime import set_realtime_priority
 from hil import fates, metrics, report
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
-from hil.buses import resolve
+from hil.buses import BusError, resolve
 from hil.can_monitor import BusMonitor
 from hil.recording import Recording
-from hil.scenario import DRIVE_FAULT_EMCY, Scenario
+from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 
 # Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
 # right they run at normal priority. Realtime: the firmware above the simulated hardware (its
@@ -150,6 +150,9 @@ class Bench:
         self.on_robot_failure = on_robot_failure  # continue: a robot that dies leaves the fleet; stop: ends the run
         self.fates: dict[int, dict[str, Any]] = {}  # robots whose firmware exited before the end
         self.planned_kills = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}
+        self.go_wall_s: float | None = None
+        if clock == "lockstep" and (rt := [f.kind for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]):
+            raise BusError(f"faults {', '.join(sorted(set(rt)))} need --clock realtime (lockstep stops time for every robot)")
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
         self.tag = f"cf{os.getpid()}"
         self.fleet = fleet or self.tag
@@ -230,6 +233,10 @@ class Bench:
         assert sim.proc.stdin is not None
         sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
         sim.proc.stdin.flush()
+        self.go_wall_s = time.time()
+        for f in self.sc.faults:
+            if f.kind == "freeze":
+                threading.Thread(target=self._freeze, args=(f,), daemon=True).start()
 
     def _await_ready(self, children: list[Child]) -> None:
         deadline = time.monotonic() + READY_TIMEOUT_S
@@ -278,28 +285,37 @@ class Bench:
                 on_progress(self)
             time.sleep(0.2)
 
+    def _freeze(self, f: Any) -> None:
+        """A planned freeze (realtime): SIGSTOP the robot's firmware at at_s for duration_s, then
+        SIGCONT, by pid, as a scheduler stall or a debugger break would."""
+        child = next(c for c in self.children if c.robot == f.robot)
+        time.sleep(max(0.0, self.go_wall_s + f.at_s - time.time()))
+        if child.proc.poll() is not None or self._stopping:
+            return
+        child.proc.send_signal(signal.SIGSTOP)
+        try:
+            time.sleep(f.duration_s)
+        finally:
+            if child.proc.poll() is None:
+                child.proc.send_signal(signal.SIGCONT)
+
     def _robot_left(self, c: Child, rc: int, why: str) -> None:
         """A firmware died and the run goes on: its fate is recorded; in lockstep robot_sim is
         told, so the world does not wait for a robot that is gone (in realtime the drives' RPDO
         watchdog finds out by itself, as on a real robot)."""
         rid = c.robot
         assert rid is not None
-        prog = self.sim_progress()
-        t_s = prog["t"] if prog else None
         if rc == EXIT_FAULT:  # it ran its ticks to the end, in fault (a drive faulted or fell silent)
-            plan = next((f for f in self.sc.faults if f.robot == rid and f.kind == "drive_fault"), None)
-            planned, fate = plan is not None, "ended in fault (planned)" if plan else "ended in fault (unplanned)"
-            t_s = plan.at_s if plan else None  # when the fault came: the loop's report says
+            self.fates[rid] = self._in_fault(rid, why)
         else:
+            prog = self.sim_progress()
             planned = rid in self.planned_kills and rc == -signal.SIGKILL
-            fate = "killed (planned)" if planned else "died (unplanned)"
-            t_s = self.planned_kills[rid] if planned else t_s
-        self.fates[rid] = {
-            "fate": fate,
-            "exit_code": rc,
-            "t_s": t_s,
-            "why": None if planned else why,
-        }
+            self.fates[rid] = {
+                "fate": "killed (planned)" if planned else "died (unplanned)",
+                "exit_code": rc,
+                "t_s": self.planned_kills[rid] if planned else (prog["t"] if prog else None),
+                "why": None if planned else why,
+            }
         if self.clock == "lockstep":
             sim = self.children[0]
             if sim.proc.poll() is None and sim.proc.stdin is not None:
@@ -308,6 +324,17 @@ class Bench:
                     sim.proc.stdin.flush()
                 except OSError:
                     pass  # robot_sim is gone too; supervision sees to that
+
+    def _in_fault(self, rid: int, why: str) -> dict[str, Any]:
+        """The fate of a firmware that ran to the end in fault: planned if the scenario faulted
+        that robot's drives, froze it or made its bus lossy; t_s is then when that began."""
+        plan = next((f for f in self.sc.faults if f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss")), None)
+        return {
+            "fate": "ended in fault (planned)" if plan else "ended in fault (unplanned)",
+            "exit_code": EXIT_FAULT,
+            "t_s": plan.at_s if plan else None,
+            "why": None if plan else why,
+        }
 
     def _deaths(self) -> dict[int, dict[str, Any]]:
         """The fates, a realtime kill's time taken from the firmware's last words (its wall clock
@@ -335,6 +362,7 @@ class Bench:
         self._stopping = True
         for c in self.children:
             if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGCONT)  # a frozen one must run to hear SIGTERM
                 c.proc.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + 5.0
         for c in self.children:
@@ -374,6 +402,9 @@ class Bench:
             rep["network"] = net  # the simulated radio, per receiver: dropped, of which partitioned, delayed
         if gcs:
             rep["gcs"] = gcs
+        for rid, lp in loop.items():  # a realtime firmware told to stop at the end exits in fault then
+            if lp["fault"] is not None and int(rid) not in self.fates:
+                self.fates[int(rid)] = self._in_fault(int(rid), lp["fault"])
         if self.sc.faults or self.fates:
             missing = {int(rid): lp.get("missing", []) for rid, lp in loop.items()}
             progress = self.children[0].lines
@@ -389,14 +420,15 @@ class Bench:
         return rep
 
 
-def sim_faults(sc: Scenario) -> list[tuple[int, int, int, str, int, int]]:
+def sim_faults(sc: Scenario) -> list[tuple[int, int, int, str, int, float]]:
     """The planned faults robot_sim plays, in its spec's terms (robot_sim.server.SimOptions.faults)."""
     node = {"left": LEFT_NODE, "right": RIGHT_NODE}
     out = []
     for f in sc.faults:
-        if f.kind in ("drive_fault", "sensor_dropout"):
+        if f.kind in ("drive_fault", "sensor_dropout", "can_loss"):
             start = f.tick(sc.dt_s)
-            out.append((f.robot, start, start + round(f.duration_s / sc.dt_s), f.kind, node[f.drive], DRIVE_FAULT_EMCY))
+            value = f.ratio if f.kind == "can_loss" else DRIVE_FAULT_EMCY
+            out.append((f.robot, start, start + round(f.duration_s / sc.dt_s), f.kind, node[f.drive], value))
     return out
 
 

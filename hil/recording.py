@@ -23,6 +23,7 @@ class Recording:
     collisions: int = 0
     neighbour_age_s: dict[int, list[float]] = field(default_factory=dict)  # reference engine, per robot
     missing: dict[int, list[dict[str, float]]] = field(default_factory=dict)  # {"t_s", "robot"} per robot
+    not_played: list[str] = field(default_factory=list)  # reference engine: realtime-only faults it skipped
     deaths: dict[int, dict[str, object]] = field(default_factory=dict)  # reference engine: the planned kills
     network: dict[int, dict[str, object]] = field(default_factory=dict)  # per receiver: the radio's drops, delays, edge up-time
 

@@ -39,6 +39,8 @@ def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
         rep["network"] = {str(k): v for k, v in rec.network.items()}
     if engine == "sim" and sc.faults:  # the HIL bench adds its own, from the processes' fates
         rep["fates"] = fates.fates(sc, rec, rec.deaths, rec.missing)
+        if rec.not_played:
+            rep["faults_not_played"] = rec.not_played  # freeze, can_loss: the HIL fleet's, in realtime
     if rec.neighbour_age_s and (sc.faults or not sc.network.ideal):  # the HIL's are in "loop"
         rep["neighbours"] = _neighbour_ages(rec)
     return rep

@@ -86,21 +86,24 @@ class ObstacleSpec:
     radius: float
 
 
-FAULT_KINDS = ("kill", "drive_fault", "sensor_dropout")
+FAULT_KINDS = ("kill", "freeze", "drive_fault", "sensor_dropout", "can_loss")
+REALTIME_ONLY_FAULTS = ("freeze", "can_loss")  # the HIL fleet in realtime plays them; see README
 DRIVE_FAULT_EMCY = 0x2310  # CiA 301/402: continuous over-current, device output side
-_TIMED_FAULTS = ("sensor_dropout",)  # these need duration_s
+_TIMED_FAULTS = ("freeze", "sensor_dropout", "can_loss")  # these need duration_s
 
 
 @dataclass(frozen=True)
 class FaultSpec:
-    """A planned fault: at at_s, robot's firmware is killed (SIGKILL), or one of its drives faults
-    (EMCY), or its pose fix and range scan stop for duration_s."""
+    """A planned fault: at at_s, robot's firmware is killed (SIGKILL) or frozen (SIGSTOP, for
+    duration_s, then SIGCONT), or one of its drives faults (EMCY), or its pose fix and range scan
+    stop for duration_s, or its CAN bus loses ``ratio`` of its frames for duration_s."""
 
     robot: int
     at_s: float
     kind: str
     duration_s: float = 0.0
     drive: str = "left"  # drive_fault: which wheel
+    ratio: float = 0.0  # can_loss: fraction of the bus's frames lost
 
     def tick(self, dt: float) -> int:
         return round(self.at_s / dt)
@@ -415,7 +418,7 @@ def _faults(d: Any, ids: set[int], duration: float) -> tuple[FaultSpec, ...]:
     out = []
     for k, raw in enumerate(_list(d, "faults")):
         p = f"faults[{k}]"
-        e = _table(raw, p, {"robot", "at_s", "kind", "duration_s", "drive"}, {"robot", "at_s", "kind"})
+        e = _table(raw, p, {"robot", "at_s", "kind", "duration_s", "drive", "ratio"}, {"robot", "at_s", "kind"})
         rid = _int(e["robot"], f"{p}.robot")
         if rid not in ids:
             raise _fail(f"{p}.robot", f"no robot with id {rid}")
@@ -429,7 +432,10 @@ def _faults(d: Any, ids: set[int], duration: float) -> tuple[FaultSpec, ...]:
         drive = e.get("drive", "left")
         if drive not in ("left", "right"):
             raise _fail(f"{p}.drive", f"'left' or 'right', got {drive!r}")
-        out.append(FaultSpec(rid, at, kind, dur, drive))
+        ratio = _num(e["ratio"], f"{p}.ratio", 0.0, 1.0) if "ratio" in e else 0.0
+        if kind == "can_loss" and ratio <= 0:
+            raise _fail(f"{p}.ratio", "a can_loss needs the fraction of frames lost, in (0, 1]")
+        out.append(FaultSpec(rid, at, kind, dur, drive, ratio))
     killed = [f.robot for f in out if f.kind == "kill"]
     if len(killed) != len(set(killed)):
         raise _fail("faults", "a robot can be killed once")

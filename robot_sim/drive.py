@@ -72,6 +72,7 @@ class EmulatedDrive:
         self._by_number: deque[tuple[int, bool, int]] = deque(maxlen=8)
         self.on_rpdo: Callable[[EmulatedDrive], None] | None = None  # lockstep: the simulator's hook
         self.on_sync: Callable[[EmulatedDrive], None] | None = None  # None: answer SYNC at once
+        self.lose: Callable[[], bool] | None = None  # a planned lossy bus: True drops this frame
         self.local.add_read_callback(self._sdo_read)
         self.local.add_write_callback(self._sdo_write)
         network.subscribe(SYNC_COB_ID, self._sync)
@@ -150,6 +151,8 @@ class EmulatedDrive:
             cob, every = self._comm(comm)
             # Transmission type 1..240: every n-th SYNC (CiA 301), counted from the first.
             if 1 <= every <= 240 and (self._sync_count - 1) % every == 0:
+                if self.lose is not None and self.lose():
+                    continue
                 self.network.send_message(cob, self._pack(mapping))
 
     def _comm(self, comm: int) -> tuple[int, int]:
@@ -168,7 +171,7 @@ class EmulatedDrive:
             self.send_tpdos()
 
     def _rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if self.local.nmt.state != "OPERATIONAL":
+        if self.local.nmt.state != "OPERATIONAL" or (self.lose is not None and self.lose()):
             return
         fields = self._mapping(0x1600)
         fmt = "<" + "".join(f.fmt for f in fields)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import gc
 import json
+import random
 import select
 import sys
 import threading
@@ -59,9 +60,10 @@ class SimOptions:
     lockstep_timeout_s: float = 10.0
     progress_every: int = 50  # ticks between progress lines on stdout
     wait_for_go: bool = False  # realtime: start the clock on a line on stdin
-    # Planned faults robot_sim itself plays: (robot, from tick, until tick, kind, node id, EMCY code)
-    # with kind "drive_fault" (the node faults at the tick) or "sensor_dropout" (no fix, no scan).
-    faults: tuple[tuple[int, int, int, str, int, int], ...] = ()
+    # Planned faults robot_sim itself plays: (robot, from tick, until tick, kind, node id, value)
+    # with kind "drive_fault" (the node faults at the tick; value: the EMCY code), "sensor_dropout"
+    # (no fix, no scan) or "can_loss" (value: the fraction of the bus's frames lost, realtime).
+    faults: tuple[tuple[int, int, int, str, int, float], ...] = ()
 
 
 @dataclass
@@ -118,6 +120,7 @@ class SimServer:
         self.faults: dict[int, str] = {}
         self.truth = Truth()
         self._stop = threading.Event()
+        self._rng = random.Random(opt.seed)  # lossy-bus draws
         self.wall_s = 0.0
         for w in wiring:
             net = canopen.Network()
@@ -132,6 +135,9 @@ class SimServer:
                 left.on_sync = lambda _d, rid=w.robot_id: self._on_sync(rid)
                 right.on_sync = lambda _d: None  # one SYNC per bus: the left drive counts it
             self.buses[w.robot_id] = bus
+            if any(f[0] == w.robot_id and f[3] == "can_loss" for f in opt.faults):
+                for d in bus.drives:
+                    d.lose = lambda rid=w.robot_id: self._can_lost(rid)
             self.hil[w.robot_id] = HilSender(
                 w.robot_id, w.hil_host, w.hil_port, opt.pose_noise_m, opt.heading_noise_rad, opt.seed
             )
@@ -153,11 +159,18 @@ class SimServer:
     def _pending_any(self, count: int) -> bool:
         return any(not b.dead and (b.drives[0].rpdo_count < count or b.drives[1].rpdo_count < count) for b in self.buses.values())
 
+    def _can_lost(self, rid: int) -> bool:
+        """Whether this frame on robot rid's bus is lost (a planned can_loss window)."""
+        for robot, start, end, kind, _, ratio in self.opt.faults:
+            if robot == rid and kind == "can_loss" and start <= self.tick < end:
+                return self._rng.random() < ratio
+        return False
+
     def _inject(self, rid: int, k: int) -> None:
         """Planned drive faults of tick k, before its TPDOs: the EMCY precedes them on the bus."""
         for robot, start, _, kind, node, code in self.opt.faults:
             if robot == rid and start == k and kind == "drive_fault":
-                next(d for d in self.buses[rid].drives if d.node_id == node).fault(code)
+                next(d for d in self.buses[rid].drives if d.node_id == node).fault(int(code))
                 self.faults.setdefault(rid, f"planned drive fault on node {node} at t = {k * self.opt.dt_s:.2f} s")
 
     def robot_gone(self, rid: int) -> None:
@@ -287,6 +300,7 @@ class SimServer:
             self._progress(k)
             if k == self.opt.ticks or self._stop.is_set():
                 break
+            self.tick = k
             for rid in self.hil:
                 self._inject(rid, k)
                 self._send_sensors(rid, k)

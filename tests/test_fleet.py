@@ -285,3 +285,47 @@ def test_a_planned_kill_in_realtime_stops_the_wheels_within_the_watchdog(tmp_pat
     assert f["fate"] == "killed (planned)" and f["t_s"] is not None
     # The timing figure itself is reported (README); here only that the watchdog, not the end of the run, stopped it.
     assert f["wheels_stopped_after_s"] is not None and f["wheels_stopped_after_s"] < 1.0
+
+
+def test_realtime_faults_freeze_and_a_lossy_bus(tmp_path: Path) -> None:
+    from importlib import resources
+
+    from hil.buses import BusError
+
+    extra = """
+[[faults]]
+robot = 1
+at_s = 3.0
+kind = "freeze"
+duration_s = 0.5
+
+[[faults]]
+robot = 0
+at_s = 5.0
+kind = "can_loss"
+duration_s = 2.0
+ratio = 0.3
+"""
+    path = tmp_path / "rt-faults.toml"
+    path.write_text(resources.files("hil.scenarios").joinpath("exp3-enhanced.toml").read_text() + extra)
+    sc = scenario.load(str(path))
+    with pytest.raises(BusError, match="realtime"):
+        fleet_run.Bench(sc, str(path), tmp_path / "ls", "lockstep", "auto")
+    res = fleet_run.run(sc, str(path), tmp_path / "run", "realtime", "auto")
+    assert res.failure is None, res.failure  # planned faults only
+    rep = res.report
+    # Frozen for 0.5 s: its drives' watchdog faulted them; thawed, the firmware saw it and held the robot.
+    assert "watchdog" in rep["sim_faults"]["1"] and rep["loop"]["1"]["fault"].endswith("EMCY 0x8250")
+    assert rep["fates"]["robots"]["1"]["fate"] == "ended in fault (planned)"
+    assert rep["loop"]["1"]["period_error_max_s"] > 0.4  # the stall it lived through
+    # The lossy bus cost the leader TPDOs (30 % for 2 s), not its drives: no fault there.
+    assert rep["loop"]["0"]["tpdo_timeouts"] > 20 and rep["loop"]["0"]["fault"] is None
+    assert "0" not in rep["sim_faults"]
+    ref = report_of_reference(sc)
+    assert ref["faults_not_played"] == ["freeze of robot 1 at 3 s", "can_loss of robot 0 at 5 s"]
+
+
+def report_of_reference(sc: scenario.Scenario) -> dict:
+    from hil import report
+
+    return report.build(sc, engine_sim.run(sc), "sim")
