@@ -270,20 +270,34 @@ class Bench:
                 sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)
             ):
                 return
-            if sim.proc.poll() is not None:
+            world_done = sim.proc.poll() is not None or any(m.get("done") for m in sim.lines[-3:])
+            if world_done:
                 # The world ended. Lockstep firmwares finish their last tick and exit on their
-                # own; realtime ones run on until told, so tell them.
+                # own; realtime ones run on until told, so tell them, and only then let robot_sim
+                # power its drives off (it holds them up until "end").
                 if self.clock == "realtime":
                     for c in self.children[1:]:
                         if c.proc.poll() is None:
                             c.proc.send_signal(signal.SIGTERM)
                 deadline = time.monotonic() + 15.0
-                while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.children):
+                while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.children[1:]):
+                    time.sleep(0.05)
+                self._release_sim()
+                while time.monotonic() < deadline + 15.0 and sim.proc.poll() is None:
                     time.sleep(0.05)
                 return
             if on_progress is not None:
                 on_progress(self)
             time.sleep(0.2)
+
+    def _release_sim(self) -> None:
+        sim = self.children[0]
+        if sim.proc.poll() is None and sim.proc.stdin is not None:
+            try:
+                sim.proc.stdin.write("end\n")
+                sim.proc.stdin.flush()
+            except OSError:
+                pass
 
     def _freeze(self, f: Any) -> None:
         """A planned freeze (realtime): SIGSTOP the robot's firmware at at_s for duration_s, then

@@ -32,6 +32,7 @@ from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.world import World
 
 _STALL_S = 0.05  # a gap this long between two world steps means robot_sim itself was stalled
+END_HOLD_S = 30.0  # realtime: how long the drives stay up after the world's end, waiting for the bench
 _STALL_GRACE_S = 0.25  # and no watchdog verdict this long after one (2.5 watchdog periods)
 
 
@@ -329,9 +330,24 @@ class SimServer:
         with self._cv:
             self._cv.notify_all()
 
+    def hold_until_released(self, limit_s: float = END_HOLD_S) -> None:
+        """Realtime, after the world's last tick: the hardware stays powered (heartbeats, SYNC
+        answers) until the bench has stopped the firmwares and says "end" on stdin (or stops us,
+        or limit_s passes). Powering the drives off first would make every firmware see its drives
+        fall silent in the moment before it is told to stop."""
+        print(json.dumps({"done": True}), flush=True)
+        deadline = time.monotonic() + limit_s
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            if select.select([sys.stdin], [], [], 0.1)[0]:
+                line = sys.stdin.readline()
+                if not line or line.strip() == "end":
+                    return
+
     def close(self, truth_path: Path | None) -> None:
         if truth_path is not None:
             self.truth.save(truth_path, self.world, self.faults, self.wall_s)
+        if self.opt.clock == "realtime" and self.opt.wait_for_go:
+            self.hold_until_released()
         for bus in self.buses.values():
             for d in bus.drives:
                 d.close()
