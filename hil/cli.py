@@ -238,14 +238,14 @@ def cmd_firmware(a: argparse.Namespace) -> int:
 
 
 def _endpoint(text: str) -> tuple[str, int] | None:
-    """HOST:PORT, or none."""
-    if text.lower() == "none":
-        return None
-    host, _, port = text.rpartition(":")
-    if not host or not port.isdigit():
-        err.print(f"[bold red]error:[/] --gcs wants HOST:PORT or none, got {text!r}")
+    """HOST:PORT, or none; exit 2 otherwise."""
+    from hil.fleet_run import parse_endpoint
+
+    try:
+        return parse_endpoint(text)
+    except ValueError as e:
+        err.print(f"[bold red]error:[/] {e}")
         sys.exit(EXIT_BAD_INPUT)
-    return host, int(port)
 
 
 def _datum(text: str) -> Datum:

@@ -108,6 +108,16 @@ class Child:
             del self.stderr_tail[:-20]
 
 
+def parse_endpoint(text: str) -> tuple[str, int] | None:
+    """A ground-station endpoint HOST:PORT, or None for "none"; ValueError if it is neither."""
+    if text.lower() == "none":
+        return None
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--gcs wants HOST:PORT or none, got {text!r}")
+    return host, int(port)
+
+
 @dataclass(frozen=True)
 class GcsOptions:
     """Every robot's ground-station link: endpoint HOST:PORT (or none), datum, signing."""
@@ -117,10 +127,7 @@ class GcsOptions:
     signing_key_file: str | None = None
 
     def endpoint_tuple(self) -> tuple[str, int] | None:
-        if self.endpoint.lower() == "none":
-            return None
-        host, _, port = self.endpoint.rpartition(":")
-        return host, int(port)
+        return parse_endpoint(self.endpoint)
 
     def datum_tuple(self) -> tuple[float, float, float]:
         d = parse_datum(self.datum)
