@@ -82,6 +82,7 @@ def robot_config(sc: Scenario, spec: RobotSpec) -> RobotConfig:
         dwa=dwa_params(spec.physical) if spec.dwa else None,
         neighbour_timeout_s=neighbour_timeout_s(sc),
         fleet_leader=sc.leader.id if sc.leader is not None and spec.role == "follower" else None,
+        safety=sc.safety,
     )
 
 
@@ -128,6 +129,7 @@ def firmware_config(
         neighbours=tuple(fwcfg.Neighbour(j, w, h) for j, (w, h) in rc.neighbours.items()),
         waypoints=tuple(rc.waypoints),
         dwa=rc.dwa,
+        safety=rc.safety,
         neighbour_timeout_s=timeout,
         fleet_leader=rc.fleet_leader,
     )

@@ -32,9 +32,10 @@ def _load(name: str) -> scenario.Scenario:
 
 
 def _impaired(sc: scenario.Scenario, a: argparse.Namespace) -> scenario.Scenario:
-    """--loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]."""
+    """--loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]; --no-safety."""
     try:
-        return scenario.with_network(sc, a.loss, a.delay_ms, a.jitter_ms, a.seed)
+        sc = scenario.with_network(sc, a.loss, a.delay_ms, a.jitter_ms, a.seed)
+        return scenario.without_safety(sc) if a.no_safety else sc
     except scenario.ScenarioError as e:
         err.print(f"[bold red]error:[/] {e}")
         sys.exit(EXIT_BAD_INPUT)
@@ -46,6 +47,9 @@ def _network_options(s: argparse.ArgumentParser) -> None:
     g.add_argument("--delay-ms", type=float, help="latency of every neighbour message [ms]")
     g.add_argument("--jitter-ms", type=float, help="extra latency, uniform in [0, J] per message [ms]")
     g.add_argument("--seed", type=int, help="seed of the losses and jitter (same seed, same messages lost)")
+    s.add_argument(
+        "--no-safety", action="store_true", help="turn every robot's safety layer off (README: 'Safety layer'), to compare"
+    )
 
 
 def cmd_scenarios(_: argparse.Namespace) -> int:
@@ -79,7 +83,19 @@ def cmd_sim(a: argparse.Namespace) -> int:
     for k, v in m.items():
         t.add_row(k, json.dumps(v) if not isinstance(v, float) else f"{v:.4g}")
     out.print(t)
+    out.print(_safety_line(rep))
     return 0
+
+
+def _safety_line(rep: dict) -> str:
+    """One line on what the safety layer did (report.json "safety" has the spans)."""
+    if "safety" not in rep:
+        return "safety layer: off"
+    busy = {rid: s for rid, s in rep["safety"].items() if s["active_ticks"]}
+    if not busy:
+        return "safety layer: on, never had to act"
+    parts = ", ".join(f"robot {rid} {s['active_s']:.2f} s in {len(s['spans'])} spans" for rid, s in busy.items())
+    return f"safety layer: acted on {parts}"
 
 
 def _fmt(x: float | None, nd: int = 4) -> str:
@@ -178,6 +194,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         for k, v in rep["metrics"].items():
             t.add_row(k, json.dumps(v) if not isinstance(v, float) else f"{v:.4g}")
         out.print(t)
+        out.print(_safety_line(rep))
         lt = Table("robot", "ticks", "overruns", "period err p99 [ms]", "compute p99 [ms]", "CAN load [%]", "fault")
         for rid, lp in rep["loop"].items():
             c = rep["can"].get(rid, {})

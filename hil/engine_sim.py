@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from firmware.control.safety import SafetyActivity
 from firmware.control.tick import RobotTick, TickInputs
 from firmware.io.radio import Inbox
 from firmware.laws.geometry import Pose
@@ -29,6 +30,7 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
     every = scan_every(sc)
     inc = 2.0 * math.pi / sc.sensors.range_sectors
     avoiding = {rid: False for rid in ticks}
+    guarded = {rid: SafetyActivity() for rid in ticks}
     # The simulated radio (firmware.io.radio), as the HIL firmwares run it: off on an ideal network.
     inboxes = None if sc.network.ideal else {rid: Inbox(sc.network, rid) for rid in ticks}
     faults = _Faults(sc)
@@ -63,6 +65,7 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
                 )
             )
             avoiding[rid] = out.command is not None and out.command.avoiding
+            guarded[rid].note(t, sc.dt_s, out.command is not None and out.command.guarded)
             rec.neighbour_age_s.setdefault(rid, []).extend(out.neighbour_ages)
             rec.missing.setdefault(rid, []).extend({"t_s": t, "robot": j} for j in out.newly_stale)
             sim.left.target_counts_per_s, sim.right.target_counts_per_s = out.wheel_targets
@@ -79,6 +82,8 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
         if progress is not None and (k % 100 == 0 or k == sc.ticks - 1):
             progress(k + 1, sc.ticks)
     rec.collisions = w.collisions
+    if sc.safety is not None:
+        rec.safety = {rid: g.summary(sc.dt_s) for rid, g in guarded.items()}
     rec.not_played = [f"{f.kind} of robot {f.robot} at {f.at_s:g} s" for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]
     rec.deaths = {f.robot: {"fate": "ended in fault (planned)", "t_s": f.at_s} for f in faults.drives}
     rec.deaths |= {rid: {"fate": "killed (planned)", "t_s": k * sc.dt_s} for rid, k in faults.kill.items()}

@@ -403,7 +403,6 @@ class Bench:
         if not truth_path.exists():
             raise RuntimeError(f"robot_sim wrote no ground truth ({self.failure or 'unknown reason'})")
         rec, faults, wall_s = load_truth(truth_path, self.ids, self.sc.dt_s)
-        rep = report.write(self.sc, rec, "hil", self.out)
         seconds = rec.t[-1] if rec.t else 0.0
         loop, zen, gcs, net = {}, {}, {}, {}
         for rid in self.ids:
@@ -416,6 +415,9 @@ class Bench:
                     net[str(rid)] = st["network"]
                 if "gcs" in st:
                     gcs[str(rid)] = st["gcs"]
+                if "safety" in st:
+                    rec.safety[rid] = st["safety"]  # only the firmware knows; into the report and plots
+        rep = report.write(self.sc, rec, "hil", self.out)
         rep["loop"] = loop
         rep["can"] = {str(rid): m.summary(seconds) | {"bus": m.label} for rid, m in zip(self.ids, self.monitors)}
         rep["zenoh"] = zen

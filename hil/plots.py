@@ -26,6 +26,11 @@ def trajectories(sc: Scenario, rec: Recording, path: Path, snapshots: int = 8) -
         ax.plot(xy[:, 0], xy[:, 1], color=colors[n % len(colors)], lw=1.4, label=f"robot {rid} ({spec.role}, {spec.controller})")
         ax.plot(*xy[0], "o", color=colors[n % len(colors)], ms=5)
         ax.plot(*xy[-1], "s", color=colors[n % len(colors)], ms=5)
+        guarded = _in_spans(np.asarray(rec.t), rec.safety.get(rid, {}).get("spans", []))
+        if guarded.any():  # where the safety layer changed the command: thick, drawn over the path
+            ax.plot(np.where(guarded, xy[:, 0], np.nan), np.where(guarded, xy[:, 1], np.nan), color="crimson", lw=3.5, alpha=0.6)
+    if any(r.get("active_ticks") for r in rec.safety.values()):
+        ax.plot([], [], color="crimson", lw=3.5, alpha=0.6, label="safety layer active")
     if len(rec.robot_ids) > 1:
         order = _formation_order(sc)
         for k in np.linspace(0, len(rec.t) - 1, snapshots).astype(int):
@@ -55,15 +60,34 @@ def _formation_order(sc: Scenario) -> list[int]:
     return [sc.robots[i].id for i in np.argsort(ang)]
 
 
+def _in_spans(t: np.ndarray, spans: list[list[float]]) -> np.ndarray:
+    """True at the samples inside any [start, end) span."""
+    out = np.zeros(len(t), dtype=bool)
+    for a, b in spans:
+        out |= (t >= a - 1e-9) & (t < b - 1e-9)
+    return out
+
+
 def deviation(sc: Scenario, rec: Recording, devs: dict[int, np.ndarray], path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(8, 4))
+    active = {rid: s["spans"] for rid, s in sorted(rec.safety.items()) if s.get("spans")}
+    if active:  # a strip below: when each robot's safety layer changed its command
+        fig, (ax, strip) = plt.subplots(2, 1, figsize=(8, 5), sharex=True, gridspec_kw={"height_ratios": [4, 1]})
+        for row, spans in enumerate(active.values()):
+            strip.broken_barh([(a, b - a) for a, b in spans], (row - 0.4, 0.8), color="crimson", alpha=0.7)
+        strip.set_yticks(range(len(active)), [f"robot {rid}" for rid in active], fontsize=7)
+        strip.set_ylim(-0.6, len(active) - 0.4)
+        strip.set_title("safety layer active", fontsize=8)
+        strip.set_xlabel("time [s]")
+        strip.grid(alpha=0.3)
+    else:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.set_xlabel("time [s]")
     t = np.asarray(rec.t)
     for rid, d in devs.items():
         ax.plot(t, d, lw=1.2, label=f"robot {rid}")
         av = np.asarray(rec.avoiding[rid])
         if av.any():
             ax.fill_between(t, 0, d.max(), where=av, alpha=0.12, step="post", label=f"robot {rid} avoiding")
-    ax.set_xlabel("time [s]")
     ax.set_ylabel("deviation from desired place [m]")
     ax.set_title(f"{sc.name}: follower deviation")
     ax.grid(alpha=0.3)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -25,6 +26,7 @@ class Recording:
     missing: dict[int, list[dict[str, float]]] = field(default_factory=dict)  # {"t_s", "robot"} per robot
     not_played: list[str] = field(default_factory=list)  # reference engine: realtime-only faults it skipped
     deaths: dict[int, dict[str, object]] = field(default_factory=dict)  # reference engine: the planned kills
+    safety: dict[int, dict[str, Any]] = field(default_factory=dict)  # per robot: the safety layer's activity
     network: dict[int, dict[str, object]] = field(default_factory=dict)  # per receiver: the radio's drops, delays, edge up-time
 
     def __post_init__(self) -> None:

@@ -35,6 +35,8 @@ def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
         ],
         "metrics": metrics.compute(sc, rec),
     }
+    if rec.safety:
+        rep["safety"] = {str(k): v for k, v in rec.safety.items()}
     if rec.network:
         rep["network"] = {str(k): v for k, v in rec.network.items()}
     if engine == "sim" and sc.faults:  # the HIL bench adds its own, from the processes' fates

@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as _mavlink
 
 from firmware.control.params import bound_of, bounded, bounded_int, check, validate
 from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
+from firmware.control.safety import SafetyParams
 from firmware.io.radio import LinkQuality, NetworkModel, Partition, RadioRange
 from firmware.laws.consensus import adjacency, has_spanning_tree
 
@@ -127,6 +128,7 @@ class Scenario:
     metrics: MetricsSpec
     network: NetworkModel = NetworkModel()  # the neighbour exchange's simulated radio; ideal by default
     faults: tuple[FaultSpec, ...] = ()
+    safety: SafetyParams | None = None  # every robot's barrier filter; None = off ([safety] enabled = false)
 
     @property
     def ticks(self) -> int:
@@ -217,7 +219,7 @@ def _physical(d: Any, path: str, base: Physical) -> Physical:
 _ROBOT_KEYS = {"id", "role", "controller", "gains", "pose", "physical", "leader", "follow_offset", "formation_offset", "dwa"}
 _TOP_KEYS = {
     "name", "description", "dt_s", "duration_s", "robots", "graph", "obstacles", "goal", "waypoints",
-    "goal_tolerance_m", "physical", "sensors", "metrics", "network", "faults",
+    "goal_tolerance_m", "physical", "sensors", "metrics", "network", "faults", "safety",
 }  # fmt: skip
 
 
@@ -321,6 +323,7 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
         metrics=_dataclass_from(MetricsSpec, doc.get("metrics", {}), "metrics"),
         network=_network(doc.get("network", {}), set(ids)),
         faults=_faults(doc.get("faults", []), set(ids), duration),
+        safety=_safety(doc.get("safety", {}), phys),
     )
 
 
@@ -440,6 +443,24 @@ def _faults(d: Any, ids: set[int], duration: float) -> tuple[FaultSpec, ...]:
     if len(killed) != len(set(killed)):
         raise _fail("faults", "a robot can be killed once")
     return tuple(out)
+
+
+def _safety(d: Any, phys: Physical) -> SafetyParams | None:
+    """[safety]: on unless ``enabled = false``; its speed limits default to the wheels' own."""
+    names = {f.name for f in fields(SafetyParams)}
+    d = dict(_table(d, "safety", names | {"enabled"}))
+    enabled = d.pop("enabled", True)
+    if not isinstance(enabled, bool):
+        raise _fail("safety.enabled", f"must be true or false, got {enabled!r}")
+    vmax = phys.max_wheel_speed_mps if math.isfinite(phys.max_wheel_speed_mps) else SafetyParams.max_speed_mps
+    base = SafetyParams(max_speed_mps=vmax, max_omega_rps=min(2.0 * vmax / phys.wheel_base_m, SafetyParams.max_omega_rps))
+    p = _dataclass_from(SafetyParams, d, "safety", base)
+    return p if enabled else None
+
+
+def without_safety(sc: Scenario) -> Scenario:
+    """The command line's --no-safety: the same run with every robot's barrier filter off."""
+    return replace(sc, safety=None)
 
 
 def with_network(sc: Scenario, loss: float | None, delay_ms: float | None, jitter_ms: float | None, seed: int | None) -> Scenario:

@@ -329,3 +329,20 @@ def report_of_reference(sc: scenario.Scenario) -> dict:
     from hil import report
 
     return report.build(sc, engine_sim.run(sc), "sim")
+
+
+def test_the_safety_layer_acts_the_same_in_lockstep_and_keeps_a_realtime_fleet_apart(tmp_path: Path) -> None:
+    """tailgate: a follower told to drive into its leader. The HIL firmwares' safety layers act on
+    the same ticks as the reference engine's, and in realtime under loss they still keep apart."""
+    sc = scenario.load("tailgate")
+    res = fleet_run.run(sc, "tailgate", tmp_path / "ls", "lockstep", "auto")
+    assert res.failure is None, res.failure
+    ref = engine_sim.run(sc)
+    np.testing.assert_allclose(_truth(tmp_path / "ls")["pose_1"][:, :2], np.asarray(ref.pose[1])[:, :2], atol=1e-4)
+    assert res.report["safety"]["1"]["active_ticks"] == ref.safety[1]["active_ticks"] > 100
+    assert res.report["metrics"]["collisions"] == 0
+    impaired = scenario.with_network(sc, 0.2, 50.0, 10.0, 1)
+    rt = fleet_run.run(impaired, "tailgate", tmp_path / "rt", "realtime", "auto")
+    assert rt.failure is None, rt.failure
+    assert rt.report["metrics"]["collisions"] == 0 and rt.report["metrics"]["min_interrobot_distance_m"] > 0.6
+    assert rt.report["safety"]["1"]["active_ticks"] > 100

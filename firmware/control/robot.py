@@ -11,11 +11,13 @@ from typing import Any
 
 from firmware.control.controllers._base import Command, Law, LawInput
 from firmware.control.registry import FOLLOW_POINT, LawSpec, law
+from firmware.control.safety import SafetyParams, hazards
 from firmware.laws.dwa import DwaParams
 from firmware.laws.enhanced import follow_point
 from firmware.laws.geometry import Pose
 from firmware.laws.kinematics import WheelGeometry
 from firmware.laws.obstacles import Circle, RangeScan, circles_from_scan
+from firmware.laws.safety import barrier_filter
 from firmware.wire.neighbour_state import RobotState
 
 __all__ = ["Command", "RobotConfig", "RobotController"]
@@ -39,6 +41,7 @@ class RobotConfig:
     dwa: DwaParams | None = None  # local obstacle avoidance on/off
     neighbour_timeout_s: float = 0.3  # older neighbour data is dropped, never steered by
     fleet_leader: int | None = None  # the fleet's leader; a formation follower holds when it loses it
+    safety: SafetyParams | None = None  # the barrier filter after the law and DWA; None = off
 
     @property
     def spec(self) -> LawSpec:
@@ -131,6 +134,20 @@ class RobotController:
         if dt <= 0:
             raise ValueError("dt must be > 0")
         return self.law.step(LawInput(t, dt, pose, measured, self.fresh_neighbours(t, heard), self.obstacles))
+
+    def guard(self, t: float, pose: Pose, cmd: Command, fleet: Mapping[int, RobotState]) -> Command:
+        """The safety layer: the law's (and DWA's) command, or the closest one that keeps the
+        robot clear of its neighbours and obstacles (firmware.control.safety). Untouched when
+        nothing is within reach or the command already keeps every barrier condition."""
+        p = self.cfg.safety
+        if p is None:
+            return cmd
+        near = hazards(t, pose, self.cfg.robot_id, self.cfg.robot_radius_m, fleet, self.obstacles, p)
+        v, w, changed = barrier_filter(
+            pose.x, pose.y, pose.heading, cmd.v, cmd.omega, near,
+            gain=p.barrier_gain, projection_m=p.projection_m, max_speed_mps=p.max_speed_mps, max_omega_rps=p.max_omega_rps,
+        )  # fmt: skip
+        return replace(cmd, v=v, omega=w, guarded=True) if changed else cmd
 
     def state(self, t: float, seq: int, pose: Pose, measured: tuple[float, float]) -> RobotState:
         """What this robot publishes to its neighbours after the tick."""

@@ -7,7 +7,7 @@ process (firmware/runtime/process.py) calls it between reading its links and wri
 either clock. So both engines run the same tick by construction, not by keeping two copies alike.
 Order within a tick (docs/architecture.md, "The tick"): odometry (v = beta N) and the pose fix ->
 obstacle belief from a new scan -> the ground station's changes -> the law (unless held or
-faulted) -> wheel targets [counts/s] -> own state.
+faulted) -> the safety layer -> wheel targets [counts/s] -> own state.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ class RobotTick:
         n_l = n_r = 0
         # Disarmed, in HOLD or faulted: zero, and the law does not run (no wind-up while held).
         if x.fault is None and not g.held and not leader_lost:
-            cmd = self.ctrl.step(x.t, pose, measured, neigh, x.dt)
+            cmd = self.ctrl.guard(x.t, pose, self.ctrl.step(x.t, pose, measured, neigh, x.dt), x.heard)
             n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, cfg.geometry)
         state = self.ctrl.state(x.t, x.k, pose, measured)
         ages = tuple(x.t - s.stamp_s for s in neigh.values())

@@ -21,6 +21,7 @@ from typing import Any
 from firmware.control.params import validate
 from firmware.control.registry import laws
 from firmware.control.robot import RobotConfig
+from firmware.control.safety import SafetyParams
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from firmware.io.radio import LinkQuality, NetworkModel, Partition, RadioRange
 from firmware.laws.dwa import DwaParams
@@ -62,6 +63,7 @@ class RobotSection:
     dwa: DwaParams | None = None  # local obstacle avoidance; None = off
     neighbour_timeout_s: float = 0.3
     fleet_leader: int | None = None  # the fleet's leader: a formation follower holds when it loses it
+    safety: SafetyParams | None = None  # the barrier filter after the law and DWA; None = off
 
 
 @dataclass(frozen=True)
@@ -194,6 +196,7 @@ class FirmwareConfig:
             dwa=r.dwa,
             neighbour_timeout_s=r.neighbour_timeout_s,
             fleet_leader=r.fleet_leader,
+            safety=r.safety,
         )
 
     @property
@@ -308,6 +311,9 @@ def _check(cfg: FirmwareConfig) -> None:
             raise _fail(f"robot.gains.{k}", f"not a gain of {r.controller!r} (its gains: {', '.join(sorted(names))})")
     for name, why in validate(spec.gains(**r.gains)):
         raise _fail(f"robot.gains.{name}", why)
+    if r.safety is not None:
+        for name, why in validate(r.safety):
+            raise _fail(f"robot.safety.{name}", why)
     for name in ("wheel_base_m", "wheel_radius_m", "radius_m", "neighbour_timeout_s"):
         if getattr(r, name) <= 0:
             raise _fail(f"robot.{name}", f"must be > 0, got {getattr(r, name)}")

@@ -25,6 +25,7 @@ from pathlib import Path
 import canopen
 
 from firmware.control.robot import RobotConfig
+from firmware.control.safety import SafetyActivity
 from firmware.control.tick import GroundCommands, RobotTick, TickInputs, TickOutputs
 from firmware.gcs.link import GroundStationLink
 from firmware.gcs.mission import Waypoint
@@ -96,6 +97,7 @@ class Firmware:
         robot = cfg.robot_config()
         self.tick = RobotTick(robot, cfg.initial_pose)
         self.stats = LoopStats()
+        self.safety = SafetyActivity()
         self.phases = PhaseTimer()
         self._stop = threading.Event()
         self._scan_used = -math.inf  # stamp of the last scan given to the tick
@@ -169,6 +171,7 @@ class Firmware:
         self.link.stats.stale_events += len(out.newly_stale)
         self.stats.neighbour_age_s.extend(out.neighbour_ages)
         self.stats.missing.extend({"t_s": t, "robot": j} for j in out.newly_stale)
+        self.safety.note(t, dt, out.command is not None and out.command.guarded)
         ph.mark("law", time.perf_counter())
         self._actuate(out)
         ph.mark("outputs", time.perf_counter())
@@ -258,6 +261,8 @@ class Firmware:
             d.stop()  # wheels to zero first: statistics can wait
         if self.cfg.stats is not None:
             st = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
+            if self.cfg.robot.safety is not None:
+                st["safety"] = self.safety.summary(self.cfg.loop.dt_s)
             if self.link.inbox is not None:
                 st["network"] = self.link.inbox.stats.summary()
             if self.gcs is not None:

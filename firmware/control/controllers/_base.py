@@ -25,6 +25,7 @@ class Command:
     omega: float  # [rad/s]
     avoiding: bool = False  # DWA replaced the law's command this tick
     degraded: bool = False  # a neighbour this law needs is missing
+    guarded: bool = False  # the safety layer changed the command this tick
 
 
 @dataclass(frozen=True)
