@@ -97,6 +97,8 @@ class Wiring:
     fleet: str = "default"
     zenoh_listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     zenoh_connect: tuple[str, ...] = ()
+    zenoh_mode: str = "peer"
+    sensor_host: str = "127.0.0.1"  # the address the sensor link arrives at (the robot host's, with --hosts)
     gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
     datum: tuple[float, float, float] = DEFAULT_DATUM
     signing_key_file: str | None = None
@@ -162,8 +164,8 @@ def firmware_config(
         robot=robot,
         drives=drives,
         loop=loop,
-        sensors=fwcfg.SensorSection("127.0.0.1", w.sensor_port),
-        zenoh=fwcfg.ZenohSection(w.fleet, w.zenoh_listen, w.zenoh_connect),
+        sensors=fwcfg.SensorSection(w.sensor_host, w.sensor_port),
+        zenoh=fwcfg.ZenohSection(w.fleet, w.zenoh_listen, w.zenoh_connect, w.zenoh_mode),
         gcs=gcs,
         network=None if sc.network.ideal else fwcfg.NetworkSection.of(sc.network),
         stats=w.stats,

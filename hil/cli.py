@@ -180,7 +180,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
             result = fleet_run.run(
                 sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs,
-                on_robot_failure=a.on_robot_failure,
+                on_robot_failure=a.on_robot_failure, hosts=a.hosts,
             )  # fmt: skip
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
@@ -215,6 +215,7 @@ def cmd_run(a: argparse.Namespace) -> int:
 def cmd_firmware(a: argparse.Namespace) -> int:
     """Build the robot's firmware config from the scenario, write it, and become the firmware
     process (exec: the process a robot runs then holds nothing of the bench)."""
+    from firmware.runtime import config as fwcfg
     from hil.build import Wiring, firmware_config
 
     sc = _load(a.scenario)  # validated before touching any bus
@@ -233,8 +234,10 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         can_channel=a.can_channel,
         sensor_port=a.sensor_port,
         fleet=a.fleet,
-        zenoh_listen=tuple(a.zenoh_listen or ["tcp/127.0.0.1:7447"]),
+        zenoh_listen=tuple(a.zenoh_listen or ([] if a.zenoh_mode == "client" else ["tcp/127.0.0.1:7447"])),
         zenoh_connect=tuple(a.zenoh_connect or []),
+        zenoh_mode=a.zenoh_mode,
+        sensor_host=a.sensor_host,
         gcs=gcs,
         datum=(datum.lat_deg, datum.lon_deg, datum.alt_m),
         signing_key_file=str(Path(a.signing_key_file).resolve()) if a.signing_key_file else None,
@@ -242,7 +245,11 @@ def cmd_firmware(a: argparse.Namespace) -> int:
         stats=str(Path(a.stats).resolve()) if a.stats else None,
         **({"eds": Path(a.eds).resolve()} if a.eds else {}),
     )
-    cfg = firmware_config(sc, a.robot_id, wiring, a.clock, rt_priority=a.rt_priority)
+    try:
+        cfg = firmware_config(sc, a.robot_id, wiring, a.clock, rt_priority=a.rt_priority)
+    except fwcfg.ConfigError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
     path = Path(a.config_out or f"robot{a.robot_id}.json")
     path.write_text(cfg.to_json())
     err.print(f"firmware config for robot {a.robot_id} of {sc.name} -> {path}")
@@ -311,6 +318,25 @@ def cmd_vcan(a: argparse.Namespace) -> int:
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
         return EXIT_BAD_INPUT
+    return 0
+
+
+def cmd_hosts(a: argparse.Namespace) -> int:
+    """What a bench killed before it could clean up (SIGKILL) left behind: list, or remove."""
+    import subprocess
+
+    from hil.hosts import leftovers
+
+    left = leftovers()
+    names = [f"{kind} {name}" for kind, names in left.items() for name in names]
+    if a.action == "list" or not names:
+        err.print("\n".join(names) if names else "nothing left by a bench that is gone")
+        return 0
+    for name in left["netns"]:
+        subprocess.run(["ip", "netns", "delete", name], capture_output=True)
+    for name in left["link"]:
+        subprocess.run(["ip", "link", "delete", name], capture_output=True)
+    err.print(f"removed {', '.join(names)}")
     return 0
 
 
@@ -411,6 +437,10 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="output directory (default runs/<name>-hil)")
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
+    s.add_argument(
+        "--hosts", type=int, default=0, metavar="N",
+        help="robots on N hosts: network namespaces, a zenoh router each, joined by bridges (root; README 'Several hosts')",
+    )  # fmt: skip
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT for every robot's MAVLink, or none")
     s.add_argument(
         "--on-robot-failure", choices=("continue", "stop"), default="continue",
@@ -429,6 +459,10 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--fleet", default="default", help="zenoh key prefix fleet/<fleet>/...")
     s.add_argument("--zenoh-listen", action="append", help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447)")
     s.add_argument("--zenoh-connect", action="append", help="zenoh endpoint of a peer or router (repeatable)")
+    s.add_argument(
+        "--zenoh-mode", choices=("peer", "client"), default="peer", help="client: talk only to the router(s) connected to"
+    )
+    s.add_argument("--sensor-host", default="127.0.0.1", help="address the MAVLink sensor link arrives at (default 127.0.0.1)")
     s.add_argument("--eds", help="the drives' EDS file (default: the bundled cf-wheel-drive.eds)")
     s.add_argument("--stats", help="write loop and zenoh statistics here at exit (JSON)")
     s.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority 1-99 (needs root); 0 = normal")
@@ -460,6 +494,9 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("action", choices=("up", "down"))
     s.add_argument("count", type=int, nargs="?", default=4)
     s.set_defaults(func=cmd_vcan)
+    s = sub.add_parser("hosts", help="list or remove the namespaces and links of --hosts runs whose bench is gone")
+    s.add_argument("action", choices=("list", "clean"))
+    s.set_defaults(func=cmd_hosts)
     s = sub.add_parser("bench", help="measure the HIL fleet: realtime loop health, lockstep speed, CAN load")
     s.add_argument("--scenario", default="square")
     s.add_argument("--out", default="runs/bench")

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +30,10 @@ from hil import fates, metrics, report
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import BusError, resolve
 from hil.can_monitor import BusMonitor
+from hil.hosts import Host, HostNetwork, check_can_make_hosts, placement
 from hil.recording import Recording
 from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
+from hil.udp_relay import UdpRelay
 
 # Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
 # right they run at normal priority. Realtime: the firmware above the simulated hardware (its
@@ -152,6 +154,7 @@ class Bench:
         fleet: str | None = None,
         gcs: GcsOptions = GcsOptions(),
         on_robot_failure: str = "continue",
+        hosts: int = 0,
     ) -> None:
         self.gcs = gcs
         self.on_robot_failure = on_robot_failure  # continue: a robot that dies leaves the fleet; stop: ends the run
@@ -164,6 +167,28 @@ class Bench:
         self.tag = f"cf{os.getpid()}"
         self.fleet = fleet or self.tag
         self.ids = [r.id for r in sc.robots]
+        # Several hosts (hil/hosts.py): the robots' placement, and which hosts each link-mode
+        # partition cuts off the radio. The firmwares' simulated radio then leaves those out.
+        self.net: HostNetwork | None = None
+        self.infra: list[Child] = []  # gateways and routers: not robots, but the run needs them
+        self.link_events: list[dict[str, Any]] = []
+        self.relay: UdpRelay | None = None
+        self.fw_sc = sc
+        self.groups: list[tuple[int, ...]] = []
+        self.link_plan: list[tuple[Any, list[int]]] = []
+        self.relay_addr: tuple[str, int] | None = None
+        self.router_port = 0
+        link_plan = _link_partitions(sc, clock, hosts)
+        if hosts:
+            check_can_make_hosts()
+            if transport == "socketcan":
+                raise BusError("--hosts puts each robot's bus on its host's loopback (cfloop), joined to robot_sim by a "
+                               "CAN-over-UDP gateway: use --transport loopback (or auto)")  # fmt: skip
+            transport = "loopback"
+            self.groups = placement(self.ids, hosts)
+            self.link_plan = _plan_links(link_plan, self.groups, self.ids)
+            radio_only = tuple(p for p in sc.network.partitions if p.mode != "link")
+            self.fw_sc = replace(sc, network=replace(sc.network, partitions=radio_only))
         self.transport, self.buses = resolve(transport, self.ids, self.tag)
         self.children: list[Child] = []
         self.monitors: list[BusMonitor] = []
@@ -171,9 +196,13 @@ class Bench:
         self._stopping = False
 
     # -- start -----------------------------------------------------------------------------
-    def _spawn(self, name: str, argv: list[str], rt_priority: int = 0, robot: int | None = None) -> Child:
+    def _spawn(
+        self, name: str, argv: list[str], rt_priority: int = 0, robot: int | None = None, host: Host | None = None,
+        infra: bool = False,
+    ) -> Child:  # fmt: skip
+        # On a host: `ip netns exec` enters its namespace and execs python, so the pid stays ours.
         proc = subprocess.Popen(
-            [sys.executable, *argv],
+            [*(host.exec_prefix() if host else []), sys.executable, *argv],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -185,7 +214,7 @@ class Bench:
         set_realtime_priority(rt_priority, proc.pid)
         child = Child(name, proc, robot=robot)
         child.start_readers()
-        self.children.append(child)
+        (self.infra if infra else self.children).append(child)
         return child
 
     def start(self) -> None:
@@ -200,12 +229,14 @@ class Bench:
         ports = free_ports(2 * len(self.ids))
         hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
         zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
+        if self.groups:
+            self._start_hosts(zenoh_ports)
         spec = {
             "scenario": self.scenario_arg,
             "clock": self.clock,
             "truth": str(self.out / "truth.npz"),
             "robots": [
-                {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": "127.0.0.1",
+                {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": self._rig_addr(rid),
                  "hil_port": hil_ports[rid], "left_node": LEFT_NODE, "right_node": RIGHT_NODE}
                 for rid, b in zip(self.ids, self.buses)
             ],
@@ -219,23 +250,34 @@ class Bench:
         fws = []
         (self.out / "config").mkdir(exist_ok=True)
         for rid, b in zip(self.ids, self.buses):
+            host = None if self.net is None else self.net.host_of(rid)
+            if host is None:  # one host: peers, each listening on loopback and connecting to all
+                listen, connect, mode = (
+                    (f"tcp/127.0.0.1:{zenoh_ports[rid]}",),
+                    tuple(f"tcp/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid),
+                    "peer",
+                )
+            else:  # a client of its host's router only
+                listen, connect, mode = (), (f"tcp/127.0.0.1:{self.router_port}",), "client"
             wiring = Wiring(
                 can_interface=b.interface,
                 can_channel=b.channel,
                 sensor_port=hil_ports[rid],
+                sensor_host=self._rig_addr(rid),
                 fleet=self.fleet,
-                zenoh_listen=(f"tcp/127.0.0.1:{zenoh_ports[rid]}",),
-                zenoh_connect=tuple(f"tcp/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid),
-                gcs=self.gcs.endpoint_tuple(),
+                zenoh_listen=listen,
+                zenoh_connect=connect,
+                zenoh_mode=mode,
+                gcs=self._gcs_endpoint(),
                 datum=self.gcs.datum_tuple(),
                 signing_key_file=self.gcs.signing_key_file,
                 tlog=str(self.out / "mavlink" / f"robot{rid}.tlog") if self.gcs.endpoint != "none" else None,
                 stats=str(self.out / f"firmware{rid}.json"),
             )
-            cfg = firmware_config(self.sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY)
+            cfg = firmware_config(self.fw_sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY)
             path = self.out / "config" / f"robot{rid}.json"
             path.write_text(cfg.to_json())
-            fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid))
+            fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
         self._await_ready(fws)
         assert sim.proc.stdin is not None
         sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
@@ -244,6 +286,75 @@ class Bench:
         for f in self.sc.faults:
             if f.kind == "freeze":
                 threading.Thread(target=self._freeze, args=(f,), daemon=True).start()
+        for part, cut in self.link_plan:
+            threading.Thread(target=self._cut_links, args=(part, cut), daemon=True).start()
+
+    # -- several hosts -------------------------------------------------------------------------
+    def _rig_addr(self, rid: int) -> str:
+        """Where robot_sim reaches a robot's computer: loopback, or its host's rig address."""
+        return "127.0.0.1" if self.net is None else self.net.host_of(rid).rig_addr
+
+    def _gcs_endpoint(self) -> tuple[str, int] | None:
+        """The ground station as the firmwares see it: on other hosts, through the relay."""
+        ep = self.gcs.endpoint_tuple()
+        if ep is None or self.relay_addr is None:
+            return ep
+        return self.relay_addr
+
+    def _start_hosts(self, zenoh_ports: dict[int, int]) -> None:
+        """The namespaces and both bridges, a CAN gateway at each end of every robot's bus, a
+        zenoh router per host (routers connected to each other over the radio), the GCS relay."""
+        self.net = net = HostNetwork(self.tag, self.groups)
+        net.create()
+        gw_ports = dict(zip(self.ids, free_ports(len(self.ids))))
+        self.router_port = zenoh_ports[self.ids[0]]  # each host's own namespace: one number serves all
+        bus_of = dict(zip(self.ids, self.buses))
+        root_spec = [
+            {"interface": bus_of[rid].interface, "channel": bus_of[rid].channel,
+             "local": [net.rig_gateway, gw_ports[rid]], "remote": [net.host_of(rid).rig_addr, gw_ports[rid]]}
+            for rid in self.ids
+        ]  # fmt: skip
+        (self.out / "hosts").mkdir(exist_ok=True)
+        (self.out / "hosts" / "gateway-rig.json").write_text(json.dumps(root_spec, indent=1))
+        rig_spec = str(self.out / "hosts" / "gateway-rig.json")
+        waiting = [self._spawn("CAN gateway (rig)", ["-m", "hil.can_gateway", "--spec", rig_spec],
+                               MONITOR_RT_PRIORITY[self.clock], infra=True)]  # fmt: skip
+        for h in net.hosts:
+            spec = [
+                {"interface": bus_of[rid].interface, "channel": bus_of[rid].channel,
+                 "local": [h.rig_addr, gw_ports[rid]], "remote": [net.rig_gateway, gw_ports[rid]]}
+                for rid in h.robots
+            ]  # fmt: skip
+            path = self.out / "hosts" / f"gateway-h{h.index}.json"
+            path.write_text(json.dumps(spec, indent=1))
+            waiting.append(self._spawn(f"CAN gateway (host {h.index})", ["-m", "hil.can_gateway", "--spec", str(path)],
+                                       MONITOR_RT_PRIORITY[self.clock], host=h, infra=True))  # fmt: skip
+            others = [f"--connect=tcp/{o.radio_addr}:{self.router_port}" for o in net.hosts if o.index < h.index]
+            waiting.append(self._spawn(
+                f"zenoh router (host {h.index})",
+                ["-m", "hil.zenoh_router", f"--listen=tcp/127.0.0.1:{self.router_port}",
+                 f"--listen=tcp/{h.radio_addr}:{self.router_port}", *others],
+                host=h, infra=True,
+            ))  # fmt: skip
+        ep = self.gcs.endpoint_tuple()
+        if ep is not None:
+            host_ip = "127.0.0.1" if ep[0] == "localhost" else ep[0]
+            self.relay_addr = (net.rig_gateway, free_ports(1)[0])
+            self.relay = UdpRelay(self.relay_addr, (host_ip, ep[1]))
+            self.relay.start()
+        self._await_ready(waiting)
+
+    def _cut_links(self, part: Any, cut: list[int]) -> None:
+        """A link-mode partition: the cut-off hosts' radio veths down from start_s to end_s."""
+        assert self.net is not None and self.go_wall_s is not None
+        hosts = [self.net.hosts[k] for k in cut]
+        for t_s, up in ((part.start_s, False), (part.end_s, True)):
+            time.sleep(max(0.0, self.go_wall_s + t_s - time.time()))
+            if self._stopping:
+                return
+            for h in hosts:
+                self.net.set_radio(h, up)
+            self.link_events.append({"t_s": t_s, "wall_s": time.time(), "hosts": cut, "link": "up" if up else "down"})
 
     def _await_ready(self, children: list[Child]) -> None:
         deadline = time.monotonic() + READY_TIMEOUT_S
@@ -273,6 +384,11 @@ class Bench:
                         self.failure = f"{c.name} exited with code {rc}: {why}"
                     elif c.robot not in self.fates:
                         self._robot_left(c, rc, why)
+            for c in self.infra:
+                if c.proc.poll() is not None and self.failure is None and not self._stopping:
+                    self.failure = (
+                        f"{c.name} exited with code {c.proc.returncode}: {' | '.join(c.stderr_tail[-3:]) or 'no message'}"
+                    )
             if self.failure is not None or (
                 sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)
             ):
@@ -396,6 +512,25 @@ class Bench:
         for m in self.monitors:
             m.drain()
             m.close()
+        self._stop_hosts()
+
+    def _stop_hosts(self) -> None:
+        """Gateways and routers after everything that used them, then the namespaces and
+        bridges; each step also when an earlier one failed half-way (Ctrl-C during start-up)."""
+        for c in self.infra:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        for c in self.infra:
+            try:
+                c.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+        if self.relay is not None:
+            self.relay.close()
+            self.relay = None
+        if self.net is not None:
+            self.net.remove()
 
     # -- report ------------------------------------------------------------------------------
     def collect(self) -> dict[str, Any]:
@@ -433,6 +568,17 @@ class Bench:
             progress = self.children[0].lines
             to_sim = (lambda t: fates.sim_time_at(progress, t)) if self.clock == "realtime" else (lambda t: t)
             rep["fates"] = fates.fates(self.sc, rec, self._deaths(), missing, to_sim)
+        if self.net is not None:
+            gw = [m for c in self.infra if c.name.startswith("CAN gateway") for m in c.lines if "stats" in m]
+            rep["hosts"] = {
+                "n": len(self.net.hosts),
+                "placement": {h.netns: list(h.robots) for h in self.net.hosts},
+                "radio": {h.netns: h.radio_addr for h in self.net.hosts},
+                "link_events": [
+                    e | {"sim_t_s": fates.sim_time_at(self.children[0].lines, e["wall_s"])} for e in self.link_events
+                ],
+                "gateways": [s for m in gw for s in m["stats"]],
+            }
         rep["transport"] = self.transport
         rep["clock"] = self.clock
         rep["failure"] = self.failure
@@ -441,6 +587,46 @@ class Bench:
         rep["realtime_factor"] = seconds / wall_s if wall_s > 0 else None
         (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
         return rep
+
+
+def _link_partitions(sc: Scenario, clock: str, hosts: int) -> list[tuple[int, Any]]:
+    """(index, partition) of the link-mode partitions, or BusError if this run cannot play them."""
+    out = [(k, p) for k, p in enumerate(sc.network.partitions) if p.mode == "link"]
+    if out and not hosts:
+        raise BusError(
+            f"network.partitions[{out[0][0]}].mode = 'link' takes a host's radio link down: it needs fleet run --hosts N"
+        )
+    if out and clock == "lockstep":
+        raise BusError(f"network.partitions[{out[0][0]}].mode = 'link' needs --clock realtime: a link really down is "
+                       "noticed on the wall clock (zenoh's 1 s lease), which lockstep makes elastic")  # fmt: skip
+    return out
+
+
+def _plan_links(parts: list[tuple[int, Any]], groups: list[tuple[int, ...]], ids: list[int]) -> list[tuple[Any, list[int]]]:
+    """Which hosts each link-mode partition takes off the radio. Pulling a host's cable cuts it
+    off from all the others, so every group but one must be exactly whole hosts' robots, one host
+    each; the one group spanning several hosts (or the robots in no group) keeps its links."""
+    plan = []
+    for k, p in parts:
+        listed = set().union(*p.groups)
+        rest = frozenset(set(ids) - listed)
+        sides = [g for g in (*p.groups, rest) if g]
+        host_sets = []
+        for g in sides:
+            hs = {h for h, members in enumerate(groups) if set(members) & g}
+            split = [h for h in hs if not set(groups[h]) <= g]
+            if split:
+                raise BusError(
+                    f"network.partitions[{k}].groups: host {split[0]} (robots {list(groups[split[0]])}) would be split; "
+                    f"a link partition cuts whole hosts off (--hosts places robots as {[list(g) for g in groups]})"
+                )
+            host_sets.append(sorted(hs))
+        multi = [hs for hs in host_sets if len(hs) > 1]
+        if len(multi) > 1:
+            raise BusError(f"network.partitions[{k}].groups: only one side may span several hosts (one cable per host)")
+        keep = multi[0] if multi else host_sets[0]
+        plan.append((p, sorted(h for hs in host_sets if hs is not keep for h in hs)))
+    return plan
 
 
 def sim_faults(sc: Scenario) -> list[tuple[int, int, int, str, int, float]]:
@@ -490,8 +676,9 @@ def run(
     on_progress: Any = None,
     gcs: GcsOptions = GcsOptions(),
     on_robot_failure: str = "continue",
+    hosts: int = 0,
 ) -> RunResult:
-    bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure)
+    bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts)
 
     def on_sigint(*_: object) -> None:
         bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure

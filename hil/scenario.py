@@ -372,6 +372,9 @@ def _quality(d: dict[str, Any], path: str, base: LinkQuality) -> LinkQuality:
     return LinkQuality(loss, delay, jitter)
 
 
+PARTITION_MODES = ("radio", "link")  # link: a host's radio veth taken down (fleet run --hosts)
+
+
 def _network(d: Any, ids: set[int]) -> NetworkModel:
     """[network]: the simulated radio between the firmwares (firmware.io.radio)."""
     d = _table(d, "network", _LINK_KEYS | {"seed", "links", "radio", "partitions"})
@@ -399,7 +402,10 @@ def _network(d: Any, ids: set[int]) -> NetworkModel:
     parts = []
     for k, raw in enumerate(_list(d.get("partitions", []), "network.partitions")):
         p = f"network.partitions[{k}]"
-        e = _table(raw, p, {"start_s", "end_s", "groups"}, {"start_s", "end_s", "groups"})
+        e = _table(raw, p, {"start_s", "end_s", "groups", "mode"}, {"start_s", "end_s", "groups"})
+        mode = e.get("mode", "radio")
+        if mode not in PARTITION_MODES:
+            raise _fail(f"{p}.mode", f"one of {', '.join(PARTITION_MODES)}, got {mode!r}")
         start, end = _num(e["start_s"], f"{p}.start_s", 0.0), _num(e["end_s"], f"{p}.end_s", 0.0)
         if end <= start:
             raise _fail(f"{p}.end_s", f"must be after start_s ({start})")
@@ -413,7 +419,7 @@ def _network(d: Any, ids: set[int]) -> NetworkModel:
                     raise _fail(f"{p}.groups[{g_k}]", f"robot {rid} is in two groups")
                 seen.add(rid)
             groups.append(frozenset(members))
-        parts.append(Partition(start, end, tuple(groups)))
+        parts.append(Partition(start, end, tuple(groups), mode))
     return NetworkModel(seed, default, links, radio, tuple(parts))
 
 

@@ -29,7 +29,7 @@ NO_HAZARDS = 8  # at most this many nearest hazards: the filter's cost stays bou
 class SafetyParams:
     robot_margin_m: float = bounded(0.1, 0.0, 10.0, "m", "clearance kept between two robots' footprints")
     obstacle_margin_m: float = bounded(0.02, 0.0, 10.0, "m", "clearance kept from an obstacle (DWA keeps its own, larger)")
-    barrier_gain: float = bounded(16.0, 0.0, 1000.0, "1/s", "gamma: a gap may close at ~ gamma x gap", low_open=True)
+    barrier_gain: float = bounded(32.0, 0.0, 1000.0, "1/s", "gamma: a gap may close at ~ gamma x gap", low_open=True)
     projection_m: float = bounded(0.1, 0.0, 2.0, "m", "the filtered point's distance ahead of the centre", low_open=True)
     activation_m: float = bounded(0.5, 0.0, 100.0, "m", "only what is closer than this to the footprint is a hazard")
     neighbour_speed_mps: float = bounded(2.0, 0.0, 100.0, "m/s", "how fast a neighbour can have moved since its state")

@@ -29,13 +29,20 @@ HISTORY = 8  # states kept per robot for at_seq
 LEASE_MS = 1000  # session lease: a hung peer is declared gone after this
 
 
-def loopback_config(listen: Sequence[str], connect: Sequence[str]) -> zenoh.Config:
+MODES = ("peer", "client")
+
+
+def loopback_config(listen: Sequence[str], connect: Sequence[str], mode: str = "peer") -> zenoh.Config:
     """A zenoh config that never leaves the given endpoints: no multicast scouting, no default
-    listen on all interfaces."""
+    listen on all interfaces. ``client``: talk only to the router(s) in ``connect`` (a host of
+    several robots, or a real fleet with a router per robot computer)."""
+    if mode not in MODES:
+        raise ValueError(f"zenoh mode {mode!r}: one of {', '.join(MODES)}")
     c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
+    c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("scouting/gossip/enabled", "true")
+    if mode == "peer":
+        c.insert_json5("scouting/gossip/enabled", "true")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
@@ -62,6 +69,7 @@ class NeighbourLink:
     reliable: bool = False  # lockstep: never drop a state
     radio: NetworkModel | None = None  # the bench's simulated radio (firmware.io.radio); None: off
     dt_s: float = 0.0  # lockstep: a state is usable from its stamp + dt (the next tick) on
+    mode: str = "peer"  # zenoh session mode: peer, or client of a router
     stats: LinkStats = field(default_factory=LinkStats)
 
     def __post_init__(self) -> None:
@@ -72,7 +80,7 @@ class NeighbourLink:
         self._recent: dict[int, deque[RobotState]] = {}
         self.alive: set[int] = set()
         self.inbox = None if self.radio is None or self.radio.ideal else Inbox(self.radio, self.robot_id)
-        self.session = zenoh.open(loopback_config(self.listen, self.connect))
+        self.session = zenoh.open(loopback_config(self.listen, self.connect, self.mode))
         prefix = f"fleet/{self.fleet}"
         # Lockstep: BLOCK, since a neighbour waits for every single state and a dropped one costs
         # a whole wait timeout. Realtime: DROP (zenoh's default): a control loop must never wait

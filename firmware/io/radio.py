@@ -57,6 +57,9 @@ class Partition:
     start_s: float
     end_s: float
     groups: tuple[frozenset[int], ...]
+    # "link": on the HIL fleet with --hosts the bench takes the hosts' radio links down for real
+    # instead (and leaves it out of the firmwares' radio); everywhere else it acts like "radio".
+    mode: str = "radio"
 
     def separates(self, a: int, b: int, t: float) -> bool:
         if not self.start_s - _EPS_S <= t < self.end_s - _EPS_S:

@@ -88,6 +88,7 @@ class ZenohSection:
     fleet: str = "default"  # key prefix fleet/<fleet>/...
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
+    mode: str = "peer"  # peer (robots connect to each other), or client of the router(s) in connect
 
 
 @dataclass(frozen=True)
@@ -338,6 +339,11 @@ def _check(cfg: FirmwareConfig) -> None:
     for name, port in (("sensors.port", cfg.sensors.port), ("gcs.port", cfg.gcs.port if cfg.gcs else 1)):
         if not 1 <= port <= 65535:
             raise _fail(name, f"must be a UDP port 1..65535, got {port}")
+    z = cfg.zenoh
+    if z.mode not in ("peer", "client"):
+        raise _fail("zenoh.mode", f"must be 'peer' or 'client', got {z.mode!r}")
+    if z.mode == "client" and (z.listen or not z.connect):
+        raise _fail("zenoh", "a client listens on nothing and connects to its router(s): listen [] and connect non-empty")
     if cfg.network is not None:
         _check_network(cfg.network)
     if cfg.gcs is not None:

@@ -86,7 +86,9 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
     z = cfg.zenoh
     radio = cfg.network.model() if cfg.network is not None else None
     lockstep = cfg.loop.clock == "lockstep"
-    neighbours = NeighbourLink(z.fleet, robot.robot_id, z.listen, z.connect, reliable=lockstep, radio=radio, dt_s=cfg.loop.dt_s)
+    neighbours = NeighbourLink(
+        z.fleet, robot.robot_id, z.listen, z.connect, reliable=lockstep, radio=radio, dt_s=cfg.loop.dt_s, mode=z.mode
+    )
     return Links(network, left, right, sensors, neighbours, gcs)
 
 

@@ -1,0 +1,197 @@
+"""Several hosts: the CAN-over-UDP gateway's cannelloni framing, placement and link-partition
+planning, and real fleets on network namespaces (root). Under CI=true (root there) the namespace
+tests must run: they fail, never skip."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from hil import fleet_run, scenario
+from hil.buses import BusError
+from hil.can_gateway import FrameError, decode, encode
+from hil.fleet_run import _link_partitions, _plan_links
+from hil.hosts import _pid_of, placement
+
+
+def test_cannelloni_framing_is_the_documented_layout() -> None:
+    raw = encode(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False), seq=7)
+    assert raw == bytes([2, 0, 7, 0, 1, 0, 0, 0x01, 0x23, 2, 1, 2])  # version, DATA, seq, count; id BE, len, data
+    (m,) = decode(raw)
+    assert (m.arbitration_id, bytes(m.data), m.is_extended_id, m.is_fd) == (0x123, b"\x01\x02", False, False)
+
+
+@pytest.mark.parametrize(
+    "msg",
+    [
+        can.Message(arbitration_id=0x1ABCDEF0, data=b"\xff" * 8, is_extended_id=True),
+        can.Message(arbitration_id=0x701, is_remote_frame=True, dlc=1, is_extended_id=False),
+        can.Message(arbitration_id=0x80, data=b"", is_extended_id=False),  # SYNC: no data
+        can.Message(
+            arbitration_id=0x181,
+            data=bytes(range(64)),
+            is_fd=True,
+            bitrate_switch=True,
+            error_state_indicator=True,
+            is_extended_id=False,
+        ),  # fmt: skip
+    ],
+)
+def test_cannelloni_round_trip(msg: can.Message) -> None:
+    (back,) = decode(encode(msg, 255))
+    for attr in (
+        "arbitration_id",
+        "is_extended_id",
+        "is_remote_frame",
+        "is_fd",
+        "bitrate_switch",
+        "error_state_indicator",
+        "dlc",
+    ):
+        assert getattr(back, attr) == getattr(msg, attr), attr
+    assert bytes(back.data) == bytes(msg.data)
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [b"", b"\x02\x00", bytes([1, 0, 0, 0, 0]), bytes([2, 1, 0, 0, 0]), bytes([2, 0, 0, 0, 1, 0, 0, 1]),
+     bytes([2, 0, 0, 0, 1, 0, 0, 1, 0x23, 9]) + bytes(9), bytes([2, 0, 0, 0, 1, 0, 0, 1, 0x23, 2, 1]),
+     bytes([2, 0, 0, 0, 0, 0xAA])],
+)  # fmt: skip
+def test_cannelloni_refuses_malformed_datagrams(raw: bytes) -> None:
+    with pytest.raises(FrameError):
+        decode(raw)
+
+
+def test_placement_and_link_partition_plans() -> None:
+    assert placement([1, 2, 3, 4], 3) == [(1,), (2,), (3, 4)]
+    with pytest.raises(BusError, match="--hosts 5"):
+        placement([1, 2, 3, 4], 5)
+    doc = _square_doc(16.0, '[[network.partitions]]\nstart_s = 7.0\nend_s = 10.0\ngroups = [[1, 2], [3, 4]]\nmode = "link"\n')
+    sc = scenario.parse(doc, "x")
+    with pytest.raises(BusError, match=r"partitions\[0\].*--hosts"):
+        _link_partitions(sc, "realtime", 0)
+    with pytest.raises(BusError, match=r"partitions\[0\].*realtime"):
+        _link_partitions(sc, "lockstep", 2)
+    parts = _link_partitions(sc, "realtime", 2)
+    assert [cut for _, cut in _plan_links(parts, placement([1, 2, 3, 4], 2), [1, 2, 3, 4])] == [[1]]
+    with pytest.raises(BusError, match=r"groups: host 0 \(robots \[1, 2, 3\]\) would be split"):
+        _plan_links(parts, [(1, 2, 3), (4,)], [1, 2, 3, 4])
+    assert _pid_of("cf123r0") == 123 and _pid_of("cf123-h1") == 123 and _pid_of("cfloop") is None
+
+
+def _square_doc(duration: float, extra: str = "") -> dict:
+    import tomllib
+
+    text = resources.files("hil.scenarios").joinpath("square.toml").read_text()
+    return tomllib.loads(text.replace("duration_s = 130.0", f"duration_s = {duration}") + extra)
+
+
+def _needs_root() -> None:
+    if os.geteuid() != 0:
+        if os.environ.get("CI") == "true":
+            pytest.fail("CI runs as root: the namespace tests must run there")
+        pytest.skip("network namespaces need root")
+
+
+def _ours(tag: str) -> list[str]:
+    ns = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    links = subprocess.run(["ip", "-o", "link", "show"], capture_output=True, text=True).stdout
+    return [line for line in (ns + links).splitlines() if tag in line]
+
+
+def _write(tmp_path: Path, name: str, duration: float, extra: str = "") -> Path:
+    text = resources.files("hil.scenarios").joinpath("square.toml").read_text()
+    path = tmp_path / name
+    path.write_text(text.replace("duration_s = 130.0", f"duration_s = {duration}") + extra)
+    return path
+
+
+@pytest.mark.fleet
+def test_three_hosts_in_lockstep_equal_one_host(tmp_path: Path) -> None:
+    _needs_root()
+    path = _write(tmp_path, "sq.toml", 8.0)
+    sc = scenario.load(str(path))
+    none = fleet_run.GcsOptions("none")
+    one = fleet_run.run(sc, str(path), tmp_path / "one", "lockstep", "auto", gcs=none)
+    three = fleet_run.run(sc, str(path), tmp_path / "three", "lockstep", "auto", gcs=none, hosts=3)
+    assert one.failure is None and three.failure is None, (one.failure, three.failure)
+    ta, tb = np.load(tmp_path / "one" / "truth.npz"), np.load(tmp_path / "three" / "truth.npz")
+    for rid in (1, 2, 3, 4):
+        np.testing.assert_array_equal(ta[f"pose_{rid}"], tb[f"pose_{rid}"])  # the same run, bit for bit
+    h = three.report["hosts"]
+    assert h["n"] == 3 and sorted(sum(h["placement"].values(), [])) == [1, 2, 3, 4]
+    assert all(g["refused"] == 0 and g["sent"] > 0 for g in h["gateways"])
+    assert all(z["mode"] == "client" for z in _configs(tmp_path / "three"))  # each robot talks only to its router
+    tag = next(iter(h["placement"])).split("-h")[0]
+    assert _ours(tag) == []  # namespaces, veths and bridges gone
+
+
+def _configs(out: Path) -> list[dict]:
+    return [json.loads(p.read_text())["zenoh"] for p in sorted((out / "config").glob("robot*.json"))]
+
+
+@pytest.mark.fleet
+def test_a_link_partition_takes_a_host_off_the_radio_and_heals(tmp_path: Path) -> None:
+    _needs_root()
+    extra = '\n[[network.partitions]]\nstart_s = 7.0\nend_s = 10.0\ngroups = [[1, 2], [3, 4]]\nmode = "link"\n'
+    path = _write(tmp_path, "sqlink.toml", 16.0, extra)
+    res = fleet_run.run(scenario.load(str(path)), str(path), tmp_path / "run", "realtime", "auto",
+                        gcs=fleet_run.GcsOptions("none"), hosts=2)  # fmt: skip
+    assert res.failure is None, res.failure
+    rep = res.report
+    ev = rep["hosts"]["link_events"]
+    assert [e["link"] for e in ev] == ["down", "up"] and ev[0]["hosts"] == [1]
+    assert abs(ev[0]["sim_t_s"] - 7.0) < 0.2 and abs(ev[1]["sim_t_s"] - 10.0) < 0.2
+    # Across the cut, liveliness went too (a real link, unlike the simulated radio): each robot
+    # lost the other host's two robots, and got them back.
+    assert all(z["lost_events"] >= 2 for z in rep["zenoh"].values())
+    (part,) = rep["metrics"]["partitions"]
+    assert part["reform_time_s"] is not None and rep["metrics"]["collisions"] == 0
+    assert rep["metrics"]["goal_reached"] is not None
+    tag = next(iter(rep["hosts"]["placement"])).split("-h")[0]
+    assert _ours(tag) == []
+
+
+@pytest.mark.fleet
+def test_ctrl_c_with_hosts_removes_every_namespace_and_link(tmp_path: Path) -> None:
+    _needs_root()
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "hil.cli", "run", "square", "--hosts", "2", "--gcs", "none", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    tag = f"cf{proc.pid}"
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "config").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0)
+        assert _ours(tag) != []  # it did make them
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1
+    assert json.loads((out / "report.json").read_text())["failure"] == "interrupted (Ctrl-C)"
+    assert _ours(tag) == []
+
+
+def test_hosts_without_root_exit_2_and_say_so(tmp_path: Path) -> None:
+    if os.geteuid() != 0:
+        cmd = [sys.executable, "-m", "hil.cli", "run", "square", "--hosts", "2", "--out", str(tmp_path / "x")]
+    else:  # as root: become nobody for this one command
+        tmp_path.chmod(0o777)
+        cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable, "-m", "hil.cli", "run", "square",
+               "--hosts", "2", "--out", str(tmp_path / "x")]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=os.environ | {"HOME": str(tmp_path)})
+    assert r.returncode == 2, r.stderr
+    assert "--hosts needs root" in r.stderr
