@@ -340,6 +340,22 @@ def cmd_hosts(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_network_table(a: argparse.Namespace) -> int:
+    from hil import network_table
+
+    names = a.scenario or None
+    for n in names or []:
+        _load(n)  # bad names exit 2 now
+    with err.status("running") as status:
+        res = network_table.run(Path(a.out), a.loss, a.delay_ms, a.jitter_ms, a.seed, a.hil, names, progress=status.update)
+    out.print(network_table.markdown(res), markup=False, highlight=False, soft_wrap=True)
+    err.print(f"-> {a.out}/network.json")
+    failed = [f"{n} {k}" for n, runs in res["runs"].items() for k, r in runs.items() if r.get("failure")]
+    if failed:
+        err.print(f"[bold red]failed:[/] {', '.join(failed)}")
+    return 1 if failed else 0
+
+
 def cmd_bench(a: argparse.Namespace) -> int:
     from hil import bench
 
@@ -494,6 +510,17 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("action", choices=("up", "down"))
     s.add_argument("count", type=int, nargs="?", default=4)
     s.set_defaults(func=cmd_vcan)
+    s = sub.add_parser(
+        "network-table", help="every built-in and scale-16, ideal vs impaired network, both engines: the README table"
+    )
+    s.add_argument("--out", default="runs/network-table")
+    s.add_argument("--hil", action="store_true", help="also on the HIL fleet in lockstep (long: about 20 min here)")
+    s.add_argument("--scenario", action="append", help="only these (repeatable); default every built-in and scale-16")
+    s.add_argument("--loss", type=float, default=0.2)
+    s.add_argument("--delay-ms", type=float, default=50.0)
+    s.add_argument("--jitter-ms", type=float, default=10.0)
+    s.add_argument("--seed", type=int, default=1)
+    s.set_defaults(func=cmd_network_table)
     s = sub.add_parser("hosts", help="list or remove the namespaces and links of --hosts runs whose bench is gone")
     s.add_argument("action", choices=("list", "clean"))
     s.set_defaults(func=cmd_hosts)

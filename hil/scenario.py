@@ -21,6 +21,7 @@ from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_RO
 from firmware.control.safety import SafetyParams
 from firmware.io.radio import LinkQuality, NetworkModel, Partition, RadioRange
 from firmware.laws.consensus import adjacency, has_spanning_tree
+from hil import generated
 
 
 class ScenarioError(ValueError):
@@ -490,7 +491,13 @@ def builtin_names() -> list[str]:
 
 
 def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path."""
+    """A built-in scenario by name, a generated one (``scale-N``, hil/generated.py), or a TOML
+    file by path."""
+    if (m := generated.NAME.match(name_or_path)) and not Path(name_or_path).exists():
+        try:
+            return parse(generated.scale_doc(int(m.group(1))), name_or_path)
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
     if name_or_path in builtin_names():
         text = resources.files(BUILTIN_PACKAGE).joinpath(f"{name_or_path}.toml").read_text()
         name = name_or_path

@@ -5,6 +5,7 @@ tests must run: they fail, never skip."""
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -122,7 +123,12 @@ def test_three_hosts_in_lockstep_equal_one_host(tmp_path: Path) -> None:
     sc = scenario.load(str(path))
     none = fleet_run.GcsOptions("none")
     one = fleet_run.run(sc, str(path), tmp_path / "one", "lockstep", "auto", gcs=none)
-    three = fleet_run.run(sc, str(path), tmp_path / "three", "lockstep", "auto", gcs=none, hosts=3)
+    # The three-host run has a ground station on loopback: the bench relays the vehicles to it.
+    gcs = _GroundStation()
+    three = fleet_run.run(sc, str(path), tmp_path / "three", "lockstep", "auto", gcs=fleet_run.GcsOptions(gcs.endpoint), hosts=3)
+    gcs.stop()
+    assert gcs.heartbeats == {2, 3, 4, 5}  # every vehicle (sysid = robot id + 1) reached it
+    assert gcs.param_values > 0  # and the replies to its request went back to the vehicle on its host
     assert one.failure is None and three.failure is None, (one.failure, three.failure)
     ta, tb = np.load(tmp_path / "one" / "truth.npz"), np.load(tmp_path / "three" / "truth.npz")
     for rid in (1, 2, 3, 4):
@@ -133,6 +139,47 @@ def test_three_hosts_in_lockstep_equal_one_host(tmp_path: Path) -> None:
     assert all(z["mode"] == "client" for z in _configs(tmp_path / "three"))  # each robot talks only to its router
     tag = next(iter(h["placement"])).split("-h")[0]
     assert _ours(tag) == []  # namespaces, veths and bridges gone
+
+
+class _GroundStation:
+    """A pymavlink ground station on 127.0.0.1: counts heartbeats per system and asks the first
+    vehicle it hears for its parameter list (the answer must come back through the relay)."""
+
+    def __init__(self) -> None:
+        import threading
+
+        from pymavlink import mavutil
+
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        sock.close()
+        self.endpoint = f"127.0.0.1:{port}"
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+        self.heartbeats: set[int] = set()
+        self.param_values = 0
+        self._asked = False
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._done.is_set():
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                self.heartbeats.add(m.get_srcSystem())
+                if not self._asked:
+                    self._asked = True
+                    self.conn.mav.param_request_list_send(m.get_srcSystem(), 1)
+            elif m.get_type() == "PARAM_VALUE":
+                self.param_values += 1
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join(timeout=2)
+        self.conn.close()
 
 
 def _configs(out: Path) -> list[dict]:
