@@ -57,6 +57,8 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
     for name in scenario.builtin_names():
         sc = scenario.load(name)
         t.add_row(name, str(len(sc.robots)), f"{sc.duration_s:g}", sc.description)
+    g = scenario.load("scale-16")
+    t.add_row("scale-N", "N (2-64)", f"{g.duration_s:g}", g.description.replace("16 robots", "N robots"))
     out.print(t)
     return 0
 

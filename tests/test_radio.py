@@ -88,7 +88,14 @@ def test_range_and_partitions_cut_links() -> None:
     assert 0.17 < mid.stats.edge_up["0"] < 0.33
     part = NetworkModel(partitions=(Partition(0.03, 0.06, (frozenset({0}), frozenset({1}))),))
     got = _run(part, 12)
-    assert [g[0].seq for g in got[1:]] == [0, 1, 2, 2, 2, 2, 6, 7, 8, 9, 10]  # seqs 3-5 sent inside the window
+    # Inside the window the sender is not handed out at all (nothing crosses, liveliness
+    # included); after it, the newest state from before it, then seqs 3-5 (sent inside) never come.
+    assert [g[0].seq if 0 in g else None for g in got[1:]] == [0, 1, None, None, None, 2, 6, 7, 8, 9, 10]
+    box = Inbox(part, 1)
+    for k in range(12):
+        box.deliver(k * DT, None)
+        box.offer(_state(0, k, 0.0), k * DT + DT)
+    assert box.stats.cut_off == 1 and box.stats.partitioned == 3
     assert not part.partitioned(0, 1, 0.06) and part.partitioned(2, 3, 0.04) is False  # both in no group
 
 

@@ -111,3 +111,24 @@ def test_cli_bad_file_exits_2_and_writes_nothing(tmp_path: Path) -> None:
     bad.write_text("dt_s = = 1")
     r = subprocess.run([sys.executable, "-m", "hil.cli", "sim", str(bad)], capture_output=True, text=True)
     assert r.returncode == 2 and "not valid TOML" in r.stderr
+
+
+@pytest.mark.parametrize("n", [2, 5, 16, 64])
+def test_generated_scale_scenarios_are_valid_fleets(n: int) -> None:
+    import itertools
+    import math
+
+    sc = scenario.load(f"scale-{n}")
+    assert len(sc.robots) == n and sc.leader is not None and sc.leader.controller == "apf"
+    assert sc.name == f"scale-{n}" and sc.goal == (45.0, 0.0)
+    for a, b in itertools.combinations(sc.robots, 2):  # no one starts touching anyone
+        assert math.dist(a.pose[:2], b.pose[:2]) > 2 * a.physical.radius_m
+    assert len({r.formation_offset for r in sc.robots}) == n  # every place distinct
+    assert all(len(sc.in_neighbours(r.id)) == (1 if r.id == 1 else 2) for r in sc.robots if r.role == "follower")
+    assert scenario.load(f"scale-{n}") == sc  # generated the same every time
+
+
+@pytest.mark.parametrize("name", ["scale-1", "scale-65", "scale-x"])
+def test_generated_scale_out_of_range_is_refused(name: str) -> None:
+    with pytest.raises(ScenarioError):
+        scenario.load(name)

@@ -113,6 +113,7 @@ class RadioStats:
     dropped: int = 0  # lost to loss, range or a partition
     partitioned: int = 0  # of which: a partition
     delayed: int = 0  # delivered later than the unimpaired network would have
+    cut_off: int = 0  # times a partition hid a sender altogether (as if its liveliness had gone)
     # Per sender (the edge sender -> this receiver): fraction of its states that got through, the
     # edge's up-time as the digraph sees it (with [network.radio] it falls as robots drift apart).
     edge_up: dict[str, float] = field(default_factory=dict)
@@ -129,6 +130,7 @@ class RadioStats:
             "dropped": self.dropped,
             "partitioned": self.partitioned,
             "delayed": self.delayed,
+            "cut_off": self.cut_off,
             "edge_up": dict(sorted(self.edge_up.items())),
         }
 
@@ -151,6 +153,7 @@ class Inbox:
         self.stats = RadioStats()
         self._flight: list[_InFlight] = []
         self._newest: dict[int, RobotState] = {}
+        self._cut: set[int] = set()  # senders a partition hides right now
 
     def offer(self, state: RobotState, base_t: float) -> None:
         """A state reached the receiver; it could be used from base_t on over a perfect network
@@ -188,4 +191,9 @@ class Inbox:
             if old is None or m.state.seq > old.seq:
                 self._newest[m.state.robot_id] = m.state
         self._flight = keep
-        return dict(self._newest)
+        # Nothing crosses a partition, liveliness included: a sender on the other side is not
+        # handed out at all (gone, not merely stale), until the partition ends.
+        cut = {j for j in self._newest if self.model.partitioned(j, self.receiver, t)}
+        self.stats.cut_off += len(cut - self._cut)
+        self._cut = cut
+        return {j: s for j, s in self._newest.items() if j not in cut}
