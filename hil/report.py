@@ -14,6 +14,9 @@ from hil.recording import Recording
 from hil.scenario import Scenario
 
 REPORT_KEYS = ("scenario", "engine", "dt_s", "duration_s", "ticks", "robots", "metrics")
+# Sections present when the run has them: the safety layer on (the default), an impaired network,
+# planned faults.
+OPTIONAL_KEYS = ("safety", "network", "fates", "faults_not_played", "neighbours")
 
 
 def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:

@@ -232,13 +232,17 @@ def test_ctrl_c_with_hosts_removes_every_namespace_and_link(tmp_path: Path) -> N
     assert _ours(tag) == []
 
 
-def test_hosts_without_root_exit_2_and_say_so(tmp_path: Path) -> None:
-    if os.geteuid() != 0:
-        cmd = [sys.executable, "-m", "hil.cli", "run", "square", "--hosts", "2", "--out", str(tmp_path / "x")]
-    else:  # as root: become nobody for this one command
-        tmp_path.chmod(0o777)
-        cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable, "-m", "hil.cli", "run", "square",
-               "--hosts", "2", "--out", str(tmp_path / "x")]  # fmt: skip
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=os.environ | {"HOME": str(tmp_path)})
-    assert r.returncode == 2, r.stderr
-    assert "--hosts needs root" in r.stderr
+def test_hosts_without_root_exit_2_and_say_so(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """As an ordinary user: the command exits 2 before anything starts. As root (CI), the same
+    command with the process's euid made that of nobody, in-process (a subprocess as nobody could
+    not read a checkout under /root)."""
+    from hil import cli, hosts
+
+    if os.geteuid() == 0:
+        monkeypatch.setattr(hosts.os, "geteuid", lambda: 65534)
+    rc = cli.main(["run", "square", "--hosts", "2", "--out", str(tmp_path / "x")])
+    assert rc == 2
+    assert "--hosts needs root" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # nothing started, nothing written

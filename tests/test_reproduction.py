@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from hil import engine_sim, metrics, scenario
-from hil.report import REPORT_KEYS
+from hil.report import OPTIONAL_KEYS, REPORT_KEYS
 from hil.reproduce import TABLE1, reproduce
 
 
@@ -71,7 +71,12 @@ def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
     )
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "report.json").read_text())
-    assert tuple(rep) == REPORT_KEYS and rep["engine"] == "sim" and rep["ticks"] == 1000
+    assert tuple(rep) == (*REPORT_KEYS, "safety") and rep["engine"] == "sim" and rep["ticks"] == 1000
+    assert (
+        "safety" in OPTIONAL_KEYS
+        and set(rep["safety"]) == {"0", "1"}
+        and all(s["active_ticks"] == 0 for s in rep["safety"].values())
+    )
     assert set(rep["metrics"]) == {
         "goal_reached", "final_deviation_m", "formation_error_rms_m", "formation_settling_time_s",
         "min_obstacle_clearance_m", "min_interrobot_distance_m", "collisions", "E_m",
