@@ -54,6 +54,13 @@ def dwa_params(p: Physical) -> DwaParams:
     )
 
 
+def fleet_max_speed_mps(sc: Scenario) -> float:
+    """The fastest any robot of the fleet can go, with a margin: what the firmware's plausibility
+    check allows a neighbour (100 m/s when some wheel is unlimited, as in the paper's runs)."""
+    limits = [r.physical.max_wheel_speed_mps for r in sc.robots]
+    return 1.5 * max(limits) if all(math.isfinite(v) for v in limits) else 100.0
+
+
 def scan_every(sc: Scenario) -> int:
     """Ticks between range scans."""
     return max(1, round(1.0 / (sc.sensors.range_rate_hz * sc.dt_s)))
@@ -132,6 +139,7 @@ def firmware_config(
         waypoints=tuple(rc.waypoints),
         dwa=rc.dwa,
         safety=rc.safety,
+        neighbour_max_speed_mps=fleet_max_speed_mps(sc),
         neighbour_timeout_s=timeout,
         fleet_leader=rc.fleet_leader,
     )

@@ -65,6 +65,8 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
                 )
             )
             avoiding[rid] = out.command is not None and out.command.avoiding
+            if out.fault is not None and rid not in rec.deaths:
+                rec.deaths[rid] = {"fate": "ended in fault (unplanned)", "t_s": t, "why": out.fault}
             guarded[rid].note(t, sc.dt_s, out.command is not None and out.command.guarded)
             rec.neighbour_age_s.setdefault(rid, []).extend(out.neighbour_ages)
             rec.missing.setdefault(rid, []).extend({"t_s": t, "robot": j} for j in out.newly_stale)
@@ -85,8 +87,10 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
     if sc.safety is not None:
         rec.safety = {rid: g.summary(sc.dt_s) for rid, g in guarded.items()}
     rec.not_played = [f"{f.kind} of robot {f.robot} at {f.at_s:g} s" for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]
+    unplanned = rec.deaths  # robots whose own tick faulted (a non-finite state)
     rec.deaths = {f.robot: {"fate": "ended in fault (planned)", "t_s": f.at_s} for f in faults.drives}
     rec.deaths |= {rid: {"fate": "killed (planned)", "t_s": k * sc.dt_s} for rid, k in faults.kill.items()}
+    rec.deaths |= {rid: d for rid, d in unplanned.items() if rid not in rec.deaths}
     if inboxes is not None:
         rec.network = {rid: box.stats.summary() for rid, box in inboxes.items()}
     rec.path_length_m = {rid: r.path_length_m for rid, r in w.robots.items()}

@@ -42,7 +42,7 @@ def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
         rep["safety"] = {str(k): v for k, v in rec.safety.items()}
     if rec.network:
         rep["network"] = {str(k): v for k, v in rec.network.items()}
-    if engine == "sim" and sc.faults:  # the HIL bench adds its own, from the processes' fates
+    if engine == "sim" and (sc.faults or rec.deaths):  # the HIL bench adds its own, from the processes' fates
         rep["fates"] = fates.fates(sc, rec, rec.deaths, rec.missing)
         if rec.not_played:
             rep["faults_not_played"] = rec.not_played  # freeze, can_loss: the HIL fleet's, in realtime

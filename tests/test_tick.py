@@ -117,3 +117,19 @@ def test_measured_dt_is_bounded() -> None:
     assert bounded_dt(0.011, DT) == (0.011, False)
     assert bounded_dt(1.0, DT) == (pytest.approx(DT_MAX_FACTOR * DT), True)  # a stall: bounded
     assert bounded_dt(0.0, DT) == (pytest.approx(DT_MIN_FACTOR * DT), True)
+
+
+def test_a_non_finite_state_or_command_is_a_fault_with_wheels_at_zero() -> None:
+    """round(nan) in the wheel conversion used to raise and kill the process: now the tick faults,
+    says why, commands zero and stays there."""
+    from hil import build, scenario
+
+    sc = scenario.load("exp3-enhanced")
+    tick = RobotTick(build.robot_config(sc, sc.robot(0)), Pose(0.0, 0.0, 0.0))
+    ok = tick.step(TickInputs(0, 0.0, 0.01, (0, 0), Pose(0.0, 0.0, 0.0), None, {}))
+    assert ok.fault is None and ok.wheel_targets != (0, 0)
+    bad = tick.step(TickInputs(1, 0.01, 0.01, (0, 0), Pose(math.nan, 0.0, 0.0), None, {}))
+    assert bad.fault is not None and "non-finite" in bad.fault and bad.wheel_targets == (0, 0) and bad.command is None
+    assert any(e.startswith("fault:") for e in bad.events)
+    later = tick.step(TickInputs(2, 0.02, 0.01, (0, 0), Pose(0.0, 0.0, 0.0), None, {}))
+    assert later.fault == bad.fault and later.wheel_targets == (0, 0) and not later.events  # latched, told once

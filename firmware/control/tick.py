@@ -12,6 +12,7 @@ faulted) -> the safety layer -> wheel targets [counts/s] -> own state.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -59,6 +60,7 @@ class TickOutputs:
     newly_stale: tuple[int, ...] = ()  # in-neighbours that went missing or stale this tick
     neighbour_ages: tuple[float, ...] = ()  # [s] t - stamp of each in-neighbour state heard
     events: tuple[str, ...] = field(default_factory=tuple)  # what changed, for logs and reports
+    fault: str | None = None  # the tick's own verdict: its state went non-finite (latched, wheels at zero)
 
 
 class RobotTick:
@@ -69,6 +71,8 @@ class RobotTick:
         self.pose = initial_pose  # until the first fix arrives
         self.missing: set[int] = set()
         self._neighbours: dict[int, RobotState] = {}
+        self.fault: str | None = None  # latched: a robot whose own state went non-finite stays stopped
+        self._told: str | None = None
 
     @property
     def cfg(self) -> RobotConfig:
@@ -104,12 +108,21 @@ class RobotTick:
         cmd = None
         n_l = n_r = 0
         # Disarmed, in HOLD or faulted: zero, and the law does not run (no wind-up while held).
-        if x.fault is None and not g.held and not leader_lost:
+        if self.fault is None and not all(map(math.isfinite, (*pose, *measured))):
+            self.fault = f"non-finite own state: pose {tuple(pose)}, measured {measured}"
+        if x.fault is None and self.fault is None and not g.held and not leader_lost:
             cmd = self.ctrl.guard(x.t, pose, self.ctrl.step(x.t, pose, measured, neigh, x.dt), x.heard)
-            n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, cfg.geometry)
+            if math.isfinite(cmd.v) and math.isfinite(cmd.omega):
+                n_r, n_l = encoder_rates_from_twist(cmd.v, cmd.omega, cfg.geometry)
+            else:  # never round(nan) into a drive: a fault with its reason, wheels at zero
+                self.fault = f"non-finite command v = {cmd.v}, omega = {cmd.omega}"
+                cmd = None
+        if self.fault is not None and self.fault != self._told:
+            self._told = self.fault
+            events.append(f"fault: {self.fault}")
         state = self.ctrl.state(x.t, x.k, pose, measured)
         ages = tuple(x.t - s.stamp_s for s in neigh.values())
-        return TickOutputs((n_l, n_r), state, pose, measured, cmd, newly, ages, tuple(events))
+        return TickOutputs((n_l, n_r), state, pose, measured, cmd, newly, ages, tuple(events), self.fault)
 
     def formation_error(self, t: float) -> float | None:
         """The follower's distance from its place, from what the last tick heard."""

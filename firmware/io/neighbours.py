@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from firmware.io.plausibility import StateGuard
 from firmware.io.radio import Inbox, NetworkModel
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
@@ -56,6 +57,7 @@ class LinkStats:
     published: int = 0
     received: int = 0
     rejected: int = 0  # undecodable or wrong schema version
+    refused: dict[str, int] = field(default_factory=dict)  # decodable but implausible, by reason (firmware.io.plausibility)
     lost_events: int = 0  # a neighbour's liveliness went away
     stale_events: int = 0  # a neighbour was not heard in time (counted by the loop)
 
@@ -70,6 +72,7 @@ class NeighbourLink:
     radio: NetworkModel | None = None  # the bench's simulated radio (firmware.io.radio); None: off
     dt_s: float = 0.0  # lockstep: a state is usable from its stamp + dt (the next tick) on
     mode: str = "peer"  # zenoh session mode: peer, or client of a router
+    max_speed_mps: float = 100.0  # no neighbour is faster: a state farther than this allows is refused
     stats: LinkStats = field(default_factory=LinkStats)
 
     def __post_init__(self) -> None:
@@ -79,6 +82,9 @@ class NeighbourLink:
         # have published tick k while this robot still needs its tick k-1.
         self._recent: dict[int, deque[RobotState]] = {}
         self.alive: set[int] = set()
+        self.guard = StateGuard(max_speed_mps=self.max_speed_mps)
+        self.stats.refused = self.guard.rejected
+        self.now_s: float | None = None  # lockstep: the firmware's control time; None: the wall clock
         self.inbox = None if self.radio is None or self.radio.ideal else Inbox(self.radio, self.robot_id)
         self.session = zenoh.open(loopback_config(self.listen, self.connect, self.mode))
         prefix = f"fleet/{self.fleet}"
@@ -109,7 +115,13 @@ class NeighbourLink:
             return
         if s.robot_id == self.robot_id:
             return
+        try:
+            key_id: int | None = int(str(sample.key_expr).rsplit("/", 2)[-2])
+        except ValueError:
+            key_id = -1
         with self._lock:
+            if self.guard.check(s, key_id, time.time() if self.now_s is None else self.now_s) is not None:
+                return
             self.stats.received += 1
             old = self._latest.get(s.robot_id)
             if old is None or s.seq >= old.seq:
@@ -124,6 +136,7 @@ class NeighbourLink:
         with self._lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.alive.discard(rid)
+                self.guard.forget(rid)  # a restarted firmware starts again from sequence 0
                 self.stats.lost_events += rid in self._latest
                 # Realtime: a robot that is gone is forgotten at once, so nobody steers by its
                 # last state. Lockstep: states are asked for by exact tick, so the ones it sent

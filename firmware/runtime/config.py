@@ -64,6 +64,7 @@ class RobotSection:
     neighbour_timeout_s: float = 0.3
     fleet_leader: int | None = None  # the fleet's leader: a formation follower holds when it loses it
     safety: SafetyParams | None = None  # the barrier filter after the law and DWA; None = off
+    neighbour_max_speed_mps: float = 100.0  # a neighbour state farther than this speed allows is refused
 
 
 @dataclass(frozen=True)
@@ -315,7 +316,7 @@ def _check(cfg: FirmwareConfig) -> None:
     if r.safety is not None:
         for name, why in validate(r.safety):
             raise _fail(f"robot.safety.{name}", why)
-    for name in ("wheel_base_m", "wheel_radius_m", "radius_m", "neighbour_timeout_s"):
+    for name in ("wheel_base_m", "wheel_radius_m", "radius_m", "neighbour_timeout_s", "neighbour_max_speed_mps"):
         if getattr(r, name) <= 0:
             raise _fail(f"robot.{name}", f"must be > 0, got {getattr(r, name)}")
     if r.counts_per_rev < 1 or (r.max_wheel_counts_per_s is not None and r.max_wheel_counts_per_s < 1):

@@ -87,7 +87,15 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
     radio = cfg.network.model() if cfg.network is not None else None
     lockstep = cfg.loop.clock == "lockstep"
     neighbours = NeighbourLink(
-        z.fleet, robot.robot_id, z.listen, z.connect, reliable=lockstep, radio=radio, dt_s=cfg.loop.dt_s, mode=z.mode
+        z.fleet,
+        robot.robot_id,
+        z.listen,
+        z.connect,
+        reliable=lockstep,
+        radio=radio,
+        dt_s=cfg.loop.dt_s,
+        mode=z.mode,
+        max_speed_mps=cfg.robot.neighbour_max_speed_mps,
     )
     return Links(network, left, right, sensors, neighbours, gcs)
 
@@ -143,6 +151,7 @@ class Firmware:
         wheels = self._read_drives()
         ph.mark("can_feedback", time.perf_counter())
         if self.lockstep:
+            self.link.now_s = t  # the plausibility check's clock: the fleet's control time
             self._await_lockstep_inputs(k, t)
         else:
             self.sensors.drain()
@@ -170,6 +179,8 @@ class Firmware:
         )
         ph.mark("inputs", time.perf_counter())
         out = self.tick.step(inputs)
+        if out.fault is not None and self.stats.fault is None:
+            self.stats.fault = out.fault  # ends the run in fault, like a drive's; the wheels are already at zero
         self.link.stats.stale_events += len(out.newly_stale)
         self.stats.neighbour_age_s.extend(out.neighbour_ages)
         self.stats.missing.extend({"t_s": t, "robot": j} for j in out.newly_stale)

@@ -1,0 +1,66 @@
+"""Defence in depth on the neighbour exchange: a state is refused, and counted by reason, when no
+honest neighbour could have sent it — whatever the transport's security (it also holds with
+``--insecure``, and against a robot whose own keys were stolen).
+
+Reasons:
+- ``wrong_key``: the payload's robot id is not the one in the key it came on;
+- ``non_finite``: a NaN or infinity anywhere;
+- ``future``: stamped later than the receiver's clock plus ``future_s``;
+- ``seq_back`` / ``duplicate``: a sequence number below / equal to the last accepted one (a
+  replay; zenoh keeps one publisher's order, so an honest sender never goes back);
+- ``jump``: farther from the last accepted state than ``max_speed_mps`` times the time between
+  their stamps, plus ``slack_m`` (a pose fix's own noise).
+
+Only accepted states are compared against, so a forgery that arrives before the real state it
+copies is refused as a jump, and the real one is then accepted. A robot whose liveliness goes is
+forgotten: a restarted firmware starts again from sequence 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from firmware.wire.neighbour_state import RobotState
+
+REASONS = ("wrong_key", "non_finite", "future", "seq_back", "duplicate", "jump")
+
+
+@dataclass
+class StateGuard:
+    max_speed_mps: float = 100.0  # no fleet member is faster
+    slack_m: float = 0.5
+    future_s: float = 0.5
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
+    _last: dict[int, RobotState] = field(default_factory=dict)
+
+    def check(self, s: RobotState, key_id: int | None, now: float) -> str | None:
+        """Why ``s`` is refused (and counted), or None: accepted, and the new reference."""
+        why = self._why(s, key_id, now)
+        if why is None:
+            self._last[s.robot_id] = s
+        else:
+            self.rejected[why] += 1
+        return why
+
+    def _why(self, s: RobotState, key_id: int | None, now: float) -> str | None:
+        if key_id is not None and key_id != s.robot_id:
+            return "wrong_key"
+        if not s.is_finite():
+            return "non_finite"
+        if s.stamp_s > now + self.future_s:
+            return "future"
+        last = self._last.get(s.robot_id)
+        if last is None:
+            return None
+        if s.seq < last.seq:
+            return "seq_back"
+        if s.seq == last.seq:
+            return "duplicate"
+        reach = self.max_speed_mps * max(s.stamp_s - last.stamp_s, 0.0) + self.slack_m
+        if math.hypot(s.pose.x - last.pose.x, s.pose.y - last.pose.y) > reach:
+            return "jump"
+        return None
+
+    def forget(self, robot_id: int) -> None:
+        self._last.pop(robot_id, None)
