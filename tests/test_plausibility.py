@@ -75,3 +75,81 @@ def test_forged_states_on_a_real_zenoh_link_are_refused() -> None:
     finally:
         forger.close()
         link.close()
+
+
+@pytest.mark.fleet
+def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
+    """Issue 10's attack, from outside: a process of its own opens a zenoh session to robot 1's
+    listen endpoint and re-publishes every state of the leader (robot 4) moved 42 m, on the
+    leader's key, and robot 2's states on robot 3's key. In lockstep the attacked run must be the
+    clean run bit for bit, and the robots count what they refused."""
+    import json
+    import threading
+    from importlib import resources
+
+    import numpy as np
+
+    from firmware.wire.neighbour_state import decode
+    from hil import fleet_run, scenario
+
+    text = resources.files("hil.scenarios").joinpath("square.toml").read_text().replace("duration_s = 130.0", "duration_s = 8.0")
+    path = tmp_path / "sq.toml"
+    path.write_text(text)
+    sc = scenario.load(str(path))
+    none = fleet_run.GcsOptions("none")
+    clean = fleet_run.run(sc, str(path), tmp_path / "clean", "lockstep", "auto", gcs=none)
+    assert clean.failure is None, clean.failure
+    forged = {"leader": 0, "as_3": 0}
+    stop = threading.Event()
+
+    def attack() -> None:  # from its own thread: the bench must run in the main one (signals)
+        cfg = tmp_path / "attacked" / "config" / "robot1.json"
+        while not cfg.exists() and not stop.is_set():
+            time.sleep(0.05)
+        if stop.is_set():
+            return
+        last = tmp_path / "attacked" / "config" / "robot4.json"
+        while not last.exists() and not stop.is_set():
+            time.sleep(0.05)
+        time.sleep(0.2)  # the files are written before each firmware starts; be sure they are complete
+        docs = [json.loads((cfg.parent / f"robot{rid}.json").read_text()) for rid in (1, 2, 3, 4)]
+        prefix = f"fleet/{docs[0]['zenoh']['fleet']}/robot"
+        # connected to every robot's listen endpoint, as anyone on the network can be
+        attacker = zenoh.open(loopback_config([], [ep for d in docs for ep in d["zenoh"]["listen"]]))
+        remote = zenoh.Locality.REMOTE  # its own forgeries are not heard back and forged again
+        pub4 = attacker.declare_publisher(f"{prefix}/4/state", allowed_destination=remote)
+        pub3 = attacker.declare_publisher(f"{prefix}/3/state", allowed_destination=remote)
+
+        def forge(sample: zenoh.Sample) -> None:
+            s = decode(bytes(sample.payload.to_bytes()))
+            if str(sample.key_expr).endswith("/4/state"):
+                moved = Pose(s.pose.x + 42.0, s.pose.y, s.pose.heading)
+                pub4.put(
+                    encode(RobotState(s.robot_id, s.seq, s.stamp_s, moved, s.v, s.omega, s.role, s.ref_position, s.ref_velocity))
+                )
+                forged["leader"] += 1
+            elif str(sample.key_expr).endswith("/2/state"):
+                pub3.put(encode(s))
+                forged["as_3"] += 1
+
+        sub = attacker.declare_subscriber(f"{prefix}/*/state", forge, allowed_origin=remote)
+        stop.wait()
+        sub.undeclare()
+        attacker.close()
+
+    attacker = threading.Thread(target=attack)
+    attacker.start()
+    try:
+        res = fleet_run.run(sc, str(path), tmp_path / "attacked", "lockstep", "auto", gcs=none)
+    finally:
+        stop.set()
+        attacker.join(timeout=10)
+    assert res.failure is None, res.failure
+    assert forged["leader"] > 100 and forged["as_3"] > 100  # the attack did run
+    a, b = np.load(tmp_path / "clean" / "truth.npz"), np.load(tmp_path / "attacked" / "truth.npz")
+    for rid in (1, 2, 3, 4):
+        np.testing.assert_array_equal(a[f"pose_{rid}"], b[f"pose_{rid}"])
+    refused = {rid: z["refused"] for rid, z in res.report["zenoh"].items()}
+    assert all(r["jump"] > 0 for rid, r in refused.items() if rid != "4")  # every robot but the leader saw it
+    # robot 2's own state on robot 3's key: refused by everyone but robot 2 (which ignores its own id)
+    assert all(r["wrong_key"] > 0 for rid, r in refused.items() if rid != "2"), refused
