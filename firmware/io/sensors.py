@@ -66,14 +66,18 @@ class SensorLink:
         ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
         if not ready:
             return False
-        data = self.sock.recv(4096)
+        self.feed(self.sock.recv(4096))
+        return True
+
+    def feed(self, data: bytes) -> None:
+        """One datagram's bytes: whatever parses as ODOMETRY or OBSTACLE_DISTANCE updates the
+        fix or the scan; anything else (other messages, garbage, bad CRCs) is ignored."""
         try:
             msgs = self.mav.parse_buffer(data) or []
         except mavlink.MAVError:
-            return True
+            return
         for m in msgs:
             self._handle(m)
-        return True
 
     def drain(self) -> None:
         while self._read(0.0):

@@ -1,0 +1,233 @@
+"""Every decoder the firmware and the bench expose to the outside, fuzzed: 10 000 cases each
+(derandomised, so CI runs the same cases every time). The outcome rule: no exception but the
+decoder's own refusal, no hang, and nothing non-finite gets past it."""
+
+import math
+import string
+import struct
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink
+
+from firmware.io.plausibility import StateGuard
+from firmware.io.sensors import SensorLink
+from firmware.wire.neighbour_state import _WIRE, SCHEMA_VERSION, MessageError, RobotState, decode
+from hil.can_gateway import FrameError
+from hil.can_gateway import decode as can_decode
+from hil.scenario import ScenarioError, parse
+
+pytestmark = pytest.mark.fuzz
+CASES = settings(max_examples=10_000, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+def _check_state(s: RobotState) -> None:
+    assert s.role in ("leader", "follower")
+
+
+@CASES
+@given(st.binary(max_size=200))
+def test_neighbour_message_random_bytes(data: bytes) -> None:
+    try:
+        _check_state(decode(data))
+    except MessageError:
+        pass
+
+
+@CASES
+@given(st.integers(0, 0xFFFF), st.integers(0, 0xFFFFFFFF), st.lists(floats, min_size=11, max_size=11), st.integers(0, 255))
+def test_neighbour_message_random_fields(rid: int, seq: int, vals: list[float], role: int) -> None:
+    """Well-formed frames with any field values: decoded or refused, and the plausibility check
+    lets nothing non-finite through."""
+    stamp, x, y, h, v, w, rpx, rpy, rvx, rvy = vals[:10]
+    raw = _WIRE.pack(SCHEMA_VERSION, rid, seq, stamp, x, y, h, v, w, role, rpx, rpy, rvx, rvy)
+    try:
+        s = decode(raw)
+    except MessageError:
+        assert role > 1
+        return
+    guard = StateGuard()
+    if guard.check(s, rid, 1e9) is None:
+        assert s.is_finite()
+
+
+_ENC = mavlink.MAVLink(None, srcSystem=2, srcComponent=mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE)
+
+
+def _link() -> SensorLink:
+    return SensorLink("127.0.0.1", 0)
+
+
+@pytest.fixture(scope="module")
+def link() -> SensorLink:
+    lk = _link()
+    yield lk
+    lk.close()
+
+
+def _assert_sane(lk: SensorLink) -> None:
+    if lk.pose is not None and lk.pose.pose is not None:
+        assert all(math.isfinite(c) for c in lk.pose.pose)
+    if lk.scan is not None and lk.scan.scan is not None:
+        sc = lk.scan.scan
+        assert all(r >= 0 for r in sc.ranges_m) and math.isfinite(sc.increment_rad) and math.isfinite(sc.angle_min_rad)
+
+
+@CASES
+@given(data=st.binary(max_size=400))
+def test_sensor_link_random_bytes(link: SensorLink, data: bytes) -> None:
+    link.feed(data)
+    _assert_sane(link)
+
+
+f32 = st.floats(width=32, allow_nan=True, allow_infinity=True)
+
+
+@CASES
+@given(
+    st.integers(0, 2**64 - 1), f32, f32, f32, st.lists(f32, min_size=4, max_size=4), st.integers(-128, 127), st.integers(0, 255)
+)
+def test_sensor_link_odometry_with_any_fields(link: SensorLink, t: int, x: float, y: float, z: float, q: list[float],
+                                               quality: int, frame: int) -> None:  # fmt: skip
+    m = mavlink.MAVLink_odometry_message(
+        t, frame, 8, x, y, z, q, 0, 0, 0, 0, 0, 0, [math.nan] * 21, [math.nan] * 21, 0, 0, quality
+    )
+    link.feed(m.pack(_ENC))
+    _assert_sane(link)
+
+
+@CASES
+@given(
+    st.integers(0, 2**64 - 1),
+    st.lists(st.integers(0, 65535), min_size=72, max_size=72),
+    st.integers(0, 255),
+    st.integers(0, 65535),
+    st.integers(0, 65535),
+    f32,
+    f32,
+    st.integers(0, 255),
+)
+def test_sensor_link_obstacle_distance_with_any_fields(link: SensorLink, t: int, dist: list[int], inc: int, lo: int, hi: int,
+                                                        inc_f: float, offset: float, frame: int) -> None:  # fmt: skip
+    m = mavlink.MAVLink_obstacle_distance_message(t, 0, dist, inc, lo, hi, inc_f, offset, frame)
+    link.feed(m.pack(_ENC))
+    _assert_sane(link)
+
+
+@CASES
+@given(st.binary(max_size=120))
+def test_can_gateway_datagrams(raw: bytes) -> None:
+    try:
+        for m in can_decode(raw):
+            assert len(m.data) <= (64 if m.is_fd else 8)
+    except FrameError:
+        pass
+
+
+@CASES
+@given(
+    st.integers(0, 255), st.lists(st.tuples(st.integers(0, 2**32 - 1), st.integers(0, 255), st.binary(max_size=70)), max_size=4)
+)
+def test_can_gateway_structured_datagrams(count: int, frames: list[tuple[int, int, bytes]]) -> None:
+    raw = struct.pack(">BBBH", 2, 0, 0, count) + b"".join(struct.pack(">IB", i, n) + d for i, n, d in frames)
+    try:
+        can_decode(raw)
+    except FrameError:
+        pass
+
+
+# Scenario files: random TOML-shaped documents, with the schema's own keys often enough to get deep.
+_KEYS = (
+    "name description dt_s duration_s robots graph obstacles goal waypoints goal_tolerance_m physical sensors metrics "
+    "network faults safety id role controller pose gains leader follow_offset formation_offset dwa edges center radius "
+    "loss delay_ms jitter_ms seed links from to radio range_m partitions start_s end_s groups mode robot at_s kind drive "
+    "ratio enabled barrier_gain wheel_base_m radius_m range_sectors speed_mps"
+).split()
+scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**70), 2**70), floats,
+    st.sampled_from(["leader", "follower", "constant", "apf", "pid", "consensus", "kill", "link", "left", "x"]),
+    st.text(string.printable, max_size=8),
+)  # fmt: skip
+docs = st.recursive(
+    scalars,
+    lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.sampled_from(_KEYS), inner, max_size=6)),
+    max_leaves=30,
+)
+VALID_ROBOT = {"id": 0, "role": "leader", "controller": "constant", "pose": [0, 0, 0]}
+
+
+@CASES
+@given(st.dictionaries(st.sampled_from(_KEYS), docs, max_size=8))
+def test_scenario_random_documents(doc: dict) -> None:
+    """A random document, or a valid one with random parts: a ScenarioError naming a field, or a
+    scenario — never another exception."""
+    for d in (doc, {"dt_s": 0.01, "duration_s": 1.0, "robots": [VALID_ROBOT]} | doc):
+        try:
+            parse(d, "fuzz")
+        except ScenarioError as e:
+            assert str(e)
+
+
+# The same, shaped like the schema: every section with its own fields, values small and often
+# valid, so that most documents get past the first field and the deep checks are reached.
+def _fields(cls: type) -> list[str]:
+    import dataclasses
+
+    return [f.name for f in dataclasses.fields(cls)]
+
+
+def _structured() -> st.SearchStrategy[dict]:
+    from firmware.control.registry import laws
+    from firmware.control.safety import SafetyParams
+    from hil.scenario import MetricsSpec, Physical, Sensors
+
+    val = st.one_of(scalars, st.integers(-3, 8), st.floats(-5.0, 120.0), st.lists(st.integers(-1, 6), max_size=3))
+    vec = st.lists(st.one_of(st.floats(-50, 50), st.integers(-5, 5), scalars), min_size=0, max_size=4)
+    gain_names = sorted({f for spec in laws().values() for f in _fields(spec.gains)})
+
+    def mostly(good: object, other: st.SearchStrategy) -> st.SearchStrategy:
+        return st.integers(0, 3).flatmap(lambda k: other if k == 0 else st.just(good))
+
+    def table(keys: list[str]) -> st.SearchStrategy[dict]:
+        return st.dictionaries(st.sampled_from(keys), val, max_size=4)
+
+    def robot_of(name: str) -> st.SearchStrategy[dict]:  # a law, its role mostly right
+        return st.fixed_dictionaries(
+            {"id": st.integers(-1, 5), "role": mostly(laws()[name].role, st.sampled_from(["leader", "follower", "pilot"])),
+             "controller": mostly(name, st.sampled_from([*laws(), "nope"])), "pose": mostly([0.0, 0.0, 0.0], vec)},
+            optional={"gains": table(gain_names), "leader": val, "follow_offset": vec, "formation_offset": vec, "dwa": val,
+                      "physical": table(_fields(Physical))},
+        )  # fmt: skip
+
+    robot = st.sampled_from(sorted(laws())).flatmap(robot_of)
+    groups = st.lists(st.lists(st.integers(-1, 6), max_size=3), max_size=3)
+    network = st.fixed_dictionaries(
+        {},
+        optional={"loss": val, "delay_ms": val, "jitter_ms": val, "seed": val, "radio": table(["range_m", "near_m"]),
+                  "links": st.lists(table(["from", "to", "loss", "delay_ms", "jitter_ms"]), max_size=3),
+                  "partitions": st.lists(st.fixed_dictionaries({"start_s": val, "end_s": val, "groups": groups},
+                                                               optional={"mode": st.sampled_from(["radio", "link", "x"])}),
+                                         max_size=2)},
+    )  # fmt: skip
+    return st.fixed_dictionaries(
+        {"dt_s": mostly(0.01, val), "duration_s": mostly(2.0, val),
+         "robots": st.lists(robot, min_size=0, max_size=4)},
+        optional={"graph": st.fixed_dictionaries({"edges": st.lists(st.lists(st.integers(-1, 6), max_size=3), max_size=6)}),
+                  "network": network, "safety": table([*_fields(SafetyParams), "enabled"]),
+                  "faults": st.lists(table(["robot", "at_s", "kind", "duration_s", "drive", "ratio"]), max_size=3),
+                  "physical": table(_fields(Physical)), "sensors": table(_fields(Sensors)),
+                  "metrics": table(_fields(MetricsSpec)),
+                  "obstacles": st.lists(st.fixed_dictionaries({"center": vec, "radius": val}), max_size=2),
+                  "goal": vec, "waypoints": st.lists(vec, max_size=2), "goal_tolerance_m": val},
+    )  # fmt: skip
+
+
+@CASES
+@given(_structured())
+def test_scenario_schema_shaped_documents(doc: dict) -> None:
+    try:
+        parse(doc, "fuzz")
+    except ScenarioError as e:
+        assert str(e)
