@@ -231,3 +231,67 @@ def test_scenario_schema_shaped_documents(doc: dict) -> None:
         parse(doc, "fuzz")
     except ScenarioError as e:
         assert str(e)
+
+
+# CAN: the emulated drive and the firmware's master, fed malformed frames the way the bus feeds
+# them (canopen's MessageListener, which logs and drops what a handler refuses). Any id near the
+# node's services, any length 0..8, any bytes.
+def _can_frames() -> st.SearchStrategy[tuple[int, bytes]]:
+    ids = st.one_of(st.sampled_from([0x000, 0x080, 0x081, 0x181, 0x281, 0x201, 0x581, 0x601, 0x701]), st.integers(0, 0x7FF))
+    return st.tuples(ids, st.binary(max_size=8))
+
+
+@pytest.fixture(scope="module")
+def can_pair():
+    import logging
+
+    import can
+    import canopen
+
+    from firmware.io.drive_master import DriveMaster
+    from robot_sim import cia402
+    from robot_sim.drive import EDS_PATH, EmulatedDrive
+    from robot_sim.motor import Motor, MotorParams
+
+    logging.getLogger("canopen").setLevel(logging.CRITICAL)  # each refusal is logged; 10 000 of them here
+    slave, master = canopen.Network(), canopen.Network()
+    slave.connect(interface="virtual", channel="fuzz-drive")
+    master.connect(interface="virtual", channel="fuzz-master")
+    drive = EmulatedDrive(slave, 1, Motor(MotorParams(4096, 0.1)))
+    drive.local.nmt.state = "OPERATIONAL"
+    drive.mode = 3
+    for cw in (0x06, 0x07, 0x0F):
+        drive._apply_controlword(cw)
+    assert drive.state == cia402.OPERATION_ENABLED
+    dm = DriveMaster(master, 1, EDS_PATH)
+    yield (canopen.network.MessageListener(slave), drive, canopen.network.MessageListener(master), dm, can)
+    drive.close()
+    slave.disconnect()
+    master.disconnect()
+
+
+@CASES
+@given(_can_frames())
+def test_drive_receiving_malformed_frames(can_pair, frame: tuple[int, bytes]) -> None:
+    from robot_sim import cia402
+
+    to_drive, drive, _, _, can = can_pair
+    cob, data = frame
+    before = drive.rpdo_count
+    to_drive.on_message_received(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+    assert drive.state in cia402.STATUSWORD
+    assert -(2**31) <= drive.target_velocity < 2**31
+    if cob == 0x201 and len(data) < 6:  # shorter than the RPDO's map: refused, nothing changed
+        assert drive.rpdo_count == before
+    drive.apply_to_motor()
+    assert drive.motor.target_counts_per_s in (0, drive.target_velocity)
+
+
+@CASES
+@given(_can_frames())
+def test_master_receiving_malformed_frames(can_pair, frame: tuple[int, bytes]) -> None:
+    _, _, to_master, dm, can = can_pair
+    cob, data = frame
+    to_master.on_message_received(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+    fb = dm.feedback
+    assert isinstance(fb.statusword, int) and isinstance(fb.velocity_counts_per_s, int)
