@@ -263,6 +263,11 @@ class Firmware:
         lp = self.cfg.loop
         if self.lockstep:
             clocks.run_lockstep(self.run_tick, lp.ticks, lp.dt_s, self._stop.is_set)
+            # Stay on the fleet until every live neighbour has finished its last tick too: a
+            # neighbour still computing it needs our state of the tick before, and seeing our
+            # liveliness go first (a router in between can order them so) would change its result.
+            if not self._stop.is_set():
+                self.link.wait_for([j for j in self.others if j in self.link.alive], lp.ticks - 1, lp.lockstep_timeout_s)
         else:
             clocks.run_realtime(self.run_tick, lp.ticks, lp.dt_s, self._stop.is_set, self.stats, self.phases.ms)
 
