@@ -296,10 +296,7 @@ class Bench:
 
     def _gcs_endpoint(self) -> tuple[str, int] | None:
         """The ground station as the firmwares see it: on other hosts, through the relay."""
-        ep = self.gcs.endpoint_tuple()
-        if ep is None or self.relay_addr is None:
-            return ep
-        return self.relay_addr
+        return self.relay_addr if self.relay_addr is not None else self.gcs.endpoint_tuple()
 
     def _start_hosts(self, zenoh_ports: dict[int, int]) -> None:
         """The namespaces and both bridges, a CAN gateway at each end of every robot's bus, a
@@ -497,18 +494,7 @@ class Bench:
     def stop(self) -> None:
         """End every process this bench started, by pid: SIGTERM, then SIGKILL after 5 s."""
         self._stopping = True
-        for c in self.children:
-            if c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGCONT)  # a frozen one must run to hear SIGTERM
-                c.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 5.0
-        for c in self.children:
-            left = max(0.0, deadline - time.monotonic())
-            try:
-                c.proc.wait(timeout=left)
-            except subprocess.TimeoutExpired:
-                c.proc.kill()
-                c.proc.wait()
+        _terminate(self.children)
         for m in self.monitors:
             m.drain()
             m.close()
@@ -517,15 +503,7 @@ class Bench:
     def _stop_hosts(self) -> None:
         """Gateways and routers after everything that used them, then the namespaces and
         bridges; each step also when an earlier one failed half-way (Ctrl-C during start-up)."""
-        for c in self.infra:
-            if c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGTERM)
-        for c in self.infra:
-            try:
-                c.proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                c.proc.kill()
-                c.proc.wait()
+        _terminate(self.infra)
         if self.relay is not None:
             self.relay.close()
             self.relay = None
@@ -587,6 +565,21 @@ class Bench:
         rep["realtime_factor"] = seconds / wall_s if wall_s > 0 else None
         (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
         return rep
+
+
+def _terminate(children: list[Child], grace_s: float = 5.0) -> None:
+    """End these processes by pid: SIGTERM, then SIGKILL for any still there after grace_s."""
+    for c in children:
+        if c.proc.poll() is None:
+            c.proc.send_signal(signal.SIGCONT)  # a frozen one must run to hear SIGTERM
+            c.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for c in children:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.proc.wait()
 
 
 def _link_partitions(sc: Scenario, clock: str, hosts: int) -> list[tuple[int, Any]]:

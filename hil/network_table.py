@@ -17,7 +17,7 @@ from hil import engine_sim, fleet_run, metrics, scenario
 GENERATED = ("scale-16",)
 
 
-def _row(sc: scenario.Scenario, rep_metrics: dict[str, Any], safety: dict[Any, Any], wall_s: float) -> dict[str, Any]:
+def _row(rep_metrics: dict[str, Any], safety: dict[Any, Any], wall_s: float) -> dict[str, Any]:
     return {
         "formation_error_rms_m": rep_metrics["formation_error_rms_m"],
         "formation_settling_time_s": rep_metrics["formation_settling_time_s"],
@@ -48,14 +48,14 @@ def run(
                 progress(f"{name}, {label}, reference engine")
             t0 = time.perf_counter()
             rec = engine_sim.run(sc)
-            rows.setdefault(name, {})[f"sim/{label}"] = _row(sc, metrics.compute(sc, rec), rec.safety, time.perf_counter() - t0)
+            rows.setdefault(name, {})[f"sim/{label}"] = _row(metrics.compute(sc, rec), rec.safety, time.perf_counter() - t0)
             if hil:
                 if progress:
                     progress(f"{name}, {label}, HIL lockstep")
                 t0 = time.perf_counter()
                 res = fleet_run.run(sc, name, out / f"{name}-{label}", "lockstep", "auto", gcs=fleet_run.GcsOptions("none"))
                 rep = res.report
-                row = _row(sc, rep["metrics"], rep.get("safety", {}), time.perf_counter() - t0) if "metrics" in rep else {}
+                row = _row(rep["metrics"], rep.get("safety", {}), time.perf_counter() - t0) if "metrics" in rep else {}
                 rows[name][f"hil/{label}"] = row | {"failure": res.failure}
     result = {"network": {"loss": loss, "delay_ms": delay_ms, "jitter_ms": jitter_ms, "seed": seed}, "runs": rows}
     out.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from firmware.control.params import bounded
 from firmware.laws.geometry import Pose
 from firmware.laws.obstacles import Circle
-from firmware.laws.safety import Hazard
+from firmware.laws.safety import Hazard, projected
 from firmware.wire.neighbour_state import RobotState
 
 RECIPROCAL = 0.5  # a fleet member runs the same filter: each takes half of the pair's condition
@@ -50,14 +50,14 @@ def hazards(
     """The hazards within reach, nearest first (at most NO_HAZARDS). Neighbours are assumed to
     have this robot's footprint radius (the state does not carry one; fleets are homogeneous)."""
     lam = p.projection_m
-    px, py = pose.x + lam * math.cos(pose.heading), pose.y + lam * math.sin(pose.heading)
+    px, py = projected(pose.x, pose.y, pose.heading, lam)
     near: list[tuple[float, Hazard]] = []
     for j, s in sorted(fleet.items()):
         age = t - s.stamp_s
         if j == own_id or age > p.max_state_age_s or not s.is_finite():
             continue
         q = s.predicted(t).pose
-        qx, qy = q.x + lam * math.cos(q.heading), q.y + lam * math.sin(q.heading)
+        qx, qy = projected(q.x, q.y, q.heading, lam)
         # Both points sit up to lam off their centres: keep 2 lam more between the points.
         d = 2.0 * radius_m + p.robot_margin_m + 2.0 * lam + p.neighbour_speed_mps * max(age, 0.0)
         gap = math.hypot(px - qx, py - qy) - d

@@ -36,6 +36,11 @@ class Hazard:
     share: float  # the robot's part of the pair's barrier condition (1: all of it)
 
 
+def projected(x: float, y: float, heading: float, projection_m: float) -> tuple[float, float]:
+    """The filtered point, projection_m ahead of a unicycle's centre."""
+    return x + projection_m * math.cos(heading), y + projection_m * math.sin(heading)
+
+
 def _feasible(u: tuple[float, float], rows: Sequence[tuple[float, float, float]]) -> bool:
     return all(ax * u[0] + ay * u[1] <= b + _FEAS_TOL * (1.0 + abs(b)) for ax, ay, b in rows)
 
