@@ -105,6 +105,9 @@ class Wiring:
     zenoh_listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     zenoh_connect: tuple[str, ...] = ()
     zenoh_mode: str = "peer"
+    zenoh_tls: fwcfg.ZenohTlsSection | None = None  # the robot's CA, certificate and key files (hil.keys)
+    zenoh_insecure: bool = False  # without zenoh_tls, the firmware refuses to start unless this says so
+    zenoh_routers: tuple[str, ...] = ()  # client mode with TLS: the router certificates' names
     sensor_host: str = "127.0.0.1"  # the address the sensor link arrives at (the robot host's, with --hosts)
     gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
     datum: tuple[float, float, float] = DEFAULT_DATUM
@@ -173,7 +176,9 @@ def firmware_config(
         drives=drives,
         loop=loop,
         sensors=fwcfg.SensorSection(w.sensor_host, w.sensor_port),
-        zenoh=fwcfg.ZenohSection(w.fleet, w.zenoh_listen, w.zenoh_connect, w.zenoh_mode),
+        zenoh=fwcfg.ZenohSection(
+            w.fleet, w.zenoh_listen, w.zenoh_connect, w.zenoh_mode, w.zenoh_tls, w.zenoh_insecure, w.zenoh_routers
+        ),
         gcs=gcs,
         network=None if sc.network.ideal else fwcfg.NetworkSection.of(sc.network),
         stats=w.stats,

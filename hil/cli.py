@@ -157,7 +157,8 @@ def cmd_run(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
 
     def view(bench: fleet_run.Bench) -> Table:
-        t = Table(title=f"{sc.name} on the HIL fleet ({bench.clock}, {bench.transport})")
+        zenoh_sec = "[bold red]INSECURE zenoh[/]" if bench.insecure else "zenoh mTLS + ACL"
+        t = Table(title=f"{sc.name} on the HIL fleet ({bench.clock}, {bench.transport}, {zenoh_sec})")
         t.add_column("process")
         t.add_column("status")
         prog = bench.sim_progress()
@@ -182,7 +183,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
             result = fleet_run.run(
                 sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs,
-                on_robot_failure=a.on_robot_failure, hosts=a.hosts,
+                on_robot_failure=a.on_robot_failure, hosts=a.hosts, insecure=a.insecure,
             )  # fmt: skip
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
@@ -231,14 +232,25 @@ def cmd_firmware(a: argparse.Namespace) -> int:
     datum = _datum(a.datum)
     if a.signing_key_file:
         _signing_key(a.signing_key_file)  # readable and a usable passphrase, or exit 2 now
+    if a.insecure == bool(a.keys):
+        err.print("[bold red]error:[/] give --keys DIR (the robot's certificate, key and the fleet CA) or --insecure")
+        return EXIT_BAD_INPUT
+    proto = "tcp" if a.insecure else "tls"
+    tls = None
+    if a.keys:
+        kd = Path(a.keys).resolve()
+        tls = fwcfg.ZenohTlsSection(str(kd / "ca.pem"), str(kd / f"robot{a.robot_id}.pem"), str(kd / f"robot{a.robot_id}.key"))
     wiring = Wiring(
         can_interface=a.can_interface,
         can_channel=a.can_channel,
         sensor_port=a.sensor_port,
         fleet=a.fleet,
-        zenoh_listen=tuple(a.zenoh_listen or ([] if a.zenoh_mode == "client" else ["tcp/127.0.0.1:7447"])),
+        zenoh_listen=tuple(a.zenoh_listen or ([] if a.zenoh_mode == "client" else [f"{proto}/127.0.0.1:7447"])),
         zenoh_connect=tuple(a.zenoh_connect or []),
         zenoh_mode=a.zenoh_mode,
+        zenoh_tls=tls,
+        zenoh_insecure=a.insecure,
+        zenoh_routers=tuple(a.zenoh_router or []),
         sensor_host=a.sensor_host,
         gcs=gcs,
         datum=(datum.lat_deg, datum.lon_deg, datum.alt_m),
@@ -293,6 +305,60 @@ def _signing_key(path: str | None) -> bytes | None:
     except (OSError, ValueError, UnicodeEncodeError) as e:
         err.print(f"[bold red]error:[/] --signing-key-file {path}: {e}")
         sys.exit(EXIT_BAD_INPUT)
+
+
+def cmd_keys(a: argparse.Namespace) -> int:
+    """A CA, every robot's (and router's) certificate and key, the MAVLink fleet secret and
+    each robot's signing passphrase, for a real fleet (hil.keys)."""
+    from hil import keys
+
+    ids = _id_list(a.robots)
+    robot_addr: dict[int, list[str]] = {}
+    router_addr: dict[int, list[str]] = {}
+    for text, table, what in [*((t, robot_addr, "--address") for t in a.address or []),
+                              *((t, router_addr, "--router") for t in a.router or [])]:  # fmt: skip
+        who, _, addrs = text.partition("=")
+        if not who.isdigit() or not addrs:
+            err.print(f"[bold red]error:[/] {what} {text!r}: wants ID=ADDR[,ADDR...] (e.g. 1=10.0.0.11,robot1.local)")
+            return EXIT_BAD_INPUT
+        table[int(who)] = addrs.split(",")
+    if unknown := sorted(set(robot_addr) - set(ids)):
+        err.print(f"[bold red]error:[/] --address for robot {unknown[0]}, which is not in --robots")
+        return EXIT_BAD_INPUT
+    dest = Path(a.out)
+    try:
+        fk = keys.make(dest, a.fleet, ids, {i: robot_addr.get(i, ["127.0.0.1"]) for i in ids}, router_addr, purpose="fleet")
+    except keys.KeysError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+    secret = keys.write_fleet_secret(dest)
+    keys.write_passphrases(dest, secret, ids)
+    t = Table("file", "what", title=f"fleet {a.fleet}: keys in {dest}")
+    t.add_row("ca.pem, ca.key", "the fleet CA (ca.key: keep it offline, off every robot)")
+    for rid, f in fk.robots.items():
+        t.add_row(f"{f.cert.name}, {f.key.name}, robot{rid}.mavlink",
+                  f"robot {rid}: zenoh identity at {', '.join(robot_addr.get(rid, ['127.0.0.1']))}; MAVLink passphrase (sysid {rid + 1})")  # fmt: skip
+    for k, f in fk.routers.items():
+        t.add_row(f"{f.cert.name}, {f.key.name}", f"zenoh router {k} at {', '.join(router_addr[k])}")
+    t.add_row("fleet.secret", "derives every robot's MAVLink passphrase (the ground station's copy)")
+    out.print(t)
+    return 0
+
+
+def _id_list(text: str) -> list[int]:
+    """1,2,5 or 1-4 -> ids; exit 2 otherwise."""
+    ids: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.partition("-")
+            ids.extend(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        err.print(f"[bold red]error:[/] --robots {text!r}: wants ids such as 1-4 or 1,2,5")
+        sys.exit(EXIT_BAD_INPUT)
+    if not ids or len(set(ids)) != len(ids) or min(ids) < 0 or max(ids) > 254:
+        err.print(f"[bold red]error:[/] --robots {text!r}: distinct ids 0..254 (MAVLink sysid = id + 1)")
+        sys.exit(EXIT_BAD_INPUT)
+    return ids
 
 
 def cmd_gcs(a: argparse.Namespace) -> int:
@@ -464,6 +530,10 @@ def parser() -> argparse.ArgumentParser:
         "--on-robot-failure", choices=("continue", "stop"), default="continue",
         help="a robot whose firmware dies leaves the fleet and the run goes on (continue, default), or the run ends (stop)",
     )  # fmt: skip
+    s.add_argument(
+        "--insecure", action="store_true",
+        help="plain, unauthenticated zenoh: no per-run CA, certificates or access control (said in the live view and report)",
+    )  # fmt: skip
     _gcs_options(s)
     _network_options(s)
     s.set_defaults(func=cmd_run)
@@ -481,6 +551,9 @@ def parser() -> argparse.ArgumentParser:
         "--zenoh-mode", choices=("peer", "client"), default="peer", help="client: talk only to the router(s) connected to"
     )
     s.add_argument("--sensor-host", default="127.0.0.1", help="address the MAVLink sensor link arrives at (default 127.0.0.1)")
+    s.add_argument("--keys", help="the directory from `fleet keys`: ca.pem, robot<ID>.pem, robot<ID>.key (mode 0600)")
+    s.add_argument("--insecure", action="store_true", help="plain, unauthenticated zenoh (no --keys)")
+    s.add_argument("--zenoh-router", action="append", help="client mode: a router certificate name to trust (repeatable)")
     s.add_argument("--eds", help="the drives' EDS file (default: the bundled cf-wheel-drive.eds)")
     s.add_argument("--stats", help="write loop and zenoh statistics here at exit (JSON)")
     s.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority 1-99 (needs root); 0 = normal")
@@ -505,6 +578,13 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--signing-key-file", help="file holding the fleet's MAVLink 2 signing passphrase")
     s.add_argument("--wait", type=float, default=2.0, help="seconds to listen for vehicles before acting (default %(default)s)")
     s.set_defaults(func=cmd_gcs)
+    s = sub.add_parser("keys", help="make a real fleet's credentials: CA, robot certificates and keys, MAVLink passphrases")
+    s.add_argument("out", help="directory for the files (made mode 0700; refuses one that already holds a CA)")
+    s.add_argument("--robots", required=True, help="robot ids: 1-4 or 1,2,5")
+    s.add_argument("--fleet", default="default", help="the fleet's name (zenoh key prefix fleet/<fleet>/...)")
+    s.add_argument("--address", action="append", help="ID=ADDR[,ADDR...]: where robot ID is reached (default 127.0.0.1)")
+    s.add_argument("--router", action="append", help="K=ADDR[,ADDR...]: also a zenoh router k's certificate, at these addresses")
+    s.set_defaults(func=cmd_keys)
     s = sub.add_parser("robot-sim", help="the simulated hardware process (started by `fleet run`)")
     s.add_argument("--spec", required=True)
     s.set_defaults(func=cmd_robot_sim)

@@ -25,8 +25,10 @@ import can
 import numpy as np
 
 from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
+from firmware.io.zenoh_security import router_name
+from firmware.runtime.config import ZenohTlsSection
 from firmware.runtime.realtime import set_realtime_priority
-from hil import fates, metrics, report
+from hil import fates, keys, metrics, report
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import BusError, resolve
 from hil.can_monitor import BusMonitor
@@ -155,8 +157,11 @@ class Bench:
         gcs: GcsOptions = GcsOptions(),
         on_robot_failure: str = "continue",
         hosts: int = 0,
+        insecure: bool = False,
     ) -> None:
         self.gcs = gcs
+        self.insecure = insecure  # plain zenoh: no certificates, no access control (said in the report)
+        self.keys: keys.FleetKeys | None = None
         self.on_robot_failure = on_robot_failure  # continue: a robot that dies leaves the fleet; stop: ends the run
         self.fates: dict[int, dict[str, Any]] = {}  # robots whose firmware exited before the end
         self.planned_kills = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}
@@ -231,6 +236,8 @@ class Bench:
         zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
         if self.groups:
             self._start_hosts(zenoh_ports)
+        else:
+            self._make_keys()
         spec = {
             "scenario": self.scenario_arg,
             "clock": self.clock,
@@ -251,14 +258,17 @@ class Bench:
         (self.out / "config").mkdir(exist_ok=True)
         for rid, b in zip(self.ids, self.buses):
             host = None if self.net is None else self.net.host_of(rid)
+            proto = "tcp" if self.insecure else "tls"
             if host is None:  # one host: peers, each listening on loopback and connecting to all
-                listen, connect, mode = (
-                    (f"tcp/127.0.0.1:{zenoh_ports[rid]}",),
-                    tuple(f"tcp/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid),
+                listen, connect, mode, routers = (
+                    (f"{proto}/127.0.0.1:{zenoh_ports[rid]}",),
+                    tuple(f"{proto}/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid),
                     "peer",
+                    (),
                 )
             else:  # a client of its host's router only
-                listen, connect, mode = (), (f"tcp/127.0.0.1:{self.router_port}",), "client"
+                listen, connect, mode = (), (f"{proto}/127.0.0.1:{self.router_port}",), "client"
+                routers = () if self.insecure else (router_name(host.index),)
             wiring = Wiring(
                 can_interface=b.interface,
                 can_channel=b.channel,
@@ -268,6 +278,9 @@ class Bench:
                 zenoh_listen=listen,
                 zenoh_connect=connect,
                 zenoh_mode=mode,
+                zenoh_tls=self._tls(rid),
+                zenoh_insecure=self.insecure,
+                zenoh_routers=routers,
                 gcs=self._gcs_endpoint(),
                 datum=self.gcs.datum_tuple(),
                 signing_key_file=self.gcs.signing_key_file,
@@ -289,6 +302,29 @@ class Bench:
         for part, cut in self.link_plan:
             threading.Thread(target=self._cut_links, args=(part, cut), daemon=True).start()
 
+    # -- credentials -------------------------------------------------------------------------
+    def _make_keys(self) -> None:
+        """A fresh CA and every robot's (and router's) certificate for this run, in DIR/keys
+        (hil.keys; the CA's own key is never written)."""
+        if self.insecure:
+            return
+        routers = {} if self.net is None else {h.index: ["127.0.0.1", h.radio_addr] for h in self.net.hosts}
+        self.keys = keys.make(self.out / "keys", self.fleet, self.ids, router_addresses=routers)
+
+    def _tls(self, rid: int) -> ZenohTlsSection | None:
+        if self.keys is None:
+            return None
+        mine = self.keys.robots[rid]
+        return ZenohTlsSection(str(self.keys.ca), str(mine.cert), str(mine.key))
+
+    def _router_tls_args(self, h: Host) -> list[str]:
+        if self.keys is None or self.net is None:
+            return []
+        mine = self.keys.routers[h.index]
+        return [f"--fleet={self.fleet}", f"--name={router_name(h.index)}", f"--tls-ca={self.keys.ca}",
+                f"--tls-cert={mine.cert}", f"--tls-key={mine.key}", *(f"--robot={r}" for r in self.ids),
+                *(f"--router={router_name(o.index)}" for o in self.net.hosts if o is not h)]  # fmt: skip
+
     # -- several hosts -------------------------------------------------------------------------
     def _rig_addr(self, rid: int) -> str:
         """Where robot_sim reaches a robot's computer: loopback, or its host's rig address."""
@@ -303,6 +339,8 @@ class Bench:
         zenoh router per host (routers connected to each other over the radio), the GCS relay."""
         self.net = net = HostNetwork(self.tag, self.groups)
         net.create()
+        self._make_keys()
+        proto = "tcp" if self.insecure else "tls"
         gw_ports = dict(zip(self.ids, free_ports(len(self.ids))))
         self.router_port = zenoh_ports[self.ids[0]]  # each host's own namespace: one number serves all
         bus_of = dict(zip(self.ids, self.buses))
@@ -326,11 +364,11 @@ class Bench:
             path.write_text(json.dumps(spec, indent=1))
             waiting.append(self._spawn(f"CAN gateway (host {h.index})", ["-m", "hil.can_gateway", "--spec", str(path)],
                                        MONITOR_RT_PRIORITY[self.clock], host=h, infra=True))  # fmt: skip
-            others = [f"--connect=tcp/{o.radio_addr}:{self.router_port}" for o in net.hosts if o.index < h.index]
+            others = [f"--connect={proto}/{o.radio_addr}:{self.router_port}" for o in net.hosts if o.index < h.index]
             waiting.append(self._spawn(
                 f"zenoh router (host {h.index})",
-                ["-m", "hil.zenoh_router", f"--listen=tcp/127.0.0.1:{self.router_port}",
-                 f"--listen=tcp/{h.radio_addr}:{self.router_port}", *others],
+                ["-m", "hil.zenoh_router", f"--listen={proto}/127.0.0.1:{self.router_port}",
+                 f"--listen={proto}/{h.radio_addr}:{self.router_port}", *others, *self._router_tls_args(h)],
                 host=h, infra=True,
             ))  # fmt: skip
         ep = self.gcs.endpoint_tuple()
@@ -511,6 +549,15 @@ class Bench:
             self.net.remove()
 
     # -- report ------------------------------------------------------------------------------
+    def security(self) -> dict[str, Any]:
+        """What protected this run's links (the live view and report.json say it)."""
+        return {
+            "zenoh": "insecure (plain tcp, no authentication, no access control)" if self.insecure
+            else "mutual TLS (per-run CA, a certificate per robot) + access control",
+            "mavlink": "signed (a key per robot)" if self.gcs.signing_key_file else "unsigned",
+            "keys": None if self.keys is None else str(self.keys.dir),
+        }  # fmt: skip
+
     def collect(self) -> dict[str, Any]:
         truth_path = self.out / "truth.npz"
         if not truth_path.exists():
@@ -557,6 +604,7 @@ class Bench:
                 ],
                 "gateways": [s for m in gw for s in m["stats"]],
             }
+        rep["security"] = self.security()
         rep["transport"] = self.transport
         rep["clock"] = self.clock
         rep["failure"] = self.failure
@@ -670,8 +718,11 @@ def run(
     gcs: GcsOptions = GcsOptions(),
     on_robot_failure: str = "continue",
     hosts: int = 0,
+    insecure: bool = False,
 ) -> RunResult:
-    bench = Bench(sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts)
+    bench = Bench(
+        sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts, insecure=insecure
+    )
 
     def on_sigint(*_: object) -> None:
         bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure

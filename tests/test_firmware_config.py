@@ -19,7 +19,7 @@ BENCH_ONLY = ("hil", "robot_sim", "matplotlib", "rich", "scipy")
 
 
 def _doc(name: str = "square", rid: int = 1, clock: str = "lockstep") -> dict:
-    return json.loads(firmware_config(scenario.load(name), rid, Wiring(), clock).to_json())
+    return json.loads(firmware_config(scenario.load(name), rid, Wiring(zenoh_insecure=True), clock).to_json())
 
 
 @pytest.mark.parametrize("name", scenario.builtin_names())
@@ -27,7 +27,7 @@ def test_every_builtin_robot_round_trips_through_its_config_file(name: str, tmp_
     sc = scenario.load(name)
     for r in sc.robots:
         path = tmp_path / f"robot{r.id}.json"
-        path.write_text(firmware_config(sc, r.id, Wiring(), "lockstep").to_json())
+        path.write_text(firmware_config(sc, r.id, Wiring(zenoh_insecure=True), "lockstep").to_json())
         assert load(path).robot_config() == robot_config(sc, r)  # the same robot the reference engine runs
 
 

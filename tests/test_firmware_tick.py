@@ -94,7 +94,7 @@ class FakeNeighbours:
 
 def _firmware(clock: str) -> tuple[Firmware, Links, list[int]]:
     sc = scenario.load("exp3-enhanced")  # robot 0 leads at 4 m/s, robot 1 follows 2 m to its right
-    cfg = parse(json.loads(firmware_config(sc, 1, Wiring(gcs=None), clock).to_json()))
+    cfg = parse(json.loads(firmware_config(sc, 1, Wiring(gcs=None, zenoh_insecure=True), clock).to_json()))
     syncs: list[int] = []
     net = SimpleNamespace(sync=SimpleNamespace(transmit=lambda: syncs.append(1)), disconnect=lambda: None)
     links = Links(net, FakeDrive(), FakeDrive(), FakeSensors(), FakeNeighbours(alive={0}), None)  # type: ignore[arg-type]

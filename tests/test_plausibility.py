@@ -1,16 +1,24 @@
 """Defence in depth on the neighbour exchange: implausible states are refused and counted by
 reason, honest ones pass, on the guard alone and through a real zenoh link."""
 
-import math
-import time
+from __future__ import annotations
 
+import json
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
 import pytest
 import zenoh
 
 from firmware.io.neighbours import NeighbourLink, loopback_config
 from firmware.io.plausibility import StateGuard
+from firmware.io.zenoh_security import TlsFiles, apply_tls
 from firmware.laws.geometry import Pose
-from firmware.wire.neighbour_state import RobotState, encode
+from firmware.wire.neighbour_state import RobotState, decode, encode
 
 
 def _s(rid: int, seq: int, t: float, x: float, y: float = 0.0) -> RobotState:
@@ -77,79 +85,123 @@ def test_forged_states_on_a_real_zenoh_link_are_refused() -> None:
         link.close()
 
 
-@pytest.mark.fleet
-def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
-    """Issue 10's attack, from outside: a process of its own opens a zenoh session to robot 1's
-    listen endpoint and re-publishes every state of the leader (robot 4) moved 42 m, on the
-    leader's key, and robot 2's states on robot 3's key. In lockstep the attacked run must be the
-    clean run bit for bit, and the robots count what they refused."""
-    import json
-    import threading
+def _short_square(tmp_path: Path) -> tuple[Any, Path]:
     from importlib import resources
 
-    import numpy as np
-
-    from firmware.wire.neighbour_state import decode
-    from hil import fleet_run, scenario
+    from hil import scenario
 
     text = resources.files("hil.scenarios").joinpath("square.toml").read_text().replace("duration_s = 130.0", "duration_s = 8.0")
     path = tmp_path / "sq.toml"
     path.write_text(text)
-    sc = scenario.load(str(path))
-    none = fleet_run.GcsOptions("none")
-    clean = fleet_run.run(sc, str(path), tmp_path / "clean", "lockstep", "auto", gcs=none)
-    assert clean.failure is None, clean.failure
-    forged = {"leader": 0, "as_3": 0}
-    stop = threading.Event()
+    return scenario.load(str(path)), path
 
-    def attack() -> None:  # from its own thread: the bench must run in the main one (signals)
-        cfg = tmp_path / "attacked" / "config" / "robot1.json"
-        while not cfg.exists() and not stop.is_set():
+
+class Forger:
+    """Issue 10's attack from outside: a process of its own opens a zenoh session to every
+    robot's listen endpoint (read from the run's config files, as anyone on the network could
+    find the ports) and re-publishes every state of the leader (robot 4) moved 42 m, on the
+    leader's key, and robot 2's states on robot 3's key. ``creds``: None (plain tcp), "none"
+    (TLS without a certificate), or a robot id whose stolen certificate and key it uses."""
+
+    def __init__(self, run_dir: Path, creds: int | str | None) -> None:
+        self.run_dir, self.creds = run_dir, creds
+        self.heard = 0
+        self.forged = {"leader": 0, "as_3": 0}
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._attack)  # its own thread: the bench needs the main one
+
+    def _config(self, docs: list[dict[str, Any]]) -> zenoh.Config:
+        eps = [ep for d in docs for ep in d["zenoh"]["listen"]]
+        if self.creds is None:
+            return loopback_config([], [e.replace("tls/", "tcp/") for e in eps])
+        c = loopback_config([], eps)
+        k = self.run_dir / "keys"
+        if self.creds == "none":  # TLS, trusting the fleet's CA, but with no certificate of its own
+            c.insert_json5("transport/link/tls", json.dumps({"root_ca_certificate": str(k / "ca.pem")}))
+        else:
+            apply_tls(c, TlsFiles(str(k / "ca.pem"), str(k / f"robot{self.creds}.pem"), str(k / f"robot{self.creds}.key")))
+        return c
+
+    def _attack(self) -> None:
+        cfg = self.run_dir / "config"
+        while not (cfg / "robot4.json").exists() and not self.stop.is_set():
             time.sleep(0.05)
-        if stop.is_set():
+        if self.stop.is_set():
             return
-        last = tmp_path / "attacked" / "config" / "robot4.json"
-        while not last.exists() and not stop.is_set():
-            time.sleep(0.05)
         time.sleep(0.2)  # the files are written before each firmware starts; be sure they are complete
-        docs = [json.loads((cfg.parent / f"robot{rid}.json").read_text()) for rid in (1, 2, 3, 4)]
+        docs = [json.loads((cfg / f"robot{rid}.json").read_text()) for rid in (1, 2, 3, 4)]
         prefix = f"fleet/{docs[0]['zenoh']['fleet']}/robot"
-        # connected to every robot's listen endpoint, as anyone on the network can be
-        attacker = zenoh.open(loopback_config([], [ep for d in docs for ep in d["zenoh"]["listen"]]))
+        attacker = zenoh.open(self._config(docs))
         remote = zenoh.Locality.REMOTE  # its own forgeries are not heard back and forged again
         pub4 = attacker.declare_publisher(f"{prefix}/4/state", allowed_destination=remote)
         pub3 = attacker.declare_publisher(f"{prefix}/3/state", allowed_destination=remote)
 
         def forge(sample: zenoh.Sample) -> None:
+            self.heard += 1
             s = decode(bytes(sample.payload.to_bytes()))
             if str(sample.key_expr).endswith("/4/state"):
                 moved = Pose(s.pose.x + 42.0, s.pose.y, s.pose.heading)
                 pub4.put(
                     encode(RobotState(s.robot_id, s.seq, s.stamp_s, moved, s.v, s.omega, s.role, s.ref_position, s.ref_velocity))
                 )
-                forged["leader"] += 1
+                self.forged["leader"] += 1
             elif str(sample.key_expr).endswith("/2/state"):
                 pub3.put(encode(s))
-                forged["as_3"] += 1
+                self.forged["as_3"] += 1
 
         sub = attacker.declare_subscriber(f"{prefix}/*/state", forge, allowed_origin=remote)
-        stop.wait()
+        self.stop.wait()
         sub.undeclare()
         attacker.close()
 
-    attacker = threading.Thread(target=attack)
-    attacker.start()
-    try:
-        res = fleet_run.run(sc, str(path), tmp_path / "attacked", "lockstep", "auto", gcs=none)
-    finally:
-        stop.set()
-        attacker.join(timeout=10)
-    assert res.failure is None, res.failure
-    assert forged["leader"] > 100 and forged["as_3"] > 100  # the attack did run
-    a, b = np.load(tmp_path / "clean" / "truth.npz"), np.load(tmp_path / "attacked" / "truth.npz")
+    def __enter__(self) -> Forger:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.stop.set()
+        self.thread.join(timeout=10)
+
+
+def _same_trajectories(a_dir: Path, b_dir: Path) -> None:
+    a, b = np.load(a_dir / "truth.npz"), np.load(b_dir / "truth.npz")
     for rid in (1, 2, 3, 4):
         np.testing.assert_array_equal(a[f"pose_{rid}"], b[f"pose_{rid}"])
+
+
+@pytest.mark.fleet
+def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
+    """With --insecure anyone can publish, and the plausibility checks are all that stands: in
+    lockstep the attacked run must be the clean (secure) run bit for bit, and the robots count
+    what they refused."""
+    from hil import fleet_run
+
+    sc, path = _short_square(tmp_path)
+    none = fleet_run.GcsOptions("none")
+    clean = fleet_run.run(sc, str(path), tmp_path / "clean", "lockstep", "auto", gcs=none)
+    assert clean.failure is None, clean.failure
+    assert clean.report["security"]["zenoh"].startswith("mutual TLS")
+    with Forger(tmp_path / "attacked", None) as forger:
+        res = fleet_run.run(sc, str(path), tmp_path / "attacked", "lockstep", "auto", gcs=none, insecure=True)
+    assert res.failure is None, res.failure
+    assert res.report["security"]["zenoh"].startswith("insecure")
+    assert forger.forged["leader"] > 100 and forger.forged["as_3"] > 100  # the attack did run
+    _same_trajectories(tmp_path / "clean", tmp_path / "attacked")
     refused = {rid: z["refused"] for rid, z in res.report["zenoh"].items()}
     assert all(r["jump"] > 0 for rid, r in refused.items() if rid != "4")  # every robot but the leader saw it
     # robot 2's own state on robot 3's key: refused by everyone but robot 2 (which ignores its own id)
     assert all(r["wrong_key"] > 0 for rid, r in refused.items() if rid != "2"), refused
+
+    # Secure (the default): an outsider on plain tcp and one on TLS without a certificate do not
+    # get in at all; one holding robot 2's stolen key gets in as robot 2, hears the fleet, but
+    # every robot's access control drops its puts on robot 4's and robot 3's keys before they
+    # are decoded, so nothing reaches even the plausibility checks.
+    with Forger(tmp_path / "secure", None) as plain, Forger(tmp_path / "secure", "none") as anon, \
+            Forger(tmp_path / "secure", 2) as insider:  # fmt: skip
+        sec = fleet_run.run(sc, str(path), tmp_path / "secure", "lockstep", "auto", gcs=none)
+    assert sec.failure is None, sec.failure
+    assert plain.heard == 0 and anon.heard == 0
+    assert insider.forged["leader"] > 100 and insider.forged["as_3"] > 100
+    _same_trajectories(tmp_path / "clean", tmp_path / "secure")
+    assert all(sum(z["refused"].values()) == 0 and z["rejected"] == 0 for z in sec.report["zenoh"].values())
+    assert all(z["received"] == clean.report["zenoh"][rid]["received"] for rid, z in sec.report["zenoh"].items())

@@ -131,7 +131,7 @@ def test_safety_settings_are_validated_and_reach_the_firmware() -> None:
         parse(base | {"safety": {"barrier_gain": -1.0}}, "x")
     with pytest.raises(ScenarioError, match=r"safety\.radius"):
         parse(base | {"safety": {"radius": 1.0}}, "x")
-    cfg = build.firmware_config(sc, 0, Wiring(), "lockstep")
+    cfg = build.firmware_config(sc, 0, Wiring(zenoh_insecure=True), "lockstep")
     back = fwcfg.parse(json.loads(cfg.to_json()))
     assert back.robot_config().safety == sc.safety
     doc = json.loads(cfg.to_json())

@@ -4,6 +4,7 @@ it) and the timestamp rule a vehicle must keep."""
 from __future__ import annotations
 
 import hashlib
+import hmac
 import time
 from typing import Any
 
@@ -16,6 +17,22 @@ def key_from_passphrase(passphrase: str) -> bytes:
     if not passphrase:
         raise ValueError("an empty signing passphrase is no key")
     return hashlib.sha256(passphrase.encode("ascii")).digest()
+
+
+def sysid_of(robot_id: int) -> int:
+    """A robot's MAVLink system id (0 is a broadcast address, so ids count from 1)."""
+    return robot_id + 1
+
+
+def robot_passphrase(fleet_secret: str, robot_id: int) -> str:
+    """Robot i's signing passphrase: HMAC-SHA256(fleet secret, "consensus-fleet mavlink sysid
+    <sysid>"), in hex. Each vehicle gets its own key (key_from_passphrase of this), so a key
+    taken from one robot signs for that robot only; a ground station holding the fleet secret
+    derives them all. Hex keeps it a plain ASCII passphrase that MAVProxy's `signing setup` takes."""
+    if not fleet_secret:
+        raise ValueError("an empty fleet secret is no secret")
+    msg = f"consensus-fleet mavlink sysid {sysid_of(robot_id)}".encode()
+    return hmac.new(fleet_secret.encode("utf-8"), msg, hashlib.sha256).hexdigest()
 
 
 def enable(mav: Any, key: bytes) -> None:

@@ -21,6 +21,7 @@ import zenoh
 
 from firmware.io.plausibility import StateGuard
 from firmware.io.radio import Inbox, NetworkModel
+from firmware.io.zenoh_security import TlsFiles, access_control, apply_access_control, apply_tls, robot_name, robot_publishers
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
 
@@ -73,6 +74,9 @@ class NeighbourLink:
     dt_s: float = 0.0  # lockstep: a state is usable from its stamp + dt (the next tick) on
     mode: str = "peer"  # zenoh session mode: peer, or client of a router
     max_speed_mps: float = 100.0  # no neighbour is faster: a state farther than this allows is refused
+    tls: TlsFiles | None = None  # mutual TLS and access control (firmware.io.zenoh_security); None: plain zenoh
+    fleet_ids: Sequence[int] = ()  # peers: the robots whose certificates may bring in their own keys
+    routers: Sequence[str] = ()  # clients: the routers trusted to bring in every robot's keys
     stats: LinkStats = field(default_factory=LinkStats)
 
     def __post_init__(self) -> None:
@@ -86,7 +90,7 @@ class NeighbourLink:
         self.stats.refused = self.guard.rejected
         self.now_s: float | None = None  # lockstep: the firmware's control time; None: the wall clock
         self.inbox = None if self.radio is None or self.radio.ideal else Inbox(self.radio, self.robot_id)
-        self.session = zenoh.open(loopback_config(self.listen, self.connect, self.mode))
+        self.session = zenoh.open(self._config())
         prefix = f"fleet/{self.fleet}"
         # Lockstep: BLOCK, since a neighbour waits for every single state and a dropped one costs
         # a whole wait timeout. Realtime: DROP (zenoh's default): a control loop must never wait
@@ -98,6 +102,14 @@ class NeighbourLink:
         self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", zenoh.handlers.FifoChannel(QUEUE))
         self._alive_sub = self.session.liveliness().declare_subscriber(f"{prefix}/alive/*", self._on_alive, history=True)
         self._token = self.session.liveliness().declare_token(f"{prefix}/alive/{self.robot_id}")
+
+    def _config(self) -> zenoh.Config:
+        c = loopback_config(self.listen, self.connect, self.mode)
+        if self.tls is not None:
+            apply_tls(c, self.tls)
+            who = robot_publishers(self.robot_id, self.fleet_ids, self.routers)
+            apply_access_control(c, access_control(self.fleet, robot_name(self.robot_id), [self.robot_id], who))
+        return c
 
     def _pump(self) -> None:
         while True:

@@ -85,11 +85,23 @@ class SensorSection:
 
 
 @dataclass(frozen=True)
+class ZenohTlsSection:
+    """PEM files for mutual TLS (firmware.io.zenoh_security): paths, never the keys themselves."""
+
+    ca: str  # the fleet CA's certificate: every link's other end must hold one it signed
+    cert: str  # this robot's certificate (common name robot<id>)
+    key: str  # its private key: mode 0600, or the firmware refuses to start
+
+
+@dataclass(frozen=True)
 class ZenohSection:
     fleet: str = "default"  # key prefix fleet/<fleet>/...
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    listen: tuple[str, ...] = ("tls/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
     mode: str = "peer"  # peer (robots connect to each other), or client of the router(s) in connect
+    tls: ZenohTlsSection | None = None  # required unless insecure
+    insecure: bool = False  # plain, unauthenticated zenoh: anyone who reaches a port can publish
+    routers: tuple[str, ...] = ()  # client mode: the routers' certificate names, trusted to forward every robot's keys
 
 
 @dataclass(frozen=True)
@@ -345,6 +357,7 @@ def _check(cfg: FirmwareConfig) -> None:
         raise _fail("zenoh.mode", f"must be 'peer' or 'client', got {z.mode!r}")
     if z.mode == "client" and (z.listen or not z.connect):
         raise _fail("zenoh", "a client listens on nothing and connects to its router(s): listen [] and connect non-empty")
+    _check_zenoh_security(z, r.id)
     if cfg.network is not None:
         _check_network(cfg.network)
     if cfg.gcs is not None:
@@ -352,6 +365,33 @@ def _check(cfg: FirmwareConfig) -> None:
             Datum(*cfg.gcs.datum)
         except ValueError as e:
             raise _fail("gcs.datum", str(e)) from None
+
+
+def _check_zenoh_security(z: ZenohSection, robot_id: int) -> None:
+    if z.insecure:
+        if z.tls is not None:
+            raise _fail("zenoh.insecure", "true, yet zenoh.tls is given: choose one")
+        return
+    if z.tls is None:
+        raise _fail("zenoh.tls", "missing: a robot proves who it is with its certificate (ca, cert, key files); "
+                    "set zenoh.insecure true for plain, unauthenticated zenoh")  # fmt: skip
+    for k, ep in [*(("listen", e) for e in z.listen), *(("connect", e) for e in z.connect)]:
+        if not ep.startswith("tls/"):
+            raise _fail(f"zenoh.{k}", f"{ep!r}: with zenoh.tls every endpoint is tls/HOST:PORT")
+    if z.routers and z.mode != "client":
+        raise _fail("zenoh.routers", "only a client trusts routers to forward for the others")
+    for name in ("ca", "cert", "key"):
+        path = Path(getattr(z.tls, name))
+        if not path.is_file():
+            raise _fail(f"zenoh.tls.{name}", f"{path}: no such file")
+    if (mode := Path(z.tls.key).stat().st_mode) & 0o077:
+        raise _fail("zenoh.tls.key", f"{z.tls.key} is readable by others (mode {mode & 0o777:o}): chmod 600 it")
+    from firmware.io.zenoh_security import CertificateError, check_certificate
+
+    try:
+        check_certificate(Path(z.tls.cert), Path(z.tls.ca), robot_id)
+    except CertificateError as e:
+        raise _fail("zenoh.tls.cert", str(e)) from None
 
 
 def _check_network(n: NetworkSection) -> None:

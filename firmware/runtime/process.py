@@ -33,6 +33,7 @@ from firmware.gcs.signing import key_from_passphrase
 from firmware.io.drive_master import DriveMaster
 from firmware.io.neighbours import NeighbourLink
 from firmware.io.sensors import SensorLink
+from firmware.io.zenoh_security import TlsFiles
 from firmware.laws.geometry import Pose
 from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
@@ -96,8 +97,18 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
         dt_s=cfg.loop.dt_s,
         mode=z.mode,
         max_speed_mps=cfg.robot.neighbour_max_speed_mps,
+        tls=None if z.tls is None else TlsFiles(z.tls.ca, z.tls.cert, z.tls.key),
+        fleet_ids=_known_robots(cfg),
+        routers=z.routers,
     )
     return Links(network, left, right, sensors, neighbours, gcs)
+
+
+def _known_robots(cfg: FirmwareConfig) -> tuple[int, ...]:
+    """Every robot this one may hear: the fleet, or (a config without one) those its law names."""
+    r = cfg.robot
+    ids = set(cfg.loop.fleet_ids) | {n.id for n in r.neighbours} | {i for i in (r.leader, r.fleet_leader) if i is not None}
+    return tuple(sorted(ids - {r.id}))
 
 
 class Firmware:
