@@ -14,6 +14,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum, parse_datum
+from firmware.gcs.signing import robot_passphrase
 from hil import engine_sim, report, scenario
 from hil.reproduce import reproduce
 
@@ -151,8 +152,8 @@ def cmd_run(a: argparse.Namespace) -> int:
     sc = _impaired(_load(a.scenario), a)
     _endpoint(a.gcs)
     _datum(a.datum)
-    _signing_key(a.signing_key_file)  # bad input stops here, before any process starts
-    gcs = fleet_run.GcsOptions(a.gcs, a.datum, str(Path(a.signing_key_file).resolve()) if a.signing_key_file else None)
+    _fleet_secret(a.signing_secret_file)  # bad input stops here, before any process starts
+    gcs = fleet_run.GcsOptions(a.gcs, a.datum, str(Path(a.signing_secret_file).resolve()) if a.signing_secret_file else None)
     dest = Path(a.out or f"runs/{sc.name}-hil")
     t0 = time.perf_counter()
 
@@ -336,8 +337,11 @@ def cmd_keys(a: argparse.Namespace) -> int:
     t = Table("file", "what", title=f"fleet {a.fleet}: keys in {dest}")
     t.add_row("ca.pem, ca.key", "the fleet CA (ca.key: keep it offline, off every robot)")
     for rid, f in fk.robots.items():
-        t.add_row(f"{f.cert.name}, {f.key.name}, robot{rid}.mavlink",
-                  f"robot {rid}: zenoh identity at {', '.join(robot_addr.get(rid, ['127.0.0.1']))}; MAVLink passphrase (sysid {rid + 1})")  # fmt: skip
+        at = ", ".join(robot_addr.get(rid, ["127.0.0.1"]))
+        t.add_row(
+            f"{f.cert.name}, {f.key.name}, robot{rid}.mavlink",
+            f"robot {rid}: zenoh identity at {at}; MAVLink passphrase (sysid {rid + 1})",
+        )
     for k, f in fk.routers.items():
         t.add_row(f"{f.cert.name}, {f.key.name}", f"zenoh router {k} at {', '.join(router_addr[k])}")
     t.add_row("fleet.secret", "derives every robot's MAVLink passphrase (the ground station's copy)")
@@ -361,10 +365,26 @@ def _id_list(text: str) -> list[int]:
     return ids
 
 
+def _fleet_secret(path: str | None) -> str | None:
+    """The fleet's MAVLink signing secret from a file (`fleet keys` writes fleet.secret)."""
+    if path is None:
+        return None
+    try:
+        secret = Path(path).read_text().strip()
+        robot_passphrase(secret, 0)  # refuses an empty one
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        err.print(f"[bold red]error:[/] --signing-secret-file {path}: {e}")
+        sys.exit(EXIT_BAD_INPUT)
+    return secret
+
+
 def cmd_gcs(a: argparse.Namespace) -> int:
     from hil import gcs_cli
 
-    return gcs_cli.main(a.connect, _signing_key(a.signing_key_file), a.wait, a.action)
+    if a.signing_key_file and a.signing_secret_file:
+        err.print("[bold red]error:[/] --signing-key-file (one key) or --signing-secret-file (a key per vehicle), not both")
+        return EXIT_BAD_INPUT
+    return gcs_cli.main(a.connect, _signing_key(a.signing_key_file), a.wait, a.action, _fleet_secret(a.signing_secret_file))
 
 
 def cmd_robot_sim(a: argparse.Namespace) -> int:
@@ -493,14 +513,21 @@ def cmd_vm(a: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
 
 
-def _gcs_options(s: argparse.ArgumentParser) -> None:
+def _gcs_options(s: argparse.ArgumentParser, fleet: bool) -> None:
     lat, lon, alt = DEFAULT_DATUM
     s.add_argument("--datum", default=f"{lat},{lon},{alt}", help="LAT,LON,ALT of the local frame's origin (default %(default)s)")
-    s.add_argument(
-        "--signing-key-file",
-        help="file holding the MAVLink 2 signing passphrase (key = SHA-256 of it, as MAVProxy's `signing setup`); "
-        "unsigned commands are then refused",
-    )
+    if fleet:
+        s.add_argument(
+            "--signing-secret-file",
+            help="file holding the fleet's MAVLink signing secret (`fleet keys` fleet.secret): each robot signs with its "
+            "own key derived from it; unsigned, badly signed and replayed messages are then refused",
+        )  # fmt: skip
+    else:
+        s.add_argument(
+            "--signing-key-file",
+            help="file holding this robot's MAVLink 2 signing passphrase (`fleet keys` robot<ID>.mavlink; key = SHA-256 "
+            "of it, as MAVProxy's `signing setup`); unsigned, badly signed and replayed messages are then refused",
+        )  # fmt: skip
 
 
 def parser() -> argparse.ArgumentParser:
@@ -534,7 +561,7 @@ def parser() -> argparse.ArgumentParser:
         "--insecure", action="store_true",
         help="plain, unauthenticated zenoh: no per-run CA, certificates or access control (said in the live view and report)",
     )  # fmt: skip
-    _gcs_options(s)
+    _gcs_options(s, fleet=True)
     _network_options(s)
     s.set_defaults(func=cmd_run)
     s = sub.add_parser("firmware", help="one robot's firmware process (what a real robot runs)")
@@ -563,7 +590,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--write-only", action="store_true", help="write the config and exit; run it with `python -m firmware --config FILE`"
     )
-    _gcs_options(s)
+    _gcs_options(s, fleet=False)
     s.set_defaults(func=cmd_firmware)
     s = sub.add_parser(
         "gcs",
@@ -575,7 +602,8 @@ def parser() -> argparse.ArgumentParser:
     )
     s.add_argument("action", nargs="*", help="the action and its arguments (none: interactive)")
     s.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink connection string (default %(default)s)")
-    s.add_argument("--signing-key-file", help="file holding the fleet's MAVLink 2 signing passphrase")
+    s.add_argument("--signing-key-file", help="file holding one MAVLink 2 signing passphrase for every vehicle")
+    s.add_argument("--signing-secret-file", help="file holding the fleet secret: each vehicle's own key is derived from it")
     s.add_argument("--wait", type=float, default=2.0, help="seconds to listen for vehicles before acting (default %(default)s)")
     s.set_defaults(func=cmd_gcs)
     s = sub.add_parser("keys", help="make a real fleet's credentials: CA, robot certificates and keys, MAVLink passphrases")

@@ -124,11 +124,12 @@ def parse_endpoint(text: str) -> tuple[str, int] | None:
 
 @dataclass(frozen=True)
 class GcsOptions:
-    """Every robot's ground-station link: endpoint HOST:PORT (or none), datum, signing."""
+    """Every robot's ground-station link: endpoint HOST:PORT (or none), datum, signing (a file
+    holding the fleet secret: each robot signs with its own key derived from it)."""
 
     endpoint: str = "127.0.0.1:14550"
     datum: str = ",".join(str(x) for x in DEFAULT_DATUM)
-    signing_key_file: str | None = None
+    signing_secret_file: str | None = None
 
     def endpoint_tuple(self) -> tuple[str, int] | None:
         return parse_endpoint(self.endpoint)
@@ -162,6 +163,7 @@ class Bench:
         self.gcs = gcs
         self.insecure = insecure  # plain zenoh: no certificates, no access control (said in the report)
         self.keys: keys.FleetKeys | None = None
+        self.passphrases: dict[int, Path] = {}  # each robot's MAVLink signing passphrase file
         self.on_robot_failure = on_robot_failure  # continue: a robot that dies leaves the fleet; stop: ends the run
         self.fates: dict[int, dict[str, Any]] = {}  # robots whose firmware exited before the end
         self.planned_kills = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}
@@ -283,7 +285,7 @@ class Bench:
                 zenoh_routers=routers,
                 gcs=self._gcs_endpoint(),
                 datum=self.gcs.datum_tuple(),
-                signing_key_file=self.gcs.signing_key_file,
+                signing_key_file=None if rid not in self.passphrases else str(self.passphrases[rid]),
                 tlog=str(self.out / "mavlink" / f"robot{rid}.tlog") if self.gcs.endpoint != "none" else None,
                 stats=str(self.out / f"firmware{rid}.json"),
             )
@@ -305,7 +307,11 @@ class Bench:
     # -- credentials -------------------------------------------------------------------------
     def _make_keys(self) -> None:
         """A fresh CA and every robot's (and router's) certificate for this run, in DIR/keys
-        (hil.keys; the CA's own key is never written)."""
+        (hil.keys; the CA's own key is never written), and each robot's MAVLink passphrase."""
+        if self.gcs.signing_secret_file is not None:
+            (self.out / "keys").mkdir(mode=0o700, exist_ok=True)
+            secret = Path(self.gcs.signing_secret_file).read_text().strip()
+            self.passphrases = keys.write_passphrases(self.out / "keys", secret, self.ids)
         if self.insecure:
             return
         routers = {} if self.net is None else {h.index: ["127.0.0.1", h.radio_addr] for h in self.net.hosts}
@@ -554,7 +560,7 @@ class Bench:
         return {
             "zenoh": "insecure (plain tcp, no authentication, no access control)" if self.insecure
             else "mutual TLS (per-run CA, a certificate per robot) + access control",
-            "mavlink": "signed (a key per robot)" if self.gcs.signing_key_file else "unsigned",
+            "mavlink": "signed (a key per robot, from the fleet secret)" if self.passphrases else "unsigned",
             "keys": None if self.keys is None else str(self.keys.dir),
         }  # fmt: skip
 

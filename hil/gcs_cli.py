@@ -185,12 +185,12 @@ def interactive(gs: GroundStation) -> int:
 ACTIONS = ("list", "watch", "arm", "disarm", "mode", "goal", "mission", "params", "set")
 
 
-def main(connect: str, signing_key: bytes | None, wait_s: float, words: Sequence[str]) -> int:
+def main(connect: str, signing_key: bytes | None, wait_s: float, words: Sequence[str], fleet_secret: str | None = None) -> int:
     if words and words[0] not in ACTIONS:
         err.print(f"[bold red]error:[/] unknown action {words[0]!r} ({', '.join(ACTIONS)})")
         return EXIT_BAD_INPUT
     try:
-        gs = GroundStation(connect, signing_key=signing_key)
+        gs = GroundStation(connect, signing_key=signing_key, fleet_secret=fleet_secret)
     except OSError as e:
         err.print(f"[bold red]error:[/] cannot listen on {connect}: {e}")
         return EXIT_BAD_INPUT

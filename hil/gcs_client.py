@@ -17,6 +17,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
+from firmware.gcs import signing
 from firmware.gcs.datum import Datum
 from firmware.gcs.modes import MODE_NUMBERS, MODES
 
@@ -60,7 +61,11 @@ class Vehicle:
 
 
 class GroundStation:
-    def __init__(self, connect: str = "udpin:127.0.0.1:14550", signing_key: bytes | None = None) -> None:
+    def __init__(
+        self, connect: str = "udpin:127.0.0.1:14550", signing_key: bytes | None = None, fleet_secret: str | None = None
+    ) -> None:
+        """signing_key: one key for every vehicle (MAVProxy's way); fleet_secret: each vehicle's
+        own key, derived from it (firmware.gcs.signing.robot_passphrase)."""
         if os.environ.get("MAVLINK20") != "1":
             # mavutil starts in MAVLink 1 unless told, and on meeting a MAVLink 2 packet swaps
             # in a fresh parser without the signing key: start in MAVLink 2 (pymavlink's own
@@ -68,8 +73,15 @@ class GroundStation:
             os.environ["MAVLINK20"] = "1"
             mavutil.set_dialect("common")
         self.conn = mavutil.mavlink_connection(connect, source_system=GCS_SYSID, source_component=GCS_COMPID)
-        if signing_key is not None:
-            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.signatures = signing.SignatureCounts()
+        self._key_of: Callable[[int], bytes | None] | None = None
+        if fleet_secret is not None:
+            self._key_of = signing.fleet_keys(fleet_secret)
+        elif signing_key is not None:
+            self._key_of = lambda _sysid: signing_key
+        if self._key_of is not None:
+            self.conn.setup_signing(self._key_of(1), sign_outgoing=True)
+            signing.install_verifier(self.conn.mav, self._key_of, self.signatures)
         self.vehicles: dict[int, Vehicle] = {}
         self.messages: list[Any] = []  # everything heard, in order (tests look back through it)
         self._lock = threading.Lock()
@@ -143,6 +155,11 @@ class GroundStation:
 
     # -- sending ------------------------------------------------------------------------------
     def send(self, msg: Any) -> None:
+        if self._key_of is not None:  # signed with the key of the vehicle it is for
+            target = getattr(msg, "target_system", 0)
+            if target == 0:
+                raise ValueError("a signed fleet has a key per vehicle: send to each vehicle, not to all (target 0)")
+            self.conn.mav.signing.secret_key = self._key_of(target)
         self.conn.mav.send(msg)
 
     def command(self, sysid: int, command: int, *params: float, timeout: float = 3.0) -> int:

@@ -10,7 +10,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware.control.controllers.enhanced import EnhancedGains
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from firmware.gcs.signing import key_from_passphrase
 from hil import fleet_run, scenario
 from hil.fleet_run import GcsOptions, free_ports
 from hil.gcs_client import GroundStation
@@ -76,11 +75,11 @@ def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> Non
 
 
 def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follows(tmp_path: Path) -> None:
-    passphrase = "a fleet's own secret"
-    key_file = tmp_path / "signing.key"
-    key_file.write_text(passphrase + "\n")
+    secret = "a fleet's own secret"
+    key_file = tmp_path / "fleet.secret"
+    key_file.write_text(secret + "\n")
     (port,) = free_ports(1)
-    gcs = GroundStation(f"udpin:127.0.0.1:{port}", signing_key=key_from_passphrase(passphrase))
+    gcs = GroundStation(f"udpin:127.0.0.1:{port}", fleet_secret=secret)  # a key per vehicle, derived
     sc = scenario.load("mission")
     datum = Datum(-33.8568, 151.2153, 5.0)  # a datum of our own: every conversion goes through it
     opts = GcsOptions(f"127.0.0.1:{port}", "-33.8568,151.2153,5.0", str(key_file))

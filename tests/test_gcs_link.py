@@ -13,7 +13,7 @@ from firmware.control.controllers.consensus import ConsensusGains
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from firmware.gcs.link import CAPABILITIES, GroundStationLink
 from firmware.gcs.mission import Waypoint
-from firmware.gcs.signing import key_from_passphrase
+from firmware.gcs.signing import key_from_passphrase, robot_passphrase
 from firmware.laws.geometry import Pose
 from hil.fleet_run import free_ports
 from hil.gcs_client import GcsError, GroundStation
@@ -190,6 +190,63 @@ def test_signed_link_refuses_unsigned_and_badly_signed_commands() -> None:
             assert not v.link.vehicle.armed
             assert v.link.stats.refused_unsigned >= 3 and v.link.stats.bad_signatures >= 3
         gs.conn = GroundStation(f"udpin:127.0.0.1:{port}").conn  # so make()'s cleanup closes a live socket
+
+
+def test_per_robot_keys_replays_refused_and_setup_signing_never_taken() -> None:
+    """Each vehicle's key derives from the fleet secret and its sysid: a ground station holding
+    the secret talks to it; robot 3's key does not move robot 4. A captured signed command sent
+    again is refused as a replay; a forged packet with a far-future timestamp does not lock the
+    ground station out (pymavlink's own check would have let it); SETUP_SIGNING is refused."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    secret = "0f" * 32
+    own = key_from_passphrase(robot_passphrase(secret, 4))
+    (port,) = free_ports(1)
+    gs = GroundStation(f"udpin:127.0.0.1:{port}", fleet_secret=secret)
+    v = Vehicle(GroundStationLink(4, "127.0.0.1", port, ApfGains(), route=[Waypoint(20.0, 20.0)], datum=DATUM, signing_key=own))
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        v.tick(0.0, Pose(0.0, 0.0, 0.0))
+        gs.wait_vehicles([5], 2.0)
+        vehicle_addr = ("127.0.0.1", v.link.sock.getsockname()[1])
+
+        def signed(key: bytes, armed: float, stamp: int | None = None) -> bytes:
+            mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+            mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+            mav.signing.timestamp = stamp if stamp is not None else gs.conn.mav.signing.timestamp + 1000
+            return mav.command_long_encode(5, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, armed, 0, 0, 0, 0, 0, 0).pack(mav)
+
+        def send_and_settle(buf: bytes) -> None:
+            raw.sendto(buf, vehicle_addr)
+            gs.pump(0.3)
+
+        capture = signed(own, 1.0)
+        send_and_settle(capture)
+        assert v.link.vehicle.armed and v.link.stats.commands == 1
+        assert gs.arm(5, False) == M.MAV_RESULT_ACCEPTED  # the owner disarms it
+        send_and_settle(capture)  # the captured "arm" again, bit for bit
+        assert not v.link.vehicle.armed and v.link.stats.replayed == 1 and v.link.stats.commands == 2
+        send_and_settle(signed(key_from_passphrase(robot_passphrase(secret, 3)), 1.0))  # robot 3's key
+        assert not v.link.vehicle.armed and v.link.stats.bad_signatures == 1
+        send_and_settle(signed(b"\x01" * 32, 1.0, stamp=2**47))  # forged, far in the future
+        assert v.link.stats.bad_signatures == 2
+        assert gs.arm(5, True) == M.MAV_RESULT_ACCEPTED  # the owner's next, genuine command still counts
+
+        setup = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        setup.signing.secret_key, setup.signing.sign_outgoing = own, True
+        setup.signing.timestamp = gs.conn.mav.signing.timestamp + 5000
+        mark = len(gs.messages)
+        send_and_settle(setup.setup_signing_encode(5, 1, b"\x02" * 32, 0).pack(setup))
+        assert v.link.stats.setup_signing_refused == 1
+        assert any(m.get_type() == "STATUSTEXT" and "SETUP_SIGNING refused" in m.text for m in gs.messages[mark:])
+        assert v.link.mav.signing.secret_key == own and gs.arm(5, False) == M.MAV_RESULT_ACCEPTED  # the key did not change
+        assert gs.signatures.total() == 0  # everything the vehicle sent was signed with its own key
+    finally:
+        raw.close()
+        v.close()
+        gs.close()
 
 
 def test_fleet_gcs_interactive_prompt_reports_errors_and_quits() -> None:

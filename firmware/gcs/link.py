@@ -54,8 +54,11 @@ class LinkStats:
     commands: int = 0
     rejected_commands: int = 0  # acknowledged with anything but ACCEPTED
     rejected_params: int = 0
-    refused_unsigned: int = 0  # dropped: no or a bad signature on a signed link
-    bad_signatures: int = 0
+    refused_unsigned: int = 0  # dropped: not signed, on a signed link
+    bad_signatures: int = 0  # dropped: signed, but not with this robot's key
+    replayed: int = 0  # dropped: correctly signed but not newer than its stream's last (a replay)
+    stale_stream: int = 0  # dropped: a new signed stream more than a minute behind the clock
+    setup_signing_refused: int = 0  # SETUP_SIGNING is never taken over this link (README "Security")
     missions_accepted: int = 0
     items_reached: int = 0
 
@@ -86,8 +89,8 @@ class GroundStationLink:
         self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
         self.mav = mavlink.MAVLink(self, srcSystem=self.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
-        if signing_key is not None:
-            signing.enable(self.mav, signing_key)
+        self._signatures = signing.enable(self.mav, signing_key) if signing_key is not None else None
+        self._sig_refused = 0  # every signature refusal, unsigned ones included
         self.params = ParamServer(self.mav, gains)
         self.datum = datum
         self.vehicle = VehicleState()
@@ -139,18 +142,19 @@ class GroundStationLink:
         while select.select([self.sock], [], [], 0)[0]:
             data, _ = self.sock.recvfrom(4096)
             self._log(data)
-            bad = self.mav.signing.badsig_count
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except mavlink.MAVError:
                 continue
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
-                    if "signature" in str(getattr(m, "reason", "")):
-                        self.stats.refused_unsigned += 1
+                    self._sig_refused += "signature" in str(getattr(m, "reason", ""))
                     continue
                 self._handle(m, now)
-            self.stats.bad_signatures += self.mav.signing.badsig_count - bad
+        if self._signatures is not None:
+            c = self._signatures
+            self.stats.bad_signatures, self.stats.replayed, self.stats.stale_stream = c.bad_signature, c.replayed, c.stale_stream
+            self.stats.refused_unsigned = self._sig_refused - c.total()
         for reply in self.missions.poll(now):
             self.send(reply)
         return self.gains
@@ -248,7 +252,17 @@ class GroundStationLink:
         self.stats.rejected_params = self.params.rejected
 
     # Incoming messages by type; the mission protocol's MISSION_* go to the mission server.
+    def _setup_signing(self, m: Any) -> None:
+        """The signing guide lets a vehicle take a new key by SETUP_SIGNING only over a link that
+        is secure in itself (a USB cable). This one is UDP over a network, where whoever can
+        send can also listen: a key sent in clear would be everyone's, and with no key yet set
+        anyone could set one and lock the owner out. So it is refused, always; keys come from
+        the robot's key file (`fleet keys`, README "Security")."""
+        self.stats.setup_signing_refused += 1
+        self.send(self.mav.statustext_encode(M.MAV_SEVERITY_WARNING, b"SETUP_SIGNING refused: key comes from key file"))
+
     _HANDLERS: dict[str, Callable[[GroundStationLink, Any], None]] = {
+        "SETUP_SIGNING": _setup_signing,
         "COMMAND_LONG": _command,
         "COMMAND_INT": _command,
         "PARAM_REQUEST_LIST": _param,
