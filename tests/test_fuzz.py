@@ -295,3 +295,113 @@ def test_master_receiving_malformed_frames(can_pair, frame: tuple[int, bytes]) -
     to_master.on_message_received(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
     fb = dm.feedback
     assert isinstance(fb.statusword, int) and isinstance(fb.velocity_counts_per_s, int)
+
+
+# -- the ground-station link: every common-dialect message, random fields, any target ----------
+GCS_ROBOT = 4  # the vehicle under test: sysid 5, a planning leader (it takes missions)
+_MESSAGES = sorted(mavlink.mavlink_map.values(), key=lambda c: c.id)
+_INT_RANGES = {f"{s}int{b}_t": ((0, 2**b - 1) if s == "u" else (-(2 ** (b - 1)), 2 ** (b - 1) - 1))
+               for s in ("u", "") for b in (8, 16, 32, 64)}  # fmt: skip
+
+
+def _field(ftype: str, n: int) -> st.SearchStrategy:
+    if ftype == "char":
+        return st.binary(max_size=n) if n else st.binary(min_size=1, max_size=1)
+    one = st.floats(width=32) if ftype == "float" else st.floats() if ftype == "double" else st.integers(*_INT_RANGES[ftype])
+    return st.lists(one, min_size=n, max_size=n) if n else one
+
+
+@st.composite
+def _any_message(draw: st.DrawFn) -> object:
+    cls = draw(st.sampled_from(_MESSAGES))
+    length = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # in wire order, unlike fieldtypes
+    m = cls(*[draw(_field(t, length[f])) for f, t in zip(cls.fieldnames, cls.fieldtypes)])
+    if "target_system" in cls.fieldnames:  # mostly for this vehicle, else broadcast or someone else
+        m.target_system = draw(st.sampled_from([GCS_ROBOT + 1, GCS_ROBOT + 1, 0, GCS_ROBOT + 2, 255]))
+    return m
+
+
+def _gcs_link(key: bytes | None = None):
+    from firmware.control.controllers.apf import ApfGains
+    from firmware.gcs.link import GroundStationLink
+    from firmware.gcs.mission import Waypoint
+
+    (port,) = _free_udp_ports(1)  # nobody listens there: replies go nowhere
+    return GroundStationLink(GCS_ROBOT, "127.0.0.1", port, ApfGains(), route=[Waypoint(20.0, 20.0)], signing_key=key)
+
+
+def _free_udp_ports(n: int) -> list[int]:
+    from hil.fleet_run import free_ports
+
+    return free_ports(n)
+
+
+def _gcs_state(lk) -> tuple:
+    """Everything a message could change on the vehicle."""
+    from dataclasses import astuple
+
+    return (astuple(lk.vehicle), astuple(lk.gains), tuple(lk.missions.waypoints), tuple(sorted(lk.streams.interval.items())),
+            lk.progress.current)  # fmt: skip
+
+
+def _assert_gcs_sane(lk) -> None:
+    from dataclasses import astuple
+
+    from firmware.gcs.modes import MODES
+
+    assert lk.vehicle.mode in MODES
+    assert all(math.isfinite(g) for g in astuple(lk.gains))
+    assert lk.vehicle.goal is None or all(math.isfinite(c) for c in lk.vehicle.goal)
+    assert all(math.isfinite(w.x) and math.isfinite(w.y) for w in lk.missions.waypoints)
+    assert all(math.isfinite(v) and v >= 0 for v in lk.streams.interval.values())
+
+
+@pytest.fixture(scope="module")
+def gcs_link():
+    lk = _gcs_link()
+    yield lk
+    lk.close()
+
+
+@pytest.fixture(scope="module")
+def signed_gcs_link():
+    from firmware.gcs.signing import key_from_passphrase
+
+    lk = _gcs_link(key_from_passphrase("the vehicle's own key"))
+    yield lk
+    lk.close()
+
+
+_GS = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+
+@CASES
+@given(st.binary(max_size=300))
+def test_gcs_link_random_bytes(gcs_link, data: bytes) -> None:
+    gcs_link.feed(data, 0.0)
+    _assert_gcs_sane(gcs_link)
+
+
+@CASES
+@given(_any_message())
+def test_gcs_link_every_message_with_random_fields(gcs_link, m) -> None:
+    """Unsigned: the vehicle may obey a valid command, but never into a state that is not sane."""
+    gcs_link.feed(m.pack(_GS), 0.0)
+    for reply in gcs_link.missions.poll(0.0):
+        gcs_link.send(reply)
+    _assert_gcs_sane(gcs_link)
+
+
+_WRONG = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+_WRONG.signing.secret_key, _WRONG.signing.sign_outgoing = b"\x07" * 32, True
+
+
+@CASES
+@given(_any_message(), st.booleans(), st.binary(max_size=40))
+def test_signed_gcs_link_refuses_everything_not_signed_by_its_key(signed_gcs_link, m, signed: bool, tail: bytes) -> None:
+    """Signed: unsigned or wrongly signed messages (random fields, any target, trailing junk)
+    change nothing at all."""
+    before = _gcs_state(signed_gcs_link)
+    signed_gcs_link.feed(m.pack(_WRONG if signed else _GS) + tail, 0.0)
+    assert _gcs_state(signed_gcs_link) == before
+    assert signed_gcs_link.stats.commands == 0

@@ -142,22 +142,26 @@ class GroundStationLink:
         while select.select([self.sock], [], [], 0)[0]:
             data, _ = self.sock.recvfrom(4096)
             self._log(data)
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except mavlink.MAVError:
+            self.feed(data, now)
+        for reply in self.missions.poll(now):
+            self.send(reply)
+        return self.gains
+
+    def feed(self, data: bytes, now: float) -> None:
+        """One datagram as received (the fuzz tests feed this directly)."""
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            return
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self._sig_refused += "signature" in str(getattr(m, "reason", ""))
                 continue
-            for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self._sig_refused += "signature" in str(getattr(m, "reason", ""))
-                    continue
-                self._handle(m, now)
+            self._handle(m, now)
         if self._signatures is not None:
             c = self._signatures
             self.stats.bad_signatures, self.stats.replayed, self.stats.stale_stream = c.bad_signature, c.replayed, c.stale_stream
             self.stats.refused_unsigned = self._sig_refused - c.total()
-        for reply in self.missions.poll(now):
-            self.send(reply)
-        return self.gains
 
     def _for_me(self, m: Any) -> bool:
         return getattr(m, "target_system", self.sysid) in (0, self.sysid)
