@@ -8,6 +8,7 @@ import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -40,7 +41,10 @@ class BusMonitor:
     def __post_init__(self) -> None:
         _grow_receive_buffer(self.bus)
         self._prioritised = False
-        self._logger = can.Logger(str(self.log_path))  # .log -> candump format
+        # candump format (python-can's writer for .log), on a line-buffered file: every frame
+        # reaches the kernel as it is logged, so even a SIGKILL leaves whole lines only.
+        self._file = self.log_path.open("w", buffering=1)
+        self._logger = can.CanutilsLogWriter(self._file)
         self._notifier = can.Notifier(self.bus, [self._on_message, self._logger])
 
     def _on_message(self, msg: can.Message) -> None:
@@ -67,18 +71,27 @@ class BusMonitor:
         while time.monotonic() < end and select.select([fd], [], [], quiet_s)[0]:
             time.sleep(0.05)  # the notifier's thread is reading
 
+    def flush(self) -> None:
+        """The log's lines to the kernel (line-buffered already: a belt to those braces)."""
+        self._file.flush()
+
     def close(self) -> None:
         self._notifier.stop()
         self._logger.stop()
         self.bus.shutdown()
 
-    def summary(self, seconds: float) -> dict[str, object]:
-        return {
-            "frames": self.frames,
-            "errors": self.errors,
-            "bus_load_pct": 100.0 * self.bits / (BITRATE * seconds) if seconds > 0 else None,
-            "frames_by_service": dict(sorted(self.by_service.items())),
-        }
+    def counters(self) -> dict[str, object]:
+        return {"frames": self.frames, "errors": self.errors, "bits": self.bits, "by_service": dict(self.by_service)}
+
+
+def summary(counters: dict[str, Any], seconds: float) -> dict[str, object]:
+    """report.json's per-bus figures from a listener's counters over a run of ``seconds``."""
+    return {
+        "frames": counters["frames"],
+        "errors": counters["errors"],
+        "bus_load_pct": 100.0 * counters["bits"] / (BITRATE * seconds) if seconds > 0 else None,
+        "frames_by_service": dict(sorted(counters["by_service"].items())),
+    }
 
 
 def _grow_receive_buffer(bus: can.BusABC) -> None:

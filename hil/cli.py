@@ -143,6 +143,9 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     return 0
 
 
+LOG_EVERY_S = 1.0  # fleet run's progress lines when its output is not a terminal
+
+
 def cmd_run(a: argparse.Namespace) -> int:
     from rich.live import Live
 
@@ -180,10 +183,23 @@ def cmd_run(a: argparse.Namespace) -> int:
             t.add_row(c.name, health)
         return t
 
+    last_line = [0.0]
+
+    def plain(bench: fleet_run.Bench) -> None:
+        """Not on a terminal (CI, a log file): a line every LOG_EVERY_S instead of a live table."""
+        prog = bench.sim_progress()
+        if prog is None or time.perf_counter() - last_line[0] < LOG_EVERY_S:
+            return
+        last_line[0] = time.perf_counter()
+        insecure = ", INSECURE zenoh" if bench.insecure else ""
+        err.print(f"{sc.name}: t = {prog['t']:.2f} / {sc.duration_s:g} s, collisions {prog['collisions']}{insecure}",
+                  highlight=False)  # fmt: skip
+
     try:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
+            show = (lambda b: live.update(view(b))) if err.is_terminal else plain
             result = fleet_run.run(
-                sc, a.scenario, dest, a.clock, a.transport, on_progress=lambda b: live.update(view(b)), gcs=gcs,
+                sc, a.scenario, dest, a.clock, a.transport, on_progress=show, gcs=gcs,
                 on_robot_failure=a.on_robot_failure, hosts=a.hosts, insecure=a.insecure,
             )  # fmt: skip
     except BusError as e:
@@ -411,19 +427,14 @@ def cmd_vcan(a: argparse.Namespace) -> int:
 
 def cmd_hosts(a: argparse.Namespace) -> int:
     """What a bench killed before it could clean up (SIGKILL) left behind: list, or remove."""
-    import subprocess
-
-    from hil.hosts import leftovers
+    from hil.hosts import delete, leftovers
 
     left = leftovers()
     names = [f"{kind} {name}" for kind, names in left.items() for name in names]
     if a.action == "list" or not names:
         err.print("\n".join(names) if names else "nothing left by a bench that is gone")
         return 0
-    for name in left["netns"]:
-        subprocess.run(["ip", "netns", "delete", name], capture_output=True)
-    for name in left["link"]:
-        subprocess.run(["ip", "link", "delete", name], capture_output=True)
+    delete([(kind, name) for kind in ("netns", "link") for name in left[kind]])
     err.print(f"removed {', '.join(names)}")
     return 0
 

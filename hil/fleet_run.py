@@ -21,17 +21,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import can
-import numpy as np
-
 from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
 from firmware.io.zenoh_security import router_name
 from firmware.runtime.config import ZenohTlsSection
 from firmware.runtime.realtime import set_realtime_priority
-from hil import fates, keys, metrics, report
+from hil import can_monitor, fates, keys, metrics, reaper, report, run_files
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import BusError, resolve
-from hil.can_monitor import BusMonitor
 from hil.hosts import Host, HostNetwork, check_can_make_hosts, placement
 from hil.recording import Recording
 from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
@@ -198,14 +194,15 @@ class Bench:
             self.fw_sc = replace(sc, network=replace(sc.network, partitions=radio_only))
         self.transport, self.buses = resolve(transport, self.ids, self.tag)
         self.children: list[Child] = []
-        self.monitors: list[BusMonitor] = []
+        self.listener: Child | None = None  # the CAN listener process (hil.can_listener): its death ends no run
+        self.reaper: subprocess.Popen[str] | None = None  # cleans up after a SIGKILLed bench (hil.reaper)
         self.failure: str | None = None
         self._stopping = False
 
     # -- start -----------------------------------------------------------------------------
     def _spawn(
         self, name: str, argv: list[str], rt_priority: int = 0, robot: int | None = None, host: Host | None = None,
-        infra: bool = False,
+        infra: bool = False, listed: bool = True,
     ) -> Child:  # fmt: skip
         # On a host: `ip netns exec` enters its namespace and execs python, so the pid stays ours.
         proc = subprocess.Popen(
@@ -219,20 +216,57 @@ class Bench:
         # Set from outside, as chrt does, before the child's interpreter has started a thread:
         # every thread it starts inherits the policy.
         set_realtime_priority(rt_priority, proc.pid)
+        self._tell_reaper(f"pid {proc.pid} {reaper.start_time(proc.pid)}")
         child = Child(name, proc, robot=robot)
         child.start_readers()
-        (self.infra if infra else self.children).append(child)
+        if listed:
+            (self.infra if infra else self.children).append(child)
         return child
+
+    def _start_reaper(self) -> None:
+        """First of all: the process that cleans up if this one is killed (hil.reaper)."""
+        arg = str(Path(self.scenario_arg).resolve()) if Path(self.scenario_arg).is_file() else self.scenario_arg
+        log = (self.out / "reaper.log").open("w")
+        self.reaper = subprocess.Popen(
+            [sys.executable, "-m", "hil.reaper", f"--out={self.out}", f"--tag={self.tag}", f"--scenario={arg}",
+             f"--bench-pid={os.getpid()}"],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True,
+        )  # fmt: skip
+        log.close()
+
+    def _tell_reaper(self, line: str) -> None:
+        if self.reaper is not None and self.reaper.stdin is not None:
+            try:
+                self.reaper.stdin.write(line + "\n")
+                self.reaper.stdin.flush()
+            except OSError:
+                pass  # it died: then nobody cleans up after a kill -9, but this run goes on
+
+    def _release_reaper(self) -> None:
+        """Everything is stopped and removed: the reaper has nothing left to do."""
+        if self.reaper is None:
+            return
+        self._tell_reaper("done")
+        try:
+            self.reaper.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self.reaper.kill()
+            self.reaper.wait()
+        self.reaper = None
 
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
+        self._start_reaper()
         (self.out / "can").mkdir(exist_ok=True)
         (self.out / "mavlink").mkdir(exist_ok=True)
-        for rid, bus in zip(self.ids, self.buses):
-            b = can.Bus(interface=bus.interface, channel=bus.channel)
-            self.monitors.append(
-                BusMonitor(bus.label, b, self.out / "can" / f"robot{rid}.log", rt_priority=MONITOR_RT_PRIORITY[self.clock])
-            )
+        logs = {rid: str(self.out / "can" / f"robot{rid}.log") for rid in self.ids}
+        buses = [{"label": b.label, "interface": b.interface, "channel": b.channel, "log": logs[rid]}
+                 for rid, b in zip(self.ids, self.buses)]  # fmt: skip
+        (self.out / "can" / "listener.json").write_text(json.dumps(buses, indent=1))
+        prio = MONITOR_RT_PRIORITY[self.clock]
+        self.listener = self._spawn("CAN listener", ["-m", "hil.can_listener", "--spec", str(self.out / "can" / "listener.json"),
+                                    f"--rt-priority={prio}"], prio, listed=False)  # fmt: skip
+        self._await_ready([self.listener])
         ports = free_ports(2 * len(self.ids))
         hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
         zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
@@ -539,10 +573,35 @@ class Bench:
         """End every process this bench started, by pid: SIGTERM, then SIGKILL after 5 s."""
         self._stopping = True
         _terminate(self.children)
-        for m in self.monitors:
-            m.drain()
-            m.close()
+        self._stop_listener()
         self._stop_hosts()
+        self._release_reaper()
+
+    def _stop_listener(self) -> None:
+        """Let the listener read what is still queued (a fast lockstep run outpaces it) and close
+        its logs; SIGTERM only if it does not within its drain limit."""
+        lst = self.listener
+        if lst is None or lst.proc.poll() is not None:
+            return
+        try:
+            assert lst.proc.stdin is not None
+            lst.proc.stdin.write("stop\n")
+            lst.proc.stdin.flush()
+            lst.proc.wait(timeout=130.0)
+        except (OSError, subprocess.TimeoutExpired):
+            _terminate([lst])
+
+    def can_counters(self) -> tuple[dict[str, Any], str]:
+        """The listener's last counters per bus, and how it ended."""
+        lst = self.listener
+        if lst is None:
+            return {}, "not started"
+        last = next((m for m in reversed(lst.lines) if "final" in m or "counts" in m), {})
+        counts = last.get("final", last.get("counts", {}))
+        rc = lst.proc.poll()
+        if "final" in last and rc == 0:
+            return counts, "ok"
+        return counts, f"died (exit {rc}): logs and counts end at its last flush"
 
     def _stop_hosts(self) -> None:
         """Gateways and routers after everything that used them, then the namespaces and
@@ -565,27 +624,18 @@ class Bench:
         }  # fmt: skip
 
     def collect(self) -> dict[str, Any]:
-        truth_path = self.out / "truth.npz"
-        if not truth_path.exists():
-            raise RuntimeError(f"robot_sim wrote no ground truth ({self.failure or 'unknown reason'})")
-        rec, faults, wall_s = load_truth(truth_path, self.ids, self.sc.dt_s)
+        try:
+            rec, faults, wall_s, partial = run_files.truth(self.out, self.ids, self.sc.dt_s, self.failure)
+        except run_files.NoTruth as e:
+            raise RuntimeError(str(e)) from None
         seconds = rec.t[-1] if rec.t else 0.0
-        loop, zen, gcs, net = {}, {}, {}, {}
-        for rid in self.ids:
-            p = self.out / f"firmware{rid}.json"
-            if p.exists():
-                st = json.loads(p.read_text())
-                loop[str(rid)] = st["loop"]
-                zen[str(rid)] = st["zenoh"]
-                if "network" in st:
-                    net[str(rid)] = st["network"]
-                if "gcs" in st:
-                    gcs[str(rid)] = st["gcs"]
-                if "safety" in st:
-                    rec.safety[rid] = st["safety"]  # only the firmware knows; into the report and plots
+        loop, zen, gcs, net = run_files.firmware_stats(self.out, self.ids, rec)
         rep = report.write(self.sc, rec, "hil", self.out)
         rep["loop"] = loop
-        rep["can"] = {str(rid): m.summary(seconds) | {"bus": m.label} for rid, m in zip(self.ids, self.monitors)}
+        counts, listener = self.can_counters()
+        rep["can"] = {str(rid): can_monitor.summary(counts[b.label], seconds) | {"bus": b.label}
+                      for rid, b in zip(self.ids, self.buses) if b.label in counts}  # fmt: skip
+        rep["can_listener"] = listener
         rep["zenoh"] = zen
         if net:
             rep["network"] = net  # the simulated radio, per receiver: dropped, of which partitioned, delayed
@@ -610,6 +660,8 @@ class Bench:
                 ],
                 "gateways": [s for m in gw for s in m["stats"]],
             }
+        if partial is not None:
+            rep["partial"] = partial
         rep["security"] = self.security()
         rep["transport"] = self.transport
         rep["clock"] = self.clock
@@ -686,21 +738,6 @@ def sim_faults(sc: Scenario) -> list[tuple[int, int, int, str, int, float]]:
             value = f.ratio if f.kind == "can_loss" else DRIVE_FAULT_EMCY
             out.append((f.robot, start, start + round(f.duration_s / sc.dt_s), f.kind, node[f.drive], value))
     return out
-
-
-def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[str, str], float]:
-    z = np.load(path)
-    rec = Recording(ids, dt)
-    rec.t = [float(x) for x in z["t"]]
-    for rid in ids:
-        rec.pose[rid] = [tuple(map(float, p)) for p in z[f"pose_{rid}"]]
-        rec.v[rid] = [float(x) for x in z[f"v_{rid}"]]
-        rec.omega[rid] = [float(x) for x in z[f"omega_{rid}"]]
-        rec.clearance[rid] = [float(x) for x in z[f"clearance_{rid}"]]
-        rec.avoiding[rid] = [False] * len(rec.t)  # only the firmware knows; not on the wire
-        rec.path_length_m[rid] = float(z[f"path_{rid}"])
-    rec.collisions = int(z["collisions"])
-    return rec, json.loads(str(z["faults"])), float(z["wall_s"])
 
 
 def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:

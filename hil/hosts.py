@@ -140,23 +140,28 @@ class HostNetwork:
 
     def remove(self) -> None:
         """Everything made, newest first; what is already gone is skipped."""
-        for kind, name in reversed(self._made):
-            if kind == "netns":
-                subprocess.run(["ip", "netns", "delete", name], capture_output=True)
-            else:
-                subprocess.run(["ip", "link", "delete", name], capture_output=True)
+        delete(list(reversed(self._made)))
         self._made.clear()
 
 
-def leftovers() -> dict[str, list[str]]:
-    """Namespaces and links named by a bench (cf<pid>...) whose process is gone."""
+def delete(made: list[tuple[str, str]]) -> None:
+    """(kind, name) pairs, netns or link, in the order given; what is already gone is skipped."""
+    for kind, name in made:
+        subprocess.run(["ip", "netns" if kind == "netns" else "link", "delete", name], capture_output=True)
+
+
+def leftovers(tag: str | None = None) -> dict[str, list[str]]:
+    """Namespaces and links named by a bench (cf<pid>...) whose process is gone; given a tag,
+    that bench's (its reaper knows it is gone, even while it is still a zombie)."""
     out: dict[str, list[str]] = {"netns": [], "link": []}
     ns = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split("\n")
     links = subprocess.run(["ip", "-o", "link", "show"], capture_output=True, text=True).stdout.splitlines()
     names = [("netns", line.split()[0]) for line in ns if line.strip()]
     names += [("link", line.split(":")[1].strip().split("@")[0]) for line in links]
     for kind, name in names:
-        if name.startswith("cf") and (pid := _pid_of(name)) is not None and not os.path.exists(f"/proc/{pid}"):
+        if not name.startswith("cf") or (pid := _pid_of(name)) is None:
+            continue
+        if (f"cf{pid}" == tag) if tag is not None else not os.path.exists(f"/proc/{pid}"):
             out[kind].append(name)
     return out
 

@@ -9,7 +9,11 @@ Clock modes:
   k-th RPDO. A drive whose RPDO does not come within ``lockstep_timeout_s`` of wall time faults
   (EMCY) and its robot is no longer waited for.
 
-Ground truth is written at the end as an .npz (robot_sim's own contract, read by hil).
+Ground truth is written at the end as an .npz (robot_sim's own contract, read by hil). While
+the run goes on it is also journalled, so a robot_sim killed with SIGKILL leaves everything up
+to the last second: ``truth.journal`` is float64 rows (little-endian, appended, flushed every
+JOURNAL_FLUSH_S of wall time), each ``t, collisions`` then per robot ``x, y, heading, v, omega,
+clearance, path_length``; ``truth.journal.json`` names the robots in column order.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import gc
 import json
 import random
 import select
+import struct
 import sys
 import threading
 import time
@@ -77,8 +82,37 @@ class _Bus:
     dead: bool = False
 
 
+JOURNAL_FLUSH_S = 1.0
+JOURNAL_PER_ROBOT = ("x", "y", "heading", "v", "omega", "clearance", "path_length")
+
+
+class Journal:
+    """The truth rows appended to a file, flushed every JOURNAL_FLUSH_S (see the module doc)."""
+
+    def __init__(self, path: Path, ids: list[int]) -> None:
+        self.ids = ids
+        path.with_name(path.name + ".json").write_text(json.dumps({"robots": ids, "per_robot": JOURNAL_PER_ROBOT}))
+        self._f = path.open("wb")
+        self._last = time.monotonic()
+
+    def append(self, world: World) -> None:
+        row = [world.t, float(world.collisions)]
+        for rid in self.ids:
+            r = world.robots[rid]
+            row += [*r.pose_tuple(), r.v, r.omega, world.obstacle_clearance(rid), r.path_length_m]
+        self._f.write(struct.pack(f"<{len(row)}d", *row))
+        now = time.monotonic()
+        if now - self._last >= JOURNAL_FLUSH_S:
+            self._last = now
+            self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
 @dataclass
 class Truth:
+    journal: Journal | None = None
     t: list[float] = field(default_factory=list)
     pose: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
     v: dict[int, list[float]] = field(default_factory=dict)
@@ -86,6 +120,8 @@ class Truth:
     clearance: dict[int, list[float]] = field(default_factory=dict)
 
     def sample(self, world: World) -> None:
+        if self.journal is not None:
+            self.journal.append(world)
         self.t.append(world.t)
         for rid, r in world.robots.items():
             self.pose.setdefault(rid, []).append(r.pose_tuple())
@@ -110,7 +146,7 @@ class Truth:
 
 
 class SimServer:
-    def __init__(self, world: World, wiring: list[RobotWiring], opt: SimOptions) -> None:
+    def __init__(self, world: World, wiring: list[RobotWiring], opt: SimOptions, journal: Path | None = None) -> None:
         self.world = world
         self.opt = opt
         self._cv = threading.Condition()
@@ -119,7 +155,7 @@ class SimServer:
         self.buses: dict[int, _Bus] = {}
         self.hil: dict[int, HilSender] = {}
         self.faults: dict[int, str] = {}
-        self.truth = Truth()
+        self.truth = Truth(Journal(journal, sorted(world.robots)) if journal is not None else None)
         self._stop = threading.Event()
         self._rng = random.Random(opt.seed)  # lossy-bus draws
         self.wall_s = 0.0
@@ -344,6 +380,8 @@ class SimServer:
                     return
 
     def close(self, truth_path: Path | None) -> None:
+        if self.truth.journal is not None:
+            self.truth.journal.close()
         if truth_path is not None:
             self.truth.save(truth_path, self.world, self.faults, self.wall_s)
         if self.opt.clock == "realtime" and self.opt.wait_for_go:
@@ -360,7 +398,7 @@ def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: 
     import signal
 
     # Its real-time priority, if any, is set from outside by the bench that starts it (chrt-like).
-    server = SimServer(world, wiring, opt)
+    server = SimServer(world, wiring, opt, journal=truth_path.with_suffix(".journal"))
     gc.collect()
     gc.freeze()  # as in the firmware: keep full collections short during the run
     signal.signal(signal.SIGTERM, lambda *_: server.stop())

@@ -83,7 +83,9 @@ class GroundStationLink:
         # .tlog: each message as sent or received, after an 8-byte big-endian time in
         # microseconds, the format pymavlink's tools (mavlogdump, MAVExplorer) read. Written here
         # because pymavlink's own setup_logfile records nothing on UDP links.
-        self._tlog = tlog.open("wb") if tlog is not None else None
+        # Unbuffered: each record reaches the file whole, in one write, so a SIGKILL never
+        # leaves half a record (a few dozen small writes a second).
+        self._tlog = tlog.open("wb", buffering=0) if tlog is not None else None
         self.dest = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))

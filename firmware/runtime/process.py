@@ -42,6 +42,7 @@ from firmware.runtime.stats import LoopStats, PhaseTimer
 from firmware.wire.neighbour_state import RobotState
 
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
+CHECKPOINT_S = 1.0  # the statistics file is rewritten this often: a kill -9 loses at most this much
 HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
 EXIT_FAULT = 3
 KILL_FLUSH_S = 0.05
@@ -124,6 +125,7 @@ class Firmware:
         self._scan_used = -math.inf  # stamp of the last scan given to the tick
         self._fix_used = -math.inf  # and of the last pose fix
         self._last_status = 0.0
+        self._last_checkpoint = time.monotonic()
         self.links = links if links is not None else open_links(cfg, robot, self.tick.ctrl.drives_route)
         ln = self.links
         self.network, self.left, self.right, self.sensors, self.link, self.gcs = (
@@ -268,6 +270,25 @@ class Firmware:
             self._last_status = now
             line = {"robot": self.cfg.robot.id, "tick": k, "overruns": self.stats.overruns, "fault": self.stats.fault}
             print(json.dumps(line), flush=True)
+        if now - self._last_checkpoint >= CHECKPOINT_S:
+            self._last_checkpoint = now
+            self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        """What a SIGKILL must not take: the statistics so far, replaced whole, never half
+        written (the tlog is unbuffered: firmware.gcs.link)."""
+        if self.cfg.stats is not None:
+            _write_atomic(Path(self.cfg.stats), json.dumps(self._stats_doc(), indent=1))
+
+    def _stats_doc(self) -> dict[str, object]:
+        st: dict[str, object] = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
+        if self.cfg.robot.safety is not None:
+            st["safety"] = self.safety.summary(self.cfg.loop.dt_s)
+        if self.link.inbox is not None:
+            st["network"] = self.link.inbox.stats.summary()
+        if self.gcs is not None:
+            st["gcs"] = asdict(self.gcs.stats)
+        return st
 
     # -- loop ------------------------------------------------------------------------------------
     def run(self) -> None:
@@ -289,15 +310,15 @@ class Firmware:
         for d in (self.left, self.right):
             d.stop()  # wheels to zero first: statistics can wait
         if self.cfg.stats is not None:
-            st = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
-            if self.cfg.robot.safety is not None:
-                st["safety"] = self.safety.summary(self.cfg.loop.dt_s)
-            if self.link.inbox is not None:
-                st["network"] = self.link.inbox.stats.summary()
-            if self.gcs is not None:
-                st["gcs"] = asdict(self.gcs.stats)
-            Path(self.cfg.stats).write_text(json.dumps(st, indent=1))
+            _write_atomic(Path(self.cfg.stats), json.dumps(self._stats_doc(), indent=1))
         self.links.close()
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """A reader (or a kill) sees the old file or the new one, never a half-written one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def run_firmware(cfg: FirmwareConfig) -> int:
