@@ -41,6 +41,7 @@ from firmware.laws.geometry import Pose
 __all__ = ["CAPABILITIES", "GroundStationLink", "key_from_passphrase"]
 
 _DEFAULT_DATUM = Datum(*DEFAULT_DATUM)
+POLL_MAX = 32  # datagrams handled per tick at most; a ground station sends a few a second
 M = mavlink  # short name for the many message ids below
 _XY_IGNORED = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
 
@@ -141,7 +142,9 @@ class GroundStationLink:
     def poll(self) -> Any:
         """Handle whatever arrived; returns the (possibly changed) gains."""
         now = time.monotonic()
-        while select.select([self.sock], [], [], 0)[0]:
+        for _ in range(POLL_MAX):  # a flood waits in the socket (the kernel bounds it), not in the tick
+            if not select.select([self.sock], [], [], 0)[0]:
+                break
             data, _ = self.sock.recvfrom(4096)
             self._log(data)
             self.feed(data, now)

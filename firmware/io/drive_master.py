@@ -11,6 +11,7 @@ from __future__ import annotations
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,10 @@ CW_DISABLE = State402.CW_DISABLE_VOLTAGE
 CW_FAULT_RESET = 0x80
 STATE_TIMEOUT_S = 5.0
 SDO_TIMEOUT_S = 2.0  # each 402 step must be reflected in the statusword within this
+# Bounds on what a flooded bus can make the master hold: canopen keeps every SDO response in an
+# unbounded queue and every EMCY in two unbounded lists, for as long as the process runs.
+SDO_QUEUE_MAX = 16  # an SDO transfer waits for one response at a time
+EMCY_KEPT = 32  # the newest EMCYs are what a fault report needs
 
 
 class DriveError(RuntimeError):
@@ -54,9 +59,12 @@ class DriveMaster:
         # when the answer comes.
         self.node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT_S
         network.add_node(self.node)
+        sdo = self.node.sdo
+        network.unsubscribe(sdo.tx_cobid, sdo.on_response)
+        network.subscribe(sdo.tx_cobid, self._on_sdo_response)
         self.node_id = node_id
         self.feedback = Feedback()
-        self.emcy_codes: list[int] = []
+        self.emcy_codes: deque[int] = deque(maxlen=EMCY_KEPT)
         self._fresh = threading.Event()  # the cyclic TPDO arrived since the last SYNC
         self._cyclic: canopen.pdo.PdoMap | None = None
         self._rpdo_layout: tuple[int, struct.Struct, list[int]] | None = None
@@ -80,7 +88,22 @@ class DriveMaster:
         for m in self.node.tpdo.map.values():
             if m.enabled:
                 m.add_callback(self._on_tpdo)
-        self.node.emcy.add_callback(lambda err: self.emcy_codes.append(err.code))
+        self.node.emcy.add_callback(self._on_emcy)
+
+    # -- what a flood must not grow (the notifier's thread) --------------------------------
+    def _on_sdo_response(self, _can_id: int, data: bytearray, _timestamp: float) -> None:
+        """canopen's SdoClient.on_response with a bound: a response nobody asked for beyond
+        SDO_QUEUE_MAX is dropped (canopen replaces the queue when it finds strays, so the
+        bound is checked on whichever queue is current)."""
+        q = self.node.sdo.responses
+        if q.qsize() < SDO_QUEUE_MAX:
+            q.put(bytes(data))
+
+    def _on_emcy(self, err: canopen.emcy.EmcyError) -> None:
+        self.emcy_codes.append(err.code)
+        emcy = self.node.emcy
+        del emcy.log[:-EMCY_KEPT]
+        del emcy.active[:-EMCY_KEPT]
 
     def start(self) -> None:
         """NMT start and the 402 state machine to operation enabled (transitions 2, 3, 4)."""

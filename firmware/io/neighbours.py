@@ -26,6 +26,7 @@ from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
 
 QUEUE = 256  # states buffered between two drains of the loop
+PUMP_MAX = 2 * QUEUE  # states taken per drain at most: a flood must not hold the tick
 POLL_S = 0.0002  # lockstep: re-check for a neighbour's state this often while waiting
 HISTORY = 8  # states kept per robot for at_seq
 LEASE_MS = 1000  # session lease: a hung peer is declared gone after this
@@ -86,7 +87,8 @@ class NeighbourLink:
         # have published tick k while this robot still needs its tick k-1.
         self._recent: dict[int, deque[RobotState]] = {}
         self.alive: set[int] = set()
-        self.guard = StateGuard(max_speed_mps=self.max_speed_mps)
+        known = frozenset(self.fleet_ids) if self.fleet_ids else None
+        self.guard = StateGuard(max_speed_mps=self.max_speed_mps, known=known)
         self.stats.refused = self.guard.rejected
         self.now_s: float | None = None  # lockstep: the firmware's control time; None: the wall clock
         self.inbox = None if self.radio is None or self.radio.ideal else Inbox(self.radio, self.robot_id)
@@ -98,8 +100,11 @@ class NeighbourLink:
         cc = zenoh.CongestionControl.BLOCK if self.reliable else zenoh.CongestionControl.DROP
         self._pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/state", congestion_control=cc)
         # A channel drained by the control loop, not a callback: callbacks would take the GIL on
-        # zenoh's threads in the middle of the loop's tick, several times per tick.
-        self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", zenoh.handlers.FifoChannel(QUEUE))
+        # zenoh's threads in the middle of the loop's tick, several times per tick. Bounded both
+        # ways: lockstep, a FIFO (no state may be lost; a full one holds zenoh back); realtime, a
+        # ring that drops the oldest (a flood costs old states, never memory or the loop's time).
+        channel = zenoh.handlers.FifoChannel(QUEUE) if self.reliable else zenoh.handlers.RingChannel(QUEUE)
+        self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", channel)
         self._alive_sub = self.session.liveliness().declare_subscriber(f"{prefix}/alive/*", self._on_alive, history=True)
         self._token = self.session.liveliness().declare_token(f"{prefix}/alive/{self.robot_id}")
 
@@ -112,7 +117,7 @@ class NeighbourLink:
         return c
 
     def _pump(self) -> None:
-        while True:
+        for _ in range(PUMP_MAX):
             sample = self._sub.try_recv()
             if sample is None:
                 return
@@ -144,7 +149,12 @@ class NeighbourLink:
             self._lock.notify_all()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        rid = int(str(sample.key_expr).rsplit("/", 1)[1])
+        try:
+            rid = int(str(sample.key_expr).rsplit("/", 1)[1])
+        except ValueError:
+            return  # not a robot's token (fleet/<f>/alive/<id>)
+        if self.fleet_ids and rid not in self.fleet_ids:
+            return  # a robot of no fleet we know: nothing to hold for it
         with self._lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.alive.discard(rid)

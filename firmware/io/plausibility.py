@@ -4,6 +4,8 @@ honest neighbour could have sent it — whatever the transport's security (it al
 
 Reasons:
 - ``wrong_key``: the payload's robot id is not the one in the key it came on;
+- ``unknown_robot``: a robot id outside the fleet (what a receiver holds per robot must not grow
+  with whatever ids a flood makes up);
 - ``non_finite``: a NaN or infinity anywhere;
 - ``future``: stamped later than the receiver's clock plus ``future_s``;
 - ``seq_back`` / ``duplicate``: a sequence number below / equal to the last accepted one (a
@@ -23,7 +25,7 @@ from dataclasses import dataclass, field
 
 from firmware.wire.neighbour_state import RobotState
 
-REASONS = ("wrong_key", "non_finite", "future", "seq_back", "duplicate", "jump")
+REASONS = ("wrong_key", "unknown_robot", "non_finite", "future", "seq_back", "duplicate", "jump")
 
 
 @dataclass
@@ -31,6 +33,7 @@ class StateGuard:
     max_speed_mps: float = 100.0  # no fleet member is faster
     slack_m: float = 0.5
     future_s: float = 0.5
+    known: frozenset[int] | None = None  # the fleet's other robots; None: any id
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
     _last: dict[int, RobotState] = field(default_factory=dict)
 
@@ -46,6 +49,8 @@ class StateGuard:
     def _why(self, s: RobotState, key_id: int | None, now: float) -> str | None:
         if key_id is not None and key_id != s.robot_id:
             return "wrong_key"
+        if self.known is not None and s.robot_id not in self.known:
+            return "unknown_robot"
         if not s.is_finite():
             return "non_finite"
         if s.stamp_s > now + self.future_s:

@@ -16,6 +16,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from firmware.laws.geometry import Pose, wrap_angle
 from firmware.laws.obstacles import RangeScan
 
+DRAIN_MAX = 64  # datagrams handled per realtime tick at most (SensorLink.drain)
+
 
 @dataclass(frozen=True)
 class PoseFix:
@@ -80,8 +82,11 @@ class SensorLink:
             self._handle(m)
 
     def drain(self) -> None:
-        while self._read(0.0):
-            pass
+        """What has arrived, up to DRAIN_MAX datagrams: robot_sim sends two or three a tick, and
+        a flood must wait in the socket (bounded by the kernel), not stretch the tick."""
+        for _ in range(DRAIN_MAX):
+            if not self._read(0.0):
+                return
 
     def _handle(self, m: object) -> None:
         if isinstance(m, mavlink.MAVLink_odometry_message):
