@@ -505,6 +505,66 @@ def cmd_bench(a: argparse.Namespace) -> int:
     return 0 if not (rt["failure"] or ls["failure"]) else 1
 
 
+def cmd_flood(a: argparse.Namespace) -> int:
+    """The same realtime run clean and flooded (hil.flood_bench): the loop's deadlines and memory."""
+    from hil import flood_bench
+
+    sc = _load(a.scenario)
+    kinds = tuple(a.kind or flood_bench.KINDS)
+    if bad := [k for k in kinds if k not in flood_bench.KINDS]:
+        err.print(f"[bold red]error:[/] --kind {bad[0]!r}: one of {', '.join(flood_bench.KINDS)}")
+        return EXIT_BAD_INPUT
+    if a.count < 1 or not 0 <= a.start_s < sc.duration_s:
+        err.print(f"[bold red]error:[/] --count >= 1 and --start-s within the scenario's {sc.duration_s:g} s")
+        return EXIT_BAD_INPUT
+    dest = Path(a.out)
+    results = {}
+    for label, ks in (("clean", ()), ("flooded", kinds)):
+        err.print(f"{label}: {sc.name}, realtime{', floods ' + ', '.join(ks) + f' x {a.count}' if ks else ''} ...")
+        results[label] = flood_bench.run(sc, a.scenario, dest / label, ks, a.count, a.start_s, a.insecure)
+    (dest / "flood.json").write_text(json.dumps(results, indent=1) + "\n")
+    for f in results["flooded"]["floods"]:
+        out.print(f"flood {f['kind']}: {f.get('sent', 0)} sent in {f.get('seconds', '-')} s {f.get('error', '')}")
+    t = Table("robot", "run", "overruns", "period err p99 [ms]", "compute p99 [ms]", "RSS growth [KiB]", "refused", "fault")
+    for rid in results["clean"]["robots"]:
+        for label in ("clean", "flooded"):
+            r = results[label]["robots"].get(rid, {})
+            ms = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+            t.add_row(rid, label, str(r.get("overruns")), ms(r.get("period_error_p99_ms")), ms(r.get("compute_p99_ms")),
+                      str(r.get("rss_growth_kib", "-")), str(r.get("zenoh_refused")), str(r.get("fault") or "-"))  # fmt: skip
+    out.print(t)
+    for label in ("clean", "flooded"):
+        r = results[label]
+        out.print(
+            f"{label}: formation error RMS {r['formation_error_rms_m']}, collisions {r['collisions']}, failure {r['failure']}"
+        )
+    err.print(f"-> {dest}/flood.json")
+    return 0
+
+
+def cmd_bench_security(a: argparse.Namespace) -> int:
+    """Neighbour latency and CPU, plain tcp against mutual TLS + ACL (hil.security_bench)."""
+    from hil import security_bench
+
+    if a.messages < 10 or not 0 < a.rate <= 1000:
+        err.print("[bold red]error:[/] --messages >= 10 and --rate in (0, 1000] Hz")
+        return EXIT_BAD_INPUT
+    rows = []
+    for secure in (False, True):
+        err.print(f"{'mutual TLS + ACL' if secure else 'plain tcp'}: {a.messages} states at {a.rate:g} Hz, echoed ...")
+        rows.append(security_bench.measure(secure, a.messages, a.rate))
+    t = Table("zenoh", "round trips", "one way p50 [us]", "one way p99 [us]", "CPU / message [us] (sender, echo)")
+    for r in rows:
+        cpu = ", ".join(f"{c:.0f}" for c in r["cpu_us_per_message"] if c is not None)
+        p50, p99 = r["one_way_p50_us"], r["one_way_p99_us"]
+        t.add_row(r["zenoh"], str(r["messages"]), "-" if p50 is None else f"{p50:.0f}", "-" if p99 is None else f"{p99:.0f}", cpu)
+    out.print(t)
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
 def cmd_vm(a: argparse.Namespace) -> int:
     from hil import vm
 
@@ -649,6 +709,19 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default="square")
     s.add_argument("--out", default="runs/bench")
     s.set_defaults(func=cmd_bench)
+    s = sub.add_parser("flood", help="a realtime run clean and flooded (zenoh, GCS, sensor link, CAN): deadlines, memory")
+    s.add_argument("--scenario", default="square")
+    s.add_argument("--out", default="runs/flood")
+    s.add_argument("--kind", action="append", help="zenoh, gcs, sensor or can (repeatable; default all four at once)")
+    s.add_argument("--count", type=int, default=100_000, help="messages per flood (default %(default)s)")
+    s.add_argument("--start-s", type=float, default=5.0, help="sim time the floods start at (default %(default)s)")
+    s.add_argument("--insecure", action="store_true", help="plain zenoh: the zenoh flood then reaches the robots")
+    s.set_defaults(func=cmd_flood)
+    s = sub.add_parser("bench-security", help="neighbour latency p50/p99 and CPU: plain zenoh against mutual TLS + ACL")
+    s.add_argument("--messages", type=int, default=3000)
+    s.add_argument("--rate", type=float, default=100.0, help="states per second (default %(default)s, the loop's rate)")
+    s.add_argument("--out", default="runs/bench-security.json")
+    s.set_defaults(func=cmd_bench_security)
     s = sub.add_parser("vm", help="a QEMU VM with SocketCAN for kernels without it (setup, or run a command)")
     s.add_argument("action", choices=("setup", "run"))
     s.add_argument("command", nargs=argparse.REMAINDER, help="after --: the command to run in the VM (vcan0..vcan3 up)")

@@ -42,7 +42,7 @@ FIRMWARE_RT_PRIORITY = 20
 SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
 MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/can_monitor.py)
 EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
-READY_TIMEOUT_S = 60.0  # start-up of a child (imports numpy, zenoh, can; slower in a VM)
+READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
 
 
 def _ephemeral_range() -> tuple[int, int]:
@@ -384,26 +384,25 @@ class Bench:
         gw_ports = dict(zip(self.ids, free_ports(len(self.ids))))
         self.router_port = zenoh_ports[self.ids[0]]  # each host's own namespace: one number serves all
         bus_of = dict(zip(self.ids, self.buses))
-        root_spec = [
-            {"interface": bus_of[rid].interface, "channel": bus_of[rid].channel,
-             "local": [net.rig_gateway, gw_ports[rid]], "remote": [net.host_of(rid).rig_addr, gw_ports[rid]]}
-            for rid in self.ids
-        ]  # fmt: skip
         (self.out / "hosts").mkdir(exist_ok=True)
-        (self.out / "hosts" / "gateway-rig.json").write_text(json.dumps(root_spec, indent=1))
-        rig_spec = str(self.out / "hosts" / "gateway-rig.json")
-        waiting = [self._spawn("CAN gateway (rig)", ["-m", "hil.can_gateway", "--spec", rig_spec],
-                               MONITOR_RT_PRIORITY[self.clock], infra=True)]  # fmt: skip
-        for h in net.hosts:
-            spec = [
-                {"interface": bus_of[rid].interface, "channel": bus_of[rid].channel,
-                 "local": [h.rig_addr, gw_ports[rid]], "remote": [net.rig_gateway, gw_ports[rid]]}
-                for rid in h.robots
-            ]  # fmt: skip
-            path = self.out / "hosts" / f"gateway-h{h.index}.json"
+
+        def gateway(name: str, robots: tuple[int, ...] | list[int], host: Host | None) -> Child:
+            """One end of each of these robots' CAN-over-UDP links: the rig's (host None) or a host's."""
+            spec = []
+            for rid in robots:
+                rig, robot = [net.rig_gateway, gw_ports[rid]], [net.host_of(rid).rig_addr, gw_ports[rid]]
+                local, remote = (rig, robot) if host is None else (robot, rig)
+                spec.append(
+                    {"interface": bus_of[rid].interface, "channel": bus_of[rid].channel, "local": local, "remote": remote}
+                )
+            path = self.out / "hosts" / f"gateway-{'rig' if host is None else f'h{host.index}'}.json"
             path.write_text(json.dumps(spec, indent=1))
-            waiting.append(self._spawn(f"CAN gateway (host {h.index})", ["-m", "hil.can_gateway", "--spec", str(path)],
-                                       MONITOR_RT_PRIORITY[self.clock], host=h, infra=True))  # fmt: skip
+            return self._spawn(name, ["-m", "hil.can_gateway", "--spec", str(path)], MONITOR_RT_PRIORITY[self.clock], host=host,
+                               infra=True)  # fmt: skip
+
+        waiting = [gateway("CAN gateway (rig)", self.ids, None)]
+        for h in net.hosts:
+            waiting.append(gateway(f"CAN gateway (host {h.index})", h.robots, h))
             others = [f"--connect={proto}/{o.radio_addr}:{self.router_port}" for o in net.hosts if o.index < h.index]
             waiting.append(self._spawn(
                 f"zenoh router (host {h.index})",
@@ -438,7 +437,8 @@ class Bench:
                 if c.proc.poll() is not None:
                     raise RuntimeError(f"{c.name} exited during start-up ({c.proc.returncode}): {' | '.join(c.stderr_tail[-3:])}")
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"{c.name} not ready within {READY_TIMEOUT_S} s")
+                    why = " | ".join(c.stderr_tail[-3:]) or "no message"
+                    raise RuntimeError(f"{c.name} not ready within {READY_TIMEOUT_S} s: {why}")
 
     # -- supervise ---------------------------------------------------------------------------
     def sim_progress(self) -> dict[str, Any] | None:

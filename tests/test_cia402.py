@@ -97,7 +97,7 @@ def test_rpdo_watchdog_faults_and_sends_emcy(bench) -> None:
     deadline = time.monotonic() + 1.0
     while not dm.emcy_codes and time.monotonic() < deadline:
         time.sleep(0.005)
-    assert dm.emcy_codes == [EMCY_RPDO_TIMEOUT]
+    assert list(dm.emcy_codes) == [EMCY_RPDO_TIMEOUT]
     assert drive.state == cia402.FAULT
     drive.apply_to_motor()
     assert motor.target_counts_per_s == 0

@@ -405,3 +405,22 @@ def test_signed_gcs_link_refuses_everything_not_signed_by_its_key(signed_gcs_lin
     signed_gcs_link.feed(m.pack(_WRONG if signed else _GS) + tail, 0.0)
     assert _gcs_state(signed_gcs_link) == before
     assert signed_gcs_link.stats.commands == 0
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@CASES
+@given(st.floats(0, 1e6), finite, finite, finite, finite, finite, st.one_of(st.none(), finite))
+def test_gcs_telemetry_of_any_finite_state(gcs_link, t: float, x: float, y: float, h: float, v: float, w: float,
+                                           fe: float | None) -> None:  # fmt: skip
+    """Whatever finite pose and twist the firmware's estimate holds (a localisation gone wild:
+    1e9 m, 1e300 m/s), every telemetry message still packs: fields the wire cannot carry are
+    clamped, never an exception that would kill the firmware."""
+    from firmware.gcs.telemetry import STREAMS
+    from firmware.laws.geometry import Pose
+
+    gcs_link.telemetry(t, Pose(x, y, h), v, w, None, lambda: fe)
+    for build, _ in STREAMS.values():
+        if (m := build(gcs_link.mav, gcs_link.snapshot())) is not None:
+            m.pack(gcs_link.mav)

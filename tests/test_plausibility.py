@@ -55,7 +55,9 @@ def test_a_robot_cannot_speak_for_another_and_a_restart_is_forgiven() -> None:
     assert g.check(_s(0, 100, 1.0, 0.0), 0, 1.0) is None
     assert g.check(_s(0, 0, 1.1, 0.0), 0, 1.1) == "seq_back"
     g.forget(0)  # its liveliness went: a new process starts from 0
+    assert g.check(_s(0, 5000, 1.2, 1e4), 0, 1.2) == "jump"  # but a forgery arriving first is no reference
     assert g.check(_s(0, 0, 1.2, 0.0), 0, 1.2) is None
+    assert g.check(_s(0, 0, 1.3, 0.0), 0, 1.3) == "duplicate"  # and from then on its sequence counts again
 
 
 def test_forged_states_on_a_real_zenoh_link_are_refused() -> None:

@@ -82,6 +82,14 @@ def _yaw_ned(pose: Pose) -> float:
     return math.atan2(math.sin(h), math.cos(h))
 
 
+F32_MAX = 3.4028234663852886e38
+
+
+def _f32(x: float) -> float:
+    """A float32 field: clamped, so an estimate gone wild still packs (pymavlink raises otherwise)."""
+    return max(-F32_MAX, min(F32_MAX, x))
+
+
 def _velocity_ne(s: Snapshot) -> tuple[float, float]:
     v, h = s.twist[0], s.pose.heading
     return v * math.sin(h), v * math.cos(h)
@@ -107,29 +115,34 @@ def sys_status(mav: Any, s: Snapshot) -> Any:
 
 
 def attitude(mav: Any, s: Snapshot) -> Any:
-    return mav.attitude_encode(s.boot_ms, 0.0, 0.0, _yaw_ned(s.pose), 0.0, 0.0, -s.twist[1])
+    return mav.attitude_encode(s.boot_ms, 0.0, 0.0, _yaw_ned(s.pose), 0.0, 0.0, _f32(-s.twist[1]))
 
 
 def local_position(mav: Any, s: Snapshot) -> Any:
     vn, ve = _velocity_ne(s)
-    return mav.local_position_ned_encode(s.boot_ms, s.pose.y, s.pose.x, 0.0, vn, ve, 0.0)
+    return mav.local_position_ned_encode(s.boot_ms, _f32(s.pose.y), _f32(s.pose.x), 0.0, _f32(vn), _f32(ve), 0.0)
+
+
+def _cm_s(v_mps: float) -> int:
+    return int(max(-32768.0, min(32767.0, v_mps * 100)))  # an int16 field
 
 
 def global_position(mav: Any, s: Snapshot) -> Any:
+    """Fields clamped to what the wire can carry: the pose is the firmware's estimate, and an
+    estimate gone wild (a bad fix from the localisation) must not make a telemetry message fail."""
     lat, lon = s.datum.to_global(s.pose.x, s.pose.y)
+    lat, lon = max(-90.0, min(90.0, lat)), (lon + 180.0) % 360.0 - 180.0
     vn, ve = _velocity_ne(s)
     hdg = int(round(math.degrees(_yaw_ned(s.pose)) % 360 * 100)) % 36000
     alt = int(s.datum.alt_m * 1000)
-    return mav.global_position_int_encode(
-        s.boot_ms, round(lat * 1e7), round(lon * 1e7), alt, 0, int(vn * 100), int(ve * 100), 0, hdg
-    )
+    return mav.global_position_int_encode(s.boot_ms, round(lat * 1e7), round(lon * 1e7), alt, 0, _cm_s(vn), _cm_s(ve), 0, hdg)
 
 
 def formation_value(mav: Any, s: Snapshot) -> Any:
     err = s.formation_error()
     if err is None:
         return None  # the leader has no formation error; a follower that heard nobody neither
-    return mav.named_value_float_encode(s.boot_ms, b"FORM_ERR", float(err))
+    return mav.named_value_float_encode(s.boot_ms, b"FORM_ERR", _f32(float(err)))
 
 
 def mission_current(mav: Any, s: Snapshot) -> Any:

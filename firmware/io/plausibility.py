@@ -14,8 +14,11 @@ Reasons:
   their stamps, plus ``slack_m`` (a pose fix's own noise).
 
 Only accepted states are compared against, so a forgery that arrives before the real state it
-copies is refused as a jump, and the real one is then accepted. A robot whose liveliness goes is
-forgotten: a restarted firmware starts again from sequence 0.
+copies is refused as a jump, and the real one is then accepted. A robot whose liveliness goes may
+come back as a restarted firmware, from sequence 0: its sequence is then no longer checked
+against the old one, but its position still is (a robot does not move faster because it was
+restarted). Forgetting the position too would let whichever state came first after a flood or a
+lost lease become the reference, a forged one included.
 """
 
 from __future__ import annotations
@@ -36,12 +39,14 @@ class StateGuard:
     known: frozenset[int] | None = None  # the fleet's other robots; None: any id
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
     _last: dict[int, RobotState] = field(default_factory=dict)
+    _restarted: set[int] = field(default_factory=set)  # may start again from any sequence number
 
     def check(self, s: RobotState, key_id: int | None, now: float) -> str | None:
         """Why ``s`` is refused (and counted), or None: accepted, and the new reference."""
         why = self._why(s, key_id, now)
         if why is None:
             self._last[s.robot_id] = s
+            self._restarted.discard(s.robot_id)
         else:
             self.rejected[why] += 1
         return why
@@ -58,14 +63,17 @@ class StateGuard:
         last = self._last.get(s.robot_id)
         if last is None:
             return None
-        if s.seq < last.seq:
-            return "seq_back"
-        if s.seq == last.seq:
-            return "duplicate"
+        if s.robot_id not in self._restarted:
+            if s.seq < last.seq:
+                return "seq_back"
+            if s.seq == last.seq:
+                return "duplicate"
         reach = self.max_speed_mps * max(s.stamp_s - last.stamp_s, 0.0) + self.slack_m
         if math.hypot(s.pose.x - last.pose.x, s.pose.y - last.pose.y) > reach:
             return "jump"
         return None
 
     def forget(self, robot_id: int) -> None:
-        self._last.pop(robot_id, None)
+        """Its liveliness went: a firmware that comes back may count from 0 again."""
+        if robot_id in self._last:
+            self._restarted.add(robot_id)

@@ -17,6 +17,7 @@ from firmware.laws.geometry import Pose, wrap_angle
 from firmware.laws.obstacles import RangeScan
 
 DRAIN_MAX = 64  # datagrams handled per realtime tick at most (SensorLink.drain)
+MAX_POSITION_M = 100_000.0  # a pose fix farther from the local origin than this is no fix (out of range)
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,7 @@ class SensorLink:
     def _handle(self, m: object) -> None:
         if isinstance(m, mavlink.MAVLink_odometry_message):
             valid = m.quality != -1 and all(math.isfinite(v) for v in (m.x, m.y, *m.q))
+            valid = valid and abs(m.x) <= MAX_POSITION_M and abs(m.y) <= MAX_POSITION_M
             self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m) if valid else None)
         elif isinstance(m, mavlink.MAVLink_obstacle_distance_message):
             known = any(d != 65535 for d in m.distances)
