@@ -553,9 +553,9 @@ def cmd_bench_security(a: argparse.Namespace) -> int:
     for secure in (False, True):
         err.print(f"{'mutual TLS + ACL' if secure else 'plain tcp'}: {a.messages} states at {a.rate:g} Hz, echoed ...")
         rows.append(security_bench.measure(secure, a.messages, a.rate))
-    t = Table("zenoh", "round trips", "one way p50 [us]", "one way p99 [us]", "CPU / message [us] (sender, echo)")
+    t = Table("zenoh", "round trips", "one way p50 [us]", "one way p99 [us]", "CPU [% of a core] (sender, echo), 10 ms polls")
     for r in rows:
-        cpu = ", ".join(f"{c:.0f}" for c in r["cpu_us_per_message"] if c is not None)
+        cpu = ", ".join(f"{c:.1f}" for c in r["cpu_pct"] if c is not None)
         p50, p99 = r["one_way_p50_us"], r["one_way_p99_us"]
         t.add_row(r["zenoh"], str(r["messages"]), "-" if p50 is None else f"{p50:.0f}", "-" if p99 is None else f"{p99:.0f}", cpu)
     out.print(t)

@@ -77,7 +77,9 @@ def test_the_fleet_runs_through_every_flood_at_once(tmp_path: Path) -> None:
     res = flood_bench.run(sc, str(path), tmp_path / "run", flood_bench.KINDS, COUNT, 3.0, insecure=True)
     floods = {f["kind"]: f for f in res["floods"]}
     assert set(floods) == set(flood_bench.KINDS) and all(f.get("sent") == COUNT for f in floods.values()), floods
-    assert res["failure"] is None and res["collisions"] == 0
+    # No collision is promised: the sensor flood's random OBSTACLE_DISTANCE scans blind the
+    # target robot (the sensor link is the rig's own wire, outside the threat model).
+    assert res["failure"] is None
     for rid, r in res["robots"].items():
         assert r["fault"] is None and r["ticks"] >= 1300, (rid, r)
         assert r["rss_growth_kib"] is not None and r["rss_growth_kib"] < RSS_BOUND_KIB, (rid, r)
