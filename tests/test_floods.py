@@ -84,3 +84,86 @@ def test_the_fleet_runs_through_every_flood_at_once(tmp_path: Path) -> None:
         assert r["fault"] is None and r["ticks"] >= 1300, (rid, r)
         assert r["rss_growth_kib"] is not None and r["rss_growth_kib"] < RSS_BOUND_KIB, (rid, r)
         assert r["zenoh_refused"] > 0  # the flood did reach every robot (--insecure), and was refused
+
+
+TRACED = 20_000  # the last of the COUNT inputs are fed under tracemalloc (it is slow)
+
+
+def _traced_growth_kib(feed, n: int) -> int:
+    """Memory kept by the last TRACED of n inputs (an unbounded holder grows with every one)."""
+    import gc
+    import tracemalloc
+
+    for k in range(n - TRACED):
+        feed(k)
+    tracemalloc.start()
+    try:
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        for k in range(n - TRACED, n):
+            feed(k)
+        gc.collect()
+        return (tracemalloc.get_traced_memory()[0] - before) // 1024
+    finally:
+        tracemalloc.stop()
+
+
+def test_mavlink_floods_leave_no_memory_behind() -> None:
+    """100 000 junk datagrams (random bytes, and packets the firmware handles, with random
+    fields) into the ground-station link and the sensor link: pymavlink's stream parser would
+    keep every datagram's unparsed tail (26 MiB for 200 000 here before each datagram was parsed
+    on its own, firmware/wire/mavlink_datagram.py); now nothing stays."""
+    import random
+
+    from firmware.control.controllers.consensus import ConsensusGains
+    from firmware.gcs.link import GroundStationLink
+    from firmware.io.sensors import SensorLink
+    from hil.flood import _mavlink_junk
+
+    one = _mavlink_junk(random.Random(3))
+    junk = [one() for _ in range(2000)]
+    gcs = GroundStationLink(1, "127.0.0.1", _port(), ConsensusGains())
+    sensors = SensorLink("127.0.0.1", 0)
+    try:
+        grown = _traced_growth_kib(lambda k: (gcs.feed(junk[k % 2000], 0.0), sensors.feed(junk[(k * 7) % 2000])), COUNT)
+        assert grown < 64, f"{grown} KiB kept by {TRACED} datagrams"
+        assert gcs.mav.buf_len() == 0 and sensors.mav.buf_len() == 0
+    finally:
+        gcs.close()
+        sensors.close()
+
+
+def test_a_can_flood_leaves_the_master_bounded() -> None:
+    """100 000 frames at a drive's master: SDO responses nobody asked for, EMCYs, heartbeats
+    and random identifiers. canopen would keep every SDO response and every EMCY for ever; the
+    master keeps at most SDO_QUEUE_MAX and EMCY_KEPT."""
+    import logging
+    import random
+
+    import can
+    import canopen
+
+    from firmware.io.drive_master import EMCY_KEPT, SDO_QUEUE_MAX, DriveMaster
+    from robot_sim.drive import EDS_PATH
+
+    logging.getLogger("canopen").setLevel(logging.CRITICAL)
+    net = canopen.Network()
+    net.connect(interface="virtual", channel="flood-master")
+    dm = DriveMaster(net, 1, EDS_PATH)
+    listener = canopen.network.MessageListener(net)
+    rng = random.Random(4)
+    cobs = [0x081, 0x581, 0x701, 0x181]
+
+    def frame(k: int) -> None:
+        cob = cobs[k % 4] if k % 5 else rng.randrange(0x800)
+        data = (rng.randrange(1, 0xFFFF).to_bytes(2, "little") + rng.randbytes(6)) if cob == 0x081 else rng.randbytes(8)
+        listener.on_message_received(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+
+    try:
+        grown = _traced_growth_kib(frame, COUNT)
+        assert dm.node.sdo.responses.qsize() <= SDO_QUEUE_MAX
+        assert len(dm.node.emcy.log) <= EMCY_KEPT and len(dm.node.emcy.active) <= EMCY_KEPT and len(dm.emcy_codes) <= EMCY_KEPT
+        assert dm.emcy_codes  # the EMCYs were seen (and a fault would be raised by the loop)
+        assert grown < 64, f"{grown} KiB kept by {TRACED} frames"
+    finally:
+        net.disconnect()

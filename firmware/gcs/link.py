@@ -37,6 +37,7 @@ from firmware.gcs.signing import key_from_passphrase
 from firmware.gcs.streams import Streams
 from firmware.gcs.telemetry import CAPABILITIES, DEFAULT_INTERVALS_S, STREAMS, Snapshot, VehicleState
 from firmware.laws.geometry import Pose
+from firmware.wire.mavlink_datagram import parse_datagram
 
 __all__ = ["CAPABILITIES", "GroundStationLink", "key_from_passphrase"]
 
@@ -154,11 +155,7 @@ class GroundStationLink:
 
     def feed(self, data: bytes, now: float) -> None:
         """One datagram as received (the fuzz tests feed this directly)."""
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except mavlink.MAVError:
-            return
-        for m in msgs:
+        for m in parse_datagram(self.mav, data, (mavlink.MAVError,)):
             if m.get_type() == "BAD_DATA":
                 self._sig_refused += "signature" in str(getattr(m, "reason", ""))
                 continue

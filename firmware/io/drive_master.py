@@ -65,6 +65,7 @@ class DriveMaster:
         self.node_id = node_id
         self.feedback = Feedback()
         self.emcy_codes: deque[int] = deque(maxlen=EMCY_KEPT)
+        self.node.emcy.add_callback(self._on_emcy)  # from the first frame on: an EMCY at start-up counts too
         self._fresh = threading.Event()  # the cyclic TPDO arrived since the last SYNC
         self._cyclic: canopen.pdo.PdoMap | None = None
         self._rpdo_layout: tuple[int, struct.Struct, list[int]] | None = None
@@ -88,7 +89,6 @@ class DriveMaster:
         for m in self.node.tpdo.map.values():
             if m.enabled:
                 m.add_callback(self._on_tpdo)
-        self.node.emcy.add_callback(self._on_emcy)
 
     # -- what a flood must not grow (the notifier's thread) --------------------------------
     def _on_sdo_response(self, _can_id: int, data: bytearray, _timestamp: float) -> None:

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware.laws.geometry import Pose, wrap_angle
 from firmware.laws.obstacles import RangeScan
+from firmware.wire.mavlink_datagram import parse_datagram
 
 DRAIN_MAX = 64  # datagrams handled per realtime tick at most (SensorLink.drain)
 MAX_POSITION_M = 100_000.0  # a pose fix farther from the local origin than this is no fix (out of range)
@@ -75,11 +76,7 @@ class SensorLink:
     def feed(self, data: bytes) -> None:
         """One datagram's bytes: whatever parses as ODOMETRY or OBSTACLE_DISTANCE updates the
         fix or the scan; anything else (other messages, garbage, bad CRCs) is ignored."""
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except mavlink.MAVError:
-            return
-        for m in msgs:
+        for m in parse_datagram(self.mav, data, (mavlink.MAVError,)):
             self._handle(m)
 
     def drain(self) -> None:
