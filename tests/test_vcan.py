@@ -54,7 +54,10 @@ def test_fleet_lockstep_over_vcan(tmp_path: Path) -> None:
     path = tmp_path / "exp3-short.toml"
     path.write_text(src)
     sc = scenario.load(str(path))
-    res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "socketcan")
+    # Plain zenoh here: this test is about SocketCAN, and it runs in a VM without KVM (about 17x
+    # slower), where two firmwares' TLS start-up did not always finish within the bench's 120 s
+    # limit. Mutual TLS is tested on the host (test_plausibility.py, test_zenoh_security.py).
+    res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "socketcan", insecure=True)
     assert res.failure is None, res.failure
     assert res.report["transport"] == "socketcan"
     sim_e = metrics.compute(sc, engine_sim.run(sc))["E_m"]

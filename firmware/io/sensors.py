@@ -40,7 +40,7 @@ def pose_from_odometry(m: mavlink.MAVLink_odometry_message) -> Pose:
 
 
 def scan_from_obstacle_distance(m: mavlink.MAVLink_obstacle_distance_message) -> RangeScan:
-    inc_deg = m.increment_f if m.increment_f > 0 else float(m.increment)
+    inc_deg = m.increment_f if math.isfinite(m.increment_f) and m.increment_f > 0 else float(m.increment)
     used = [d for d in m.distances if d != 65535]
     n = len(used)
     ranges = []
@@ -92,7 +92,8 @@ class SensorLink:
             valid = valid and abs(m.x) <= MAX_POSITION_M and abs(m.y) <= MAX_POSITION_M
             self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m) if valid else None)
         elif isinstance(m, mavlink.MAVLink_obstacle_distance_message):
-            known = any(d != 65535 for d in m.distances)
+            # a scan whose orientation is not a number cannot place any reading: no scan
+            known = any(d != 65535 for d in m.distances) and math.isfinite(m.angle_offset)
             self.scan = Scan(m.time_usec / 1e6, scan_from_obstacle_distance(m) if known else None)
         else:
             return
