@@ -317,7 +317,10 @@ ratio = 0.3
     # Frozen for 0.5 s: its drives' watchdog faulted them; thawed, the firmware saw it and held the robot.
     assert "watchdog" in rep["sim_faults"]["1"] and rep["loop"]["1"]["fault"].endswith("EMCY 0x8250")
     assert rep["fates"]["robots"]["1"]["fate"] == "ended in fault (planned)"
-    assert rep["loop"]["1"]["period_error_max_s"] > 0.4  # the stall it lived through
+    # The stall it lived through: frozen while sleeping to a deadline, that tick starts 0.5 s late;
+    # frozen inside a tick, the loop counts the ~50 periods it missed and starts on time again.
+    lp1 = rep["loop"]["1"]
+    assert lp1["period_error_max_s"] > 0.4 or lp1["overruns"] >= 40, lp1
     # The lossy bus cost the leader TPDOs (30 % for 2 s), not its drives: no fault there.
     assert rep["loop"]["0"]["tpdo_timeouts"] > 20 and rep["loop"]["0"]["fault"] is None
     assert "0" not in rep["sim_faults"]
