@@ -78,10 +78,14 @@ def test_the_fleet_runs_through_every_flood_at_once(tmp_path: Path) -> None:
     floods = {f["kind"]: f for f in res["floods"]}
     assert set(floods) == set(flood_bench.KINDS) and all(f.get("sent") == COUNT for f in floods.values()), floods
     # No collision is promised: the sensor flood's random OBSTACLE_DISTANCE scans blind the
-    # target robot (the sensor link is the rig's own wire, outside the threat model).
-    assert res["failure"] is None
+    # target robot (the sensor link is the rig's own wire, outside the threat model). Nor are
+    # deadlines (`fleet flood` measures them): on CI's 2 cores, four flooders once starved the
+    # RPDO stream of three robots past their drives' 100 ms watchdog. What must hold is that no
+    # process crashes, every firmware runs to the end, and memory stays bounded.
+    assert res["failure"] is None or all("ended in fault" in part for part in res["failure"].split("; ")), res["failure"]
     for rid, r in res["robots"].items():
-        assert r["fault"] is None and r["ticks"] >= 1300, (rid, r)
+        assert r["fault"] is None or "EMCY" in r["fault"], (rid, r)
+        assert r["ticks"] >= 1300, (rid, r)
         assert r["rss_growth_kib"] is not None and r["rss_growth_kib"] < RSS_BOUND_KIB, (rid, r)
         assert r["zenoh_refused"] > 0  # the flood did reach every robot (--insecure), and was refused
 
