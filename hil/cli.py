@@ -14,7 +14,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum, parse_datum
-from firmware.gcs.signing import robot_passphrase
+from firmware.gcs.signing import robot_passphrase, sysid_of
 from hil import engine_sim, report, scenario
 from hil.reproduce import reproduce
 
@@ -356,7 +356,7 @@ def cmd_keys(a: argparse.Namespace) -> int:
         at = ", ".join(robot_addr.get(rid, ["127.0.0.1"]))
         t.add_row(
             f"{f.cert.name}, {f.key.name}, robot{rid}.mavlink",
-            f"robot {rid}: zenoh identity at {at}; MAVLink passphrase (sysid {rid + 1})",
+            f"robot {rid}: zenoh identity at {at}; MAVLink passphrase (sysid {sysid_of(rid)})",
         )
     for k, f in fk.routers.items():
         t.add_row(f"{f.cert.name}, {f.key.name}", f"zenoh router {k} at {', '.join(router_addr[k])}")

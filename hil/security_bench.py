@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import subprocess
 import sys
 import tempfile
@@ -94,11 +93,9 @@ def _pair(secure: bool, n: int, rate_hz: float, poll_s: float) -> dict[str, Any]
 
             keys = Path(tmp) / "keys"
             hk.make(keys, "bench", [1, 2])
-        ports = {}
-        for rid in (1, 2):
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", 0))
-                ports[rid] = s.getsockname()[1]
+        from hil.fleet_run import free_ports  # here: the two measured processes need none of the bench
+
+        ports = dict(zip((1, 2), free_ports(2)))
         argv = [sys.executable, "-m", "hil.security_bench", "--side", "X", "--ports", json.dumps(ports), "--n", str(n),
                 "--rate", str(rate_hz), "--poll", str(poll_s), *(["--keys", str(keys)] if keys else [])]  # fmt: skip
         t0 = time.monotonic()

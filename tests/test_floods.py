@@ -5,7 +5,6 @@ loop's deadlines is measured by `fleet flood`, not asserted here."""
 
 from __future__ import annotations
 
-import socket
 import time
 from importlib import resources
 from pathlib import Path
@@ -17,22 +16,17 @@ from firmware.io.neighbours import HISTORY, PUMP_MAX, QUEUE, NeighbourLink, loop
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, encode
 from hil import flood_bench, scenario
+from hil.fleet_run import free_ports
 
 COUNT = 100_000
 RSS_BOUND_KIB = 40_000
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_a_zenoh_flood_is_bounded_per_drain_and_in_memory() -> None:
     """A realtime link (ring channel) under 100 000 states on its fleet's keys and on keys of
     robots outside it: no drain takes more than PUMP_MAX, the link holds one entry per fleet
     robot and at most HISTORY states of it, and the honest robot's newest state still wins."""
-    port = _port()
+    port = free_ports(1)[0]
     link = NeighbourLink("flood", 1, [f"tcp/127.0.0.1:{port}"], [], fleet_ids=(0,))
     flooder = zenoh.open(loopback_config([], [f"tcp/127.0.0.1:{port}"]))
     try:
@@ -126,7 +120,7 @@ def test_mavlink_floods_leave_no_memory_behind() -> None:
 
     one = _mavlink_junk(random.Random(3))
     junk = [one() for _ in range(2000)]
-    gcs = GroundStationLink(1, "127.0.0.1", _port(), ConsensusGains())
+    gcs = GroundStationLink(1, "127.0.0.1", free_ports(1)[0], ConsensusGains())
     sensors = SensorLink("127.0.0.1", 0)
     try:
         grown = _traced_growth_kib(lambda k: (gcs.feed(junk[k % 2000], 0.0), sensors.feed(junk[(k * 7) % 2000])), COUNT)

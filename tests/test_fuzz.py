@@ -325,15 +325,10 @@ def _gcs_link(key: bytes | None = None):
     from firmware.control.controllers.apf import ApfGains
     from firmware.gcs.link import GroundStationLink
     from firmware.gcs.mission import Waypoint
-
-    (port,) = _free_udp_ports(1)  # nobody listens there: replies go nowhere
-    return GroundStationLink(GCS_ROBOT, "127.0.0.1", port, ApfGains(), route=[Waypoint(20.0, 20.0)], signing_key=key)
-
-
-def _free_udp_ports(n: int) -> list[int]:
     from hil.fleet_run import free_ports
 
-    return free_ports(n)
+    (port,) = free_ports(1)  # nobody listens there: replies go nowhere
+    return GroundStationLink(GCS_ROBOT, "127.0.0.1", port, ApfGains(), route=[Waypoint(20.0, 20.0)], signing_key=key)
 
 
 def _gcs_state(lk) -> tuple:

@@ -3,7 +3,6 @@ firmware.io.zenoh_security builds, in a peer mesh and through a router (hil.zeno
 
 from __future__ import annotations
 
-import socket
 import time
 from pathlib import Path
 
@@ -15,13 +14,8 @@ from firmware.io.zenoh_security import TlsFiles, apply_tls, router_name
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, encode
 from hil import keys
+from hil.fleet_run import free_ports
 from hil.zenoh_router import router_config, secure
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _state(rid: int, seq: int) -> bytes:
@@ -46,7 +40,7 @@ def test_through_a_router_a_stolen_key_speaks_only_for_its_robot(tmp_path: Path)
     robot 4's key and on robot 2's: the router's ingress drops the first, robot 1 gets the
     second. A session with no certificate gets nothing through."""
     k = keys.make(tmp_path / "keys", "sec", [1, 2, 4], router_addresses={1: ["127.0.0.1"]})
-    port = _port()
+    port = free_ports(1)[0]
     c = router_config([f"tls/127.0.0.1:{port}"], [])
     secure(c, "sec", router_name(1), TlsFiles(str(k.ca), str(k.routers[1].cert), str(k.routers[1].key)), [1, 2, 4], [])
     router = zenoh.open(c)

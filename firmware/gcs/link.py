@@ -81,7 +81,7 @@ class GroundStationLink:
         """route: the waypoints this robot drives (a planning leader), None for a robot that
         drives no route (followers take their path from the formation)."""
         self.robot_id = robot_id
-        self.sysid = robot_id + 1
+        self.sysid = signing.sysid_of(robot_id)
         # .tlog: each message as sent or received, after an 8-byte big-endian time in
         # microseconds, the format pymavlink's tools (mavlogdump, MAVExplorer) read. Written here
         # because pymavlink's own setup_logfile records nothing on UDP links.
