@@ -32,9 +32,24 @@ def _load(name: str) -> scenario.Scenario:
         sys.exit(EXIT_BAD_INPUT)
 
 
+def _scenario_name(a: argparse.Namespace) -> str:
+    """The scenario argument, with `scale --robots N` spelled as the generated `scale-N`."""
+    robots = getattr(a, "robots", None)
+    if a.scenario == "scale":
+        if robots is None:
+            err.print("[bold red]error:[/] scale: say how many robots with --robots N (2-64), or name it scale-N")
+            sys.exit(EXIT_BAD_INPUT)
+        return f"scale-{robots}"
+    if robots is not None:
+        err.print(f"[bold red]error:[/] --robots N is for the generated scenario `scale`, not {a.scenario!r}")
+        sys.exit(EXIT_BAD_INPUT)
+    return str(a.scenario)
+
+
 def _impaired(sc: scenario.Scenario, a: argparse.Namespace) -> scenario.Scenario:
-    """--loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]; --no-safety."""
+    """--duration; --loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]; --no-safety."""
     try:
+        sc = scenario.with_duration(sc, getattr(a, "duration", None))
         sc = scenario.with_network(sc, a.loss, a.delay_ms, a.jitter_ms, a.seed)
         return scenario.without_safety(sc) if a.no_safety else sc
     except scenario.ScenarioError as e:
@@ -43,6 +58,8 @@ def _impaired(sc: scenario.Scenario, a: argparse.Namespace) -> scenario.Scenario
 
 
 def _network_options(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--robots", type=int, metavar="N", help="with the scenario `scale`: the generated fleet's size, 2-64")
+    s.add_argument("--duration", type=float, metavar="S", help="simulated seconds to run (default: the scenario's duration_s)")
     g = s.add_argument_group("network impairment (over the scenario's [network]; README: 'Impaired networks')")
     g.add_argument("--loss", type=float, help="probability a neighbour message is lost, 0..1")
     g.add_argument("--delay-ms", type=float, help="latency of every neighbour message [ms]")
@@ -65,7 +82,7 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
-    sc = _impaired(_load(a.scenario), a)
+    sc = _impaired(_load(_scenario_name(a)), a)
     dest = Path(a.out or f"runs/{sc.name}-sim")
     t0 = time.perf_counter()
     with Progress(
@@ -152,7 +169,8 @@ def cmd_run(a: argparse.Namespace) -> int:
     from hil import fleet_run
     from hil.buses import BusError
 
-    sc = _impaired(_load(a.scenario), a)
+    name = _scenario_name(a)
+    sc = _impaired(_load(name), a)
     _endpoint(a.gcs)
     _datum(a.datum)
     _fleet_secret(a.signing_secret_file)  # bad input stops here, before any process starts
@@ -199,7 +217,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         with Live(console=err, refresh_per_second=4, transient=True) as live:
             show = (lambda b: live.update(view(b))) if err.is_terminal else plain
             result = fleet_run.run(
-                sc, a.scenario, dest, a.clock, a.transport, on_progress=show, gcs=gcs,
+                sc, name, dest, a.clock, a.transport, on_progress=show, gcs=gcs,
                 on_robot_failure=a.on_robot_failure, hosts=a.hosts, insecure=a.insecure,
             )  # fmt: skip
     except BusError as e:

@@ -1,7 +1,8 @@
 """The reference engine: the firmware's own tick (firmware.control.tick) on robot_sim's physics
 in one process, no buses. Semantics match the HIL fleet in lockstep: on tick k each robot reads
-its sensors (ground truth here), uses the states the fleet published on tick k-1, commands its
-wheels in counts/s, publishes."""
+its sensors (ground truth here), uses its in-neighbours' states of tick k-1 and every other
+robot's newest fleet-rate state (firmware.io.neighbours: the tick before each scan, and the last),
+commands its wheels in counts/s, publishes."""
 
 from __future__ import annotations
 
@@ -26,8 +27,10 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
     w = world(sc)
     ticks = {r.id: RobotTick(robot_config(sc, r), Pose(*w.robots[r.id].pose_tuple())) for r in sc.robots}
     rec = Recording([r.id for r in sc.robots], sc.dt_s)
-    published: dict[int, RobotState] = {}
+    published: dict[int, RobotState] = {}  # tick k-1's states
+    fleet_rate: dict[int, RobotState] = {}  # each robot's newest fleet-rate state
     every = scan_every(sc)
+    sources = {r.id: set(sc.in_neighbours(r.id)) for r in sc.robots}
     inc = 2.0 * math.pi / sc.sensors.range_sectors
     avoiding = {rid: False for rid in ticks}
     guarded = {rid: SafetyActivity() for rid in ticks}
@@ -51,7 +54,11 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
                 ranges = w.range_scan(rid, sc.sensors.range_sectors, sc.sensors.range_max_m)
                 scan = RangeScan(list(ranges), 0.0, inc, sc.sensors.range_max_m)
             own = None if dropout else Pose(*sim.pose_tuple())  # pose fix: ground truth every tick here
-            heard = published if inboxes is None else inboxes[rid].deliver(t, own if own is not None else tick.pose)
+            if inboxes is None:
+                heard = {j: s for j, s in fleet_rate.items() if j not in sources[rid] and j != rid}
+                heard |= {j: s for j, s in published.items() if j in sources[rid]}
+            else:
+                heard = inboxes[rid].deliver(t, own if own is not None else tick.pose)
             out = tick.step(
                 TickInputs(
                     k=k,
@@ -75,10 +82,13 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
                 getattr(sim, side).target_counts_per_s = 0
             outgoing[rid] = out.state
         published = outgoing
+        to_fleet = k % every == every - 1 or k == sc.ticks - 1
+        if to_fleet:
+            fleet_rate |= outgoing
         if inboxes is not None:
             for s in outgoing.values():  # on the air now; usable from the next tick at the earliest
                 for rid, box in inboxes.items():
-                    if rid != s.robot_id:
+                    if rid != s.robot_id and (to_fleet or s.robot_id in sources[rid]):
                         box.offer(s, s.stamp_s + sc.dt_s)
         w.step(sc.dt_s)
         if progress is not None and (k % 100 == 0 or k == sc.ticks - 1):

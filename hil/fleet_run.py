@@ -229,7 +229,7 @@ class Bench:
         log = (self.out / "reaper.log").open("w")
         self.reaper = subprocess.Popen(
             [sys.executable, "-m", "hil.reaper", f"--out={self.out}", f"--tag={self.tag}", f"--scenario={arg}",
-             f"--bench-pid={os.getpid()}"],
+             f"--duration={self.sc.duration_s}", f"--bench-pid={os.getpid()}"],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True,
         )  # fmt: skip
         log.close()
@@ -276,6 +276,7 @@ class Bench:
             self._make_keys()
         spec = {
             "scenario": self.scenario_arg,
+            "duration_s": self.sc.duration_s,  # the command line's --duration over the file's
             "clock": self.clock,
             "truth": str(self.out / "truth.npz"),
             "robots": [

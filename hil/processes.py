@@ -10,13 +10,13 @@ from pathlib import Path
 from typing import Any
 
 from hil.build import scan_every, world
-from hil.scenario import load
+from hil.scenario import load, with_duration
 from robot_sim.server import RobotWiring, SimOptions, serve
 
 
 def run_robot_sim(spec_path: Path) -> int:
     spec: dict[str, Any] = json.loads(spec_path.read_text())
-    sc = load(spec["scenario"])
+    sc = with_duration(load(spec["scenario"]), spec.get("duration_s"))
     wiring = [RobotWiring(**w) for w in spec["robots"]]
     opt = SimOptions(
         clock=spec["clock"],

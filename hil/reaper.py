@@ -62,10 +62,10 @@ def end_children(children: list[tuple[int, str]]) -> list[int]:
     return [p for p, _ in live]
 
 
-def partial_report(out: Path, scenario_arg: str, why: str) -> dict[str, Any]:
+def partial_report(out: Path, scenario_arg: str, why: str, duration_s: float | None = None) -> dict[str, Any]:
     from hil import report, run_files, scenario
 
-    sc = scenario.load(scenario_arg)
+    sc = scenario.with_duration(scenario.load(scenario_arg), duration_s)
     ids = [r.id for r in sc.robots]
     try:
         rec, faults, _, partial = run_files.truth(out, ids, sc.dt_s, why)
@@ -88,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--tag", required=True, help="the bench's tag, cf<pid>: what its namespaces and links are named by")
     p.add_argument("--scenario", required=True)
+    p.add_argument("--duration", type=float, help="the run's duration_s, where the command line changed it")
     p.add_argument("--bench-pid", type=int, required=True, help="for the report: who was killed")
     a = p.parse_args(argv)
     # Only the end of its stdin (the bench gone: no other process holds the pipe) sets it off;
@@ -108,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     delete([(kind, name) for kind in ("netns", "link") for name in left[kind]])
     why = f"fleet run (pid {a.bench_pid}) was killed; its reaper ended {len(ended)} processes and wrote this partial report"
     print(json.dumps({"reaped": ended, "removed": left}), file=sys.stderr, flush=True)
-    partial_report(Path(a.out), a.scenario, why)  # last: a report marked partial says the reaper is done
+    partial_report(Path(a.out), a.scenario, why, a.duration)  # last: a report marked partial says the reaper is done
     return 0
 
 

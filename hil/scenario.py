@@ -470,6 +470,16 @@ def without_safety(sc: Scenario) -> Scenario:
     return replace(sc, safety=None)
 
 
+def with_duration(sc: Scenario, duration_s: float | None) -> Scenario:
+    """The command line's --duration over the scenario's duration_s (faults after it never come)."""
+    if duration_s is None:
+        return sc
+    d = _num(duration_s, "--duration", 0.0, 1e6, strict_low=True)
+    if d < sc.dt_s:
+        raise _fail("--duration", f"shorter than one tick (dt_s = {sc.dt_s})")
+    return replace(sc, duration_s=d)
+
+
 def with_network(sc: Scenario, loss: float | None, delay_ms: float | None, jitter_ms: float | None, seed: int | None) -> Scenario:
     """The command line's --loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]
     defaults (per-link settings stay); ScenarioError names the option."""

@@ -32,6 +32,9 @@ NMT_OPERATIONAL = 0x05
 SYNC_COB_ID = 0x080
 
 
+_NMT_CODE = {name: code for code, name in canopen.nmt.NMT_STATES.items()}  # "OPERATIONAL" -> 5, as the heartbeat carries it
+
+
 @dataclass(frozen=True)
 class _Mapped:
     index: int
@@ -46,7 +49,9 @@ class EmulatedDrive:
     """One drive node. Thread-safe: CAN callbacks arrive on the canopen notifier thread while the
     simulator reads the target and writes the feedback on its own."""
 
-    def __init__(self, network: canopen.Network, node_id: int, motor: Motor, eds: Path = EDS_PATH) -> None:
+    def __init__(
+        self, network: canopen.Network, node_id: int, motor: Motor, eds: Path = EDS_PATH, sim_clock: bool = False
+    ) -> None:
         self.node_id = node_id
         self.motor = motor
         self.network = network
@@ -73,6 +78,13 @@ class EmulatedDrive:
         self.on_rpdo: Callable[[EmulatedDrive], None] | None = None  # lockstep: the simulator's hook
         self.on_sync: Callable[[EmulatedDrive], None] | None = None  # None: answer SYNC at once
         self.lose: Callable[[], bool] | None = None  # a planned lossy bus: True drops this frame
+        self._heartbeat_ms = 0
+        if sim_clock:
+            # Lockstep: the heartbeat producer runs on the simulator's clock, not canopen's
+            # wall-clock timer thread (the simulator calls heartbeat_due each tick). Time in a
+            # lockstep run is the simulator's: a loaded machine that stretches the wall clock
+            # must not look like a silent drive to the master's heartbeat consumer.
+            self.local.nmt.start_heartbeat = self._start_sim_heartbeat  # type: ignore[method-assign]
         self.local.add_read_callback(self._sdo_read)
         self.local.add_write_callback(self._sdo_write)
         network.subscribe(SYNC_COB_ID, self._sync)
@@ -80,6 +92,15 @@ class EmulatedDrive:
         # Power-on: boot-up message, then pre-operational (heartbeat per 0x1017 from here on).
         network.send_message(0x700 + node_id, [0])
         self.local.nmt.state = "PRE-OPERATIONAL"
+
+    def _start_sim_heartbeat(self, heartbeat_time_ms: int) -> None:
+        self._heartbeat_ms = heartbeat_time_ms
+
+    def heartbeat_due(self, tick: int, dt_s: float) -> None:
+        """Lockstep: send the heartbeat (0x700 + node, NMT state) if tick k is on its period."""
+        every = round(self._heartbeat_ms / (1000.0 * dt_s))
+        if every > 0 and tick % every == 0:
+            self.network.send_message(0x700 + self.node_id, [_NMT_CODE[self.local.nmt.state]])
 
     # -- SDO ------------------------------------------------------------------------------
     def _sdo_read(self, index: int, subindex: int, od: ODVariable) -> int | None:

@@ -7,7 +7,9 @@ Clock modes:
 - lockstep: the simulator owns time. Tick k's sensor data and TPDOs (answers to the k-th SYNC)
   carry the state at k*dt; the world advances to k+1 only once every live drive has received its
   k-th RPDO. A drive whose RPDO does not come within ``lockstep_timeout_s`` of wall time faults
-  (EMCY) and its robot is no longer waited for.
+  (EMCY) and its robot is no longer waited for. The drives' heartbeats are produced on the
+  simulator's clock too (every heartbeat period of sim time, before that tick's TPDOs), so the
+  master's heartbeat supervision counts the time the simulator owns, not the wall's.
 
 Ground truth is written at the end as an .npz (robot_sim's own contract, read by hil). While
 the run goes on it is also journalled, so a robot_sim killed with SIGKILL leaves everything up
@@ -163,8 +165,9 @@ class SimServer:
             net = canopen.Network()
             net.connect(interface=w.can_interface, channel=w.can_channel)
             r = world.robots[w.robot_id]
-            left = EmulatedDrive(net, w.left_node, r.left)
-            right = EmulatedDrive(net, w.right_node, r.right)
+            lockstep = opt.clock == "lockstep"
+            left = EmulatedDrive(net, w.left_node, r.left, sim_clock=lockstep)
+            right = EmulatedDrive(net, w.right_node, r.right, sim_clock=lockstep)
             bus = _Bus(net, (left, right))
             if opt.clock == "lockstep":
                 for d in bus.drives:
@@ -238,6 +241,7 @@ class SimServer:
             self._inject(rid, self.tick)
             self._send_sensors(rid, self.tick)
             for d in bus.drives:
+                d.heartbeat_due(self.tick, self.opt.dt_s)  # on the simulator's clock (robot_sim.drive)
                 d.send_tpdos()
             bus.answered += 1
             bus.answered_at = time.monotonic()

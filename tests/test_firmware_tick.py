@@ -28,8 +28,12 @@ class FakeDrive:
     feedback: Feedback = field(default_factory=Feedback)
     commands: list[int] = field(default_factory=list)
     emcy_codes: list[int] = field(default_factory=list)
-    heartbeat_age_s: float = 0.01
+    heartbeat_age_s: float = 0.01  # wall clock (realtime supervision)
+    heartbeat_t: float = 0.0  # control time of the last heartbeat (lockstep supervision)
     answers: bool = True
+
+    def heartbeat_age_at(self, t: float) -> float:
+        return t - self.heartbeat_t
 
     def __post_init__(self) -> None:
         self.feedback = Feedback(statusword=ENABLED, velocity_counts_per_s=self.velocity, tpdo_count=1)
@@ -73,6 +77,7 @@ class FakeNeighbours:
     published: list[RobotState] = field(default_factory=list)
     alive: set[int] = field(default_factory=set)
     waited_for: list[tuple[list[int], int]] = field(default_factory=list)
+    to_fleet: list[bool] = field(default_factory=list)
     stats: LinkStats = field(default_factory=LinkStats)
     inbox: None = None  # no simulated radio
 
@@ -86,8 +91,9 @@ class FakeNeighbours:
         self.waited_for.append((list(ids), seq))
         return True
 
-    def publish(self, s: RobotState) -> None:
+    def publish(self, s: RobotState, to_fleet: bool = True) -> None:
         self.published.append(s)
+        self.to_fleet.append(to_fleet)
 
     def close(self) -> None: ...
 

@@ -191,8 +191,10 @@ def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
     _same_trajectories(tmp_path / "clean", tmp_path / "attacked")
     refused = {rid: z["refused"] for rid, z in res.report["zenoh"].items()}
     assert all(r["jump"] > 0 for rid, r in refused.items() if rid != "4")  # every robot but the leader saw it
-    # robot 2's own state on robot 3's key: refused by everyone but robot 2 (which ignores its own id)
-    assert all(r["wrong_key"] > 0 for rid, r in refused.items() if rid != "2"), refused
+    # robot 2's own state on robot 3's key: refused by everyone who hears that key (robot 3's
+    # out-neighbours: firmware.io.neighbours) but robot 2, which ignores its own id
+    hears_3 = {str(r.id) for r in sc.robots if 3 in sc.in_neighbours(r.id) and r.id != 2}
+    assert hears_3 and all(refused[rid]["wrong_key"] > 0 for rid in hears_3), refused
 
     # Secure (the default): an outsider on plain tcp and one on TLS without a certificate do not
     # get in at all; one holding robot 2's stolen key gets in as robot 2, hears the fleet, but

@@ -69,6 +69,8 @@ class DriveMaster:
         self._fresh = threading.Event()  # the cyclic TPDO arrived since the last SYNC
         self._cyclic: canopen.pdo.PdoMap | None = None
         self._rpdo_layout: tuple[int, struct.Struct, list[int]] | None = None
+        self._heartbeat_seen: float | None = None  # lockstep: the last heartbeat's receive stamp
+        self._heartbeat_t = float("-inf")  # and the control time of the tick that saw it
         self.network = network
 
     # -- start-up -------------------------------------------------------------------------
@@ -164,6 +166,15 @@ class DriveMaster:
         cob, layout, order = self._rpdo_layout
         values = {0x6040: CW_ENABLE_OPERATION if enabled else CW_DISABLE, 0x60FF: target_counts_per_s if enabled else 0}
         self.network.send_message(cob, layout.pack(*(values[i] for i in order)))
+
+    def heartbeat_age_at(self, t: float) -> float:
+        """Lockstep: control time since the tick that first saw the drive's latest heartbeat
+        (inf before the first). Called once a tick with that tick's time: the simulator sends
+        heartbeats on its own clock, before the TPDOs of their tick, so this is exact."""
+        ts = self.node.nmt.timestamp
+        if ts is not None and ts != self._heartbeat_seen:
+            self._heartbeat_seen, self._heartbeat_t = ts, t
+        return t - self._heartbeat_t
 
     @property
     def heartbeat_age_s(self) -> float:

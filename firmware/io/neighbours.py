@@ -1,8 +1,16 @@
 """The zenoh neighbour exchange: publish own state, hear the fleet, know who is alive.
 
-Keys: ``fleet/<fleet>/robot/<id>/state`` (firmware.wire.neighbour_state wire format) and liveliness tokens
-``fleet/<fleet>/alive/<id>``. A robot whose token disappears (process gone, or its session lease
-expired) is dropped at once, so nobody steers by a dead robot's last message.
+Keys: ``fleet/<fleet>/robot/<id>/state`` (every tick's state, firmware.wire.neighbour_state wire
+format), ``fleet/<fleet>/robot/<id>/fleet`` (the same states at the fleet rate: every
+``fleet_every``-th tick and the last) and liveliness tokens ``fleet/<fleet>/alive/<id>``. A robot
+whose token disappears (process gone, or its session lease expired) is dropped at once, so nobody
+steers by a dead robot's last message.
+
+Who hears what (docs/architecture.md §6.4): a robot subscribes to the ``state`` key of its
+in-neighbours only (its law needs every tick of those) and to every robot's ``fleet`` key (its
+perception and safety layer need where the others are, at the range sensor's rate). zenoh sends a
+put only to sessions that declared a matching subscriber, so the fleet's traffic grows with its
+edges plus N^2 / fleet_every, not N^2 per tick. Without ``in_neighbours`` it hears every state.
 
 Loopback by default: peer mode, multicast scouting off, listening on 127.0.0.1 only; the
 endpoints are parameters so robots on several hosts can be connected (or routed) explicitly.
@@ -78,6 +86,7 @@ class NeighbourLink:
     tls: TlsFiles | None = None  # mutual TLS and access control (firmware.io.zenoh_security); None: plain zenoh
     fleet_ids: Sequence[int] = ()  # peers: the robots whose certificates may bring in their own keys
     routers: Sequence[str] = ()  # clients: the routers trusted to bring in every robot's keys
+    in_neighbours: Sequence[int] | None = None  # whose every state this robot needs; None: everyone's
     stats: LinkStats = field(default_factory=LinkStats)
 
     def __post_init__(self) -> None:
@@ -99,12 +108,24 @@ class NeighbourLink:
         # on the network, and a late state is worthless anyway.
         cc = zenoh.CongestionControl.BLOCK if self.reliable else zenoh.CongestionControl.DROP
         self._pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/state", congestion_control=cc)
+        self._fleet_pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/fleet", congestion_control=cc)
+        # Per robot, the last few accepted (seq, payload): an in-neighbour's fleet-rate copy of a
+        # state already heard (and its state-key copy) is skipped, not refused as a replay.
+        self._heard_bytes: dict[int, deque[tuple[int, bytes]]] = {}
         # A channel drained by the control loop, not a callback: callbacks would take the GIL on
         # zenoh's threads in the middle of the loop's tick, several times per tick. Bounded both
         # ways: lockstep, a FIFO (no state may be lost; a full one holds zenoh back); realtime, a
         # ring that drops the oldest (a flood costs old states, never memory or the loop's time).
-        channel = zenoh.handlers.FifoChannel(QUEUE) if self.reliable else zenoh.handlers.RingChannel(QUEUE)
-        self._sub = self.session.declare_subscriber(f"{prefix}/robot/*/state", channel)
+        def channel() -> zenoh.handlers.FifoChannel | zenoh.handlers.RingChannel:
+            return zenoh.handlers.FifoChannel(QUEUE) if self.reliable else zenoh.handlers.RingChannel(QUEUE)
+
+        if self.in_neighbours is None:
+            keys = [f"{prefix}/robot/*/state"]
+            self.control: frozenset[int] | None = None
+        else:
+            self.control = frozenset(self.in_neighbours) - {self.robot_id}
+            keys = [f"{prefix}/robot/{j}/state" for j in sorted(self.control)] + [f"{prefix}/robot/*/fleet"]
+        self._subs = [self.session.declare_subscriber(k, channel()) for k in keys]
         self._alive_sub = self.session.liveliness().declare_subscriber(f"{prefix}/alive/*", self._on_alive, history=True)
         self._token = self.session.liveliness().declare_token(f"{prefix}/alive/{self.robot_id}")
 
@@ -117,15 +138,17 @@ class NeighbourLink:
         return c
 
     def _pump(self) -> None:
-        for _ in range(PUMP_MAX):
-            sample = self._sub.try_recv()
-            if sample is None:
-                return
-            self._on_state(sample)
+        for sub in self._subs:
+            for _ in range(PUMP_MAX):
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                self._on_state(sample)
 
     def _on_state(self, sample: zenoh.Sample) -> None:
+        raw = bytes(sample.payload.to_bytes())
         try:
-            s = decode(bytes(sample.payload.to_bytes()))
+            s = decode(raw)
         except MessageError:
             with self._lock:
                 self.stats.rejected += 1
@@ -137,8 +160,11 @@ class NeighbourLink:
         except ValueError:
             key_id = -1
         with self._lock:
+            if (s.seq, raw) in self._heard_bytes.get(s.robot_id, ()):
+                return  # the other copy of an in-neighbour's fleet-rate state: heard already
             if self.guard.check(s, key_id, time.time() if self.now_s is None else self.now_s) is not None:
                 return
+            self._heard_bytes.setdefault(s.robot_id, deque(maxlen=HISTORY)).append((s.seq, raw))
             self.stats.received += 1
             old = self._latest.get(s.robot_id)
             if old is None or s.seq >= old.seq:
@@ -173,8 +199,12 @@ class NeighbourLink:
                 self.alive.add(rid)
             self._lock.notify_all()
 
-    def publish(self, s: RobotState) -> None:
-        self._pub.put(encode(s))
+    def publish(self, s: RobotState, to_fleet: bool = True) -> None:
+        """Every tick to the in-neighbours' key; with ``to_fleet`` also to the fleet-rate key."""
+        raw = encode(s)
+        self._pub.put(raw)
+        if to_fleet:
+            self._fleet_pub.put(raw)
         self.stats.published += 1
 
     def latest(self) -> dict[int, RobotState]:
@@ -190,13 +220,15 @@ class NeighbourLink:
             return self.inbox.deliver(t, own)
 
     def at_seq(self, seq: int) -> dict[int, RobotState]:
-        """Each robot's state with exactly this sequence number, where still held."""
+        """Each in-neighbour's state with exactly this sequence number, where still held, and
+        every other robot's newest fleet-rate state up to it."""
         self._pump()
         with self._lock:
             out = {}
             for j, recent in self._recent.items():
+                exact = self.control is None or j in self.control
                 for st in recent:
-                    if st.seq == seq:
+                    if st.seq == seq if exact else st.seq <= seq and (j not in out or st.seq > out[j].seq):
                         out[j] = st
             return out
 

@@ -101,6 +101,7 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
         tls=None if z.tls is None else TlsFiles(z.tls.ca, z.tls.cert, z.tls.key),
         fleet_ids=_known_robots(cfg),
         routers=z.routers,
+        in_neighbours=tuple(n.id for n in cfg.robot.neighbours),
     )
     return Links(network, left, right, sensors, neighbours, gcs)
 
@@ -135,6 +136,10 @@ class Firmware:
     @property
     def others(self) -> list[int]:
         return [j for j in self.cfg.loop.fleet_ids if j != self.cfg.robot.id]
+
+    @property
+    def in_neighbours(self) -> list[int]:
+        return [n.id for n in self.cfg.robot.neighbours]
 
     def start(self) -> None:
         """The fleet's other robots alive on zenoh; the drives configured and enabled."""
@@ -178,7 +183,7 @@ class Firmware:
         if new_fix:
             self._fix_used = fix.stamp_s  # type: ignore[union-attr]
         pose_fix = fix.pose if new_fix else None  # type: ignore[union-attr]
-        self._check_drives()
+        self._check_drives(t)
         inputs = TickInputs(
             k=k,
             t=t,
@@ -219,16 +224,26 @@ class Firmware:
             self.stats.tpdo_timeouts += 1
         return self.left.feedback.velocity_counts_per_s, self.right.feedback.velocity_counts_per_s
 
+    def fleet_tick(self, k: int) -> bool:
+        """Whether tick k's state also goes to the whole fleet (its fleet-rate key): the tick
+        before each scan, so a scan is judged on the fleet's states of the tick before it, and
+        the last tick, which every robot waits for before it leaves."""
+        lp = self.cfg.loop
+        return k % lp.scan_every == lp.scan_every - 1 or k == lp.ticks - 1
+
     def _await_lockstep_inputs(self, k: int, t: float) -> None:
-        """Tick k's pose fix (and scan), and every live fleet member's state of tick k-1."""
+        """Tick k's pose fix (and scan), every live in-neighbour's state of tick k-1, and every
+        live fleet member's too where tick k-1 was a fleet tick."""
         timeout = self.cfg.loop.lockstep_timeout_s
         lt = self.stats.lockstep_timeouts
         if not self.sensors.wait_pose(t, timeout):
             lt["pose"] += 1
         if k % self.cfg.loop.scan_every == 0 and not self.sensors.wait_scan(t, timeout):
             lt["scan"] += 1
-        alive = [j for j in self.others if j in self.link.alive]
-        if k > 0 and not self.link.wait_for(alive, k - 1, timeout):
+        if k == 0:
+            return
+        sources = self.others if self.fleet_tick(k - 1) else self.in_neighbours
+        if not self.link.wait_for([j for j in sources if j in self.link.alive], k - 1, timeout):
             lt["neighbours"] += 1
 
     def _heard(self, k: int, t: float, own: Pose | None) -> dict[int, RobotState]:
@@ -248,19 +263,22 @@ class Firmware:
     def _actuate(self, out: TickOutputs) -> None:
         # Publish before commanding the wheels: in lockstep the world steps on the last RPDO, and
         # then every neighbour's state for this tick is already on its way.
-        self.link.publish(out.state)
+        self.link.publish(out.state, to_fleet=self.fleet_tick(out.state.seq))
         n_l, n_r = out.wheel_targets
         self.left.command(n_l)
         self.right.command(n_r)
 
-    def _check_drives(self) -> None:
+    def _check_drives(self, t: float) -> None:
         if self.stats.fault is not None:
             return
         for name, d in (("left", self.left), ("right", self.right)):
+            # Lockstep: in the simulator's time (its drives beat on it), so a loaded machine
+            # stretching the wall clock cannot fault a run; realtime: on the wall clock.
+            age = d.heartbeat_age_at(t) if self.lockstep else d.heartbeat_age_s
             if d.emcy_codes:
                 self.stats.fault = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
-            elif d.heartbeat_age_s > HEARTBEAT_TIMEOUT_S:
-                self.stats.fault = f"{name} drive silent: no heartbeat for {d.heartbeat_age_s:.2f} s"
+            elif age > HEARTBEAT_TIMEOUT_S:
+                self.stats.fault = f"{name} drive silent: no heartbeat for {age:.2f} s"
             elif d.feedback.tpdo_count and not d.operation_enabled:
                 self.stats.fault = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
 
