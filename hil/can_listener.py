@@ -1,6 +1,7 @@
 """The bench's CAN listener process: one BusMonitor (candump log, traffic counters) per robot
-bus, in a process of its own, so that its reading never competes with the bench's supervision
-for one interpreter, and so that it can die (or be killed) without taking the run with it.
+bus, all read by one thread (hil.can_monitor.read_all), in a process of its own, so that its
+reading never competes with the bench's supervision for one interpreter, and so that it can die
+(or be killed) without taking the run with it.
 
     python -m hil.can_listener --spec FILE   (a JSON list of {label, interface, channel, log})
 
@@ -21,7 +22,8 @@ from typing import Any
 
 import can
 
-from hil.can_monitor import BusMonitor
+from firmware.runtime.realtime import set_realtime_priority
+from hil.can_monitor import BusMonitor, read_all
 
 FLUSH_S = 1.0
 
@@ -29,13 +31,12 @@ FLUSH_S = 1.0
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.can_listener", description=__doc__.split("\n\n")[0])
     p.add_argument("--spec", required=True)
-    p.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the reading threads")
+    p.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (the bench sets it from outside too)")
     a = p.parse_args(argv)
+    set_realtime_priority(a.rt_priority)
     spec = json.loads(Path(a.spec).read_text())
-    monitors = [
-        BusMonitor(b["label"], can.Bus(interface=b["interface"], channel=b["channel"]), Path(b["log"]), rt_priority=a.rt_priority)
-        for b in spec
-    ]
+    # The priority the bench gave this process from outside (chrt-like) covers its one thread.
+    monitors = [BusMonitor(b["label"], can.Bus(interface=b["interface"], channel=b["channel"]), Path(b["log"])) for b in spec]
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the bench's to handle
@@ -48,12 +49,14 @@ def main(argv: list[str] | None = None) -> int:
 
     threading.Thread(target=read_stdin, daemon=True).start()
     print(json.dumps({"ready": True}), flush=True)
-    while not stop.wait(FLUSH_S):
+
+    def checkpoint() -> None:
         for m in monitors:
             m.flush()
         print(json.dumps({"counts": _counts(monitors)}), flush=True)
+
+    read_all(monitors, stop.is_set, checkpoint, FLUSH_S)
     for m in monitors:
-        m.drain()
         m.close()
     print(json.dumps({"final": _counts(monitors)}), flush=True)
     return 0

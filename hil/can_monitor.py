@@ -1,4 +1,5 @@
-"""A listener on each robot bus: candump-format log (python-can's Logger) and traffic figures."""
+"""A monitor of each robot bus: candump-format log (python-can's writer) and traffic figures, read
+by one loop over all the buses (``read_all``)."""
 
 from __future__ import annotations
 
@@ -6,16 +7,17 @@ import os
 import select
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import can
 
-from firmware.runtime.realtime import set_realtime_priority
-
 BITRATE = 1_000_000  # the bus load is reported against 1 Mbit/s, the usual CANopen drive rate
 RCVBUF_BYTES = 16 << 20  # ~20 000 frames of backlog: a listener must never drop one
+DRAIN_QUIET_S = 0.3  # at the end: every bus this long without a frame, and the logs are complete
+DRAIN_MAX_S = 120.0
 
 
 def frame_bits(dlc: int) -> int:
@@ -26,6 +28,9 @@ def frame_bits(dlc: int) -> int:
 
 @dataclass
 class BusMonitor:
+    """One bus's log and counters. It reads nothing itself: the listener's one reading loop
+    (``read_all``) hands it each frame of its bus."""
+
     label: str
     bus: can.BusABC
     log_path: Path
@@ -33,24 +38,16 @@ class BusMonitor:
     errors: int = 0
     bits: int = 0
     by_service: dict[str, int] = field(default_factory=dict)
-    # SCHED_FIFO priority of the listener's thread (0: normal). The bench sets it by clock: a
-    # realtime fleet must not be preempted by its own logger (below it); a lockstep fleet runs
-    # as fast as it can and would starve a lower one until its socket buffer overflows (above it).
-    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         _grow_receive_buffer(self.bus)
-        self._prioritised = False
         # candump format (python-can's writer for .log), on a line-buffered file: every frame
         # reaches the kernel as it is logged, so even a SIGKILL leaves whole lines only.
         self._file = self.log_path.open("w", buffering=1)
         self._logger = can.CanutilsLogWriter(self._file)
-        self._notifier = can.Notifier(self.bus, [self._on_message, self._logger])
 
-    def _on_message(self, msg: can.Message) -> None:
-        if not self._prioritised:
-            self._prioritised = True  # this runs on the notifier's thread: FIFO for it alone
-            set_realtime_priority(self.rt_priority)
+    def on_message(self, msg: can.Message) -> None:
+        self._logger.on_message_received(msg)
         if msg.is_error_frame:
             self.errors += 1
             return
@@ -59,29 +56,48 @@ class BusMonitor:
         svc = _service(msg.arbitration_id)
         self.by_service[svc] = self.by_service.get(svc, 0) + 1
 
-    def drain(self, quiet_s: float = 0.3, limit_s: float = 120.0) -> None:
-        """Until the listener has read everything queued (nothing new for quiet_s): a fast
-        lockstep run can outpace it, and what is still in the socket buffer at the end belongs
-        in the log as much as the rest."""
-        try:
-            fd = self.bus.fileno()
-        except NotImplementedError:
-            return
-        end = time.monotonic() + limit_s
-        while time.monotonic() < end and select.select([fd], [], [], quiet_s)[0]:
-            time.sleep(0.05)  # the notifier's thread is reading
+    def read_queued(self) -> int:
+        """Every frame queued on this bus now (the loop found its socket readable)."""
+        n = 0
+        while (msg := self.bus.recv(0.0)) is not None:
+            self.on_message(msg)
+            n += 1
+        return n
 
     def flush(self) -> None:
         """The log's lines to the kernel (line-buffered already: a belt to those braces)."""
         self._file.flush()
 
     def close(self) -> None:
-        self._notifier.stop()
         self._logger.stop()
         self.bus.shutdown()
 
     def counters(self) -> dict[str, object]:
         return {"frames": self.frames, "errors": self.errors, "bits": self.bits, "by_service": dict(self.by_service)}
+
+
+def read_all(monitors: list[BusMonitor], until: Callable[[], bool], on_idle: Callable[[], None], idle_s: float = 1.0) -> None:
+    """One thread for every bus (a notifier thread per bus cost a wake-up and a GIL hand-over per
+    frame, 32 threads at 32 robots): wait on all their sockets at once and log what arrives,
+    calling ``on_idle`` every ``idle_s``, until ``until()``. Then drain: go on reading until no
+    bus has had anything for DRAIN_QUIET_S (a fast lockstep run can outpace the listener, and
+    what is still queued at the end belongs in the log as much as the rest), at most DRAIN_MAX_S."""
+    by_fd = {m.bus.fileno(): m for m in monitors}
+    fds = list(by_fd)
+    next_idle = time.monotonic() + idle_s
+    while not until():
+        for fd in select.select(fds, [], [], min(idle_s, 0.1))[0]:
+            by_fd[fd].read_queued()
+        if time.monotonic() >= next_idle:
+            next_idle = time.monotonic() + idle_s
+            on_idle()
+    end = time.monotonic() + DRAIN_MAX_S
+    while time.monotonic() < end:
+        ready = select.select(fds, [], [], DRAIN_QUIET_S)[0]
+        if not ready:
+            return
+        for fd in ready:
+            by_fd[fd].read_queued()
 
 
 def summary(counters: dict[str, Any], seconds: float) -> dict[str, object]:

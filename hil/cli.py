@@ -473,9 +473,52 @@ def cmd_network_table(a: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def cmd_bench_scale(a: argparse.Namespace) -> int:
+    """`fleet bench --robots 2,4,...`: the scaling figures (hil.scale_bench)."""
+    from hil import scale_bench
+
+    robots = _id_list(a.robots)
+    if any(not 2 <= n <= 64 for n in robots):
+        err.print("[bold red]error:[/] --robots: fleet sizes between 2 and 64, e.g. 2,4,8,16,32")
+        return EXIT_BAD_INPUT
+    if a.realtime_s < 0 or a.lockstep_s < 0 or a.realtime_s + a.lockstep_s == 0:
+        err.print("[bold red]error:[/] --realtime-s and --lockstep-s: seconds of sim time >= 0, not both 0")
+        return EXIT_BAD_INPUT
+    dest = Path(a.out)
+    dest.mkdir(parents=True, exist_ok=True)
+    with err.status("benchmarking") as status:
+        res = scale_bench.run(dest, robots, a.realtime_s, a.lockstep_s, progress=lambda m: status.update(m))
+    t = Table(title=f"HIL fleet scaling (scale-N), {res['machine']['cpus']} CPUs", show_lines=False)
+    for col in ("robots", "RT overruns %\n(probe %)", "RT period\nerr p99 ms", "RT world\nspeed", "compute\np99 ms",
+                "CPU/robot-\ntick ms", "lockstep\nspeed", "start-up\ns", "fw RSS\nMiB"):  # fmt: skip
+        t.add_column(col, justify="right")
+    f = scale_bench._f
+    for r in res["summary"]:
+        t.add_row(
+            str(r["robots"]),
+            f"{f(r['rt_overrun_pct'], 3)} ({f(r['probe_overrun_pct'], 3)})" + (" FAIL" if r["rt_failure"] else ""),
+            f(r["rt_period_error_p99_ms"]),
+            f(r["rt_world_speed"], 3),
+            f(r["rt_compute_p99_ms"]),
+            f(r["rt_cpu_per_robot_tick_ms"]),
+            f(r["ls_speed"]) + (" FAIL" if r["ls_failure"] else ""),
+            f(r["startup_s"], 1),
+            f(r["firmware_rss_mib"], 0),
+        )
+    out.print(t)
+    for r in res["summary"]:
+        for clock in ("rt", "ls"):
+            if r[f"{clock}_failure"]:
+                err.print(f"scale-{r['robots']} {'realtime' if clock == 'rt' else 'lockstep'}: {r[f'{clock}_failure']}")
+    err.print(f"-> {dest}/bench.json, bench.png, bench.md")
+    return 0
+
+
 def cmd_bench(a: argparse.Namespace) -> int:
     from hil import bench
 
+    if a.robots:
+        return cmd_bench_scale(a)
     dest = Path(a.out)
     with err.status("benchmarking") as status:
         res = bench.run(dest, a.scenario, progress=lambda m: status.update(m))
@@ -723,9 +766,12 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("hosts", help="list or remove the namespaces and links of --hosts runs whose bench is gone")
     s.add_argument("action", choices=("list", "clean"))
     s.set_defaults(func=cmd_hosts)
-    s = sub.add_parser("bench", help="measure the HIL fleet: realtime loop health, lockstep speed, CAN load")
+    s = sub.add_parser("bench", help="measure the HIL fleet: realtime loop health, lockstep speed, CAN load; --robots: scaling")
     s.add_argument("--scenario", default="square")
     s.add_argument("--out", default="runs/bench")
+    s.add_argument("--robots", help="fleet sizes, e.g. 2,4,8,16,32: the generated scale-N scenario at each (README 'Scale')")
+    s.add_argument("--realtime-s", type=float, default=20.0, help="with --robots: sim seconds of each realtime run (0: none)")
+    s.add_argument("--lockstep-s", type=float, default=10.0, help="with --robots: sim seconds of each lockstep run (0: none)")
     s.set_defaults(func=cmd_bench)
     s = sub.add_parser("flood", help="a realtime run clean and flooded (zenoh, GCS, sensor link, CAN): deadlines, memory")
     s.add_argument("--scenario", default="square")

@@ -25,7 +25,7 @@ from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
 from firmware.io.zenoh_security import router_name
 from firmware.runtime.config import ZenohTlsSection
 from firmware.runtime.realtime import set_realtime_priority
-from hil import can_monitor, fates, keys, metrics, reaper, report, run_files
+from hil import can_monitor, fates, keys, metrics, reaper, report, resources, run_files
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import BusError, resolve
 from hil.hosts import Host, HostNetwork, check_can_make_hosts, placement
@@ -198,6 +198,11 @@ class Bench:
         self.reaper: subprocess.Popen[str] | None = None  # cleans up after a SIGKILLed bench (hil.reaper)
         self.failure: str | None = None
         self._stopping = False
+        self.started_s = time.monotonic()
+        self.startup_s: float | None = None  # bench start to the world's clock starting
+        self.cpu = resources.CpuMeter()  # every process of the run, the world's loop only
+        self._cpu_done = False
+        self.rss_peak_mib: dict[str, float] = {}  # per process, sampled while it runs
 
     # -- start -----------------------------------------------------------------------------
     def _spawn(
@@ -333,6 +338,9 @@ class Bench:
         sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
         sim.proc.stdin.flush()
         self.go_wall_s = time.time()
+        self.startup_s = time.monotonic() - self.started_s
+        listener = [] if self.listener is None else [self.listener]
+        self.cpu.start(c.proc.pid for c in [*self.children, *self.infra, *listener])
         for f in self.sc.faults:
             if f.kind == "freeze":
                 threading.Thread(target=self._freeze, args=(f,), daemon=True).start()
@@ -446,10 +454,20 @@ class Bench:
         lines = [m for m in self.children[0].lines if "tick" in m] if self.children else []
         return lines[-1] if lines else None
 
+    def _sample_resources(self) -> None:
+        if self._cpu_done:
+            return
+        self.cpu.sample()
+        for c in self.children:
+            rss = resources.peak_rss_mib(c.proc.pid)
+            if rss is not None:
+                self.rss_peak_mib[c.name] = max(rss, self.rss_peak_mib.get(c.name, 0.0))
+
     def supervise(self, on_progress: Any = None) -> None:
         """Until robot_sim finishes: a child that exits early, or with an error, ends the run."""
         sim = self.children[0]
         while True:
+            self._sample_resources()
             for c in self.children:
                 rc = c.proc.poll()
                 if rc is None or rc == 0:  # 0: finished its ticks (or stopped cleanly by us)
@@ -471,6 +489,8 @@ class Bench:
                 return
             world_done = sim.proc.poll() is not None or any(m.get("done") for m in sim.lines[-3:])
             if world_done:
+                self._sample_resources()
+                self._cpu_done = True  # the loop's CPU ends with the world: not the teardown
                 # The world ended. Lockstep firmwares finish their last tick and exit on their
                 # own; realtime ones run on until told, so tell them, and only then let robot_sim
                 # power its drives off (it holds them up until "end").
@@ -624,6 +644,18 @@ class Bench:
             "keys": None if self.keys is None else str(self.keys.dir),
         }  # fmt: skip
 
+    def resources(self, ticks: int) -> dict[str, Any]:
+        """Start-up, CPU of the world's loop over every process, and peak memory (hil.resources)."""
+        robot_ticks = len(self.ids) * ticks
+        fw = [v for k, v in self.rss_peak_mib.items() if k.startswith("firmware")]
+        return {
+            "startup_s": self.startup_s,
+            "cpu_loop_s": self.cpu.total_s,
+            "cpu_per_robot_tick_ms": 1e3 * self.cpu.total_s / robot_ticks if robot_ticks else None,
+            "rss_peak_mib": dict(sorted(self.rss_peak_mib.items())),
+            "firmware_rss_peak_mib_max": max(fw, default=None),
+        }
+
     def collect(self) -> dict[str, Any]:
         try:
             rec, faults, wall_s, partial = run_files.truth(self.out, self.ids, self.sc.dt_s, self.failure)
@@ -669,6 +701,7 @@ class Bench:
         rep["failure"] = self.failure
         rep["sim_faults"] = faults
         rep["wall_s"] = wall_s  # the world's loop, start-up excluded
+        rep["resources"] = self.resources(len(rec.t) - 1)
         rep["realtime_factor"] = seconds / wall_s if wall_s > 0 else None
         (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
         return rep

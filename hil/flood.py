@@ -7,8 +7,8 @@ fast as this machine sends them, at one of a running fleet's inputs.
     python -m hil.flood can    --interface cfloop --channel cf1-robot1 --count 100000 [--skip 0x181 ...]
 
 What is sent: zenoh: states on the leader's key that no plausibility check passes, interleaved
-with states of robot ids outside the fleet; UDP: random bytes, and MAVLink 2 packets of the
-messages the firmware handles (COMMAND_LONG, PARAM_SET, ODOMETRY, OBSTACLE_DISTANCE) with
+with states of robot ids outside the fleet on the fleet-rate key every robot hears; UDP: random
+bytes, and MAVLink 2 packets of the messages the firmware handles (COMMAND_LONG, PARAM_SET, ODOMETRY, OBSTACLE_DISTANCE) with
 random fields, unsigned; CAN: frames with random identifiers (except --skip: the robot's own
 COB-IDs, so that what is measured is load, not forged feedback) and random data.
 Prints one JSON line: {"kind", "sent", "seconds"}.
@@ -95,7 +95,9 @@ def flood_zenoh(targets: list[str], fleet: str, leader: int, count: int) -> int:
     session = zenoh.open(loopback_config([], targets))
     try:
         pub = session.declare_publisher(f"fleet/{fleet}/robot/{leader}/state")
-        stranger = session.declare_publisher(f"fleet/{fleet}/robot/999/state")
+        # On the fleet-rate key, which every robot subscribes to for every id (firmware.io.neighbours):
+        # a stranger's state key would reach nobody at all.
+        stranger = session.declare_publisher(f"fleet/{fleet}/robot/999/fleet")
         now = time.time()
         for k in range(count):
             if k % 2:

@@ -79,7 +79,10 @@ def partial_report(out: Path, scenario_arg: str, why: str, duration_s: float | N
         rep |= {"network": net} if net else {}
         rep["partial"] = partial or {"until_s": rec.t[-1] if rec.t else None, "why": why}
         rep["can_listener"] = "ended with the bench: the CAN logs end at its last flush"
-    (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    # Replaced whole: whoever watches for the report (a user, a test) never reads half of it.
+    tmp = out / "report.json.tmp"
+    tmp.write_text(json.dumps(rep, indent=2) + "\n")
+    os.replace(tmp, out / "report.json")
     return rep
 
 

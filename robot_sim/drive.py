@@ -46,7 +46,7 @@ _FMT = {(True, 8): "b", (False, 8): "B", (True, 16): "h", (False, 16): "H", (Tru
 
 
 class EmulatedDrive:
-    """One drive node. Thread-safe: CAN callbacks arrive on the canopen notifier thread while the
+    """One drive node. Thread-safe: CAN callbacks arrive on the CAN reading thread while the
     simulator reads the target and writes the feedback on its own."""
 
     def __init__(

@@ -31,9 +31,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import can
 import canopen
 import numpy as np
 
+from robot_sim.bus_reader import BusReader
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.world import World
@@ -162,8 +164,8 @@ class SimServer:
         self._rng = random.Random(opt.seed)  # lossy-bus draws
         self.wall_s = 0.0
         for w in wiring:
-            net = canopen.Network()
-            net.connect(interface=w.can_interface, channel=w.can_channel)
+            # Each network on its bus without canopen's notifier thread: one reader serves them all.
+            net = canopen.Network(can.Bus(interface=w.can_interface, channel=w.can_channel))
             r = world.robots[w.robot_id]
             lockstep = opt.clock == "lockstep"
             left = EmulatedDrive(net, w.left_node, r.left, sim_clock=lockstep)
@@ -181,8 +183,10 @@ class SimServer:
             self.hil[w.robot_id] = HilSender(
                 w.robot_id, w.hil_host, w.hil_port, opt.pose_noise_m, opt.heading_noise_rad, opt.seed
             )
+        self.reader = BusReader([b.network for b in self.buses.values()])
+        self.reader.start()
 
-    # -- lockstep hooks (CAN notifier threads) ---------------------------------------------
+    # -- lockstep hooks (the CAN reader thread, robot_sim.bus_reader) ------------------------
     def _on_sync(self, rid: int) -> None:
         with self._cv:
             bus = self.buses[rid]
@@ -393,6 +397,8 @@ class SimServer:
         for bus in self.buses.values():
             for d in bus.drives:
                 d.close()
+        self.reader.stop()
+        for bus in self.buses.values():
             bus.network.disconnect()
         for link in self.hil.values():
             link.close()

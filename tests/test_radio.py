@@ -133,7 +133,12 @@ def test_reference_engine_under_loss_delay_and_jitter_keeps_the_square() -> None
     assert m["goal_reached"] and m["collisions"] == 0
     assert m["formation_error_rms_m"] < 1.2 * metrics.compute(SQUARE, engine_sim.run(SQUARE))["formation_error_rms_m"]
     drops = [v["dropped"] for v in rec.network.values()]
-    assert all(d > 0 for d in drops) and math.isclose(sum(drops) / (4 * 3 * sc.ticks), 0.2, abs_tol=0.02)
+    # What went on the air: each in-neighbour's every state, every other robot's every 10th
+    # (the fleet rate, firmware.io.neighbours); a fifth of it lost.
+    fleet = sum(1 for k in range(sc.ticks) if k % 10 == 9 or k == sc.ticks - 1)
+    ids = [r.id for r in sc.robots]
+    sent = sum(sc.ticks if j in sc.in_neighbours(r) else fleet for r in ids for j in ids if j != r)
+    assert all(d > 0 for d in drops) and math.isclose(sum(drops) / sent, 0.2, abs_tol=0.02)
     again = engine_sim.run(sc)
     assert again.pose == rec.pose  # seeded: the same run twice
 

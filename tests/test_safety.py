@@ -104,7 +104,10 @@ def test_tailgating_collides_without_the_safety_layer_and_not_with_it() -> None:
     rec = engine_sim.run(sc)
     m = metrics.compute(sc, rec)
     assert m["collisions"] == 0 and m["min_interrobot_distance_m"] > 2 * 0.3 + 0.05
-    assert rec.safety[1]["active_ticks"] > 100 and rec.safety[0]["active_ticks"] == 0
+    # The follower does the yielding. The leader hears it at the fleet rate only (not its
+    # in-neighbour: firmware.io.neighbours), a state up to 0.1 s old that the barrier inflates by
+    # 0.2 m: it yields a little too, less than the follower.
+    assert rec.safety[1]["active_ticks"] > 100 and rec.safety[0]["active_ticks"] < rec.safety[1]["active_ticks"]
     bare = scenario.without_safety(sc)
     mb = metrics.compute(bare, engine_sim.run(bare))
     assert mb["collisions"] >= 1  # the scenario does need it

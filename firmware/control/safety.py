@@ -56,10 +56,16 @@ def hazards(
         age = t - s.stamp_s
         if j == own_id or age > p.max_state_age_s or not s.is_finite():
             continue
-        q = s.predicted(t).pose
-        qx, qy = projected(q.x, q.y, q.heading, lam)
         # Both points sit up to lam off their centres: keep 2 lam more between the points.
         d = 2.0 * radius_m + p.robot_margin_m + 2.0 * lam + p.neighbour_speed_mps * max(age, 0.0)
+        # A cheap bound first: dead reckoning moves the state at most |v| x age, its projected
+        # point lies lam from its centre; one this far off cannot be within reach, and the
+        # prediction (the costly part, once per fleet member per tick) is skipped. The metre of
+        # slack keeps the bound clear of rounding: what is kept is computed exactly as before.
+        if math.hypot(px - s.pose.x, py - s.pose.y) - abs(s.v) * max(age, 0.0) - lam - d > p.activation_m + 1.0:
+            continue
+        q = s.predicted(t).pose
+        qx, qy = projected(q.x, q.y, q.heading, lam)
         gap = math.hypot(px - qx, py - qy) - d
         if gap < p.activation_m:
             near.append((gap, Hazard(qx, qy, d, RECIPROCAL)))

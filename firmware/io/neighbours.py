@@ -112,6 +112,7 @@ class NeighbourLink:
         # Per robot, the last few accepted (seq, payload): an in-neighbour's fleet-rate copy of a
         # state already heard (and its state-key copy) is skipped, not refused as a replay.
         self._heard_bytes: dict[int, deque[tuple[int, bytes]]] = {}
+
         # A channel drained by the control loop, not a callback: callbacks would take the GIL on
         # zenoh's threads in the middle of the loop's tick, several times per tick. Bounded both
         # ways: lockstep, a FIFO (no state may be lost; a full one holds zenoh back); realtime, a

@@ -42,8 +42,15 @@ class RobotState:
         return replace(self, pose=pose, stamp_s=t, ref_position=rp)
 
     def is_finite(self) -> bool:
-        vals = (*self.pose, self.v, self.omega, *self.ref_position, *self.ref_velocity, self.stamp_s)
-        return all(math.isfinite(x) for x in vals)
+        # Asked of every fleet member's state by every check of every tick (plausibility,
+        # perception, the safety layer): computed once per state, kept outside the fields (so
+        # equality and the wire format do not see it).
+        f = self.__dict__.get("_finite")
+        if f is None:
+            vals = (*self.pose, self.v, self.omega, *self.ref_position, *self.ref_velocity, self.stamp_s)
+            f = all(map(math.isfinite, vals))
+            object.__setattr__(self, "_finite", f)
+        return bool(f)
 
 
 # Wire layout of RobotState, little-endian: version u8, robot_id u16, seq u32, stamp f64, x, y,

@@ -1,0 +1,71 @@
+"""What a run's processes cost the machine, read from /proc (Linux): CPU time of every process
+the bench started (all threads, user + system), and each process's peak resident set (VmHWM).
+
+The bench snapshots CPU when the world's clock starts and when it ends, so ``cpu_s`` is the
+fleet's loop alone (start-up and teardown excluded); divided by robots x ticks it is the CPU one
+robot-tick costs over all processes (issue 11's figure).
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+from collections.abc import Iterable
+
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float | None:
+    """utime + stime of a live process [s], None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) * _TICK_S  # fields 14 and 15 of proc(5)
+
+
+def peak_rss_mib(pid: int) -> float | None:
+    """VmHWM of a live process [MiB], None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def own_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+class CpuMeter:
+    """CPU spent by this process and a set of children between ``start`` and ``stop``. A child
+    that exits in between is counted up to its last reading (read them often enough: the bench
+    reads at each supervision step)."""
+
+    def __init__(self) -> None:
+        self._first: dict[int, float] = {}
+        self._last: dict[int, float] = {}
+        self._own0 = self._own1 = 0.0
+
+    def start(self, pids: Iterable[int]) -> None:
+        self._own0 = self._own1 = own_cpu_s()
+        for p in pids:
+            c = cpu_s(p)
+            if c is not None:
+                self._first[p] = self._last[p] = c
+
+    def sample(self) -> None:
+        for p in self._first:
+            c = cpu_s(p)
+            if c is not None:
+                self._last[p] = c
+        self._own1 = own_cpu_s()
+
+    @property
+    def total_s(self) -> float:
+        return (self._own1 - self._own0) + sum(self._last[p] - self._first[p] for p in self._first)
