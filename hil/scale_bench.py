@@ -191,6 +191,9 @@ def plot(result: dict[str, Any], path: Path) -> None:
     a.plot(n, ys("firmware_rss_mib"), "s-", label="firmware peak RSS [MiB]")
     a.set(xscale="log", xlabel="robots", title="start-up and memory")
     a.legend()
+    for a in ax.flat:  # the fleet sizes themselves on the log axis, not 2 x 10^0
+        a.set_xticks(n, [str(x) for x in n])
+        a.minorticks_off()
     m = result["machine"]
     fig.suptitle(f"HIL fleet scaling, scale-N scenario, {m['cpus']} CPUs, Python {m['python']}")
     fig.tight_layout()

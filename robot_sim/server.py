@@ -280,12 +280,12 @@ class SimServer:
 
     # -- loops -------------------------------------------------------------------------------
     def run(self) -> None:
-        t0 = time.monotonic()
         if self.opt.clock == "lockstep":
+            t0 = time.monotonic()
             self._run_lockstep()
         else:
-            self._run_realtime()
-        self.wall_s = time.monotonic() - t0  # the world's loop only: start-up is not counted
+            t0 = self._run_realtime()
+        self.wall_s = time.monotonic() - t0  # the world's loop only: start-up (and the wait for "go") not counted
 
     def _run_lockstep(self) -> None:
         threading.Thread(target=self._read_commands, daemon=True).start()
@@ -328,7 +328,8 @@ class SimServer:
                         d.fault(EMCY_RPDO_TIMEOUT)
             self._cv.wait(0.5)
 
-    def _run_realtime(self) -> None:
+    def _run_realtime(self) -> float:
+        """The world on the wall clock; returns when its clock started."""
         dt = self.opt.dt_s
         # The bench says "go" once every firmware is up, so that sim time 0 is everyone's tick 0.
         if self.opt.wait_for_go:
@@ -368,6 +369,7 @@ class SimServer:
                         self.faults[rid] = f"RPDO watchdog on node {d.node_id} at t = {k * dt:.2f} s"
                     d.apply_to_motor()
             self.world.step(dt)
+        return start
 
     def stop(self) -> None:
         self._stop.set()

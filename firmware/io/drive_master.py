@@ -22,8 +22,8 @@ MODE_PROFILE_VELOCITY = 3
 CW_ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
 CW_DISABLE = State402.CW_DISABLE_VOLTAGE
 CW_FAULT_RESET = 0x80
-STATE_TIMEOUT_S = 5.0
-SDO_TIMEOUT_S = 2.0  # each 402 step must be reflected in the statusword within this
+STATE_TIMEOUT_S = 10.0
+SDO_TIMEOUT_S = 10.0  # each 402 step must be reflected in the statusword within this
 # Bounds on what a flooded bus can make the master hold: canopen keeps every SDO response in an
 # unbounded queue and every EMCY in two unbounded lists, for as long as the process runs.
 SDO_QUEUE_MAX = 16  # an SDO transfer waits for one response at a time

@@ -37,7 +37,7 @@ from firmware.io.zenoh_security import TlsFiles
 from firmware.laws.geometry import Pose
 from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
-from firmware.runtime.realtime import set_realtime_priority
+from firmware.runtime.realtime import set_all_threads_realtime
 from firmware.runtime.stats import LoopStats, PhaseTimer
 from firmware.wire.neighbour_state import RobotState
 
@@ -340,12 +340,16 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def run_firmware(cfg: FirmwareConfig) -> int:
-    set_realtime_priority(cfg.loop.rt_priority)  # lockstep too: there wake-up latency sets the speed
     fw = Firmware(cfg)
     signal.signal(signal.SIGTERM, lambda *_: fw.stop())
     signal.signal(signal.SIGINT, lambda *_: fw.stop())
     try:
         fw.start()
+        # Real-time from the first tick, not before (lockstep too: there wake-up latency sets the
+        # speed). Start-up (imports, TLS handshakes, SDO configuration) is no deadline's work: at
+        # FIFO priority, 16 firmwares starting at once on two cores starved robot_sim below them
+        # until the drives' SDO answers timed out.
+        set_all_threads_realtime(cfg.loop.rt_priority)
         # Everything allocated so far (modules, numpy, zenoh, canopen) lives for the whole run:
         # freeze it out of the collector, so a full collection in the loop has little to scan
         # and cannot stall a tick for milliseconds.

@@ -7,6 +7,18 @@ from __future__ import annotations
 import os
 
 
+def set_all_threads_realtime(priority: int) -> bool:
+    """SCHED_FIFO ``priority`` for every thread this process has now (``chrt --all-tasks``):
+    the firmware takes it once its start-up is done, so its zenoh and CAN threads, started
+    during start-up, are real-time like the loop they serve."""
+    if priority <= 0:
+        return False
+    ok = True
+    for tid in os.listdir("/proc/self/task"):
+        ok = set_realtime_priority(priority, int(tid)) and ok
+    return ok
+
+
 def set_realtime_priority(priority: int, pid: int = 0) -> bool:
     """SCHED_FIFO ``priority`` (1..99) for ``pid`` (0: this process's calling thread, and every
     thread it starts from now on). False if not permitted (not root, or a container without the
