@@ -488,20 +488,18 @@ def cmd_bench_scale(a: argparse.Namespace) -> int:
     dest.mkdir(parents=True, exist_ok=True)
     with err.status("benchmarking") as status:
         res = scale_bench.run(dest, robots, a.realtime_s, a.lockstep_s, progress=lambda m: status.update(m))
-    t = Table(title=f"HIL fleet scaling (scale-N), {res['machine']['cpus']} CPUs", show_lines=False)
-    for col in ("robots", "RT overruns %\n(probe %)", "RT period\nerr p99 ms", "RT world\nspeed", "compute\np99 ms",
-                "CPU/robot-\ntick ms", "lockstep\nspeed", "start-up\ns", "fw RSS\nMiB"):  # fmt: skip
+    # Seven short columns: it reads at 80 columns; bench.md has every figure.
+    t = Table(title=f"HIL fleet scaling (scale-N), {res['machine']['cpus']} CPUs")
+    for col in ("robots", "RT overruns %", "RT p99 [ms]", "CPU/tick [ms]", "lockstep", "start [s]", "RSS [MiB]"):
         t.add_column(col, justify="right")
     f = scale_bench._f
     for r in res["summary"]:
         t.add_row(
             str(r["robots"]),
-            f"{f(r['rt_overrun_pct'], 3)} ({f(r['probe_overrun_pct'], 3)})" + (" FAIL" if r["rt_failure"] else ""),
+            "failed" if r["rt_failure"] else f(r["rt_overrun_pct"], 3),
             f(r["rt_period_error_p99_ms"]),
-            f(r["rt_world_speed"], 3),
-            f(r["rt_compute_p99_ms"]),
-            f(r["rt_cpu_per_robot_tick_ms"]),
-            f(r["ls_speed"]) + (" FAIL" if r["ls_failure"] else ""),
+            f(r["rt_cpu_per_robot_tick_ms"] or r["ls_cpu_per_robot_tick_ms"]),
+            "failed" if r["ls_failure"] else f(r["ls_speed"], 2, "x"),
             f(r["startup_s"], 1),
             f(r["firmware_rss_mib"], 0),
         )

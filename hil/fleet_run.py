@@ -468,7 +468,9 @@ class Bench:
         sim = self.children[0]
         while True:
             self._sample_resources()
-            for c in self.children:
+            # The robots first: a firmware that died before robot_sim did has its fate recorded
+            # even when robot_sim's death then ends the run.
+            for c in [*self.children[1:], *self.children[:1]]:
                 rc = c.proc.poll()
                 if rc is None or rc == 0:  # 0: finished its ticks (or stopped cleanly by us)
                     continue

@@ -158,3 +158,24 @@ def test_a_silent_drive_and_a_missing_tpdo_are_seen() -> None:
     assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent")
     links.right.feedback.statusword = 0x0218  # and a drive in FAULT would have been caught too
     assert not links.right.operation_enabled
+
+
+def test_lockstep_judges_a_drive_silent_in_control_time_not_wall_time() -> None:
+    """Lockstep owns time (docs/architecture.md §5): a heartbeat seconds old on the wall clock (a
+    loaded machine, a stopped process) is no fault; 0.35 s of control time without one is."""
+    fw, links, _ = _firmware("lockstep")
+    links.left.heartbeat_age_s = links.right.heartbeat_age_s = 30.0  # the wall clock says "silent"
+    links.left.heartbeat_t = links.right.heartbeat_t = 0.0
+    for k in range(30):
+        fw.run_tick(k, k * 0.01, 0.01)
+    assert fw.stats.fault is None
+    links.right.heartbeat_t = 0.3  # the right drive still beats; the left one fell silent at 0
+    fw.run_tick(36, 0.36, 0.01)  # 0.36 s of control time since the left drive's last heartbeat
+    assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent: no heartbeat for 0.36 s")
+
+
+def test_the_fleet_hears_a_state_at_the_scan_rate_and_at_the_last_tick() -> None:
+    fw, links, _ = _firmware("lockstep")
+    every, ticks = fw.cfg.loop.scan_every, fw.cfg.loop.ticks
+    assert [k for k in range(3 * every) if fw.fleet_tick(k)] == [every - 1, 2 * every - 1, 3 * every - 1]
+    assert fw.fleet_tick(ticks - 1)

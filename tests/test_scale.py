@@ -101,3 +101,25 @@ def test_a_loaded_machine_cannot_fault_a_lockstep_run_of_32_robots(tmp_path: Pat
     truth, ref = _truth(tmp_path), engine_sim.run(sc)
     for r in sc.robots:
         np.testing.assert_allclose(truth[f"pose_{r.id}"][:, :2], np.asarray(ref.pose[r.id])[:, :2], atol=1e-4)
+
+
+def test_the_command_line_names_the_generated_fleet_and_refuses_what_does_not_fit(tmp_path: Path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    def fleet(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=120)
+
+    ok = fleet("sim", "scale", "--robots", "3", "--duration", "0.5", "--out", str(tmp_path / "s3"))
+    assert ok.returncode == 0, ok.stderr
+    rep = json.loads((tmp_path / "s3" / "report.json").read_text())
+    assert rep["scenario"] == "scale-3" and rep["ticks"] == 50 and len(rep["robots"]) == 3
+    for args, says in (
+        (("run", "scale"), "--robots N"),
+        (("sim", "exp2", "--robots", "4"), "is for the generated scenario"),
+        (("sim", "square", "--duration", "-1"), "--duration"),
+        (("bench", "--robots", "1,4"), "between 2 and 64"),
+    ):
+        r = fleet(*args)
+        assert r.returncode == 2 and says in r.stderr.replace("\n", " "), (args, r.stderr)

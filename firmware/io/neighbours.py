@@ -38,12 +38,16 @@ PUMP_MAX = 2 * QUEUE  # states taken per drain at most: a flood must not hold th
 POLL_S = 0.0002  # lockstep: re-check for a neighbour's state this often while waiting
 HISTORY = 8  # states kept per robot for at_seq
 LEASE_MS = 1000  # session lease: a hung peer is declared gone after this
+# Lockstep: a peer that is merely slow (a loaded machine, a stopped process) must not be declared
+# gone, or the others would go on without its state and the run would no longer reproduce; a
+# peer that dies closes its connections and is gone at once whatever the lease.
+LOCKSTEP_LEASE_MS = 10_000
 
 
 MODES = ("peer", "client")
 
 
-def loopback_config(listen: Sequence[str], connect: Sequence[str], mode: str = "peer") -> zenoh.Config:
+def loopback_config(listen: Sequence[str], connect: Sequence[str], mode: str = "peer", lease_ms: int = LEASE_MS) -> zenoh.Config:
     """A zenoh config that never leaves the given endpoints: no multicast scouting, no default
     listen on all interfaces. ``client``: talk only to the router(s) in ``connect`` (a host of
     several robots, or a real fleet with a router per robot computer)."""
@@ -56,7 +60,7 @@ def loopback_config(listen: Sequence[str], connect: Sequence[str], mode: str = "
         c.insert_json5("scouting/gossip/enabled", "true")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    c.insert_json5("transport/link/tx/lease", str(lease_ms))
     c.insert_json5("transport/link/tx/keep_alive", "4")
     c.insert_json5("adminspace/enabled", "false")
     return c
@@ -109,9 +113,6 @@ class NeighbourLink:
         cc = zenoh.CongestionControl.BLOCK if self.reliable else zenoh.CongestionControl.DROP
         self._pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/state", congestion_control=cc)
         self._fleet_pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/fleet", congestion_control=cc)
-        # Per robot, the last few accepted (seq, payload): an in-neighbour's fleet-rate copy of a
-        # state already heard (and its state-key copy) is skipped, not refused as a replay.
-        self._heard_bytes: dict[int, deque[tuple[int, bytes]]] = {}
 
         # A channel drained by the control loop, not a callback: callbacks would take the GIL on
         # zenoh's threads in the middle of the loop's tick, several times per tick. Bounded both
@@ -131,7 +132,7 @@ class NeighbourLink:
         self._token = self.session.liveliness().declare_token(f"{prefix}/alive/{self.robot_id}")
 
     def _config(self) -> zenoh.Config:
-        c = loopback_config(self.listen, self.connect, self.mode)
+        c = loopback_config(self.listen, self.connect, self.mode, LOCKSTEP_LEASE_MS if self.reliable else LEASE_MS)
         if self.tls is not None:
             apply_tls(c, self.tls)
             who = robot_publishers(self.robot_id, self.fleet_ids, self.routers)
@@ -147,6 +148,12 @@ class NeighbourLink:
                 self._on_state(sample)
 
     def _on_state(self, sample: zenoh.Sample) -> None:
+        _, key_robot, kind = str(sample.key_expr).rsplit("/", 2)
+        if kind == "fleet" and self.control is not None and key_robot.isdigit() and int(key_robot) in self.control:
+            # An in-neighbour's fleet-rate copy: its every state comes on its state key, in order.
+            # Taking copies from both keys would let routers, which may reorder across keys,
+            # hand a robot a state older than one it already took (a "seq_back").
+            return
         raw = bytes(sample.payload.to_bytes())
         try:
             s = decode(raw)
@@ -161,11 +168,8 @@ class NeighbourLink:
         except ValueError:
             key_id = -1
         with self._lock:
-            if (s.seq, raw) in self._heard_bytes.get(s.robot_id, ()):
-                return  # the other copy of an in-neighbour's fleet-rate state: heard already
             if self.guard.check(s, key_id, time.time() if self.now_s is None else self.now_s) is not None:
                 return
-            self._heard_bytes.setdefault(s.robot_id, deque(maxlen=HISTORY)).append((s.seq, raw))
             self.stats.received += 1
             old = self._latest.get(s.robot_id)
             if old is None or s.seq >= old.seq:
