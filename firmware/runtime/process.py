@@ -16,6 +16,7 @@ import gc
 import json
 import math
 import os
+import select
 import signal
 import threading
 import time
@@ -277,10 +278,23 @@ class Firmware:
             age = d.heartbeat_age_at(t) if self.lockstep else d.heartbeat_age_s
             if d.emcy_codes:
                 self.stats.fault = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
-            elif age > HEARTBEAT_TIMEOUT_S:
+            elif age > HEARTBEAT_TIMEOUT_S and not (not self.lockstep and self._can_backlog()):
                 self.stats.fault = f"{name} drive silent: no heartbeat for {age:.2f} s"
             elif d.feedback.tpdo_count and not d.operation_enabled:
                 self.stats.fault = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
+
+    def _can_backlog(self) -> bool:
+        """Frames still queued on our side of the bus: after this process was itself stalled
+        (a freeze, a starved core) they are heartbeats and EMCYs not yet processed, not
+        heartbeats the drive failed to send — no silence verdict until they are read (as
+        robot_sim's watchdog does for RPDOs)."""
+        bus = getattr(self.network, "bus", None)
+        if bus is None:
+            return False
+        try:
+            return bool(select.select([bus], [], [], 0)[0])
+        except (OSError, ValueError, TypeError, NotImplementedError):
+            return False
 
     def _status(self, k: int) -> None:
         now = time.monotonic()
