@@ -1,7 +1,7 @@
 """The reference engine: the firmware's own tick (firmware.control.tick) on robot_sim's physics
 in one process, no buses. Semantics match the HIL fleet in lockstep: on tick k each robot reads
 its sensors (ground truth here), uses its in-neighbours' states of tick k-1 and every other
-robot's newest fleet-rate state (firmware.io.neighbours: the tick before each scan, and the last),
+robot's newest fleet-rate state (firmware.wire.neighbour_state.fleet_tick),
 commands its wheels in counts/s, publishes."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from firmware.control.tick import RobotTick, TickInputs
 from firmware.io.radio import Inbox
 from firmware.laws.geometry import Pose
 from firmware.laws.obstacles import RangeScan
-from firmware.wire.neighbour_state import RobotState
+from firmware.wire.neighbour_state import RobotState, fleet_tick
 from hil.build import robot_config, scan_every, world
 from hil.recording import Recording
 from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
@@ -82,7 +82,7 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
                 getattr(sim, side).target_counts_per_s = 0
             outgoing[rid] = out.state
         published = outgoing
-        to_fleet = k % every == every - 1 or k == sc.ticks - 1
+        to_fleet = fleet_tick(k, every, sc.ticks)
         if to_fleet:
             fleet_rate |= outgoing
         if inboxes is not None:

@@ -2,7 +2,7 @@
 
 canopen's ``Network.connect`` starts a python-can ``Notifier`` thread per bus; with one bus per
 robot, a 32-robot world had 32 reading threads contending for one interpreter lock, and every
-frame cost a thread wake-up and a GIL hand-over (docs/architecture.md §1, "Scale"). Here one
+frame cost a thread wake-up and a GIL hand-over (docs/architecture.md §1). Here one
 thread waits on all the buses' sockets at once and hands each frame to its bus's canopen
 ``Network`` through the network's own listeners (canopen's ``MessageListener``), exactly what
 the notifier would have done, so the drives see the same calls in the same order per bus.

@@ -81,7 +81,7 @@ class EmulatedDrive:
         self._heartbeat_ms = 0
         if sim_clock:
             # Lockstep: the heartbeat producer runs on the simulator's clock, not canopen's
-            # wall-clock timer thread (the simulator calls heartbeat_due each tick). Time in a
+            # wall-clock timer thread (the simulator calls send_heartbeat_if_due each tick). Time in a
             # lockstep run is the simulator's: a loaded machine that stretches the wall clock
             # must not look like a silent drive to the master's heartbeat consumer.
             self.local.nmt.start_heartbeat = self._start_sim_heartbeat  # type: ignore[method-assign]
@@ -96,7 +96,7 @@ class EmulatedDrive:
     def _start_sim_heartbeat(self, heartbeat_time_ms: int) -> None:
         self._heartbeat_ms = heartbeat_time_ms
 
-    def heartbeat_due(self, tick: int, dt_s: float) -> None:
+    def send_heartbeat_if_due(self, tick: int, dt_s: float) -> None:
         """Lockstep: send the heartbeat (0x700 + node, NMT state) if tick k is on its period."""
         every = round(self._heartbeat_ms / (1000.0 * dt_s))
         if every > 0 and tick % every == 0:

@@ -245,7 +245,7 @@ class SimServer:
             self._inject(rid, self.tick)
             self._send_sensors(rid, self.tick)
             for d in bus.drives:
-                d.heartbeat_due(self.tick, self.opt.dt_s)  # on the simulator's clock (robot_sim.drive)
+                d.send_heartbeat_if_due(self.tick, self.opt.dt_s)  # on the simulator's clock (robot_sim.drive)
                 d.send_tpdos()
             bus.answered += 1
             bus.answered_at = time.monotonic()

@@ -11,7 +11,7 @@ import pytest
 
 from firmware.io.radio import Inbox, LinkQuality, NetworkModel, Partition, RadioRange
 from firmware.laws.geometry import Pose
-from firmware.wire.neighbour_state import RobotState
+from firmware.wire.neighbour_state import RobotState, fleet_tick
 from hil import engine_sim, metrics, scenario
 from hil.scenario import ScenarioError, parse
 
@@ -135,7 +135,7 @@ def test_reference_engine_under_loss_delay_and_jitter_keeps_the_square() -> None
     drops = [v["dropped"] for v in rec.network.values()]
     # What went on the air: each in-neighbour's every state, every other robot's every 10th
     # (the fleet rate, firmware.io.neighbours); a fifth of it lost.
-    fleet = sum(1 for k in range(sc.ticks) if k % 10 == 9 or k == sc.ticks - 1)
+    fleet = sum(fleet_tick(k, 10, sc.ticks) for k in range(sc.ticks))
     ids = [r.id for r in sc.robots]
     sent = sum(sc.ticks if j in sc.in_neighbours(r) else fleet for r in ids for j in ids if j != r)
     assert all(d > 0 for d in drops) and math.isclose(sum(drops) / sent, 0.2, abs_tol=0.02)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from firmware.wire.neighbour_state import fleet_tick
 from hil import engine_sim, fleet_run, scenario
 
 pytestmark = pytest.mark.fleet
@@ -31,8 +32,8 @@ def _truth(out: Path) -> dict[str, np.ndarray]:
 
 
 def _fleet_ticks(ticks: int, every: int) -> int:
-    """How many of a run's ticks go to the whole fleet (firmware.runtime.process.Firmware.fleet_tick)."""
-    return sum(1 for k in range(ticks) if k % every == every - 1 or k == ticks - 1)
+    """How many of a run's ticks go to the whole fleet."""
+    return sum(fleet_tick(k, every, ticks) for k in range(ticks))
 
 
 def test_scale_8_in_lockstep_is_exact_equals_the_reference_and_hears_only_what_it_needs(tmp_path: Path) -> None:

@@ -154,9 +154,8 @@ class NeighbourLink:
             # Taking copies from both keys would let routers, which may reorder across keys,
             # hand a robot a state older than one it already took (a "seq_back").
             return
-        raw = bytes(sample.payload.to_bytes())
         try:
-            s = decode(raw)
+            s = decode(bytes(sample.payload.to_bytes()))
         except MessageError:
             with self._lock:
                 self.stats.rejected += 1

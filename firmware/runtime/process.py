@@ -40,7 +40,7 @@ from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
 from firmware.runtime.realtime import set_all_threads_realtime
 from firmware.runtime.stats import LoopStats, PhaseTimer
-from firmware.wire.neighbour_state import RobotState
+from firmware.wire.neighbour_state import RobotState, fleet_tick
 
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
 CHECKPOINT_S = 1.0  # the statistics file is rewritten this often: a kill -9 loses at most this much
@@ -226,11 +226,8 @@ class Firmware:
         return self.left.feedback.velocity_counts_per_s, self.right.feedback.velocity_counts_per_s
 
     def fleet_tick(self, k: int) -> bool:
-        """Whether tick k's state also goes to the whole fleet (its fleet-rate key): the tick
-        before each scan, so a scan is judged on the fleet's states of the tick before it, and
-        the last tick, which every robot waits for before it leaves."""
         lp = self.cfg.loop
-        return k % lp.scan_every == lp.scan_every - 1 or k == lp.ticks - 1
+        return fleet_tick(k, lp.scan_every, lp.ticks)
 
     def _await_lockstep_inputs(self, k: int, t: float) -> None:
         """Tick k's pose fix (and scan), every live in-neighbour's state of tick k-1, and every
@@ -278,7 +275,7 @@ class Firmware:
             age = d.heartbeat_age_at(t) if self.lockstep else d.heartbeat_age_s
             if d.emcy_codes:
                 self.stats.fault = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
-            elif age > HEARTBEAT_TIMEOUT_S and not (not self.lockstep and self._can_backlog()):
+            elif age > HEARTBEAT_TIMEOUT_S and (self.lockstep or not self._can_backlog()):
                 self.stats.fault = f"{name} drive silent: no heartbeat for {age:.2f} s"
             elif d.feedback.tpdo_count and not d.operation_enabled:
                 self.stats.fault = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"

@@ -53,6 +53,13 @@ class RobotState:
         return bool(f)
 
 
+def fleet_tick(k: int, every: int, ticks: int) -> bool:
+    """Whether tick k's state also goes to the whole fleet (the ``fleet`` key, firmware.io.neighbours):
+    the tick before each range scan (every ``every``-th), so a scan is judged on the fleet's states
+    of the tick before it, and a run's last tick, which every robot waits for before it leaves."""
+    return k % every == every - 1 or k == ticks - 1
+
+
 # Wire layout of RobotState, little-endian: version u8, robot_id u16, seq u32, stamp f64, x, y,
 # heading, v, omega f64, role u8 (0 follower, 1 leader), ref_position 2 x f64, ref_velocity 2 x f64.
 _WIRE = struct.Struct("<BHIdddddd B dddd".replace(" ", ""))
