@@ -113,6 +113,7 @@ class Wiring:
     datum: tuple[float, float, float] = DEFAULT_DATUM
     signing_key_file: str | None = None
     tlog: str | None = None
+    tlog_epoch_s: float | None = None  # lockstep: the recording's epoch (hil.run_mcap), the tlog in run time
     stats: str | None = None
 
 
@@ -149,7 +150,7 @@ def firmware_config(
     w = wiring
     gcs = None
     if w.gcs is not None:
-        gcs = fwcfg.GcsSection(w.gcs[0], w.gcs[1], w.datum, w.signing_key_file, w.tlog)
+        gcs = fwcfg.GcsSection(w.gcs[0], w.gcs[1], w.datum, w.signing_key_file, w.tlog, w.tlog_epoch_s)
     loop = fwcfg.LoopSection(
         clock=clock,
         dt_s=sc.dt_s,

@@ -53,7 +53,7 @@ class BusMonitor:
             return
         self.frames += 1
         self.bits += frame_bits(msg.dlc)
-        svc = _service(msg.arbitration_id)
+        svc = service(msg.arbitration_id)
         self.by_service[svc] = self.by_service.get(svc, 0) + 1
 
     def read_queued(self) -> int:
@@ -126,7 +126,8 @@ def _grow_receive_buffer(bus: can.BusABC) -> None:
                 continue
 
 
-def _service(cob: int) -> str:
+def service(cob: int) -> str:
+    """The CANopen service of a COB-ID (predefined connection set)."""
     if cob == 0x000:
         return "NMT"
     if cob == 0x080:

@@ -15,7 +15,7 @@ from rich.table import Table
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum, parse_datum
 from firmware.gcs.signing import robot_passphrase, sysid_of
-from hil import engine_sim, report, scenario
+from hil import engine_sim, report, run_mcap, scenario, terminal
 from hil.reproduce import reproduce
 
 EXIT_BAD_INPUT = 2
@@ -95,16 +95,32 @@ def cmd_sim(a: argparse.Namespace) -> int:
         transient=True,
     ) as bar:
         task = bar.add_task("run", total=sc.ticks)
-        rec = engine_sim.run(sc, progress=lambda k, n: bar.update(task, completed=k))
-    rep = report.write(sc, rec, "sim", dest)
-    m = rep["metrics"]
+        dest.mkdir(parents=True, exist_ok=True)
+        mc = run_mcap.open_run(sc, _scenario_name(a), dest, engine="sim", live_port=_live_port(a))
+        if mc.server is not None:
+            err.print(f"live view: ws://127.0.0.1:{mc.server.port} (Foxglove / Lichtblick: Open connection)")
+        rec = engine_sim.run(sc, progress=lambda k, n: bar.update(task, completed=k), on_batch=mc.feed)
+        mc.deaths(rec.deaths)
+    rep = report.write(sc, rec, "sim", dest, recording=mc.close())
     err.print(f"{sc.ticks} ticks in {time.perf_counter() - t0:.1f} s -> {dest}/report.json")
-    t = Table("metric", "value")
-    for k, v in m.items():
-        t.add_row(k, json.dumps(v) if not isinstance(v, float) else f"{v:.4g}")
-    out.print(t)
+    out.print(terminal.metrics_table(rep["metrics"]))
     out.print(_safety_line(rep))
+    out.print(terminal.recording_line(rep.get("recording")), highlight=False)
     return 0
+
+
+LIVE_DEFAULT_PORT = 8765  # Foxglove's and Lichtblick's default for a WebSocket connection
+
+
+def _live_port(a: argparse.Namespace) -> int | None:
+    return None if getattr(a, "live", None) is None else int(a.live)
+
+
+def _live_option(s: argparse.ArgumentParser) -> None:
+    s.add_argument(
+        "--live", nargs="?", type=int, const=LIVE_DEFAULT_PORT, metavar="PORT",
+        help=f"serve the recording's channels live on ws://127.0.0.1:PORT (default {LIVE_DEFAULT_PORT}; 0: any free port)",
+    )  # fmt: skip
 
 
 def _safety_line(rep: dict) -> str:
@@ -163,6 +179,65 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
 LOG_EVERY_S = 1.0  # fleet run's progress lines when its output is not a terminal
 
 
+VM_WHY_LOCKSTEP = (
+    "the VM emulates its CPUs in software (no KVM), about 15x slower than this machine: a 100 Hz realtime loop "
+    "cannot keep its deadlines there, while lockstep gives the same run at any speed"
+)
+
+
+def _run_in_vm(a: argparse.Namespace, name: str, sc: scenario.Scenario) -> int:
+    """`fleet run SCENARIO --vm`: the same command inside the QEMU VM on SocketCAN vcan, its run
+    directory written straight into the host's (shared read-write with the guest)."""
+    from hil import vm
+
+    if a.hosts:
+        err.print("[bold red]error:[/] --vm runs the fleet on one (virtual) host: leave out --hosts")
+        return EXIT_BAD_INPUT
+    if a.transport == "loopback":
+        err.print("[bold red]error:[/] --vm is there for SocketCAN: leave out --transport loopback (or drop --vm)")
+        return EXIT_BAD_INPUT
+    dest = Path(a.out or f"runs/{sc.name}-hil").resolve()
+    dest.mkdir(parents=True, exist_ok=True)
+    clock = a.clock or "lockstep"
+    if a.clock is None:
+        err.print(f"--vm: lockstep, because {VM_WHY_LOCKSTEP}", highlight=False)
+    if a.live is not None:
+        err.print("--vm: no live server (it would listen inside the VM, which has no network to this host); "
+                  "progress is shown here, and the recording comes back in the run directory", highlight=False)  # fmt: skip
+    inner = [sys.executable, "-m", "hil.cli", "run", *_vm_argv(sys.argv[1:]), "--out", str(dest), "--clock", clock,
+             "--transport", "socketcan"]  # fmt: skip
+    try:
+        rc, _ = vm.run(inner, cwd=Path.cwd(), rw_dirs=(dest,), on_line=lambda ln: err.print(ln, highlight=False, markup=False))
+    except vm.VmError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+    err.print(f"--vm: the run directory is here: {dest}", highlight=False)
+    return rc
+
+
+def _vm_argv(argv: list[str]) -> list[str]:
+    """`fleet run ...`'s own arguments for the guest: without --vm, --live, and the options the
+    VM run sets itself (--out, --clock, --transport)."""
+    args = argv[argv.index("run") + 1 :]
+    out, skip = [], 0
+    for k, x in enumerate(args):
+        if skip:
+            skip -= 1
+            continue
+        key = x.split("=", 1)[0]
+        if key in ("--vm",):
+            continue
+        if key in ("--out", "--clock", "--transport"):
+            skip = 0 if "=" in x else 1
+            continue
+        if key == "--live":
+            nxt = args[k + 1] if k + 1 < len(args) else ""
+            skip = 1 if "=" not in x and nxt.isdigit() else 0
+            continue
+        out.append(x)
+    return out
+
+
 def cmd_run(a: argparse.Namespace) -> int:
     from rich.live import Live
 
@@ -171,6 +246,9 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     name = _scenario_name(a)
     sc = _impaired(_load(name), a)
+    if a.vm:
+        return _run_in_vm(a, name, sc)
+    a.clock = a.clock or "realtime"
     _endpoint(a.gcs)
     _datum(a.datum)
     _fleet_secret(a.signing_secret_file)  # bad input stops here, before any process starts
@@ -192,6 +270,8 @@ def cmd_run(a: argparse.Namespace) -> int:
                 f"t = {prog['t']:.2f} / {sc.duration_s:g} s ({rate:.2f}x real time), "
                 f"formation error {'-' if fe is None else f'{fe:.3f} m'}, collisions {prog['collisions']}",
             )
+        if bench.live_url:
+            t.add_row("live view", bench.live_url)
         for c in bench.children[1:]:
             st = [m for m in c.lines if "tick" in m]
             last = st[-1] if st else {}
@@ -202,9 +282,13 @@ def cmd_run(a: argparse.Namespace) -> int:
         return t
 
     last_line = [0.0]
+    told = [False]
 
     def plain(bench: fleet_run.Bench) -> None:
         """Not on a terminal (CI, a log file): a line every LOG_EVERY_S instead of a live table."""
+        if bench.live_url and not told[0]:
+            told[0] = True
+            err.print(f"live view: {bench.live_url} (Foxglove / Lichtblick: Open connection)", highlight=False)
         prog = bench.sim_progress()
         if prog is None or time.perf_counter() - last_line[0] < LOG_EVERY_S:
             return
@@ -219,6 +303,7 @@ def cmd_run(a: argparse.Namespace) -> int:
             result = fleet_run.run(
                 sc, name, dest, a.clock, a.transport, on_progress=show, gcs=gcs,
                 on_robot_failure=a.on_robot_failure, hosts=a.hosts, insecure=a.insecure,
+                live_port=_live_port(a), compare=a.compare,
             )  # fmt: skip
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
@@ -228,26 +313,34 @@ def cmd_run(a: argparse.Namespace) -> int:
         err.print(f"[bold red]run failed:[/] {result.failure}")
     err.print(f"done in {time.perf_counter() - t0:.1f} s -> {dest}/report.json")
     if "metrics" in rep:
-        t = Table("metric", "value")
-        for k, v in rep["metrics"].items():
-            t.add_row(k, json.dumps(v) if not isinstance(v, float) else f"{v:.4g}")
-        out.print(t)
+        out.print(terminal.metrics_table(rep["metrics"]))
         out.print(_safety_line(rep))
-        lt = Table("robot", "ticks", "overruns", "period err p99 [ms]", "compute p99 [ms]", "CAN load [%]", "fault")
-        for rid, lp in rep["loop"].items():
-            c = rep["can"].get(rid, {})
-            p99 = lp["period_error_p99_s"]
-            lt.add_row(
-                rid,
-                str(lp["ticks"]),
-                str(lp["overruns"]),
-                "-" if p99 is None else f"{1e3 * p99:.3f}",
-                f"{1e3 * lp['compute_p99_s']:.3f}" if lp["compute_p99_s"] is not None else "-",
-                f"{c.get('bus_load_pct', 0):.1f}",
-                str(lp["fault"] or "-"),
-            )
-        out.print(lt)
+        out.print(terminal.loop_table(rep))
+        if "fidelity" in rep:
+            out.print(terminal.fidelity_table(rep["fidelity"]))
+        out.print(terminal.recording_line(rep.get("recording")), highlight=False)
     return 1 if result.failure else 0
+
+
+def cmd_replay(a: argparse.Namespace) -> int:
+    from hil import replay
+
+    run_dir = Path(a.dir)
+    dest = Path(a.out) if a.out else run_dir / "replay.gif"
+    try:
+        run = replay.load(run_dir)
+        with Progress(TextColumn(f"[bold]replay[/] {dest.name}"), BarColumn(), TextColumn("{task.completed}/{task.total} frames"),
+                      TimeElapsedColumn(), console=err, transient=True) as bar:  # fmt: skip
+            task = bar.add_task("frames", total=None)
+            frames = replay.render(run, dest, speed=a.speed, fps=a.fps,
+                                   progress=lambda i, n: bar.update(task, completed=i + 1, total=n))  # fmt: skip
+    except replay.ReplayError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+    span = run.rec.t[-1]
+    err.print(f"{frames} frames ({span:.1f} s of sim time at {a.speed:g}x, {a.fps} fps) from {run.source} -> {dest}",
+              highlight=False)  # fmt: skip
+    return 0
 
 
 def cmd_firmware(a: argparse.Namespace) -> int:
@@ -668,6 +761,7 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="run a scenario in the in-process reference engine")
     s.add_argument("scenario", help="built-in name (see `fleet scenarios`) or path to a .toml file")
     s.add_argument("--out", help="output directory (default runs/<name>-sim)")
+    _live_option(s)
     _network_options(s)
     s.set_defaults(func=cmd_sim)
     s = sub.add_parser("reproduce", help="run the paper's experiments and compare with its numbers")
@@ -676,7 +770,7 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("run", help="run a scenario on the HIL fleet: real processes, CAN, zenoh, MAVLink")
     s.add_argument("scenario", help="built-in name or path to a .toml file")
     s.add_argument("--out", help="output directory (default runs/<name>-hil)")
-    s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    s.add_argument("--clock", choices=("realtime", "lockstep"), help="default realtime (with --vm: lockstep)")
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
     s.add_argument(
         "--hosts", type=int, default=0, metavar="N",
@@ -691,9 +785,21 @@ def parser() -> argparse.ArgumentParser:
         "--insecure", action="store_true",
         help="plain, unauthenticated zenoh: no per-run CA, certificates or access control (said in the live view and report)",
     )  # fmt: skip
+    _live_option(s)
+    s.add_argument("--compare", action="store_true", help="also run the reference engine: report.json 'fidelity', fidelity.png")
+    s.add_argument(
+        "--vm", action="store_true",
+        help="run it in the QEMU VM on SocketCAN vcan (lockstep unless --clock says; the run directory comes back here)",
+    )  # fmt: skip
     _gcs_options(s, fleet=True)
     _network_options(s)
     s.set_defaults(func=cmd_run)
+    s = sub.add_parser("replay", help="an animation (GIF, MP4) of a run from its recording or trajectories.csv")
+    s.add_argument("dir", help="the run's directory (fleet sim / fleet run --out)")
+    s.add_argument("--out", help="the animation: .gif (Pillow) or .mp4 (needs ffmpeg); default DIR/replay.gif")
+    s.add_argument("--speed", type=float, default=1.0, help="sim seconds per second of animation (default %(default)s)")
+    s.add_argument("--fps", type=int, default=15, help="frames per second (default %(default)s)")
+    s.set_defaults(func=cmd_replay)
     s = sub.add_parser("firmware", help="one robot's firmware process (what a real robot runs)")
     s.add_argument("--robot-id", type=int, required=True)
     s.add_argument("--scenario", required=True, help="gives the robot's controller, gains, neighbours")

@@ -21,9 +21,11 @@ from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 from robot_sim.world import World
 
 ProgressFn = Callable[[int, int], None]
+BatchFn = Callable[[Recording, int], None]  # (the recording so far, samples in it): a recorder's feed
+BATCH_TICKS = 10
 
 
-def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
+def run(sc: Scenario, progress: ProgressFn | None = None, on_batch: BatchFn | None = None) -> Recording:
     w = world(sc)
     ticks = {r.id: RobotTick(robot_config(sc, r), Pose(*w.robots[r.id].pose_tuple())) for r in sc.robots}
     rec = Recording([r.id for r in sc.robots], sc.dt_s)
@@ -40,6 +42,8 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
     for k in range(sc.ticks + 1):
         t = k * sc.dt_s
         _sample(rec, w, t, avoiding)
+        if on_batch is not None and (k % BATCH_TICKS == 0 or k == sc.ticks):
+            on_batch(rec, k + 1)
         if k == sc.ticks:
             break
         outgoing: dict[int, RobotState] = {}
@@ -53,6 +57,7 @@ def run(sc: Scenario, progress: ProgressFn | None = None) -> Recording:
             if k % every == 0 and not dropout:
                 ranges = w.range_scan(rid, sc.sensors.range_sectors, sc.sensors.range_max_m)
                 scan = RangeScan(list(ranges), 0.0, inc, sc.sensors.range_max_m)
+                rec.scans.append((t, rid, ranges))
             own = None if dropout else Pose(*sim.pose_tuple())  # pose fix: ground truth every tick here
             if inboxes is None:
                 heard = {j: s for j, s in fleet_rate.items() if j not in sources[rid] and j != rid}

@@ -25,11 +25,12 @@ from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
 from firmware.io.zenoh_security import router_name
 from firmware.runtime.config import ZenohTlsSection
 from firmware.runtime.realtime import set_realtime_priority
-from hil import can_monitor, fates, keys, metrics, reaper, report, resources, run_files
+from hil import can_monitor, engine_sim, fates, fidelity, keys, metrics, reaper, report, resources, run_files, run_mcap
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import BusError, resolve
 from hil.hosts import Host, HostNetwork, check_can_make_hosts, placement
 from hil.recording import Recording
+from hil.run_follower import HilRecorder
 from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 from hil.udp_relay import UdpRelay
 
@@ -155,8 +156,14 @@ class Bench:
         on_robot_failure: str = "continue",
         hosts: int = 0,
         insecure: bool = False,
+        live_port: int | None = None,
+        compare: bool = False,
     ) -> None:
         self.gcs = gcs
+        self.compare = compare  # also run the reference engine and report the fidelity (hil.fidelity)
+        self.live_port = live_port  # serve the recording's channels live on 127.0.0.1 (foxglove-sdk)
+        self.recorder: HilRecorder | None = None
+        self.recording: dict[str, Any] | None = None
         self.insecure = insecure  # plain zenoh: no certificates, no access control (said in the report)
         self.keys: keys.FleetKeys | None = None
         self.passphrases: dict[int, Path] = {}  # each robot's MAVLink signing passphrase file
@@ -327,6 +334,7 @@ class Bench:
                 datum=self.gcs.datum_tuple(),
                 signing_key_file=None if rid not in self.passphrases else str(self.passphrases[rid]),
                 tlog=str(self.out / "mavlink" / f"robot{rid}.tlog") if self.gcs.endpoint != "none" else None,
+                tlog_epoch_s=run_mcap.RUN_EPOCH_NS / 1e9 if self.clock == "lockstep" else None,
                 stats=str(self.out / f"firmware{rid}.json"),
             )
             cfg = firmware_config(self.fw_sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY)
@@ -334,10 +342,13 @@ class Bench:
             path.write_text(cfg.to_json())
             fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
         self._await_ready(fws)
+        self._open_recording()
         assert sim.proc.stdin is not None
         sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
         sim.proc.stdin.flush()
         self.go_wall_s = time.time()
+        if self.recorder is not None:
+            self.recorder.start(None if self.clock == "lockstep" else self.go_wall_s)
         self.startup_s = time.monotonic() - self.started_s
         listener = [] if self.listener is None else [self.listener]
         self.cpu.start(c.proc.pid for c in [*self.children, *self.infra, *listener])
@@ -346,6 +357,24 @@ class Bench:
                 threading.Thread(target=self._freeze, args=(f,), daemon=True).start()
         for part, cut in self.link_plan:
             threading.Thread(target=self._cut_links, args=(part, cut), daemon=True).start()
+
+    def _open_recording(self) -> None:
+        """run.mcap, followed from the run's files by a thread of this process (hil.run_follower).
+        Lockstep: the fixed run epoch (the same run, the same file); realtime: the wall at "go"."""
+        mc = run_mcap.open_run(self.sc, self.scenario_arg, self.out, engine="hil", live_port=self.live_port, clock=self.clock,
+                               transport=self.transport)  # fmt: skip
+        self.recorder = HilRecorder(mc, self.out, self.ids, self.clock == "lockstep", self.sc.dt_s)
+
+    @property
+    def live_url(self) -> str | None:
+        mc = None if self.recorder is None else self.recorder.mc
+        return None if mc is None or mc.server is None else f"ws://127.0.0.1:{mc.server.port}"
+
+    def finish_recording(self) -> None:
+        """After every process has ended and the listener has drained: the rest of the recording."""
+        if self.recorder is not None:
+            self.recording = self.recorder.stop(self._deaths())
+            self.recorder = None
 
     # -- credentials -------------------------------------------------------------------------
     def _make_keys(self) -> None:
@@ -472,6 +501,8 @@ class Bench:
             # even when robot_sim's death then ends the run.
             for c in [*self.children[1:], *self.children[:1]]:
                 rc = c.proc.poll()
+                if rc is not None and c.robot is not None and self.recorder is not None:
+                    self.recorder.finished.add(c.robot)  # its bus's SYNCs have ended: it holds no batch up
                 if rc is None or rc == 0:  # 0: finished its ticks (or stopped cleanly by us)
                     continue
                 if self.failure is None and not self._stopping:
@@ -665,7 +696,7 @@ class Bench:
             raise RuntimeError(str(e)) from None
         seconds = rec.t[-1] if rec.t else 0.0
         loop, zen, gcs, net = run_files.firmware_stats(self.out, self.ids, rec)
-        rep = report.write(self.sc, rec, "hil", self.out)
+        rep = report.write(self.sc, rec, "hil", self.out, recording=self.recording)
         rep["loop"] = loop
         counts, listener = self.can_counters()
         rep["can"] = {str(rid): can_monitor.summary(counts[b.label], seconds) | {"bus": b.label}
@@ -705,6 +736,12 @@ class Bench:
         rep["wall_s"] = wall_s  # the world's loop, start-up excluded
         rep["resources"] = self.resources(len(rec.t) - 1)
         rep["realtime_factor"] = seconds / wall_s if wall_s > 0 else None
+        if self.compare:
+            ref = engine_sim.run(self.sc)
+            rep["fidelity"] = fidelity.compare(self.sc, rec, ref)
+            if ref.not_played:
+                rep["fidelity"]["faults_not_played_by_reference"] = ref.not_played
+            fidelity.plot(self.sc, rec, ref, rep["fidelity"], self.out / "fidelity.png")
         (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
         return rep
 
@@ -798,10 +835,13 @@ def run(
     on_robot_failure: str = "continue",
     hosts: int = 0,
     insecure: bool = False,
+    live_port: int | None = None,
+    compare: bool = False,
 ) -> RunResult:
     bench = Bench(
-        sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts, insecure=insecure
-    )
+        sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts, insecure=insecure,
+        live_port=live_port, compare=compare,
+    )  # fmt: skip
 
     def on_sigint(*_: object) -> None:
         bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure
@@ -815,6 +855,7 @@ def run(
     finally:
         signal.signal(signal.SIGINT, old)
         bench.stop()
+        bench.finish_recording()
     try:
         rep = bench.collect()
     except RuntimeError as e:

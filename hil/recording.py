@@ -28,6 +28,7 @@ class Recording:
     deaths: dict[int, dict[str, object]] = field(default_factory=dict)  # reference engine: the planned kills
     safety: dict[int, dict[str, Any]] = field(default_factory=dict)  # per robot: the safety layer's activity
     network: dict[int, dict[str, object]] = field(default_factory=dict)  # per receiver: the radio's drops, delays, edge up-time
+    scans: list[tuple[float, int, np.ndarray]] = field(default_factory=list)  # (t, robot, ranges [m]) as sensed, in time order
 
     def __post_init__(self) -> None:
         for rid in self.robot_ids:

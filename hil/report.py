@@ -16,7 +16,7 @@ from hil.scenario import Scenario
 REPORT_KEYS = ("scenario", "engine", "dt_s", "duration_s", "ticks", "robots", "metrics")
 # Sections present when the run has them: the safety layer on (the default), an impaired network,
 # planned faults.
-OPTIONAL_KEYS = ("safety", "network", "fates", "faults_not_played", "neighbours")
+OPTIONAL_KEYS = ("safety", "network", "fates", "faults_not_played", "neighbours", "recording")
 
 
 def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
@@ -77,9 +77,12 @@ def write_trajectories(rec: Recording, path: Path) -> None:
                 )
 
 
-def write(sc: Scenario, rec: Recording, engine: str, out: Path) -> dict[str, Any]:
+def write(sc: Scenario, rec: Recording, engine: str, out: Path, recording: dict[str, Any] | None = None) -> dict[str, Any]:
+    """report.json, trajectories.csv and the plots; recording: what run.mcap holds (hil.run_mcap)."""
     out.mkdir(parents=True, exist_ok=True)
     report = build(sc, rec, engine)
+    if recording is not None:
+        report["recording"] = recording
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     write_trajectories(rec, out / "trajectories.csv")
     plots.trajectories(sc, rec, out / "trajectories.png")

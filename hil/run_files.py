@@ -49,26 +49,58 @@ def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[s
 
 def load_journal(path: Path, dt: float) -> Recording | None:
     """robot_sim's truth journal (robot_sim.server.Journal): every whole row it flushed."""
-    meta = path.with_name(path.name + ".json")
-    if not path.exists() or not meta.exists():
+    f = JournalFollower(path, dt)
+    if not f.ready():
         return None
-    head = json.loads(meta.read_text())
-    ids, per = head["robots"], len(head["per_robot"])
-    width = 2 + per * len(ids)
-    raw = np.frombuffer(path.read_bytes(), dtype="<f8")
-    rows = raw[: len(raw) // width * width].reshape(-1, width)  # a row cut by the kill is dropped
-    if not len(rows):
-        return None
-    rec = Recording(ids, dt)
-    rec.t = [float(x) for x in rows[:, 0]]
-    for k, rid in enumerate(ids):
-        c = rows[:, 2 + per * k : 2 + per * (k + 1)]
-        rec.pose[rid] = [tuple(map(float, p)) for p in c[:, 0:3]]
-        rec.v[rid], rec.omega[rid], rec.clearance[rid] = (list(map(float, c[:, j])) for j in (3, 4, 5))
-        rec.avoiding[rid] = [False] * len(rec.t)
-        rec.path_length_m[rid] = float(c[-1, 6])
-    rec.collisions = int(rows[-1, 1])
-    return rec
+    rec = Recording(f.ids, dt)
+    f.read_into(rec)
+    return rec if rec.t else None
+
+
+class JournalFollower:
+    """Reads robot_sim's truth and scan journals as they grow (robot_sim.server.Journal): each
+    call appends the whole rows flushed since the last one to a Recording."""
+
+    def __init__(self, path: Path, dt: float) -> None:
+        self.path, self.dt = path, dt
+        self.ids: list[int] = []
+        self._per = self._sectors = 0
+        self._pos = {"truth": 0, "scans": 0}
+
+    def ready(self) -> bool:
+        meta = self.path.with_name(self.path.name + ".json")
+        if not self.ids and self.path.exists() and meta.exists():
+            head = json.loads(meta.read_text())
+            self.ids, self._per, self._sectors = head["robots"], len(head["per_robot"]), head.get("scan_sectors", 0)
+        return bool(self.ids)
+
+    def _rows(self, name: str, path: Path, width: int) -> np.ndarray:
+        with path.open("rb") as f:
+            f.seek(self._pos[name])
+            data = f.read()
+        whole = len(data) // (8 * width) * 8 * width  # a row cut by a flush or a kill waits (or is dropped)
+        self._pos[name] += whole
+        return np.frombuffer(data[:whole], dtype="<f8").reshape(-1, width)
+
+    def read_into(self, rec: Recording) -> None:
+        if not self.ready():
+            return
+        rows = self._rows("truth", self.path, 2 + self._per * len(self.ids))
+        if len(rows):
+            rec.t += rows[:, 0].tolist()
+            for k, rid in enumerate(self.ids):
+                c = rows[:, 2 + self._per * k : 2 + self._per * (k + 1)]
+                rec.pose[rid] += [tuple(p) for p in c[:, 0:3].tolist()]
+                rec.v[rid] += c[:, 3].tolist()
+                rec.omega[rid] += c[:, 4].tolist()
+                rec.clearance[rid] += c[:, 5].tolist()
+                rec.avoiding[rid] += [False] * len(rows)
+                rec.path_length_m[rid] = float(c[-1, 6])
+            rec.collisions = int(rows[-1, 1])
+        scans = self.path.with_name("scans.journal")
+        if self._sectors and scans.exists():
+            for r in self._rows("scans", scans, 2 + self._sectors):
+                rec.scans.append((float(r[0]), int(r[1]), r[2:].copy()))
 
 
 def firmware_stats(out: Path, ids: list[int], rec: Recording) -> tuple[dict[str, Any], ...]:

@@ -7,6 +7,7 @@ field and the reason (the CLI turns it into exit code 2).
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, fields, replace
@@ -498,6 +499,16 @@ BUILTIN_PACKAGE = "hil.scenarios"
 
 def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files(BUILTIN_PACKAGE).iterdir() if p.name.endswith(".toml"))
+
+
+def source(name_or_path: str) -> tuple[str, bytes]:
+    """(file name, bytes) of a scenario's source, as a recording attaches it: the TOML, or for a
+    generated one the document it was generated as (JSON)."""
+    if (m := generated.NAME.match(name_or_path)) and not Path(name_or_path).exists():
+        return f"{name_or_path}.json", json.dumps(generated.scale_doc(int(m.group(1))), indent=1).encode()
+    if name_or_path in builtin_names():
+        return f"{name_or_path}.toml", resources.files(BUILTIN_PACKAGE).joinpath(f"{name_or_path}.toml").read_bytes()
+    return Path(name_or_path).name, Path(name_or_path).read_bytes()
 
 
 def load(name_or_path: str) -> Scenario:

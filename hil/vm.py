@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -80,8 +81,13 @@ def setup(log: Callable[[str], None] = print) -> None:
         _run(["depmod", "-b", str(CACHE / "root"), version])
 
 
-def run(command: list[str], cwd: Path, timeout_s: float = BOOT_TIMEOUT_S) -> tuple[int, str]:
-    """Run command in the VM (vcan0..vcan3 up, as root, in cwd); (exit code, its output)."""
+def run(
+    command: list[str], cwd: Path, timeout_s: float = BOOT_TIMEOUT_S, rw_dirs: tuple[Path, ...] = (),
+    on_line: Callable[[str], None] | None = None,
+) -> tuple[int, str]:  # fmt: skip
+    """Run command in the VM (vcan0..vcan3 up, as root, in cwd); (exit code, its output).
+    rw_dirs: host folders the guest writes into (the rest of the host's file system is read-only
+    there: what it writes elsewhere is lost). on_line: each line of output as it comes."""
     left = missing()
     if left:
         raise VmError("VM not set up: missing " + "; ".join(left))
@@ -92,26 +98,52 @@ def run(command: list[str], cwd: Path, timeout_s: float = BOOT_TIMEOUT_S) -> tup
         inner = " ".join(_quote(c) for c in command)
         # The links come from `fleet vcan up`, so the VM exercises that command too.
         up = f"{_quote(sys.executable)} -m hil.cli vcan up {VCAN_LINKS}"
-        script = f"modprobe vcan && cd {_quote(str(cwd))} && {up} && {inner}"
+        # matplotlib's cache: the guest's home is read-only, and every process would say so.
+        script = f"export MPLCONFIGDIR={share}/mpl && modprobe vcan && cd {_quote(str(cwd))} && {up} && {inner}"
         # virtme-ng's own exit status and console are not reliable: the guest writes both to a
         # shared folder instead.
         wrapped = f"(sh -c {_quote(script)}) > {share}/out 2>&1; echo $? > {share}/rc"
         env = {**os.environ, "PATH": f"{Path(vng).parent}:{os.environ.get('PATH', '')}", "PYTHONDONTWRITEBYTECODE": "1"}
-        try:
-            subprocess.run(
-                # fmt: off
-                [vng, "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share,
-                 "--run", str(k), "--user", "root", "--exec", wrapped],
-                # fmt: on
-                capture_output=True, text=True, timeout=timeout_s, env=env, cwd=str(cwd),
-            )  # fmt: skip
-        except subprocess.TimeoutExpired as e:
-            raise VmError(f"VM did not finish within {timeout_s} s") from e
+        rw = [a for d in rw_dirs for a in ("--rwdir", str(d))]
+        proc = subprocess.Popen(
+            # fmt: off
+            [vng, "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share, *rw,
+             "--run", str(k), "--user", "root", "--exec", wrapped],
+            # fmt: on
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True, env=env, cwd=str(cwd),
+        )  # fmt: skip
+        _follow(proc, Path(share, "out"), timeout_s, on_line)
         out = Path(share, "out").read_text(errors="replace") if Path(share, "out").exists() else ""
         rc_file = Path(share, "rc")
         if not rc_file.exists():
             raise VmError("the VM ended without running the command (boot failed?)\n" + out[-2000:])
         return int(rc_file.read_text().strip() or 1), out
+
+
+def _follow(proc: subprocess.Popen[str], out: Path, timeout_s: float, on_line: Callable[[str], None] | None) -> None:
+    """Wait for the VM, handing on each whole line the guest writes to its output file."""
+    deadline = time.monotonic() + timeout_s
+    pos, rest = 0, ""
+    while True:
+        done = proc.poll() is not None
+        if on_line is not None and out.exists():
+            with out.open(errors="replace") as f:
+                f.seek(pos)
+                chunk = f.read()
+                pos = f.tell()
+            lines = (rest + chunk).split("\n")
+            rest = lines.pop()
+            for ln in lines:
+                on_line(ln)
+        if done:
+            if rest and on_line is not None:
+                on_line(rest)
+            return
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            raise VmError(f"VM did not finish within {timeout_s} s")
+        time.sleep(0.5)
 
 
 def _quote(s: str) -> str:

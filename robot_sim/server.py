@@ -15,7 +15,9 @@ Ground truth is written at the end as an .npz (robot_sim's own contract, read by
 the run goes on it is also journalled, so a robot_sim killed with SIGKILL leaves everything up
 to the last second: ``truth.journal`` is float64 rows (little-endian, appended, flushed every
 JOURNAL_FLUSH_S of wall time), each ``t, collisions`` then per robot ``x, y, heading, v, omega,
-clearance, path_length``; ``truth.journal.json`` names the robots in column order.
+clearance, path_length``; ``truth.journal.json`` names the robots in column order. The range
+scans as sensed go to ``scans.journal`` beside it, rows ``t, robot, range_0 .. range_{n-1}`` [m]
+(inf: nothing in reach; n = ``scan_sectors`` in the same .json), flushed with the truth.
 """
 
 from __future__ import annotations
@@ -86,18 +88,23 @@ class _Bus:
     dead: bool = False
 
 
-JOURNAL_FLUSH_S = 1.0
+JOURNAL_FLUSH_S = 0.25  # a SIGKILL loses at most this much; the bench's recording follows these files
 JOURNAL_PER_ROBOT = ("x", "y", "heading", "v", "omega", "clearance", "path_length")
 
 
 class Journal:
     """The truth rows appended to a file, flushed every JOURNAL_FLUSH_S (see the module doc)."""
 
-    def __init__(self, path: Path, ids: list[int]) -> None:
+    def __init__(self, path: Path, ids: list[int], sectors: int) -> None:
         self.ids = ids
-        path.with_name(path.name + ".json").write_text(json.dumps({"robots": ids, "per_robot": JOURNAL_PER_ROBOT}))
+        head = {"robots": ids, "per_robot": JOURNAL_PER_ROBOT, "scan_sectors": sectors}
+        path.with_name(path.name + ".json").write_text(json.dumps(head))
         self._f = path.open("wb")
+        self._scans = path.with_name("scans.journal").open("wb")
         self._last = time.monotonic()
+
+    def scan(self, t: float, rid: int, ranges: np.ndarray) -> None:
+        self._scans.write(struct.pack("<2d", t, rid) + np.asarray(ranges, dtype="<f8").tobytes())
 
     def append(self, world: World) -> None:
         row = [world.t, float(world.collisions)]
@@ -108,9 +115,11 @@ class Journal:
         now = time.monotonic()
         if now - self._last >= JOURNAL_FLUSH_S:
             self._last = now
+            self._scans.flush()  # first: a scan is never in the file before its tick's truth row is
             self._f.flush()
 
     def close(self) -> None:
+        self._scans.close()
         self._f.close()
 
 
@@ -159,7 +168,7 @@ class SimServer:
         self.buses: dict[int, _Bus] = {}
         self.hil: dict[int, HilSender] = {}
         self.faults: dict[int, str] = {}
-        self.truth = Truth(Journal(journal, sorted(world.robots)) if journal is not None else None)
+        self.truth = Truth(Journal(journal, sorted(world.robots), opt.range_sectors) if journal is not None else None)
         self._stop = threading.Event()
         self._rng = random.Random(opt.seed)  # lossy-bus draws
         self.wall_s = 0.0
@@ -262,7 +271,10 @@ class SimServer:
             link.send_pose_lost(t)
             return
         if k % self.opt.scan_every == 0:
-            link.send_scan(t, self.world.range_scan(rid, self.opt.range_sectors, self.opt.range_max_m), self.opt.range_max_m)
+            ranges = self.world.range_scan(rid, self.opt.range_sectors, self.opt.range_max_m)
+            link.send_scan(t, ranges, self.opt.range_max_m)
+            if self.truth.journal is not None:
+                self.truth.journal.scan(t, rid, ranges)
         link.send_pose(t, r.x, r.y, r.heading, r.v, r.omega)
 
     def _progress(self, k: int) -> None:

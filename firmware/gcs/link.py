@@ -77,6 +77,7 @@ class GroundStationLink:
         datum: Datum = _DEFAULT_DATUM,
         tlog: Path | None = None,
         signing_key: bytes | None = None,
+        tlog_epoch_s: float | None = None,
     ) -> None:
         """route: the waypoints this robot drives (a planning leader), None for a robot that
         drives no route (followers take their path from the formation)."""
@@ -88,6 +89,9 @@ class GroundStationLink:
         # Unbuffered: each record reaches the file whole, in one write, so a SIGKILL never
         # leaves half a record (a few dozen small writes a second).
         self._tlog = tlog.open("wb", buffering=0) if tlog is not None else None
+        # None: wall-clock stamps (a real robot, realtime); else epoch + control time (lockstep,
+        # where the control time is the run's time and the wall's is meaningless).
+        self._tlog_epoch_s = tlog_epoch_s
         self.dest = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
@@ -119,7 +123,8 @@ class GroundStationLink:
 
     def _log(self, buf: bytes) -> None:
         if self._tlog is not None:
-            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
+            now = time.time() if self._tlog_epoch_s is None else self._tlog_epoch_s + self._t
+            self._tlog.write(struct.pack(">Q", round(now * 1e6)) + buf)
 
     def send(self, msg: Any) -> None:
         if msg is None:

@@ -111,6 +111,9 @@ class GcsSection:
     datum: tuple[float, float, float] = DEFAULT_DATUM  # lat [deg], lon [deg], alt [m] of the local origin
     signing_key_file: str | None = None  # a file holding the passphrase; None: unsigned
     tlog: str | None = None  # record the ground-station traffic here
+    # Stamp the tlog with this epoch + control time instead of the wall clock: in lockstep the
+    # control time is the run's time, and a bench's recording (run.mcap) is stamped the same way.
+    tlog_epoch_s: float | None = None
 
 
 @dataclass(frozen=True)

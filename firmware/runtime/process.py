@@ -84,7 +84,15 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
         key = key_from_passphrase(Path(g.signing_key_file).read_text().strip()) if g.signing_key_file else None
         tlog = Path(g.tlog) if g.tlog else None
         gcs = GroundStationLink(
-            robot.robot_id, g.host, g.port, robot.gains, route=route, datum=cfg.datum, tlog=tlog, signing_key=key
+            robot.robot_id,
+            g.host,
+            g.port,
+            robot.gains,
+            route=route,
+            datum=cfg.datum,
+            tlog=tlog,
+            signing_key=key,
+            tlog_epoch_s=g.tlog_epoch_s,
         )
     z = cfg.zenoh
     radio = cfg.network.model() if cfg.network is not None else None

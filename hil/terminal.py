@@ -1,0 +1,80 @@
+"""What `fleet sim` and `fleet run` print at the end: the metrics with units and a sensible
+precision, one row per value (a follower's deviation is a row, not a JSON string), and the
+HIL loop table with headers that fit 80 columns (units on the header's second line)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich.table import Table
+
+
+def _m(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{1000 * x:.1f} mm" if abs(x) < 0.1 else f"{x:.3f} m"
+
+
+def _s(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f} s"
+
+
+def metrics_table(m: dict[str, Any]) -> Table:
+    t = Table("metric", "value", title='metrics (report.json "metrics")', title_justify="left")
+    goal = m.get("goal_reached")
+    t.add_row("leader reached its goal", "-" if goal is None else ("yes" if goal else "no"))
+    t.add_row("formation error, RMS", _m(m.get("formation_error_rms_m")))
+    t.add_row("formation settled at", _s(m.get("formation_settling_time_s")))
+    for rid, d in sorted(m.get("final_deviation_m", {}).items(), key=lambda kv: int(kv[0])):
+        t.add_row(f"final deviation, robot {rid}", _m(d))
+    if m.get("E_m") is not None:
+        t.add_row("E (paper Eq. 16)", _m(m["E_m"]))
+    if m.get("settling_time_s") is not None:
+        t.add_row("speed settled at", _s(m["settling_time_s"]))
+        t.add_row("settling distance", _m(m.get("settling_distance_m")))
+    t.add_row("closest to an obstacle", _m(m.get("min_obstacle_clearance_m")))
+    t.add_row("closest two robots", _m(m.get("min_interrobot_distance_m")))
+    t.add_row("collisions", str(m.get("collisions", "-")))
+    for k, p in enumerate(m.get("partitions", [])):
+        span = f"{p['start_s']:g}-{p['end_s']:g} s"
+        t.add_row(f"partition {k} ({span}): error RMS", _m(p["formation_error_rms_m"]))
+        t.add_row(f"partition {k}: re-formed after", "never" if p["reform_time_s"] is None else _s(p["reform_time_s"]))
+    return t
+
+
+def loop_table(rep: dict[str, Any]) -> Table:
+    t = Table(title='firmware loops (report.json "loop", "can")', title_justify="left")
+    for head in ("robot", "ticks", "over-\nruns", "period err\np99 [ms]", "compute\np99 [ms]", "CAN load\n[%]", "fault"):
+        t.add_column(head, justify="left" if head in ("robot", "fault") else "right")
+    for rid, lp in rep["loop"].items():
+        c = rep["can"].get(rid, {})
+        p99 = lp["period_error_p99_s"]
+        t.add_row(
+            rid,
+            str(lp["ticks"]),
+            str(lp["overruns"]),
+            "-" if p99 is None else f"{1e3 * p99:.3f}",
+            "-" if lp["compute_p99_s"] is None else f"{1e3 * lp['compute_p99_s']:.3f}",
+            "-" if c.get("bus_load_pct") is None else f"{c['bus_load_pct']:.1f}",
+            str(lp["fault"] or "-"),
+        )
+    return t
+
+
+def fidelity_table(fid: dict[str, Any]) -> Table:
+    t = Table("robot", "difference\nRMS", "difference\nmax", "max at", title="fidelity: HIL against the reference engine",
+              title_justify="left")  # fmt: skip
+    for rid, r in fid["robots"].items():
+        t.add_row(rid, _m(r["difference_rms_m"]), _m(r["difference_max_m"]), _s(r["difference_max_at_s"]))
+    ratio = fid["formation_error_ratio"]
+    t.caption = f"formation error HIL / reference: {'-' if ratio is None else f'{ratio:.3f}'}"
+    return t
+
+
+def recording_line(rec: dict[str, Any] | None) -> str:
+    if not rec:
+        return "recording: none"
+    n = sum(rec["messages"].values())
+    err = f", [bold red]error: {rec['error']}[/]" if rec.get("error") else ""
+    return (f"recording: {rec['path']}, {n} messages, {rec['bytes'] / 1e6:.1f} MB, "
+            f"{rec['cpu_per_tick_us']:.0f} us of CPU a tick ({rec['share_of_period_pct']:.2f} % of the period){err}")  # fmt: skip

@@ -1,0 +1,218 @@
+"""run.mcap from both engines, read back with the `mcap` reader as a viewer would: channels and
+their foxglove schemas, counts per channel against the run's ticks and CAN frames, a decoded
+value against trajectories.csv, byte-identical lockstep runs; the live view through a WebSocket
+client of its own; --compare's fidelity section; fleet replay; the terminal's tables."""
+
+import csv
+import json
+import os
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hil import mcap_read
+from hil.can_decode import FrameDecoder
+from hil.fleet_run import free_ports
+
+FLEET = [sys.executable, "-m", "hil.cli"]
+IDS = (1, 2, 3, 4)
+SCHEMAS = {
+    "/tf": "foxglove.FrameTransform",
+    "/robot1/pose": "foxglove.PoseInFrame",
+    "/robot1/scan": "foxglove.LaserScan",
+    "/world/obstacles": "foxglove.SceneUpdate",
+    "/world/robots": "foxglove.SceneUpdate",
+    "/world/graph": "foxglove.SceneUpdate",
+    "/formation/error": "consensus_fleet.FormationError",
+    "/events": "foxglove.Log",
+}
+
+
+def _fleet(*args: str, env: dict[str, str] | None = None, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    r = subprocess.run([*FLEET, *args], capture_output=True, text=True, timeout=timeout, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def _read(path: Path) -> tuple[dict[str, int], dict[str, str], dict[str, list]]:
+    counts: dict[str, int] = {}
+    schemas: dict[str, str] = {}
+    values: dict[str, list] = {}
+    for m in mcap_read.messages(path):
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+        schemas[m.topic] = m.schema
+        values.setdefault(m.topic, []).append(m)
+    return counts, schemas, values
+
+
+def _csv_pose(path: Path, rid: int, k: int) -> tuple[float, float]:
+    with path.open() as f:
+        rows = [r for r in csv.DictReader(f) if int(r["robot_id"]) == rid]
+    return float(rows[k]["x_m"]), float(rows[k]["y_m"])
+
+
+def _check_common(out: Path, rep: dict, counts: dict[str, int], schemas: dict[str, str], values: dict[str, list]) -> None:
+    samples = rep["ticks"] + 1
+    for topic, name in SCHEMAS.items():
+        assert schemas.get(topic) == name, (topic, schemas.get(topic))
+    assert counts["/tf"] == len(IDS) * samples and counts["/formation/error"] == samples
+    for rid in IDS:
+        assert counts[f"/robot{rid}/pose"] == samples
+        assert counts[f"/robot{rid}/scan"] == rep["ticks"] // 10  # one scan every 10th tick, from tick 0
+    assert counts["/world/obstacles"] == rep["ticks"] // 100 + 1  # every sim second
+    assert rep["recording"]["messages"] == counts  # the report says what the file holds
+    # A decoded value against the CSV: robot 2's position at sample 150 (the CSV has 6 decimals).
+    x, y = _csv_pose(out / "trajectories.csv", 2, 150)
+    pose = values["/robot2/pose"][150]
+    assert abs(pose.value.pose.position.x - x) < 2e-6 and abs(pose.value.pose.position.y - y) < 2e-6
+    assert pose.log_time_ns == pose.value.timestamp.seconds * 10**9 + pose.value.timestamp.nanos  # log_time = stamp
+    scan = values["/robot1/scan"][0].value
+    assert len(scan.ranges) == 72 and abs(scan.end_angle - 2 * 3.141592653589793 * 71 / 72) < 1e-9
+    meta = mcap_read.metadata(out / "run.mcap")["run"]
+    assert meta["scenario"] == rep["scenario"] and meta["commit"] and meta["duration_s"] == repr(rep["duration_s"])
+
+
+def test_fleet_sim_records_run_mcap_identically(tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        r = _fleet("sim", "square", "--duration", "3", "--out", str(d))
+    assert (a / "run.mcap").read_bytes() == (b / "run.mcap").read_bytes()
+    rep = json.loads((a / "report.json").read_text())
+    counts, schemas, values = _read(a / "run.mcap")
+    _check_common(a, rep, counts, schemas, values)
+    assert not any(t.endswith("/can") for t in counts)  # the reference engine has no buses
+    # The formation error channel says what the report's metric is made of.
+    fe = [m.value["max_m"] for m in values["/formation/error"]]
+    assert abs(fe[-1] - max(rep["metrics"]["final_deviation_m"].values())) < 1e-9
+    assert "recording: run.mcap" in r.stdout
+
+
+@pytest.mark.fleet
+def test_fleet_run_lockstep_records_can_mavlink_and_compares(tmp_path: Path) -> None:
+    """Two lockstep HIL runs (one with --compare) give the same run.mcap; its CAN channels hold
+    every frame the listener logged, decoded; its MAVLink channels every tlog record."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    _fleet("run", "square", "--clock", "lockstep", "--duration", "2", "--out", str(a))
+    r = _fleet("run", "square", "--clock", "lockstep", "--duration", "2", "--compare", "--out", str(b))
+    assert (a / "run.mcap").read_bytes() == (b / "run.mcap").read_bytes()
+    rep = json.loads((b / "report.json").read_text())
+    counts, schemas, values = _read(b / "run.mcap")
+    _check_common(b, rep, counts, schemas, values)
+    for rid in IDS:
+        assert counts[f"/robot{rid}/can"] == rep["can"][str(rid)]["frames"]
+        assert schemas[f"/robot{rid}/can"] == "consensus_fleet.CanFrame"
+        tlog = (b / "mavlink" / f"robot{rid}.tlog").read_bytes()
+        assert counts[f"/robot{rid}/mavlink"] == _tlog_records(tlog) > 0
+    frames = [m.value for m in values["/robot1/can"]]
+    tpdo = [f for f in frames if f["service"] == "TPDO1"]
+    assert len(tpdo) == 2 * rep["ticks"] and tpdo[-1]["state402"] == "OPERATION ENABLED"
+    rpdo = [f for f in frames if f["service"] == "RPDO1"][-1]
+    dec = FrameDecoder((rpdo["node"],)).decode(0x200 + rpdo["node"], bytes.fromhex(rpdo["data"]))
+    assert rpdo["target_velocity"] == dec["target_velocity"] == struct.unpack("<i", bytes.fromhex(rpdo["data"])[2:6])[0]
+    # Every CAN frame is stamped within the run (lockstep: the tick of the SYNC before it).
+    t_end = values["/tf"][-1].log_time_ns
+    assert all(m.log_time_ns <= t_end for m in values["/robot1/can"])
+    assert any("OPERATIONAL" in m.value.message for m in values["/events"])
+    hb = [m.value for m in values["/robot1/mavlink"] if m.value["msg"] == "HEARTBEAT"]
+    assert hb and hb[0]["direction"] == "out" and hb[0]["sysid"] == 2
+    # --compare: lockstep is the reference engine to the pose fix's float32 rounding.
+    fid = rep["fidelity"]
+    assert fid["samples"] == rep["ticks"] + 1 and set(fid["robots"]) == {str(i) for i in IDS}
+    assert all(v["difference_max_m"] < 1e-3 for v in fid["robots"].values())
+    assert abs(fid["formation_error_ratio"] - 1.0) < 1e-3 and (b / "fidelity.png").stat().st_size > 10_000
+    assert "fidelity" in r.stdout and "\u2026" not in r.stdout  # no header cut at 80 columns (not a terminal: 80)
+    assert "final deviation, robot 1" in r.stdout and '{"' not in r.stdout
+
+
+def _tlog_records(data: bytes) -> int:
+    n, i = 0, 0
+    while i + 9 < len(data):
+        b = data[i + 8 :]
+        i += 8 + (12 + b[1] + (13 if b[2] & 1 else 0) if b[0] == 0xFD else 8 + b[1])
+        n += 1
+    return n
+
+
+@pytest.mark.fleet
+def test_live_view_serves_the_channels_and_sim_time(tmp_path: Path) -> None:
+    """`fleet run --live PORT`: a WebSocket client (foxglove.sdk.v1, as Foxglove and Lichtblick
+    speak it) is told the channels, subscribes, and receives their data and the sim time."""
+    from websockets.sync.client import connect
+
+    port = free_ports(1)[0]
+    proc = subprocess.Popen(
+        [*FLEET, "run", "square", "--clock", "lockstep", "--duration", "20", "--gcs", "none", "--live", str(port),
+         "--out", str(tmp_path / "run")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        ws = None
+        while ws is None:
+            assert proc.poll() is None and time.monotonic() < deadline, "the live server never came up"
+            try:
+                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2)
+            except OSError:
+                time.sleep(0.2)
+        with ws:
+            info = json.loads(ws.recv(timeout=10))
+            assert info["op"] == "serverInfo" and "time" in info["capabilities"]
+            channels: dict[str, dict] = {}
+            while not {"/tf", "/robot1/scan", "/world/robots"} <= set(channels):
+                msg = ws.recv(timeout=30)
+                if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
+                    channels |= {c["topic"]: c for c in json.loads(msg)["channels"]}
+            assert channels["/tf"]["schemaName"] == "foxglove.FrameTransform"
+            assert channels["/robot1/scan"]["schemaName"] == "foxglove.LaserScan"
+            subs = [{"id": k, "channelId": channels[t]["id"]} for k, t in enumerate(("/tf", "/robot1/scan"))]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            got: dict[int, int] = {}
+            times: list[int] = []
+            while len(times) < 3 or set(got) != {0, 1}:
+                msg = ws.recv(timeout=30)
+                if isinstance(msg, bytes) and msg[0] == 1:  # message data: subscription id, log time, payload
+                    sub_id, log_time = struct.unpack_from("<IQ", msg, 1)
+                    got[sub_id] = got.get(sub_id, 0) + 1
+                elif isinstance(msg, bytes) and msg[0] == 2:  # time
+                    times.append(struct.unpack_from("<Q", msg, 1)[0])
+            assert times == sorted(times) and times[-1] > times[0]
+            assert 1_767_225_600 * 10**9 <= times[0] < (1_767_225_600 + 30) * 10**9  # the run's epoch + sim time
+    finally:
+        proc.wait(timeout=300)
+    assert proc.returncode == 0, proc.stderr.read() if proc.stderr else ""
+
+
+def test_replay_writes_a_gif_from_the_recording_or_the_csv(tmp_path: Path) -> None:
+    run = tmp_path / "sim"
+    _fleet("sim", "square", "--duration", "4", "--out", str(run))
+    r = _fleet("replay", str(run), "--out", str(tmp_path / "a.gif"), "--speed", "2", "--fps", "5")
+    from PIL import Image
+
+    with Image.open(tmp_path / "a.gif") as im:
+        assert im.n_frames == 11  # 4 s at 2x, 5 fps: frames at 0, 0.4, ... 4.0 s
+    assert "from run.mcap" in r.stderr
+    (run / "run.mcap").unlink()
+    r = _fleet("replay", str(run), "--out", str(tmp_path / "b.gif"), "--speed", "4", "--fps", "5")
+    assert "from trajectories.csv" in r.stderr and (tmp_path / "b.gif").stat().st_size > 1000
+    bad = subprocess.run([*FLEET, "replay", str(tmp_path / "nowhere")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "no run.mcap and no trajectories.csv" in " ".join(bad.stderr.split())  # rich wraps
+    mp4 = subprocess.run([*FLEET, "replay", str(run), "--out", str(tmp_path / "c.mp4"), "--speed", "4"], capture_output=True,
+                         text=True)  # fmt: skip
+    from matplotlib import animation
+
+    if animation.writers.is_available("ffmpeg"):
+        assert mp4.returncode == 0 and (tmp_path / "c.mp4").stat().st_size > 1000
+    else:
+        assert mp4.returncode == 2 and "needs ffmpeg" in " ".join(mp4.stderr.split())
+
+
+def test_terminal_tables_fit_80_columns(tmp_path: Path) -> None:
+    env = {**os.environ, "COLUMNS": "80"}
+    r = _fleet("sim", "exp3-enhanced", "--duration", "5", "--out", str(tmp_path / "e"), env=env)
+    assert "\u2026" not in r.stdout and all(len(ln) <= 80 for ln in r.stdout.splitlines())
+    assert "final deviation, robot 1" in r.stdout and " mm" in r.stdout and "E (paper Eq. 16)" in r.stdout
+    assert '{"' not in r.stdout  # no JSON strings
