@@ -246,6 +246,9 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     name = _scenario_name(a)
     sc = _impaired(_load(name), a)
+    if a.no_record and a.live is not None:
+        err.print("[bold red]error:[/] --live serves the recording: it cannot go with --no-record")
+        return EXIT_BAD_INPUT
     if a.vm:
         return _run_in_vm(a, name, sc)
     a.clock = a.clock or "realtime"
@@ -303,7 +306,7 @@ def cmd_run(a: argparse.Namespace) -> int:
             result = fleet_run.run(
                 sc, name, dest, a.clock, a.transport, on_progress=show, gcs=gcs,
                 on_robot_failure=a.on_robot_failure, hosts=a.hosts, insecure=a.insecure,
-                live_port=_live_port(a), compare=a.compare,
+                live_port=_live_port(a), compare=a.compare, record=not a.no_record,
             )  # fmt: skip
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
@@ -787,6 +790,7 @@ def parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     _live_option(s)
     s.add_argument("--compare", action="store_true", help="also run the reference engine: report.json 'fidelity', fidelity.png")
+    s.add_argument("--no-record", action="store_true", help="no run.mcap (README 'Recordings': what recording costs)")
     s.add_argument(
         "--vm", action="store_true",
         help="run it in the QEMU VM on SocketCAN vcan (lockstep unless --clock says; the run directory comes back here)",

@@ -158,8 +158,10 @@ class Bench:
         insecure: bool = False,
         live_port: int | None = None,
         compare: bool = False,
+        record: bool = True,
     ) -> None:
         self.gcs = gcs
+        self.record = record  # run.mcap (off: to measure what recording costs, or for long soaks)
         self.compare = compare  # also run the reference engine and report the fidelity (hil.fidelity)
         self.live_port = live_port  # serve the recording's channels live on 127.0.0.1 (foxglove-sdk)
         self.recorder: HilRecorder | None = None
@@ -342,7 +344,8 @@ class Bench:
             path.write_text(cfg.to_json())
             fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
         self._await_ready(fws)
-        self._open_recording()
+        if self.record:
+            self._open_recording()
         assert sim.proc.stdin is not None
         sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
         sim.proc.stdin.flush()
@@ -837,10 +840,11 @@ def run(
     insecure: bool = False,
     live_port: int | None = None,
     compare: bool = False,
+    record: bool = True,
 ) -> RunResult:
     bench = Bench(
         sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts, insecure=insecure,
-        live_port=live_port, compare=compare,
+        live_port=live_port, compare=compare, record=record,
     )  # fmt: skip
 
     def on_sigint(*_: object) -> None:

@@ -99,7 +99,10 @@ def run(
         # The links come from `fleet vcan up`, so the VM exercises that command too.
         up = f"{_quote(sys.executable)} -m hil.cli vcan up {VCAN_LINKS}"
         # matplotlib's cache: the guest's home is read-only, and every process would say so.
-        script = f"export MPLCONFIGDIR={share}/mpl && modprobe vcan && cd {_quote(str(cwd))} && {up} && {inner}"
+        mpl = CACHE / "mpl"
+        mpl.mkdir(parents=True, exist_ok=True)
+        rw_dirs = (*rw_dirs, mpl)
+        script = f"export MPLCONFIGDIR={_quote(str(mpl))} && modprobe vcan && cd {_quote(str(cwd))} && {up} && {inner}"
         # virtme-ng's own exit status and console are not reliable: the guest writes both to a
         # shared folder instead.
         wrapped = f"(sh -c {_quote(script)}) > {share}/out 2>&1; echo $? > {share}/rc"

@@ -18,7 +18,7 @@ import can
 import pytest
 from pymavlink import mavutil
 
-from hil import fleet_run, scenario
+from hil import fleet_run, mcap_read, scenario
 
 pytestmark = pytest.mark.fleet
 
@@ -150,3 +150,8 @@ def test_sigkill_of_fleet_run_leaves_no_process_namespace_or_link(tmp_path: Path
     assert rep["metrics"]["collisions"] == 0
     for rid in (1, 2, 3, 4):
         assert _last_can_stamp(out / "can" / f"robot{rid}.log") >= killed - 1.0
+    # The recording was flushed every sim second: readable (as a stream) to within 2.5 s of the
+    # kill (the flush, the 0.5 s its writer stays behind the truth in realtime, its 0.1 s polls).
+    counts, last_ns = mcap_read.salvage(out / "run.mcap")
+    assert last_ns is not None and last_ns / 1e9 >= killed - 2.5, (counts, last_ns)
+    assert counts["/tf"] >= 4 * 100 * 3 and all(counts[f"/robot{rid}/can"] > 0 for rid in (1, 2, 3, 4))

@@ -71,7 +71,8 @@ def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
     )
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "report.json").read_text())
-    assert tuple(rep) == (*REPORT_KEYS, "safety") and rep["engine"] == "sim" and rep["ticks"] == 1000
+    assert tuple(rep) == (*REPORT_KEYS, "safety", "recording") and rep["engine"] == "sim" and rep["ticks"] == 1000
+    assert "recording" in OPTIONAL_KEYS and rep["recording"]["messages"]["/tf"] == 2 * 1001
     assert (
         "safety" in OPTIONAL_KEYS
         and set(rep["safety"]) == {"0", "1"}
@@ -84,7 +85,7 @@ def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
     }  # fmt: skip
     assert rep["metrics"]["E_m"] < 0.17
     assert [x["role"] for x in rep["robots"]] == ["leader", "follower"]
-    for f in ("trajectories.csv", "trajectories.png", "deviation.png"):
+    for f in ("trajectories.csv", "trajectories.png", "deviation.png", "run.mcap"):
         assert (tmp_path / f).stat().st_size > 0
 
 

@@ -3,16 +3,19 @@
 a QEMU VM with Debian's kernel instead. Under CI=true that VM run must happen: it fails, never
 skips, when the VM cannot be set up."""
 
+import json
 import os
 import re
+import subprocess
 import sys
 import time
 from pathlib import Path
 
+import can
 import canopen
 import pytest
 
-from hil import engine_sim, fleet_run, metrics, scenario, vm
+from hil import engine_sim, fleet_run, mcap_read, metrics, scenario, vm
 from hil.buses import kernel_has_socketcan
 
 REPO = Path(__file__).resolve().parent.parent
@@ -81,6 +84,39 @@ def test_vcan_suite_in_vm() -> None:
     print(out[-3000:])
     assert rc == 0, out[-3000:]
     assert re.search(r"\b3 passed\b", out), out[-3000:]
+
+
+def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
+    """`fleet run exp3-enhanced --vm`: the fleet on vcan0/vcan1 in the VM (lockstep by default
+    there), and its report, candump logs and recording in the host's --out directory."""
+    if kernel_has_socketcan():
+        pytest.skip("the host has SocketCAN: fleet run --transport socketcan runs here directly")
+    try:
+        vm.setup(log=lambda m: print(f"[vm setup] {m}", file=sys.stderr))
+    except vm.VmError as e:
+        if os.environ.get("CI") == "true":
+            raise
+        pytest.skip(f"no VM here ({e}); CI runs it")
+    out = tmp_path / "vm-run"
+    r = subprocess.run(
+        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--vm", "--duration", "2", "--insecure", "--gcs", "none",
+         "--out", str(out)],
+        capture_output=True, text=True, timeout=vm.BOOT_TIMEOUT_S, cwd=REPO,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "lockstep, because" in r.stderr and "t = " in r.stderr  # why lockstep, and the guest's progress as it came
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["failure"] is None and rep["clock"] == "lockstep" and rep["transport"] == "socketcan"
+    assert [c["bus"] for c in rep["can"].values()] == ["socketcan:vcan0", "socketcan:vcan1"]
+    ids = [str(r["id"]) for r in rep["robots"]]  # 0 (the leader) and 1
+    counts: dict[str, int] = {}
+    for m in mcap_read.messages(out / "run.mcap"):
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    assert counts["/tf"] == 2 * (rep["ticks"] + 1)
+    for rid, ch in zip(ids, ("vcan0", "vcan1")):
+        msgs = list(can.LogReader(str(out / "can" / f"robot{rid}.log")))
+        assert len(msgs) == rep["can"][rid]["frames"] == counts[f"/robot{rid}/can"] > 0 and {m.channel for m in msgs} == {ch}
+    assert "matplotlib" not in r.stderr.lower().replace("matplotlib is building the font cache", "")
 
 
 @pytest.mark.vcan
