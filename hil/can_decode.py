@@ -4,6 +4,7 @@ the object dictionary is written down) rather than from a second copy of the lay
 
 from __future__ import annotations
 
+import json
 from importlib import resources
 from typing import Any
 
@@ -42,17 +43,23 @@ class FrameDecoder:
             for node in node_ids:
                 self._layout[base + node] = (name, fields)
 
-        self._seen: dict[tuple[int, bytes], dict[str, Any]] = {}
+        self._seen: dict[tuple[int, bytes], tuple[dict[str, Any], bytes]] = {}
 
     def decode(self, arb_id: int, data: bytes) -> dict[str, Any]:
-        """{service, node, and the decoded fields}; a frame that does not parse keeps its service
-        only. Cyclic traffic repeats itself (a wheel at constant speed): decoded once."""
+        """{service, node, and the decoded fields}; a frame that does not parse keeps its service only."""
+        return self.record(arb_id, data)[0]
+
+    def record(self, arb_id: int, data: bytes) -> tuple[dict[str, Any], bytes]:
+        """(the decoded fields, the recording's JSON message {id, data (hex), ...the fields}).
+        Cyclic traffic repeats itself (a wheel at constant speed): each distinct frame is decoded
+        and encoded once, which is most of what recording a bus costs."""
         key = (arb_id, data)
         hit = self._seen.get(key)
         if hit is None:
             if len(self._seen) > 50_000:
                 self._seen.clear()
-            hit = self._seen[key] = self._decode(arb_id, data)
+            dec = self._decode(arb_id, data)
+            hit = self._seen[key] = (dec, json.dumps({"id": arb_id, "data": data.hex(), **dec}).encode())
         return hit
 
     def _decode(self, arb_id: int, data: bytes) -> dict[str, Any]:

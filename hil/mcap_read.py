@@ -14,7 +14,7 @@ from typing import Any
 from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
@@ -48,19 +48,26 @@ def metadata(path: Path) -> dict[str, dict[str, str]]:
 def salvage(path: Path) -> tuple[dict[str, int], int | None]:
     """A recording that may have been cut off (its writer killed): (messages per topic, last
     log time) of everything up to the last whole chunk, read as a stream."""
+    counts, _, last = salvage_span(path)
+    return counts, last
+
+
+def salvage_span(path: Path) -> tuple[dict[str, int], int | None, int | None]:
+    """salvage(), and the first sample's log time (the first /tf: the run's epoch + 0)."""
     counts: dict[str, int] = {}
     topics: dict[int, str] = {}
-    last = None
+    last = first = None
     with path.open("rb") as f:
         try:
             for rec in StreamReader(f, skip_magic=False).records:
                 if isinstance(rec, Channel):
                     topics[rec.id] = rec.topic
                 elif isinstance(rec, Message):
-                    counts[topics[rec.channel_id]] = counts.get(topics[rec.channel_id], 0) + 1
+                    topic = topics[rec.channel_id]
+                    counts[topic] = counts.get(topic, 0) + 1
                     last = rec.log_time if last is None else max(last, rec.log_time)
-                elif isinstance(rec, Metadata):
-                    pass
+                    if topic == "/tf" and first is None:
+                        first = rec.log_time
         except (McapError, EOFError, ValueError):
             pass  # the cut: a chunk the writer had not finished
-    return counts, last
+    return counts, first, last

@@ -79,11 +79,36 @@ def partial_report(out: Path, scenario_arg: str, why: str, duration_s: float | N
         rep |= {"network": net} if net else {}
         rep["partial"] = partial or {"until_s": rec.t[-1] if rec.t else None, "why": why}
         rep["can_listener"] = "ended with the bench: the CAN logs end at its last flush"
+        rep["recording"] = _finish_recording(out, sc, scenario_arg, why)
     # Replaced whole: whoever watches for the report (a user, a test) never reads half of it.
     tmp = out / "report.json.tmp"
     tmp.write_text(json.dumps(rep, indent=2) + "\n")
     os.replace(tmp, out / "report.json")
     return rep
+
+
+def _finish_recording(out: Path, sc: Any, scenario_arg: str, why: str) -> dict[str, Any] | None:
+    """The bench's recording stopped at its last flush, without an index. Write it again, whole
+    and indexed, from the run's files (hil.run_follower), to where they end; replaced at once,
+    so the cut file stays readable until then."""
+    from hil import mcap_read, run_mcap
+    from hil.run_follower import HilRecorder
+
+    path = out / "run.mcap"
+    if not path.exists():
+        return None
+    lockstep = json.loads((out / "sim-spec.json").read_text()).get("clock") == "lockstep"
+    _, first_ns, _ = mcap_read.salvage_span(path)
+    if not lockstep and first_ns is None:
+        return None  # a realtime run killed before its first flush: no epoch to stamp with
+    mc = run_mcap.open_run(sc, scenario_arg, out, engine="hil", name="run.mcap.tmp", clock="lockstep" if lockstep else "realtime")
+    follower = HilRecorder(mc, out, [r.id for r in sc.robots], lockstep, sc.dt_s)
+    follower.open_sources(None if lockstep else first_ns / 1e9)
+    summary = follower.stop({}, ended=why)
+    os.replace(out / "run.mcap.tmp", path)
+    summary["path"] = path.name
+    summary["rewritten_by_reaper"] = True
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -158,13 +158,16 @@ class HilRecorder:
 
     def start(self, go_wall_s: float | None) -> None:
         """go_wall_s: realtime, the wall clock at "go" (the recording's epoch); None in lockstep."""
+        self.open_sources(go_wall_s)
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    def open_sources(self, go_wall_s: float | None) -> None:
         epoch_s = self.mc.epoch_ns / 1e9 if go_wall_s is None else go_wall_s
         if go_wall_s is not None:
             self.mc.epoch_ns = round(go_wall_s * 1e9)
         self.buses = {rid: _Bus(rid, self.out / "can" / f"robot{rid}.log", self.lockstep, epoch_s, self.dt) for rid in self.ids}
         self.tlogs = {rid: _Tlog(rid, self.out / "mavlink" / f"robot{rid}.tlog", epoch_s) for rid in self.ids}
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._thread.start()
 
     def _run(self) -> None:
         try:
@@ -173,9 +176,9 @@ class HilRecorder:
         except Exception as e:  # noqa: BLE001 - the run goes on without its recording; the report says why
             self.error = f"{type(e).__name__}: {e}"
 
-    def stop(self, deaths: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    def stop(self, deaths: dict[int, dict[str, Any]], ended: str | None = None) -> dict[str, Any]:
         """Everything has ended and every log is complete: write the rest (and the robots that
-        left the fleet, as events) and close the file."""
+        left the fleet, as events; ended: why the run ended early) and close the file."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
@@ -183,6 +186,8 @@ class HilRecorder:
             try:
                 self.poll(final=True)
                 self.mc.deaths(deaths)
+                if ended is not None:
+                    self.mc.event(self.rec.t[-1] if self.rec.t else 0.0, ended, "bench", "error")
             except Exception as e:  # noqa: BLE001
                 self.error = f"{type(e).__name__}: {e}"
         summary = self.mc.close()
@@ -226,9 +231,10 @@ class HilRecorder:
             bus = self.buses[rid]
             take, bus.pending = _split(bus.pending, limit)
             for t, arb_id, data in take:
-                dec = self.decoder.decode(arb_id, data)
-                self.mc.can(rid, t, arb_id, data, dec)
-                self._can_event(rid, t, dec)
+                dec, message = self.decoder.record(arb_id, data)
+                self.mc.can(rid, t, message)
+                if dec["service"] in ("EMCY", "heartbeat"):
+                    self._can_event(rid, t, dec)
         for rid in self.ids:
             tl = self.tlogs[rid]
             take_m, tl.pending = _split(tl.pending, limit)

@@ -120,9 +120,9 @@ def run_metadata(sc: Scenario, engine: str, **extra: str) -> dict[str, str]:
 
 
 def open_run(sc: Scenario, scenario_arg: str, out: Path, *, engine: str, epoch_ns: int = RUN_EPOCH_NS,
-             live_port: int | None = None, **meta: str) -> RunMcap:  # fmt: skip
+             live_port: int | None = None, name: str = "run.mcap", **meta: str) -> RunMcap:  # fmt: skip
     """DIR/run.mcap for this run, the scenario's source attached."""
-    return RunMcap(out / "run.mcap", sc, epoch_ns=epoch_ns, meta=run_metadata(sc, engine, **meta),
+    return RunMcap(out / name, sc, epoch_ns=epoch_ns, meta=run_metadata(sc, engine, **meta),
                    scenario_file=source(scenario_arg), live_port=live_port)  # fmt: skip
 
 
@@ -314,11 +314,12 @@ class RunMcap:
         self.counts.add("/world/graph")
 
     # -- wires and events ----------------------------------------------------------------------
-    def can(self, rid: int, t: float, arb_id: int, data: bytes, decoded: dict[str, Any]) -> None:
+    def can(self, rid: int, t: float, message: bytes) -> None:
+        """One frame of robot rid's bus, as its JSON message (hil.can_decode.FrameDecoder.record)."""
         ch = self._can.get(rid)
         if ch is None:
             ch = self._can[rid] = _json_channel(f"/robot{rid}/can", "consensus_fleet.CanFrame", _CAN_SCHEMA, self._ctx)
-        ch.log({"id": arb_id, "data": data.hex(), **decoded}, log_time=self.ns(t))
+        ch.log(message, log_time=self.ns(t))
         self.counts.add(f"/robot{rid}/can")
 
     def mavlink(self, rid: int, t: float, direction: str, msg: dict[str, Any]) -> None:

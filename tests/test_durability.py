@@ -135,6 +135,10 @@ def test_sigkill_of_fleet_run_leaves_no_process_namespace_or_link(tmp_path: Path
         assert last_t >= 5.0 and _ours(tag), "the run did not get going"
         bench.send_signal(signal.SIGKILL)
         killed = time.time()
+        # The recording as the killed bench left it (or, if its reaper was quick, as it rewrote it:
+        # the file is replaced whole, so it is one or the other).
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes((out / "run.mcap").read_bytes())
     finally:
         bench.kill()
         bench.wait()
@@ -152,6 +156,17 @@ def test_sigkill_of_fleet_run_leaves_no_process_namespace_or_link(tmp_path: Path
         assert _last_can_stamp(out / "can" / f"robot{rid}.log") >= killed - 1.0
     # The recording was flushed every sim second: readable (as a stream) to within 2.5 s of the
     # kill (the flush, the 0.5 s its writer stays behind the truth in realtime, its 0.1 s polls).
-    counts, last_ns = mcap_read.salvage(out / "run.mcap")
+    counts, last_ns = mcap_read.salvage(cut)
     assert last_ns is not None and last_ns / 1e9 >= killed - 2.5, (counts, last_ns)
     assert counts["/tf"] >= 4 * 100 * 3 and all(counts[f"/robot{rid}/can"] > 0 for rid in (1, 2, 3, 4))
+    # The reaper then wrote it again from the run's files, whole and indexed, to where the truth ends.
+    whole: dict[str, int] = {}
+    for m in mcap_read.messages(out / "run.mcap"):
+        whole[m.topic] = whole.get(m.topic, 0) + 1
+    samples = sum(1 for _ in (out / "trajectories.csv").open()) - 1
+    assert whole["/tf"] == samples and rep["recording"]["rewritten_by_reaper"]
+    assert all(whole[f"/robot{rid}/can"] >= counts[f"/robot{rid}/can"] for rid in (1, 2, 3, 4))
+    killed_events = [
+        m.value.message for m in mcap_read.messages(out / "run.mcap", {"/events"}) if "was killed" in m.value.message
+    ]
+    assert killed_events, "the recording does not say the run was killed"
