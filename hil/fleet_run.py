@@ -301,6 +301,10 @@ class Bench:
             "faults": sim_faults(self.sc),
         }  # fmt: skip
         (self.out / "sim-spec.json").write_text(json.dumps(spec, indent=1))
+        if self.record:
+            # Before robot_sim starts: in lockstep the world runs as soon as the firmwares do (it
+            # waits for no "go"), and a short run can be over before the bench gets that far.
+            self._open_recording()
         sim = self._spawn(
             "robot_sim", ["-m", "hil.cli", "robot-sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock]
         )
@@ -344,11 +348,12 @@ class Bench:
             path.write_text(cfg.to_json())
             fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
         self._await_ready(fws)
-        if self.record:
-            self._open_recording()
         assert sim.proc.stdin is not None
-        sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
-        sim.proc.stdin.flush()
+        try:
+            sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
+            sim.proc.stdin.flush()
+        except OSError:
+            pass  # robot_sim is gone (a lockstep world already over, or a death): supervision says which
         self.go_wall_s = time.time()
         if self.recorder is not None:
             self.recorder.start(None if self.clock == "lockstep" else self.go_wall_s)
@@ -632,6 +637,7 @@ class Bench:
         _terminate(self.children)
         self._stop_listener()
         self._stop_hosts()
+        self.finish_recording()  # every log is complete now
         self._release_reaper()
 
     def _stop_listener(self) -> None:
@@ -859,7 +865,6 @@ def run(
     finally:
         signal.signal(signal.SIGINT, old)
         bench.stop()
-        bench.finish_recording()
     try:
         rep = bench.collect()
     except RuntimeError as e:
