@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import sys
 import time
 from pathlib import Path
@@ -71,7 +72,7 @@ def _network_options(s: argparse.ArgumentParser) -> None:
 
 
 def cmd_scenarios(_: argparse.Namespace) -> int:
-    t = Table("name", "robots", "duration [s]", "description")
+    t = Table("name", "robots", "duration \\[s]", "description")
     for name in scenario.builtin_names():
         sc = scenario.load(name)
         t.add_row(name, str(len(sc.robots)), f"{sc.duration_s:g}", sc.description)
@@ -84,6 +85,7 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
 def cmd_sim(a: argparse.Namespace) -> int:
     sc = _impaired(_load(_scenario_name(a)), a)
     dest = Path(a.out or f"runs/{sc.name}-sim")
+    live_port = _live_port(a)
     t0 = time.perf_counter()
     with Progress(
         TextColumn(f"[bold]{sc.name}[/] sim"),
@@ -96,7 +98,7 @@ def cmd_sim(a: argparse.Namespace) -> int:
     ) as bar:
         task = bar.add_task("run", total=sc.ticks)
         dest.mkdir(parents=True, exist_ok=True)
-        mc = run_mcap.open_run(sc, _scenario_name(a), dest, engine="sim", live_port=_live_port(a))
+        mc = run_mcap.open_run(sc, _scenario_name(a), dest, engine="sim", live_port=live_port)
         if mc.server is not None:
             err.print(f"live view: ws://127.0.0.1:{mc.server.port} (Foxglove / Lichtblick: Open connection)")
         rec = engine_sim.run(sc, progress=lambda k, n: bar.update(task, completed=k), on_batch=mc.feed)
@@ -113,7 +115,21 @@ LIVE_DEFAULT_PORT = 8765  # Foxglove's and Lichtblick's default for a WebSocket 
 
 
 def _live_port(a: argparse.Namespace) -> int | None:
-    return None if getattr(a, "live", None) is None else int(a.live)
+    """--live's port, checked free on 127.0.0.1 before anything starts (0: any free port)."""
+    port = getattr(a, "live", None)
+    if port is None:
+        return None
+    if not 0 <= port <= 65535:
+        err.print(f"[bold red]error:[/] --live {port}: a TCP port is 0-65535")
+        sys.exit(EXIT_BAD_INPUT)
+    if port:
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError as e:
+                err.print(f"[bold red]error:[/] --live {port}: 127.0.0.1:{port} is taken ({e.strerror}); give another port, or 0")
+                sys.exit(EXIT_BAD_INPUT)
+    return int(port)
 
 
 def _live_option(s: argparse.ArgumentParser) -> None:
@@ -144,7 +160,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
     with err.status("running the paper's experiments") as status:
         res = reproduce(dest, progress=lambda name: status.update(f"running {name}"))
     (dest / "reproduction.json").write_text(json.dumps(res, indent=2) + "\n")
-    t = Table("Table 1: V, k2", "settling distance [m] paper / here", "settling time [s] paper / here", title="Experiment 1")
+    t = Table("Table 1: V, k2", "settling distance \\[m] paper / here", "settling time \\[s] paper / here", title="Experiment 1")
     for row in res["table1"]:
         t.add_row(
             f"{row['leader_speed']:g} m/s, {row['k2']:g}",
@@ -251,6 +267,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if a.vm:
         return _run_in_vm(a, name, sc)
+    live_port = _live_port(a)
     a.clock = a.clock or "realtime"
     _endpoint(a.gcs)
     _datum(a.datum)
@@ -306,7 +323,7 @@ def cmd_run(a: argparse.Namespace) -> int:
             result = fleet_run.run(
                 sc, name, dest, a.clock, a.transport, on_progress=show, gcs=gcs,
                 on_robot_failure=a.on_robot_failure, hosts=a.hosts, insecure=a.insecure,
-                live_port=_live_port(a), compare=a.compare, record=not a.no_record,
+                live_port=live_port, compare=a.compare, record=not a.no_record,
             )  # fmt: skip
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")
@@ -586,7 +603,7 @@ def cmd_bench_scale(a: argparse.Namespace) -> int:
         res = scale_bench.run(dest, robots, a.realtime_s, a.lockstep_s, progress=lambda m: status.update(m))
     # Seven short columns: it reads at 80 columns; bench.md has every figure.
     t = Table(title=f"HIL fleet scaling (scale-N), {res['machine']['cpus']} CPUs")
-    for col in ("robots", "RT overruns %", "RT p99 [ms]", "CPU/tick [ms]", "lockstep", "start [s]", "RSS [MiB]"):
+    for col in ("robots", "RT overruns %", "RT p99 \\[ms]", "CPU/tick \\[ms]", "lockstep", "start \\[s]", "RSS \\[MiB]"):
         t.add_column(col, justify="right")
     f = scale_bench._f
     for r in res["summary"]:
@@ -608,6 +625,11 @@ def cmd_bench_scale(a: argparse.Namespace) -> int:
     return 0
 
 
+def _per_robot(values: dict[str, float] | None) -> str:
+    """One line per robot ("robot 1: 5.52"), not a JSON string."""
+    return "\n".join(f"robot {k}: {v:.2f}" for k, v in (values or {}).items()) or "-"
+
+
 def cmd_bench(a: argparse.Namespace) -> int:
     from hil import bench
 
@@ -626,18 +648,20 @@ def cmd_bench(a: argparse.Namespace) -> int:
         return "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
 
     t.add_row("loop overruns", f"{g(rt, 'loop', 'overruns')} ({g(rt, 'loop', 'overrun_pct')} %)", "n/a (no deadlines)")
-    t.add_row("period error p99, worst robot [ms]", g(rt, "loop", "period_error_p99_ms_worst_robot"), "n/a")
-    t.add_row("period error max [ms]", g(rt, "loop", "period_error_max_ms"), "n/a")
+    t.add_row("period error p99, worst robot \\[ms]", g(rt, "loop", "period_error_p99_ms_worst_robot"), "n/a")
+    t.add_row("period error max \\[ms]", g(rt, "loop", "period_error_max_ms"), "n/a")
     t.add_row(
-        "compute p99, worst robot [ms]", g(rt, "loop", "compute_p99_ms_worst_robot"), g(ls, "loop", "compute_p99_ms_worst_robot")
+        "compute p99, worst robot \\[ms]",
+        g(rt, "loop", "compute_p99_ms_worst_robot"),
+        g(ls, "loop", "compute_p99_ms_worst_robot"),
     )
     t.add_row("speed (sim s per wall s)", g(rt, "realtime_factor"), g(ls, "realtime_factor"))
     t.add_row(
-        "CAN bus load per robot bus [%]",
-        json.dumps({k: round(v, 2) for k, v in (rt.get("can_bus_load_pct") or {}).items()}),
-        json.dumps({k: round(v, 2) for k, v in (ls.get("can_bus_load_pct") or {}).items()}),
+        "CAN bus load per robot bus \\[%]",
+        _per_robot(rt.get("can_bus_load_pct")),
+        _per_robot(ls.get("can_bus_load_pct")),
     )
-    t.add_row("formation error RMS [m]", g(rt, "formation_error_rms_m"), g(ls, "formation_error_rms_m"))
+    t.add_row("formation error RMS \\[m]", g(rt, "formation_error_rms_m"), g(ls, "formation_error_rms_m"))
     pf = rt.get("platform") or {}
     t.add_row(
         f"platform probe (FIFO {pf.get('probe_sched_fifo_priority', '-')}, does nothing): overruns",
@@ -680,7 +704,7 @@ def cmd_flood(a: argparse.Namespace) -> int:
     (dest / "flood.json").write_text(json.dumps(results, indent=1) + "\n")
     for f in results["flooded"]["floods"]:
         out.print(f"flood {f['kind']}: {f.get('sent', 0)} sent in {f.get('seconds', '-')} s {f.get('error', '')}")
-    t = Table("robot", "run", "overruns", "period err p99 [ms]", "compute p99 [ms]", "RSS growth [KiB]", "refused", "fault")
+    t = Table("robot", "run", "overruns", "period err p99 \\[ms]", "compute p99 \\[ms]", "RSS growth \\[KiB]", "refused", "fault")
     for rid in results["clean"]["robots"]:
         for label in ("clean", "flooded"):
             r = results[label]["robots"].get(rid, {})
@@ -708,7 +732,9 @@ def cmd_bench_security(a: argparse.Namespace) -> int:
     for secure in (False, True):
         err.print(f"{'mutual TLS + ACL' if secure else 'plain tcp'}: {a.messages} states at {a.rate:g} Hz, echoed ...")
         rows.append(security_bench.measure(secure, a.messages, a.rate))
-    t = Table("zenoh", "round trips", "one way p50 [us]", "one way p99 [us]", "CPU [% of a core] (sender, echo), 10 ms polls")
+    t = Table(
+        "zenoh", "round trips", "one way p50 \\[us]", "one way p99 \\[us]", "CPU \\[% of a core] (sender, echo), 10 ms polls"
+    )
     for r in rows:
         cpu = ", ".join(f"{c:.1f}" for c in r["cpu_pct"] if c is not None)
         p50, p99 = r["one_way_p50_us"], r["one_way_p99_us"]

@@ -22,7 +22,7 @@ from robot_sim.world import World
 
 ProgressFn = Callable[[int, int], None]
 BatchFn = Callable[[Recording, int], None]  # (the recording so far, samples in it): a recorder's feed
-BATCH_TICKS = 10
+BATCH_TICKS = 50
 
 
 def run(sc: Scenario, progress: ProgressFn | None = None, on_batch: BatchFn | None = None) -> Recording:

@@ -20,6 +20,7 @@ import time
 from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import common as M
+from rich import box
 from rich.console import Console
 from rich.live import Live
 from rich.table import Table
@@ -39,20 +40,24 @@ class UsageError(ValueError):
 
 
 def table(gs: GroundStation) -> Table:
-    t = Table("robot", "sysid", "mode", "armed", "health", "east [m]", "north [m]", "speed [m/s]", "formation err [m]", "mission")
+    # Units on the header's second line, no vertical rules: ten columns fit 80 without a cut word.
+    t = Table(box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, padding=(0, 1), collapse_padding=True)
+    heads = ("robot", "sys\nid", "mode", "armed", "health", "east\n\\[m]", "north\n\\[m]", "speed\n\\[m/s]", "form.\nerr \\[m]")
+    for head in (*heads, "mis-\nsion"):
+        t.add_column(head, justify="left" if head in ("mode", "health") else "right", no_wrap=head in ("mode", "health"))
     now = time.monotonic()
     for sysid in sorted(gs.vehicles):
         v = gs.vehicles[sysid]
         lost = now - v.last_heard > STALE_S
 
-        def f(x: float | None) -> str:
-            return "-" if x is None else f"{x:.2f}"
+        def f(x: float | None, nd: int = 2) -> str:
+            return "-" if x is None else f"{x:.{nd}f}"
 
         mission = "-" if not v.mission_total else f"{min(v.mission_seq or 0, v.mission_total) + 1}/{v.mission_total}"
         t.add_row(
             str(v.robot_id), str(sysid), v.mode_name, "yes" if v.armed else "no",
             "[red]LOST[/]" if lost else (f"[red]{v.health}[/]" if v.health == "CRITICAL" else v.health),
-            f(v.east), f(v.north), f(v.speed), f(v.formation_error), mission,
+            f(v.east, 1), f(v.north, 1), f(v.speed), f(v.formation_error), mission,
         )  # fmt: skip
     return t
 

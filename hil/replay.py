@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import struct
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import animation  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
+from mcap.exceptions import McapError  # noqa: E402
 
 from hil import mcap_read, metrics, scenario  # noqa: E402
 from hil.recording import Recording  # noqa: E402
@@ -40,10 +42,19 @@ class Run:
 
 def load(run_dir: Path) -> Run:
     mc = run_dir / "run.mcap"
+    unreadable = None
     if mc.exists():
-        return _from_mcap(mc)
+        try:
+            return _from_mcap(mc)
+        except (McapError, EOFError, struct.error, OSError) as e:
+            unreadable = f"{type(e).__name__}: {e}"
     if (run_dir / "trajectories.csv").exists():
-        return _from_csv(run_dir)
+        run = _from_csv(run_dir)
+        if unreadable is not None:
+            run.source = f"trajectories.csv (run.mcap unreadable: {unreadable[:80]})"
+        return run
+    if unreadable is not None:
+        raise ReplayError(f"{mc}: not a readable recording ({unreadable[:200]}), and no trajectories.csv beside it")
     raise ReplayError(f"{run_dir}: no run.mcap and no trajectories.csv (is it a run directory of fleet sim or fleet run?)")
 
 

@@ -167,10 +167,14 @@ class RunMcap:
         self.server = None
         if live_port is not None:
             # Loopback only: the live view is for this machine's viewer (README "Live view").
-            self.server = foxglove.start_server(
-                name=f"consensus-fleet {sc.name}", host="127.0.0.1", port=live_port, context=self._ctx,
-                capabilities=[foxglove.Capability.Time],
-            )  # fmt: skip
+            try:
+                self.server = foxglove.start_server(
+                    name=f"consensus-fleet {sc.name}", host="127.0.0.1", port=live_port, context=self._ctx,
+                    capabilities=[foxglove.Capability.Time],
+                )  # fmt: skip
+            except RuntimeError as e:
+                self._writer.close()
+                raise RuntimeError(f"live view on 127.0.0.1:{live_port}: {e}") from None
         ids = [r.id for r in sc.robots]
         self._tf = FrameTransformChannel("/tf", context=self._ctx)
         self._pose = {i: PoseInFrameChannel(f"/robot{i}/pose", context=self._ctx) for i in ids}

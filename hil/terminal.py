@@ -44,7 +44,7 @@ def metrics_table(m: dict[str, Any]) -> Table:
 
 def loop_table(rep: dict[str, Any]) -> Table:
     t = Table(title='firmware loops (report.json "loop", "can")', title_justify="left")
-    for head in ("robot", "ticks", "over-\nruns", "period err\np99 [ms]", "compute\np99 [ms]", "CAN load\n[%]", "fault"):
+    for head in ("robot", "ticks", "over-\nruns", "period err\np99 \\[ms]", "compute\np99 \\[ms]", "CAN load\n\\[%]", "fault"):
         t.add_column(head, justify="left" if head in ("robot", "fault") else "right")
     for rid, lp in rep["loop"].items():
         c = rep["can"].get(rid, {})

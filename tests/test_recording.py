@@ -195,9 +195,11 @@ def test_replay_writes_a_gif_from_the_recording_or_the_csv(tmp_path: Path) -> No
     with Image.open(tmp_path / "a.gif") as im:
         assert im.n_frames == 11  # 4 s at 2x, 5 fps: frames at 0, 0.4, ... 4.0 s
     assert "from run.mcap" in r.stderr
-    (run / "run.mcap").unlink()
+    # A recording cut short and never finished (no reaper came): the CSV beside it serves, and it says so.
+    (run / "run.mcap").write_bytes((run / "run.mcap").read_bytes()[:3000])
     r = _fleet("replay", str(run), "--out", str(tmp_path / "b.gif"), "--speed", "4", "--fps", "5")
-    assert "from trajectories.csv" in r.stderr and (tmp_path / "b.gif").stat().st_size > 1000
+    said = " ".join(r.stderr.split())
+    assert "from trajectories.csv (run.mcap unreadable" in said and (tmp_path / "b.gif").stat().st_size > 1000
     bad = subprocess.run([*FLEET, "replay", str(tmp_path / "nowhere")], capture_output=True, text=True)
     assert bad.returncode == 2 and "no run.mcap and no trajectories.csv" in " ".join(bad.stderr.split())  # rich wraps
     mp4 = subprocess.run([*FLEET, "replay", str(run), "--out", str(tmp_path / "c.mp4"), "--speed", "4"], capture_output=True,
@@ -208,6 +210,22 @@ def test_replay_writes_a_gif_from_the_recording_or_the_csv(tmp_path: Path) -> No
         assert mp4.returncode == 0 and (tmp_path / "c.mp4").stat().st_size > 1000
     else:
         assert mp4.returncode == 2 and "needs ffmpeg" in " ".join(mp4.stderr.split())
+
+
+def test_live_view_refuses_a_bad_or_taken_port(tmp_path: Path) -> None:
+    import socket
+
+    bad = subprocess.run([*FLEET, "sim", "square", "--live", "70000", "--out", str(tmp_path)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "0-65535" in bad.stderr
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        taken = subprocess.run(
+            [*FLEET, "run", "square", "--live", str(port), "--out", str(tmp_path)], capture_output=True, text=True
+        )
+    assert taken.returncode == 2 and "is taken" in " ".join(taken.stderr.split())
+    assert not (tmp_path / "report.json").exists()  # refused before anything started
 
 
 def test_terminal_tables_fit_80_columns(tmp_path: Path) -> None:
