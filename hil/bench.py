@@ -56,6 +56,8 @@ def run(out: Path, name: str = "square", progress: Any = None) -> dict[str, Any]
             entry["can_bus_load_pct"] = {rid: c["bus_load_pct"] for rid, c in rep["can"].items()}
             entry["formation_error_rms_m"] = rep["metrics"]["formation_error_rms_m"]
             entry["sim_faults"] = rep.get("sim_faults")
+            rc = rep.get("recording") or {}
+            entry["recording_cpu_per_tick_us"] = rc.get("cpu_per_tick_us")  # the bench's thread, not a firmware's loop
         if probe is not None and (out / "jitter.json").exists():
             entry["platform"] = _platform_figures(json.loads((out / "jitter.json").read_text()), rep)
         result[clock] = entry

@@ -662,6 +662,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
         _per_robot(ls.get("can_bus_load_pct")),
     )
     t.add_row("formation error RMS \\[m]", g(rt, "formation_error_rms_m"), g(ls, "formation_error_rms_m"))
+    t.add_row("recording, bench CPU per tick \\[us]", g(rt, "recording_cpu_per_tick_us"), g(ls, "recording_cpu_per_tick_us"))
     pf = rt.get("platform") or {}
     t.add_row(
         f"platform probe (FIFO {pf.get('probe_sched_fifo_priority', '-')}, does nothing): overruns",
