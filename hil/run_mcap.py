@@ -285,17 +285,18 @@ class RunMcap:
     def _log_robots(self, ns: int, t: float, poses: dict[int, tuple[float, float, float]], desired: dict[int, Any]) -> None:
         ts = _ts(ns)
         ents = []
-        for rid, (x, y, h) in poses.items():
+        for rid in poses:
             r = self._radius[rid]
             gone = rid in self.gone and t >= self.gone[rid]
             rgb = (0.4, 0.4, 0.4) if gone else _PALETTE[rid % len(_PALETTE)]
             col = Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.6 if gone else 1.0)
-            at = Pose(position=Vector3(x=x, y=y, z=0.05), orientation=_yaw(h))
+            # In the robot's own frame, frame-locked: a viewer moves it with /tf at the tick rate,
+            # though this entity itself is sent at the scan rate.
             ents.append(SceneEntity(
-                timestamp=ts, frame_id=WORLD, id=f"robot{rid}",
-                cylinders=[CylinderPrimitive(pose=at, size=Vector3(x=2 * r, y=2 * r, z=0.1), bottom_scale=1.0, top_scale=1.0,
-                                             color=col)],
-                arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.12), orientation=_yaw(h)), shaft_length=r,
+                timestamp=ts, frame_id=f"robot{rid}", id=f"robot{rid}", frame_locked=True,
+                cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.05), orientation=_UP),
+                                             size=Vector3(x=2 * r, y=2 * r, z=0.1), bottom_scale=1.0, top_scale=1.0, color=col)],
+                arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.12), orientation=_UP), shaft_length=r,
                                        shaft_diameter=0.04, head_length=0.12, head_diameter=0.1, color=col)],
             ))  # fmt: skip
             if rid in desired:
