@@ -30,7 +30,6 @@ from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
 from hil.buses import BusError, resolve
 from hil.hosts import Host, HostNetwork, check_can_make_hosts, placement
 from hil.recording import Recording
-from hil.run_follower import HilRecorder
 from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 from hil.udp_relay import UdpRelay
 
@@ -43,6 +42,7 @@ FIRMWARE_RT_PRIORITY = 20
 SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
 MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/can_monitor.py)
 EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
+RECORDER_FINISH_S = 300.0  # the recorder's last batches after a fast lockstep run (about 2 ms a tick at 32 robots)
 READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
 
 
@@ -164,7 +164,9 @@ class Bench:
         self.record = record  # run.mcap (off: to measure what recording costs, or for long soaks)
         self.compare = compare  # also run the reference engine and report the fidelity (hil.fidelity)
         self.live_port = live_port  # serve the recording's channels live on 127.0.0.1 (foxglove-sdk)
-        self.recorder: HilRecorder | None = None
+        self.recorder: Child | None = None  # the recorder process (hil.recorder): its death ends no run
+        self._live_port: int | None = None
+        self._told_finished: set[int] = set()
         self.recording: dict[str, Any] | None = None
         self.insecure = insecure  # plain zenoh: no certificates, no access control (said in the report)
         self.keys: keys.FleetKeys | None = None
@@ -355,8 +357,7 @@ class Bench:
         except OSError:
             pass  # robot_sim is gone (a lockstep world already over, or a death): supervision says which
         self.go_wall_s = time.time()
-        if self.recorder is not None:
-            self.recorder.start(None if self.clock == "lockstep" else self.go_wall_s)
+        self._tell_recorder(f"go {'-' if self.clock == 'lockstep' else repr(self.go_wall_s)}")
         self.startup_s = time.monotonic() - self.started_s
         listener = [] if self.listener is None else [self.listener]
         self.cpu.start(c.proc.pid for c in [*self.children, *self.infra, *listener])
@@ -367,22 +368,41 @@ class Bench:
             threading.Thread(target=self._cut_links, args=(part, cut), daemon=True).start()
 
     def _open_recording(self) -> None:
-        """run.mcap, followed from the run's files by a thread of this process (hil.run_follower).
+        """run.mcap, written by a process of its own that follows the run's files (hil.recorder).
         Lockstep: the fixed run epoch (the same run, the same file); realtime: the wall at "go"."""
-        mc = run_mcap.open_run(self.sc, self.scenario_arg, self.out, engine="hil", live_port=self.live_port, clock=self.clock,
-                               transport=self.transport)  # fmt: skip
-        self.recorder = HilRecorder(mc, self.out, self.ids, self.clock == "lockstep", self.sc.dt_s)
+        arg = str(Path(self.scenario_arg).resolve()) if Path(self.scenario_arg).is_file() else self.scenario_arg
+        argv = ["-m", "hil.recorder", f"--out={self.out}", f"--scenario={arg}", f"--duration={self.sc.duration_s}",
+                f"--clock={self.clock}", f"--transport={self.transport}", f"--seed={self.sc.network.seed}"]  # fmt: skip
+        if self.live_port is not None:
+            argv.append(f"--live={self.live_port}")
+        self.recorder = self._spawn("recorder", argv, listed=False)
+        self._await_ready([self.recorder])
+        self._live_port = next((m.get("live_port") for m in self.recorder.lines if m.get("ready")), None)
+
+    def _tell_recorder(self, line: str) -> None:
+        _say(self.recorder, line)  # if it died, the report says so (finish_recording)
 
     @property
     def live_url(self) -> str | None:
-        mc = None if self.recorder is None else self.recorder.mc
-        return None if mc is None or mc.server is None else f"ws://127.0.0.1:{mc.server.port}"
+        return None if self._live_port is None else f"ws://127.0.0.1:{self._live_port}"
 
     def finish_recording(self) -> None:
         """After every process has ended and the listener has drained: the rest of the recording."""
-        if self.recorder is not None:
-            self.recording = self.recorder.stop(self._deaths())
-            self.recorder = None
+        rec = self.recorder
+        if rec is None:
+            return
+        self.recorder = None
+        deaths = {str(k): v for k, v in self._deaths().items()}
+        _say(rec, f"stop {json.dumps(deaths)}")
+        try:
+            rec.proc.wait(timeout=RECORDER_FINISH_S)
+        except subprocess.TimeoutExpired:
+            _terminate([rec])
+        summary = next((m["summary"] for m in reversed(rec.lines) if "summary" in m), None)
+        if summary is None:
+            why = " | ".join(rec.stderr_tail[-3:]) or f"exit {rec.proc.returncode}"
+            summary = {"path": "run.mcap", "error": f"the recorder ended without finishing the file: {why}"}
+        self.recording = summary
 
     # -- credentials -------------------------------------------------------------------------
     def _make_keys(self) -> None:
@@ -509,8 +529,9 @@ class Bench:
             # even when robot_sim's death then ends the run.
             for c in [*self.children[1:], *self.children[:1]]:
                 rc = c.proc.poll()
-                if rc is not None and c.robot is not None and self.recorder is not None:
-                    self.recorder.finished.add(c.robot)  # its bus's SYNCs have ended: it holds no batch up
+                if rc is not None and c.robot is not None and c.robot not in self._told_finished:
+                    self._told_finished.add(c.robot)
+                    self._tell_recorder(f"finished {c.robot}")  # its bus's SYNCs have ended: it holds no batch up
                 if rc is None or rc == 0:  # 0: finished its ticks (or stopped cleanly by us)
                     continue
                 if self.failure is None and not self._stopping:
@@ -753,6 +774,16 @@ class Bench:
             fidelity.plot(self.sc, rec, ref, rep["fidelity"], self.out / "fidelity.png")
         (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
         return rep
+
+
+def _say(c: Child | None, line: str) -> None:
+    """A line to a child's stdin, if it is still there to read it."""
+    if c is not None and c.proc.poll() is None and c.proc.stdin is not None:
+        try:
+            c.proc.stdin.write(line + "\n")
+            c.proc.stdin.flush()
+        except OSError:
+            pass  # it has just gone: supervision (or the report) says so
 
 
 def _terminate(children: list[Child], grace_s: float = 5.0) -> None:

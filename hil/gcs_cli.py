@@ -42,7 +42,7 @@ class UsageError(ValueError):
 def table(gs: GroundStation) -> Table:
     # Units on the header's second line, no vertical rules: ten columns fit 80 without a cut word.
     t = Table(box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, padding=(0, 1), collapse_padding=True)
-    heads = ("robot", "sys\nid", "mode", "armed", "health", "east\n\\[m]", "north\n\\[m]", "speed\n\\[m/s]", "form.\nerr \\[m]")
+    heads = ("robot", "sysid", "mode", "armed", "health", "east\n\\[m]", "north\n\\[m]", "speed\n\\[m/s]", "form.\nerr \\[m]")
     for head in (*heads, "mis-\nsion"):
         t.add_column(head, justify="left" if head in ("mode", "health") else "right", no_wrap=head in ("mode", "health"))
     now = time.monotonic()

@@ -180,13 +180,11 @@ def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
 
     sc, path = _short_square(tmp_path)
     none = fleet_run.GcsOptions("none")
-    # No recording: its thread would share this interpreter with the forger's, whose forgeries
-    # must come in time to be judged on their content (a jump), not their age (seq_back).
-    clean = fleet_run.run(sc, str(path), tmp_path / "clean", "lockstep", "auto", gcs=none, record=False)
+    clean = fleet_run.run(sc, str(path), tmp_path / "clean", "lockstep", "auto", gcs=none)
     assert clean.failure is None, clean.failure
     assert clean.report["security"]["zenoh"].startswith("mutual TLS")
     with Forger(tmp_path / "attacked", None) as forger:
-        res = fleet_run.run(sc, str(path), tmp_path / "attacked", "lockstep", "auto", gcs=none, insecure=True, record=False)
+        res = fleet_run.run(sc, str(path), tmp_path / "attacked", "lockstep", "auto", gcs=none, insecure=True)
     assert res.failure is None, res.failure
     assert res.report["security"]["zenoh"].startswith("insecure")
     assert forger.forged["leader"] > 100 and forger.forged["as_3"] > 100  # the attack did run
