@@ -28,8 +28,8 @@ def compare(sc: Scenario, hil: Recording, ref: Recording) -> dict[str, Any]:
         d = np.hypot(*(hil.xy(rid)[:n] - ref.xy(rid)[:n]).T)
         robots[str(rid)] = {"difference_rms_m": float(np.sqrt(np.mean(d**2))), "difference_max_m": float(d.max()),
                             "difference_max_at_s": float(hil.t[int(d.argmax())])}  # fmt: skip
-    fe_hil = metrics.compute(sc, _head(hil, n))["formation_error_rms_m"]
-    fe_ref = metrics.compute(sc, _head(ref, n))["formation_error_rms_m"]
+    fe_hil = metrics.compute(sc, hil.window(0, n))["formation_error_rms_m"]
+    fe_ref = metrics.compute(sc, ref.window(0, n))["formation_error_rms_m"]
     return {
         "reference": "the reference engine (fleet sim), the same scenario, seed and impairments",
         "samples": n,
@@ -38,16 +38,6 @@ def compare(sc: Scenario, hil: Recording, ref: Recording) -> dict[str, Any]:
         "formation_error_ratio": fe_hil / fe_ref if fe_hil is not None and fe_ref else None,
         "plot": "fidelity.png",
     }
-
-
-def _head(rec: Recording, n: int) -> Recording:
-    out = Recording(rec.robot_ids, rec.dt_s)
-    out.t = rec.t[:n]
-    for rid in rec.robot_ids:
-        out.pose[rid] = rec.pose[rid][:n]
-        out.v[rid], out.omega[rid], out.clearance[rid] = rec.v[rid][:n], rec.omega[rid][:n], rec.clearance[rid][:n]
-    out.collisions = rec.collisions
-    return out
 
 
 def plot(sc: Scenario, hil: Recording, ref: Recording, fid: dict[str, Any], path: Path) -> None:

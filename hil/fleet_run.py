@@ -239,9 +239,13 @@ class Bench:
             (self.infra if infra else self.children).append(child)
         return child
 
+    def _scenario_for_children(self) -> str:
+        """The scenario argument as another process may read it: a file by its absolute path."""
+        return str(Path(self.scenario_arg).resolve()) if Path(self.scenario_arg).is_file() else self.scenario_arg
+
     def _start_reaper(self) -> None:
         """First of all: the process that cleans up if this one is killed (hil.reaper)."""
-        arg = str(Path(self.scenario_arg).resolve()) if Path(self.scenario_arg).is_file() else self.scenario_arg
+        arg = self._scenario_for_children()
         log = (self.out / "reaper.log").open("w")
         self.reaper = subprocess.Popen(
             [sys.executable, "-m", "hil.reaper", f"--out={self.out}", f"--tag={self.tag}", f"--scenario={arg}",
@@ -350,12 +354,9 @@ class Bench:
             path.write_text(cfg.to_json())
             fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
         self._await_ready(fws)
-        assert sim.proc.stdin is not None
-        try:
-            sim.proc.stdin.write("go\n")  # realtime: the world's clock starts now
-            sim.proc.stdin.flush()
-        except OSError:
-            pass  # robot_sim is gone (a lockstep world already over, or a death): supervision says which
+        # Realtime: the world's clock starts now. If robot_sim is gone (a lockstep world already
+        # over, or a death), supervision says which.
+        _say(sim, "go")
         self.go_wall_s = time.time()
         self._tell_recorder(f"go {'-' if self.clock == 'lockstep' else repr(self.go_wall_s)}")
         self.startup_s = time.monotonic() - self.started_s
@@ -370,7 +371,7 @@ class Bench:
     def _open_recording(self) -> None:
         """run.mcap, written by a process of its own that follows the run's files (hil.recorder).
         Lockstep: the fixed run epoch (the same run, the same file); realtime: the wall at "go"."""
-        arg = str(Path(self.scenario_arg).resolve()) if Path(self.scenario_arg).is_file() else self.scenario_arg
+        arg = self._scenario_for_children()
         argv = ["-m", "hil.recorder", f"--out={self.out}", f"--scenario={arg}", f"--duration={self.sc.duration_s}",
                 f"--clock={self.clock}", f"--transport={self.transport}", f"--seed={self.sc.network.seed}"]  # fmt: skip
         if self.live_port is not None:
@@ -572,13 +573,7 @@ class Bench:
             time.sleep(0.2)
 
     def _release_sim(self) -> None:
-        sim = self.children[0]
-        if sim.proc.poll() is None and sim.proc.stdin is not None:
-            try:
-                sim.proc.stdin.write("end\n")
-                sim.proc.stdin.flush()
-            except OSError:
-                pass
+        _say(self.children[0], "end")
 
     def _freeze(self, f: Any) -> None:
         """A planned freeze (realtime): SIGSTOP the robot's firmware at at_s for duration_s, then
@@ -612,13 +607,7 @@ class Bench:
                 "why": None if planned else why,
             }
         if self.clock == "lockstep":
-            sim = self.children[0]
-            if sim.proc.poll() is None and sim.proc.stdin is not None:
-                try:
-                    sim.proc.stdin.write(f"dead {rid}\n")
-                    sim.proc.stdin.flush()
-                except OSError:
-                    pass  # robot_sim is gone too; supervision sees to that
+            _say(self.children[0], f"dead {rid}")  # if robot_sim is gone too, supervision sees to that
 
     def _in_fault(self, rid: int, why: str) -> dict[str, Any]:
         """The fate of a firmware that ran to the end in fault: planned if the scenario faulted

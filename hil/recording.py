@@ -38,5 +38,19 @@ class Recording:
             self.clearance.setdefault(rid, [])
             self.avoiding.setdefault(rid, [])
 
+    def window(self, k0: int, k1: int) -> Recording:
+        """Samples k0..k1-1 (truth only: times, poses, speeds, clearances, the collision count)."""
+        out = Recording(self.robot_ids, self.dt_s)
+        out.t = self.t[k0:k1]
+        for rid in self.robot_ids:
+            out.pose[rid] = self.pose[rid][k0:k1]
+            out.v[rid], out.omega[rid], out.clearance[rid] = (
+                self.v[rid][k0:k1],
+                self.omega[rid][k0:k1],
+                self.clearance[rid][k0:k1],
+            )
+        out.collisions = self.collisions
+        return out
+
     def xy(self, rid: int) -> np.ndarray:
         return np.asarray(self.pose[rid])[:, :2]

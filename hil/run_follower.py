@@ -43,7 +43,6 @@ class _Tail:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._pos = 0
-        self._rest = b""
 
     def read(self) -> bytes:
         try:

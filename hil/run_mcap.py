@@ -210,7 +210,7 @@ class RunMcap:
         """Samples self._k .. upto-1 of rec, and every scan of rec stamped before sample upto."""
         k0 = self._k
         if upto > k0:
-            sl = _slice(rec, k0, upto)
+            sl = rec.window(k0, upto)
             n, ids = upto - k0, rec.robot_ids
             devs = metrics.deviations(self.sc, sl)
             desired = {rid: metrics.desired_positions(self.sc, sl, rid) for rid in self._followers}
@@ -430,14 +430,6 @@ def plan_events(sc: Scenario) -> list[tuple[float, str, str, str]]:
         out.append((p.start_s, f"partition {k} begins ({p.mode}): {groups}", "network", "warning"))
         out.append((p.end_s, f"partition {k} heals", "network", "info"))
     return sorted(out, key=lambda e: e[0])
-
-
-def _slice(rec: Recording, k0: int, k1: int) -> Recording:
-    sl = Recording(rec.robot_ids, rec.dt_s)
-    sl.t = rec.t[k0:k1]
-    for rid in rec.robot_ids:
-        sl.pose[rid] = rec.pose[rid][k0:k1]
-    return sl
 
 
 _PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
