@@ -41,6 +41,10 @@ from hil.udp_relay import UdpRelay
 FIRMWARE_RT_PRIORITY = 20
 SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
 MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/can_monitor.py)
+# The recorder (hil/recorder.py): SCHED_FIFO 1, below every process of the fleet, so it never
+# takes a core from one; but above the machine's normal processes, or on two cores saturated by the
+# fleet it got only leftovers and a killed run's recording ended seconds before the kill.
+RECORDER_RT_PRIORITY = 1
 EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
 RECORDER_FINISH_S = 300.0  # the recorder's last batches after a fast lockstep run (about 2 ms a tick at 32 robots)
 READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
@@ -376,7 +380,7 @@ class Bench:
                 f"--clock={self.clock}", f"--transport={self.transport}", f"--seed={self.sc.network.seed}"]  # fmt: skip
         if self.live_port is not None:
             argv.append(f"--live={self.live_port}")
-        self.recorder = self._spawn("recorder", argv, listed=False)
+        self.recorder = self._spawn("recorder", argv, RECORDER_RT_PRIORITY, listed=False)
         self._await_ready([self.recorder])
         self._live_port = next((m.get("live_port") for m in self.recorder.lines if m.get("ready")), None)
 

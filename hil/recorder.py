@@ -10,8 +10,8 @@ Prints ``{"ready": true, "live_port": P}`` once the file (and the server) are op
 stdin: ``go WALL_S`` (realtime: the world's start, the recording's epoch) or ``go -`` (lockstep),
 ``finished ROBOT`` (its firmware is gone: its bus holds nothing up), ``stop DEATHS_JSON``
 (everything has ended and the logs are complete: write the rest, close, print
-``{"summary": {...}}``, exit). Started at normal priority: below every SCHED_FIFO process of
-the fleet, it can take no CPU from them.
+``{"summary": {...}}``, exit). Started at SCHED_FIFO 1: below every real-time process of
+the fleet, it can take no CPU from them; above the normal processes, it is not starved by them.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     mc = run_mcap.open_run(sc, a.scenario, out, engine="hil", live_port=a.live, clock=a.clock, transport=a.transport)
     rec = HilRecorder(mc, out, [r.id for r in sc.robots], a.clock == "lockstep", sc.dt_s)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # the file is flushed every sim second: readable to then
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # the file is flushed twice a sim second: readable to then
     print(json.dumps({"ready": True, "live_port": None if mc.server is None else mc.server.port}), flush=True)
     started = False
     for line in sys.stdin:

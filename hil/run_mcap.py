@@ -16,7 +16,7 @@ channels are this recording's contract (README "Recordings", docs/architecture.m
 | /events | foxglove.Log (faults, partitions, modes, missions, deaths) | as they happen |
 
 Every message is stamped with the run's epoch + sim time, on log_time and in its own timestamp:
-the same lockstep run gives the same bytes. The writer is flushed every sim second, so a run
+the same lockstep run gives the same bytes. The writer is flushed twice a sim second, so a run
 killed mid-way leaves a recording readable up to its last second (``mcap``'s StreamReader)."""
 
 from __future__ import annotations
@@ -62,7 +62,11 @@ from hil.scenario import Scenario, source
 # 0 shows 1970 in every viewer; a wall-clock start would make two identical runs differ).
 # Realtime HIL runs use the wall clock at the world's start instead.
 RUN_EPOCH_NS = 1_767_225_600 * 10**9
-FLUSH_EVERY_S = 1.0
+# Twice a sim second: a killed realtime run's file is readable to within about 1.5 s of the kill
+# (the flush, the 0.5 s the HIL recorder stays behind the truth, its polls); once a second left it
+# 2.6 s behind at times on 2 loaded cores.
+FLUSH_EVERY_S = 0.5
+OBSTACLES_EVERY_S = 1.0  # static, but a late live viewer must see them too
 WORLD = "world"
 
 
@@ -225,7 +229,7 @@ class RunMcap:
             half = {rid: (np.sin(pose[rid][:, 2] / 2).tolist(), np.cos(pose[rid][:, 2] / 2).tolist()) for rid in ids}
             xy = {rid: pose[rid][:, :2].tolist() for rid in ids}
             frames = {rid: f"robot{rid}" for rid in ids}
-            per_second = round(FLUSH_EVERY_S / self.sc.dt_s)
+            per_second = round(OBSTACLES_EVERY_S / self.sc.dt_s)
             for j, t in enumerate(sl.t):
                 k, ns = k0 + j, self.ns(t)
                 ts = _ts(ns)
@@ -366,7 +370,7 @@ class RunMcap:
             self.event(float(f["t_s"]), f"robot {rid} {f['fate']}{why}", f"robot{rid}", "error")
 
     def end_batch(self, t: float) -> None:
-        """The batch up to sim time t is written: flush once a sim second, tell live viewers the time."""
+        """The batch up to sim time t is written: flush every FLUSH_EVERY_S, tell live viewers the time."""
         if t >= self._next_flush_s:
             self._writer.flush()
             self._next_flush_s = (math.floor(t / FLUSH_EVERY_S + 1e-9) + 1) * FLUSH_EVERY_S
