@@ -42,8 +42,10 @@ def spanning_tree_without(sc: Scenario, lost: set[int]) -> bool:
 
 
 def sim_time_at(progress: list[dict[str, Any]], wall_s: float) -> float | None:
-    """robot_sim's sim time at a wall-clock instant, from its progress lines as the bench read them."""
-    pts = [(m["_rx_wall_s"], m["t"]) for m in progress if "t" in m and "_rx_wall_s" in m]
+    """robot_sim's sim time at a wall-clock instant, from its progress lines: the wall clock it
+    stamped them with (realtime), else when the bench read them."""
+    pts = [(m.get("wall_s", m.get("_rx_wall_s")), m["t"]) for m in progress if "t" in m]
+    pts = [(w, t) for w, t in pts if w is not None]
     if len(pts) < 2:
         return None
     walls, ts = zip(*pts)

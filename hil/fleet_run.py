@@ -45,6 +45,11 @@ MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (
 # takes a core from one; but above the machine's normal processes, or on two cores saturated by the
 # fleet it got only leftovers and a killed run's recording ended seconds before the kill.
 RECORDER_RT_PRIORITY = 1
+# The bench's planned acts in realtime (a freeze's SIGSTOP, a link partition's `ip link`): a thread
+# that sleeps to its instant and acts for a millisecond, above the fleet, because the act is what the
+# scenario times. At normal priority on two cores saturated by a --hosts fleet, CI saw a link come
+# back 0.25 s late (the thread's wake-up and the forked `ip` both queued behind SCHED_FIFO work).
+PLAN_RT_PRIORITY = 40
 EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
 RECORDER_FINISH_S = 300.0  # the recorder's last batches after a fast lockstep run (about 2 ms a tick at 32 robots)
 READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
@@ -492,6 +497,7 @@ class Bench:
     def _cut_links(self, part: Any, cut: list[int]) -> None:
         """A link-mode partition: the cut-off hosts' radio veths down from start_s to end_s."""
         assert self.net is not None and self.go_wall_s is not None
+        set_realtime_priority(PLAN_RT_PRIORITY)  # this thread, and the `ip` it forks
         hosts = [self.net.hosts[k] for k in cut]
         for t_s, up in ((part.start_s, False), (part.end_s, True)):
             time.sleep(max(0.0, self.go_wall_s + t_s - time.time()))
@@ -583,6 +589,7 @@ class Bench:
         """A planned freeze (realtime): SIGSTOP the robot's firmware at at_s for duration_s, then
         SIGCONT, by pid, as a scheduler stall or a debugger break would."""
         child = next(c for c in self.children if c.robot == f.robot)
+        set_realtime_priority(PLAN_RT_PRIORITY)  # this thread only
         time.sleep(max(0.0, self.go_wall_s + f.at_s - time.time()))
         if child.proc.poll() is not None or self._stopping:
             return

@@ -288,6 +288,10 @@ class SimServer:
             "collisions": self.world.collisions,
             "faults": self.faults,
         }
+        if self.opt.clock == "realtime":
+            # Its own clock at the tick, at SCHED_FIFO: the bench maps its wall-clock acts (a link
+            # cut, a kill) to sim time by it, whatever the latency of its own reading of this line.
+            line["wall_s"] = time.time()
         print(json.dumps(line), flush=True)
 
     # -- loops -------------------------------------------------------------------------------

@@ -190,7 +190,9 @@ def _configs(out: Path) -> list[dict]:
 def test_a_link_partition_takes_a_host_off_the_radio_and_heals(tmp_path: Path) -> None:
     _needs_root()
     extra = '\n[[network.partitions]]\nstart_s = 7.0\nend_s = 10.0\ngroups = [[1, 2], [3, 4]]\nmode = "link"\n'
-    path = _write(tmp_path, "sqlink.toml", 16.0, extra)
+    # 10 s after the heal: the routers' reconnection and the formation's return took 4.5 s here
+    # (6 s, as this test had first, failed under load once in 15).
+    path = _write(tmp_path, "sqlink.toml", 20.0, extra)
     res = fleet_run.run(scenario.load(str(path)), str(path), tmp_path / "run", "realtime", "auto",
                         gcs=fleet_run.GcsOptions("none"), hosts=2)  # fmt: skip
     assert res.failure is None, res.failure
