@@ -1,7 +1,8 @@
 """`fleet replay DIR`: an animation of a run — robots with their headings and trails, obstacles,
 range returns, the communication graph's live edges, the formation's desired places, the sim
 time — from the run's recording (DIR/run.mcap) or, without one, its trajectories.csv (no range
-returns then). matplotlib's animation writers: Pillow for .gif, ffmpeg for .mp4."""
+returns then). matplotlib's animation writers: Pillow for .gif, ffmpeg for .mp4 (the system's, or
+the one the imageio-ffmpeg wheel ships: extra ``mp4``)."""
 
 from __future__ import annotations
 
@@ -121,6 +122,19 @@ def _from_csv(run_dir: Path) -> Run:
     return Run(sc, rec, {}, "trajectories.csv")
 
 
+def find_ffmpeg() -> bool:
+    """An ffmpeg for matplotlib's writer: the system's (on PATH), else imageio-ffmpeg's static
+    binary, which matplotlib is then pointed at. False: neither is here."""
+    if animation.writers.is_available("ffmpeg"):
+        return True
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return False
+    matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
+    return animation.writers.is_available("ffmpeg")
+
+
 def render(run: Run, out: Path, speed: float = 1.0, fps: int = 15, progress: Callable[[int, int], None] | None = None) -> int:
     """Write the animation; returns its number of frames."""
     if speed <= 0 or fps <= 0:
@@ -129,9 +143,9 @@ def render(run: Run, out: Path, speed: float = 1.0, fps: int = 15, progress: Cal
     if suffix == ".gif":
         writer: animation.AbstractMovieWriter = animation.PillowWriter(fps=fps)
     elif suffix == ".mp4":
-        if not animation.writers.is_available("ffmpeg"):
-            raise ReplayError("an .mp4 needs ffmpeg, which is not installed here (Debian: apt-get install ffmpeg); "
-                              "or write a .gif (Pillow)")  # fmt: skip
+        if not find_ffmpeg():
+            raise ReplayError("an .mp4 needs ffmpeg, which is not installed here (pip install 'consensus-fleet[mp4]', "
+                              "or Debian: apt-get install ffmpeg); or write a .gif (Pillow)")  # fmt: skip
         writer = animation.FFMpegWriter(fps=fps, bitrate=1800)
     else:
         raise ReplayError(f"{out}: write a .gif or an .mp4")

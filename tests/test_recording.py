@@ -202,14 +202,25 @@ def test_replay_writes_a_gif_from_the_recording_or_the_csv(tmp_path: Path) -> No
     assert "from trajectories.csv (run.mcap unreadable" in said and (tmp_path / "b.gif").stat().st_size > 1000
     bad = subprocess.run([*FLEET, "replay", str(tmp_path / "nowhere")], capture_output=True, text=True)
     assert bad.returncode == 2 and "no run.mcap and no trajectories.csv" in " ".join(bad.stderr.split())  # rich wraps
-    mp4 = subprocess.run([*FLEET, "replay", str(run), "--out", str(tmp_path / "c.mp4"), "--speed", "4"], capture_output=True,
-                         text=True)  # fmt: skip
-    from matplotlib import animation
+    # MP4 through ffmpeg: the test extra brings imageio-ffmpeg's, so this machine has one for sure.
+    mp4 = _fleet("replay", str(run), "--out", str(tmp_path / "c.mp4"), "--speed", "4")
+    import imageio_ffmpeg
 
-    if animation.writers.is_available("ffmpeg"):
-        assert mp4.returncode == 0 and (tmp_path / "c.mp4").stat().st_size > 1000
-    else:
-        assert mp4.returncode == 2 and "needs ffmpeg" in " ".join(mp4.stderr.split())
+    frames, secs = imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "c.mp4"))
+    assert frames == 16 and abs(secs - 16 / 15) < 0.1, (frames, secs)  # 4 s at 4x, 15 fps: 0, 4/15, ... 4.0 s
+    assert "16 frames" in mp4.stderr and "c.mp4" in mp4.stderr
+
+
+def test_replay_without_any_ffmpeg_says_how_to_get_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hil import replay
+
+    run = tmp_path / "sim"
+    _fleet("sim", "square", "--duration", "1", "--out", str(run))
+    monkeypatch.setattr(replay.animation.writers, "is_available", lambda name: False)  # no ffmpeg on PATH ...
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # ... and no wheel: its import fails
+    with pytest.raises(replay.ReplayError, match=r"needs ffmpeg.*consensus-fleet\[mp4\].*apt-get install ffmpeg"):
+        replay.render(replay.load(run), tmp_path / "d.mp4")
+    assert not (tmp_path / "d.mp4").exists()
 
 
 def test_live_view_refuses_a_bad_or_taken_port(tmp_path: Path) -> None:
