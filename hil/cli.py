@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import errno
+import ipaddress
 import json
 import os
 import socket
@@ -98,9 +100,9 @@ def cmd_sim(a: argparse.Namespace) -> int:
     ) as bar:
         task = bar.add_task("run", total=sc.ticks)
         dest.mkdir(parents=True, exist_ok=True)
-        mc = run_mcap.open_run(sc, _scenario_name(a), dest, engine="sim", live_port=live_port)
+        mc = run_mcap.open_run(sc, _scenario_name(a), dest, engine="sim", live_port=live_port, live_host=a.live_host)
         if mc.server is not None:
-            err.print(f"live view: ws://127.0.0.1:{mc.server.port} (Foxglove / Lichtblick: Open connection)")
+            err.print(f"live view: ws://{a.live_host}:{mc.server.port} (Foxglove / Lichtblick: Open connection)")
         rec = engine_sim.run(sc, progress=lambda k, n: bar.update(task, completed=k), on_batch=mc.feed)
         mc.deaths(rec.deaths)
     rep = report.write(sc, rec, "sim", dest, recording=mc.close())
@@ -115,20 +117,31 @@ LIVE_DEFAULT_PORT = 8765  # Foxglove's and Lichtblick's default for a WebSocket 
 
 
 def _live_port(a: argparse.Namespace) -> int | None:
-    """--live's port, checked free on 127.0.0.1 before anything starts (0: any free port)."""
+    """--live's port, checked free on --live-host before anything starts (0: any free port)."""
     port = getattr(a, "live", None)
     if port is None:
         return None
+    host = a.live_host
+    try:
+        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
+    except ValueError:
+        err.print(f"[bold red]error:[/] --live-host {host}: an interface's IP address (127.0.0.1, 0.0.0.0, ::1, ...)")
+        sys.exit(EXIT_BAD_INPUT)
     if not 0 <= port <= 65535:
         err.print(f"[bold red]error:[/] --live {port}: a TCP port is 0-65535")
         sys.exit(EXIT_BAD_INPUT)
-    if port:
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError as e:
-                err.print(f"[bold red]error:[/] --live {port}: 127.0.0.1:{port} is taken ({e.strerror}); give another port, or 0")
-                sys.exit(EXIT_BAD_INPUT)
+    with socket.socket(family) as s:  # port 0 too: the address must be one of this machine's
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            if e.errno == errno.EADDRNOTAVAIL:
+                err.print(f"[bold red]error:[/] --live-host {host}: not an address of this machine ({e.strerror})")
+            else:
+                err.print(f"[bold red]error:[/] --live {port}: {host}:{port} is taken ({e.strerror}); give another port, or 0")
+            sys.exit(EXIT_BAD_INPUT)
+    if not ipaddress.ip_address(host).is_loopback:
+        err.print(f"[yellow]warning:[/] live view on {host}: whoever reaches that interface can watch the run "
+                  "(the WebSocket has no authentication)")  # fmt: skip
     return int(port)
 
 
@@ -137,6 +150,8 @@ def _live_option(s: argparse.ArgumentParser) -> None:
         "--live", nargs="?", type=int, const=LIVE_DEFAULT_PORT, metavar="PORT",
         help=f"serve the recording's channels live on ws://127.0.0.1:PORT (default {LIVE_DEFAULT_PORT}; 0: any free port)",
     )  # fmt: skip
+    s.add_argument("--live-host", default=run_mcap.LIVE_HOST, metavar="ADDR",
+                   help="the live view's interface (default 127.0.0.1, this machine only; 0.0.0.0: every interface)")  # fmt: skip
 
 
 def _safety_line(rep: dict) -> str:
@@ -205,6 +220,7 @@ def _run_in_vm(a: argparse.Namespace, name: str, sc: scenario.Scenario) -> int:
     """`fleet run SCENARIO --vm`: the same command inside the QEMU VM on SocketCAN vcan, its run
     directory written straight into the host's (shared read-write with the guest)."""
     from hil import vm
+    from hil.fleet_run import free_ports
 
     if a.hosts:
         err.print("[bold red]error:[/] --vm runs the fleet on one (virtual) host: leave out --hosts")
@@ -217,13 +233,20 @@ def _run_in_vm(a: argparse.Namespace, name: str, sc: scenario.Scenario) -> int:
     clock = a.clock or "lockstep"
     if a.clock is None:
         err.print(f"--vm: lockstep, because {VM_WHY_LOCKSTEP}", highlight=False)
-    if a.live is not None:
-        err.print("--vm: no live server (it would listen inside the VM, which has no network to this host); "
-                  "progress is shown here, and the recording comes back in the run directory", highlight=False)  # fmt: skip
     inner = [sys.executable, "-m", "hil.cli", "run", *_vm_argv(sys.argv[1:]), "--out", str(dest), "--clock", clock,
              "--transport", "socketcan"]  # fmt: skip
+    forward = None
+    if a.live is not None:
+        # The guest's server on its own NIC, and QEMU forwarding this host's port to it: the viewer
+        # connects here as to any live run.
+        port = _live_port(a) or free_ports(1)[0]
+        forward = (a.live_host, port)
+        inner += ["--live", str(port), "--live-host", vm.GUEST_ADDR]
+        err.print(f"live view: ws://{a.live_host}:{port} (forwarded into the VM; it opens once the guest's fleet starts)",
+                  highlight=False)  # fmt: skip
     try:
-        rc, _ = vm.run(inner, cwd=Path.cwd(), rw_dirs=(dest,), on_line=lambda ln: err.print(ln, highlight=False, markup=False))
+        rc, _ = vm.run(inner, cwd=Path.cwd(), rw_dirs=(dest,), forward_tcp=forward,
+                       on_line=lambda ln: err.print(ln, highlight=False, markup=False))  # fmt: skip
     except vm.VmError as e:
         err.print(f"[bold red]error:[/] {e}")
         return EXIT_BAD_INPUT
@@ -232,8 +255,8 @@ def _run_in_vm(a: argparse.Namespace, name: str, sc: scenario.Scenario) -> int:
 
 
 def _vm_argv(argv: list[str]) -> list[str]:
-    """`fleet run ...`'s own arguments for the guest: without --vm, --live, and the options the
-    VM run sets itself (--out, --clock, --transport)."""
+    """`fleet run ...`'s own arguments for the guest: without --vm, and the options the VM run
+    sets itself (--out, --clock, --transport, --live, --live-host)."""
     args = argv[argv.index("run") + 1 :]
     out, skip = [], 0
     for k, x in enumerate(args):
@@ -243,7 +266,7 @@ def _vm_argv(argv: list[str]) -> list[str]:
         key = x.split("=", 1)[0]
         if key in ("--vm",):
             continue
-        if key in ("--out", "--clock", "--transport"):
+        if key in ("--out", "--clock", "--transport", "--live-host"):
             skip = 0 if "=" in x else 1
             continue
         if key == "--live":
@@ -323,7 +346,7 @@ def cmd_run(a: argparse.Namespace) -> int:
             result = fleet_run.run(
                 sc, name, dest, a.clock, a.transport, on_progress=show, gcs=gcs,
                 on_robot_failure=a.on_robot_failure, hosts=a.hosts, insecure=a.insecure,
-                live_port=live_port, compare=a.compare, record=not a.no_record,
+                live_port=live_port, compare=a.compare, record=not a.no_record, live_host=a.live_host,
             )  # fmt: skip
     except BusError as e:
         err.print(f"[bold red]error:[/] {e}")

@@ -168,11 +168,13 @@ class Bench:
         live_port: int | None = None,
         compare: bool = False,
         record: bool = True,
+        live_host: str = run_mcap.LIVE_HOST,
     ) -> None:
         self.gcs = gcs
         self.record = record  # run.mcap (off: to measure what recording costs, or for long soaks)
         self.compare = compare  # also run the reference engine and report the fidelity (hil.fidelity)
-        self.live_port = live_port  # serve the recording's channels live on 127.0.0.1 (foxglove-sdk)
+        self.live_port = live_port  # serve the recording's channels live (foxglove-sdk) ...
+        self.live_host = live_host  # ... on this interface (loopback unless asked)
         self.recorder: Child | None = None  # the recorder process (hil.recorder): its death ends no run
         self._live_port: int | None = None
         self._told_finished: set[int] = set()
@@ -384,7 +386,7 @@ class Bench:
         argv = ["-m", "hil.recorder", f"--out={self.out}", f"--scenario={arg}", f"--duration={self.sc.duration_s}",
                 f"--clock={self.clock}", f"--transport={self.transport}", f"--seed={self.sc.network.seed}"]  # fmt: skip
         if self.live_port is not None:
-            argv.append(f"--live={self.live_port}")
+            argv += [f"--live={self.live_port}", f"--live-host={self.live_host}"]
         self.recorder = self._spawn("recorder", argv, RECORDER_RT_PRIORITY, listed=False)
         self._await_ready([self.recorder])
         self._live_port = next((m.get("live_port") for m in self.recorder.lines if m.get("ready")), None)
@@ -394,7 +396,7 @@ class Bench:
 
     @property
     def live_url(self) -> str | None:
-        return None if self._live_port is None else f"ws://127.0.0.1:{self._live_port}"
+        return None if self._live_port is None else f"ws://{self.live_host}:{self._live_port}"
 
     def finish_recording(self) -> None:
         """After every process has ended and the listener has drained: the rest of the recording."""
@@ -878,10 +880,11 @@ def run(
     live_port: int | None = None,
     compare: bool = False,
     record: bool = True,
+    live_host: str = run_mcap.LIVE_HOST,
 ) -> RunResult:
     bench = Bench(
         sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts, insecure=insecure,
-        live_port=live_port, compare=compare, record=record,
+        live_port=live_port, compare=compare, record=record, live_host=live_host,
     )  # fmt: skip
 
     def on_sigint(*_: object) -> None:

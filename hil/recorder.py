@@ -4,7 +4,7 @@ batches held the GIL against the bench's many I/O threads (a reader per child's 
 then waited in a convoy: progress lines seconds late at 32 robots, an in-process zenoh session's
 callbacks a tick late.
 
-    python -m hil.recorder --out DIR --scenario S --duration S --clock C --transport T [--seed N] [--live PORT]
+    python -m hil.recorder --out DIR --scenario S --duration S --clock C --transport T [--seed N] [--live PORT [--live-host A]]
 
 Prints ``{"ready": true, "live_port": P}`` once the file (and the server) are open. Reads from
 stdin: ``go WALL_S`` (realtime: the world's start, the recording's epoch) or ``go -`` (lockstep),
@@ -36,12 +36,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--transport", default="")
     p.add_argument("--seed", type=int)
     p.add_argument("--live", type=int)
+    p.add_argument("--live-host", default=run_mcap.LIVE_HOST)
     a = p.parse_args(argv)
     sc = scenario.with_duration(scenario.load(a.scenario), a.duration)
     if a.seed is not None:
         sc = scenario.with_network(sc, None, None, None, a.seed)
     out = Path(a.out)
-    mc = run_mcap.open_run(sc, a.scenario, out, engine="hil", live_port=a.live, clock=a.clock, transport=a.transport)
+    mc = run_mcap.open_run(sc, a.scenario, out, engine="hil", live_port=a.live, live_host=a.live_host, clock=a.clock,
+                           transport=a.transport)  # fmt: skip
     rec = HilRecorder(mc, out, [r.id for r in sc.robots], a.clock == "lockstep", sc.dt_s)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # the file is flushed twice a sim second: readable to then
     print(json.dumps({"ready": True, "live_port": None if mc.server is None else mc.server.port}), flush=True)

@@ -67,6 +67,7 @@ RUN_EPOCH_NS = 1_767_225_600 * 10**9
 # 2.6 s behind at times on 2 loaded cores.
 FLUSH_EVERY_S = 0.5
 OBSTACLES_EVERY_S = 1.0  # static, but a late live viewer must see them too
+LIVE_HOST = "127.0.0.1"  # the live view's interface unless --live-host names another
 WORLD = "world"
 
 
@@ -124,10 +125,11 @@ def run_metadata(sc: Scenario, engine: str, **extra: str) -> dict[str, str]:
 
 
 def open_run(sc: Scenario, scenario_arg: str, out: Path, *, engine: str, epoch_ns: int = RUN_EPOCH_NS,
-             live_port: int | None = None, name: str = "run.mcap", **meta: str) -> RunMcap:  # fmt: skip
+             live_port: int | None = None, live_host: str = LIVE_HOST, name: str = "run.mcap",
+             **meta: str) -> RunMcap:  # fmt: skip
     """DIR/run.mcap for this run, the scenario's source attached."""
     return RunMcap(out / name, sc, epoch_ns=epoch_ns, meta=run_metadata(sc, engine, **meta),
-                   scenario_file=source(scenario_arg), live_port=live_port)  # fmt: skip
+                   scenario_file=source(scenario_arg), live_port=live_port, live_host=live_host)  # fmt: skip
 
 
 @dataclass
@@ -156,6 +158,7 @@ class RunMcap:
         meta: dict[str, str],
         scenario_file: tuple[str, bytes] | None = None,
         live_port: int | None = None,
+        live_host: str = LIVE_HOST,
     ) -> None:
         self.sc, self.path, self.epoch_ns = sc, path, epoch_ns
         self.counts = Counts()
@@ -170,15 +173,17 @@ class RunMcap:
             self._writer.attach(log_time=epoch_ns, create_time=epoch_ns, name=name, media_type="application/toml", data=data)
         self.server = None
         if live_port is not None:
-            # Loopback only: the live view is for this machine's viewer (README "Live view").
+            # Loopback unless asked otherwise: the live view is for this machine's viewer
+            # (README "Live view"; `fleet run --vm` binds the guest's own NIC, forwarded to the
+            # host's loopback).
             try:
                 self.server = foxglove.start_server(
-                    name=f"consensus-fleet {sc.name}", host="127.0.0.1", port=live_port, context=self._ctx,
+                    name=f"consensus-fleet {sc.name}", host=live_host, port=live_port, context=self._ctx,
                     capabilities=[foxglove.Capability.Time],
                 )  # fmt: skip
             except RuntimeError as e:
                 self._writer.close()
-                raise RuntimeError(f"live view on 127.0.0.1:{live_port}: {e}") from None
+                raise RuntimeError(f"live view on {live_host}:{live_port}: {e}") from None
         ids = [r.id for r in sc.robots]
         self._tf = FrameTransformChannel("/tf", context=self._ctx)
         self._pose = {i: PoseInFrameChannel(f"/robot{i}/pose", context=self._ctx) for i in ids}

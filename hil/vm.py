@@ -20,6 +20,11 @@ from pathlib import Path
 CACHE = Path(os.environ.get("CF_VM_CACHE", Path.home() / ".cache" / "consensus-fleet" / "vm"))
 DEBIAN_PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static", "depmod": "kmod", "ip": "iproute2"}
 VCAN_LINKS = 4
+# A TCP port forwarded into the guest (fleet run --vm --live): QEMU's user-mode network, restricted
+# (the guest reaches nothing, not the host, not the outside; only the forward comes in), on a NIC
+# of its own with the slirp network's usual guest address.
+GUEST_ADDR = "10.0.2.15"
+_GUEST_MAC = "52:54:00:cf:00:01"
 BOOT_TIMEOUT_S = 1800  # software emulation is slow; the caller's own test bounds apply inside
 
 
@@ -83,11 +88,12 @@ def setup(log: Callable[[str], None] = print) -> None:
 
 def run(
     command: list[str], cwd: Path, timeout_s: float = BOOT_TIMEOUT_S, rw_dirs: tuple[Path, ...] = (),
-    on_line: Callable[[str], None] | None = None,
+    on_line: Callable[[str], None] | None = None, forward_tcp: tuple[str, int] | None = None,
 ) -> tuple[int, str]:  # fmt: skip
     """Run command in the VM (vcan0..vcan3 up, as root, in cwd); (exit code, its output).
     rw_dirs: host folders the guest writes into (the rest of the host's file system is read-only
-    there: what it writes elsewhere is lost). on_line: each line of output as it comes."""
+    there: what it writes elsewhere is lost). on_line: each line of output as it comes.
+    forward_tcp: (host address, port) forwarded to GUEST_ADDR:port in the guest."""
     left = missing()
     if left:
         raise VmError("VM not set up: missing " + "; ".join(left))
@@ -102,7 +108,15 @@ def run(
         mpl = CACHE / "mpl"
         mpl.mkdir(parents=True, exist_ok=True)
         rw_dirs = (*rw_dirs, mpl)
-        script = f"export MPLCONFIGDIR={_quote(str(mpl))} && modprobe vcan && cd {_quote(str(cwd))} && {up} && {inner}"
+        net, qemu = "", []
+        if forward_tcp is not None:
+            host, port = forward_tcp
+            qemu = ["--qemu-opts", f"-netdev user,id=cflive,restrict=on,hostfwd=tcp:{host}:{port}-{GUEST_ADDR}:{port} "
+                                   f"-device virtio-net-pci,netdev=cflive,mac={_GUEST_MAC}"]  # fmt: skip
+            # No DHCP in the guest: the NIC (found by its MAC) gets the address by hand.
+            net = (f"modprobe virtio_net; dev=$(grep -l {_GUEST_MAC} /sys/class/net/*/address | cut -d/ -f5) && "
+                   f"ip link set \"$dev\" up && ip addr add {GUEST_ADDR}/24 dev \"$dev\" && ")  # fmt: skip
+        script = f"export MPLCONFIGDIR={_quote(str(mpl))} && modprobe vcan && {net}cd {_quote(str(cwd))} && {up} && {inner}"
         # virtme-ng's own exit status and console are not reliable: the guest writes both to a
         # shared folder instead.
         wrapped = f"(sh -c {_quote(script)}) > {share}/out 2>&1; echo $? > {share}/rc"
@@ -111,7 +125,7 @@ def run(
         proc = subprocess.Popen(
             # fmt: off
             [vng, "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share, *rw,
-             "--run", str(k), "--user", "root", "--exec", wrapped],
+             *qemu, "--run", str(k), "--user", "root", "--exec", wrapped],
             # fmt: on
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True, env=env, cwd=str(cwd),
         )  # fmt: skip

@@ -9,9 +9,9 @@ import os
 import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+import live_client
 import pytest
 
 from hil import mcap_read
@@ -141,8 +141,6 @@ def _tlog_records(data: bytes) -> int:
 def test_live_view_serves_the_channels_and_sim_time(tmp_path: Path) -> None:
     """`fleet run --live PORT`: a WebSocket client (foxglove.sdk.v1, as Foxglove and Lichtblick
     speak it) is told the channels, subscribes, and receives their data and the sim time."""
-    from websockets.sync.client import connect
-
     port = free_ports(1)[0]
     proc = subprocess.Popen(
         [*FLEET, "run", "square", "--clock", "lockstep", "--duration", "20", "--gcs", "none", "--live", str(port),
@@ -150,37 +148,12 @@ def test_live_view_serves_the_channels_and_sim_time(tmp_path: Path) -> None:
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 120
-        ws = None
-        while ws is None:
-            assert proc.poll() is None and time.monotonic() < deadline, "the live server never came up"
-            try:
-                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2)
-            except OSError:
-                time.sleep(0.2)
-        with ws:
-            info = json.loads(ws.recv(timeout=10))
-            assert info["op"] == "serverInfo" and "time" in info["capabilities"]
-            channels: dict[str, dict] = {}
-            while not {"/tf", "/robot1/scan", "/world/robots"} <= set(channels):
-                msg = ws.recv(timeout=30)
-                if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
-                    channels |= {c["topic"]: c for c in json.loads(msg)["channels"]}
-            assert channels["/tf"]["schemaName"] == "foxglove.FrameTransform"
-            assert channels["/robot1/scan"]["schemaName"] == "foxglove.LaserScan"
-            subs = [{"id": k, "channelId": channels[t]["id"]} for k, t in enumerate(("/tf", "/robot1/scan"))]
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-            got: dict[int, int] = {}
-            times: list[int] = []
-            while len(times) < 3 or set(got) != {0, 1}:
-                msg = ws.recv(timeout=30)
-                if isinstance(msg, bytes) and msg[0] == 1:  # message data: subscription id, log time, payload
-                    sub_id, log_time = struct.unpack_from("<IQ", msg, 1)
-                    got[sub_id] = got.get(sub_id, 0) + 1
-                elif isinstance(msg, bytes) and msg[0] == 2:  # time
-                    times.append(struct.unpack_from("<Q", msg, 1)[0])
-            assert times == sorted(times) and times[-1] > times[0]
-            assert 1_767_225_600 * 10**9 <= times[0] < (1_767_225_600 + 30) * 10**9  # the run's epoch + sim time
+        seen = live_client.watch(port, proc, ("/tf", "/robot1/scan", "/world/robots"), timeout_s=120)
+        assert seen.info["op"] == "serverInfo" and "time" in seen.info["capabilities"]
+        assert seen.channels["/tf"]["schemaName"] == "foxglove.FrameTransform"
+        assert seen.channels["/robot1/scan"]["schemaName"] == "foxglove.LaserScan"
+        assert seen.times == sorted(seen.times) and seen.times[-1] > seen.times[0]
+        assert 1_767_225_600 * 10**9 <= seen.times[0] < (1_767_225_600 + 30) * 10**9  # the run's epoch + sim time
     finally:
         proc.wait(timeout=300)
     assert proc.returncode == 0, proc.stderr.read() if proc.stderr else ""
@@ -236,6 +209,10 @@ def test_live_view_refuses_a_bad_or_taken_port(tmp_path: Path) -> None:
             [*FLEET, "run", "square", "--live", str(port), "--out", str(tmp_path)], capture_output=True, text=True
         )
     assert taken.returncode == 2 and "is taken" in " ".join(taken.stderr.split())
+    for host, said in (("nope", "an interface's IP address"), ("192.0.2.1", "not an address of this machine")):
+        r = subprocess.run([*FLEET, "sim", "square", "--live", "0", "--live-host", host, "--out", str(tmp_path)],
+                           capture_output=True, text=True)  # fmt: skip
+        assert r.returncode == 2 and said in " ".join(r.stderr.split()), r.stderr
     assert not (tmp_path / "report.json").exists()  # refused before anything started
 
 

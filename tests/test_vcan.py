@@ -13,10 +13,12 @@ from pathlib import Path
 
 import can
 import canopen
+import live_client
 import pytest
 
 from hil import engine_sim, fleet_run, mcap_read, metrics, scenario, vm
 from hil.buses import kernel_has_socketcan
+from hil.fleet_run import free_ports
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -87,8 +89,9 @@ def test_vcan_suite_in_vm() -> None:
 
 
 def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
-    """`fleet run exp3-enhanced --vm`: the fleet on vcan0/vcan1 in the VM (lockstep by default
-    there), and its report, candump logs and recording in the host's --out directory."""
+    """`fleet run exp3-enhanced --vm --live PORT`: the fleet on vcan0/vcan1 in the VM (lockstep by
+    default there), its live view reached on this host's loopback, and its report, candump logs and
+    recording in the host's --out directory."""
     if kernel_has_socketcan():
         pytest.skip("the host has SocketCAN: fleet run --transport socketcan runs here directly")
     try:
@@ -97,14 +100,23 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
         if os.environ.get("CI") == "true":
             raise
         pytest.skip(f"no VM here ({e}); CI runs it")
-    out = tmp_path / "vm-run"
-    r = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--vm", "--duration", "2", "--insecure", "--gcs", "none",
-         "--out", str(out)],
-        capture_output=True, text=True, timeout=vm.BOOT_TIMEOUT_S, cwd=REPO,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "lockstep, because" in r.stderr and "t = " in r.stderr  # why lockstep, and the guest's progress as it came
+    out, port = tmp_path / "vm-run", free_ports(1)[0]
+    log = tmp_path / "stderr.log"
+    with log.open("w") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--vm", "--duration", "2", "--insecure", "--gcs", "none",
+             "--live", str(port), "--out", str(out)],
+            stdout=subprocess.DEVNULL, stderr=err, text=True, cwd=REPO,
+        )  # fmt: skip
+        try:
+            seen = live_client.watch(port, proc, ("/tf", "/robot1/can"), timeout_s=vm.BOOT_TIMEOUT_S, recv_s=120)
+        finally:
+            proc.wait(timeout=vm.BOOT_TIMEOUT_S)
+    stderr = log.read_text()
+    assert proc.returncode == 0, stderr[-3000:]
+    assert seen.channels["/robot1/can"]["schemaName"] == "consensus_fleet.CanFrame" and seen.data["/robot1/can"] > 0
+    assert seen.times == sorted(seen.times) and seen.times[0] >= 1_767_225_600 * 10**9  # lockstep: the run epoch
+    assert "lockstep, because" in stderr and "t = " in stderr  # why lockstep, and the guest's progress as it came
     rep = json.loads((out / "report.json").read_text())
     assert rep["failure"] is None and rep["clock"] == "lockstep" and rep["transport"] == "socketcan"
     assert [c["bus"] for c in rep["can"].values()] == ["socketcan:vcan0", "socketcan:vcan1"]
@@ -116,7 +128,7 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     for rid, ch in zip(ids, ("vcan0", "vcan1")):
         msgs = list(can.LogReader(str(out / "can" / f"robot{rid}.log")))
         assert len(msgs) == rep["can"][rid]["frames"] == counts[f"/robot{rid}/can"] > 0 and {m.channel for m in msgs} == {ch}
-    assert "matplotlib" not in r.stderr.lower().replace("matplotlib is building the font cache", "")
+    assert "matplotlib" not in stderr.lower().replace("matplotlib is building the font cache", "")
 
 
 @pytest.mark.vcan
