@@ -139,7 +139,7 @@ def _live_port(a: argparse.Namespace) -> int | None:
             else:
                 err.print(f"[bold red]error:[/] --live {port}: {host}:{port} is taken ({e.strerror}); give another port, or 0")
             sys.exit(EXIT_BAD_INPUT)
-    if not ipaddress.ip_address(host).is_loopback:
+    if not ipaddress.ip_address(host).is_loopback and not getattr(a, "live_url", None):
         err.print(f"[yellow]warning:[/] live view on {host}: whoever reaches that interface can watch the run "
                   "(the WebSocket has no authentication)")  # fmt: skip
     return int(port)
@@ -152,6 +152,9 @@ def _live_option(s: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     s.add_argument("--live-host", default=run_mcap.LIVE_HOST, metavar="ADDR",
                    help="the live view's interface (default 127.0.0.1, this machine only; 0.0.0.0: every interface)")  # fmt: skip
+    # `fleet run --vm` tells the guest the URL a viewer uses on the host (QEMU forwards it there):
+    # the guest's own address would only mislead.
+    s.add_argument("--live-url", help=argparse.SUPPRESS)
 
 
 def _safety_line(rep: dict) -> str:
@@ -241,7 +244,7 @@ def _run_in_vm(a: argparse.Namespace, name: str, sc: scenario.Scenario) -> int:
         # connects here as to any live run.
         port = _live_port(a) or free_ports(1)[0]
         forward = (a.live_host, port)
-        inner += ["--live", str(port), "--live-host", vm.GUEST_ADDR]
+        inner += ["--live", str(port), "--live-host", vm.GUEST_ADDR, "--live-url", f"ws://{a.live_host}:{port}"]
         err.print(f"live view: ws://{a.live_host}:{port} (forwarded into the VM; it opens once the guest's fleet starts)",
                   highlight=False)  # fmt: skip
     try:
@@ -256,7 +259,7 @@ def _run_in_vm(a: argparse.Namespace, name: str, sc: scenario.Scenario) -> int:
 
 def _vm_argv(argv: list[str]) -> list[str]:
     """`fleet run ...`'s own arguments for the guest: without --vm, and the options the VM run
-    sets itself (--out, --clock, --transport, --live, --live-host)."""
+    sets itself (--out, --clock, --transport, --live, --live-host, --live-url)."""
     args = argv[argv.index("run") + 1 :]
     out, skip = [], 0
     for k, x in enumerate(args):
@@ -266,7 +269,7 @@ def _vm_argv(argv: list[str]) -> list[str]:
         key = x.split("=", 1)[0]
         if key in ("--vm",):
             continue
-        if key in ("--out", "--clock", "--transport", "--live-host"):
+        if key in ("--out", "--clock", "--transport", "--live-host", "--live-url"):
             skip = 0 if "=" in x else 1
             continue
         if key == "--live":
@@ -314,7 +317,7 @@ def cmd_run(a: argparse.Namespace) -> int:
                 f"formation error {'-' if fe is None else f'{fe:.3f} m'}, collisions {prog['collisions']}",
             )
         if bench.live_url:
-            t.add_row("live view", bench.live_url)
+            t.add_row("live view", a.live_url or bench.live_url)
         for c in bench.children[1:]:
             st = [m for m in c.lines if "tick" in m]
             last = st[-1] if st else {}
@@ -331,7 +334,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         """Not on a terminal (CI, a log file): a line every LOG_EVERY_S instead of a live table."""
         if bench.live_url and not told[0]:
             told[0] = True
-            err.print(f"live view: {bench.live_url} (Foxglove / Lichtblick: Open connection)", highlight=False)
+            err.print(f"live view: {a.live_url or bench.live_url} (Foxglove / Lichtblick: Open connection)", highlight=False)
         prog = bench.sim_progress()
         if prog is None or time.perf_counter() - last_line[0] < LOG_EVERY_S:
             return

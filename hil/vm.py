@@ -111,8 +111,9 @@ def run(
         net, qemu = "", []
         if forward_tcp is not None:
             host, port = forward_tcp
-            qemu = ["--qemu-opts", f"-netdev user,id=cflive,restrict=on,hostfwd=tcp:{host}:{port}-{GUEST_ADDR}:{port} "
-                                   f"-device virtio-net-pci,netdev=cflive,mac={_GUEST_MAC}"]  # fmt: skip
+            # One argument with "=": argparse would take a value starting with "-" for an option.
+            qemu = [f"--qemu-opts=-netdev user,id=cflive,restrict=on,hostfwd=tcp:{host}:{port}-{GUEST_ADDR}:{port} "
+                    f"-device virtio-net-pci,netdev=cflive,mac={_GUEST_MAC}"]  # fmt: skip
             # No DHCP in the guest: the NIC (found by its MAC) gets the address by hand.
             net = (f"modprobe virtio_net; dev=$(grep -l {_GUEST_MAC} /sys/class/net/*/address | cut -d/ -f5) && "
                    f"ip link set \"$dev\" up && ip addr add {GUEST_ADDR}/24 dev \"$dev\" && ")  # fmt: skip

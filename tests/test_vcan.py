@@ -80,12 +80,16 @@ def test_vcan_suite_in_vm() -> None:
         if in_ci:
             raise
         pytest.skip(f"no VM here ({e}); CI runs it")
+    # Not the fleet one: test_fleet_run_vm_brings_the_run_back runs a fleet on the VM's vcan as a
+    # user does (fleet run --vm), with the same checks; twice cost CI 2.5 min.
     rc, out = vm.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "tests/test_vcan.py"], cwd=REPO
-    )
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "-k", "not test_fleet_lockstep_over_vcan",
+         "tests/test_vcan.py"],
+        cwd=REPO,
+    )  # fmt: skip
     print(out[-3000:])
     assert rc == 0, out[-3000:]
-    assert re.search(r"\b3 passed\b", out), out[-3000:]
+    assert re.search(r"\b2 passed\b", out), out[-3000:]
 
 
 def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
@@ -117,9 +121,15 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     assert seen.channels["/robot1/can"]["schemaName"] == "consensus_fleet.CanFrame" and seen.data["/robot1/can"] > 0
     assert seen.times == sorted(seen.times) and seen.times[0] >= 1_767_225_600 * 10**9  # lockstep: the run epoch
     assert "lockstep, because" in stderr and "t = " in stderr  # why lockstep, and the guest's progress as it came
+    assert f"ws://127.0.0.1:{port}" in stderr and vm.GUEST_ADDR not in stderr  # the URL a viewer here uses, only
     rep = json.loads((out / "report.json").read_text())
     assert rep["failure"] is None and rep["clock"] == "lockstep" and rep["transport"] == "socketcan"
     assert [c["bus"] for c in rep["can"].values()] == ["socketcan:vcan0", "socketcan:vcan1"]
+    assert all(c["errors"] == 0 for c in rep["can"].values())
+    # The fleet's processes on SocketCAN follow as the reference engine does (the paper's E).
+    sc = scenario.with_duration(scenario.load("exp3-enhanced"), 2.0)
+    sim_e = metrics.compute(sc, engine_sim.run(sc))["E_m"]
+    assert abs(rep["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e, (rep["metrics"]["E_m"], sim_e)
     ids = [str(r["id"]) for r in rep["robots"]]  # 0 (the leader) and 1
     counts: dict[str, int] = {}
     for m in mcap_read.messages(out / "run.mcap"):
