@@ -242,6 +242,10 @@ def _run_in_vm(a: argparse.Namespace, name: str, sc: scenario.Scenario) -> int:
     if a.live is not None:
         # The guest's server on its own NIC, and QEMU forwarding this host's port to it: the viewer
         # connects here as to any live run.
+        if ":" in a.live_host:
+            err.print("[bold red]error:[/] --vm forwards the live view from an IPv4 address of this host: not --live-host "
+                      f"{a.live_host}")  # fmt: skip
+            return EXIT_BAD_INPUT
         port = _live_port(a) or free_ports(1)[0]
         forward = (a.live_host, port)
         inner += ["--live", str(port), "--live-host", vm.GUEST_ADDR, "--live-url", f"ws://{a.live_host}:{port}"]

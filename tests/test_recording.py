@@ -213,6 +213,9 @@ def test_live_view_refuses_a_bad_or_taken_port(tmp_path: Path) -> None:
         r = subprocess.run([*FLEET, "sim", "square", "--live", "0", "--live-host", host, "--out", str(tmp_path)],
                            capture_output=True, text=True)  # fmt: skip
         assert r.returncode == 2 and said in " ".join(r.stderr.split()), r.stderr
+    r = subprocess.run([*FLEET, "run", "square", "--vm", "--live", "0", "--live-host", "::1", "--out", str(tmp_path)],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 2 and "IPv4 address" in " ".join(r.stderr.split()), r.stderr  # before any VM boots
     assert not (tmp_path / "report.json").exists()  # refused before anything started
 
 
