@@ -57,7 +57,7 @@ def run(out: Path, name: str = "square", progress: Any = None) -> dict[str, Any]
             entry["formation_error_rms_m"] = rep["metrics"]["formation_error_rms_m"]
             entry["sim_faults"] = rep.get("sim_faults")
             rc = rep.get("recording") or {}
-            entry["recording_cpu_per_tick_us"] = rc.get("cpu_per_tick_us")  # the bench's thread, not a firmware's loop
+            entry["recording_cpu_per_tick_us"] = rc.get("cpu_per_tick_us")  # the recorder process's, not a firmware loop's
         if probe is not None and (out / "jitter.json").exists():
             entry["platform"] = _platform_figures(json.loads((out / "jitter.json").read_text()), rep)
         result[clock] = entry

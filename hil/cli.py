@@ -123,14 +123,15 @@ def _live_port(a: argparse.Namespace) -> int | None:
         return None
     host = a.live_host
     try:
-        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
+        addr = ipaddress.ip_address(host)
     except ValueError:
         err.print(f"[bold red]error:[/] --live-host {host}: an interface's IP address (127.0.0.1, 0.0.0.0, ::1, ...)")
         sys.exit(EXIT_BAD_INPUT)
     if not 0 <= port <= 65535:
         err.print(f"[bold red]error:[/] --live {port}: a TCP port is 0-65535")
         sys.exit(EXIT_BAD_INPUT)
-    with socket.socket(family) as s:  # port 0 too: the address must be one of this machine's
+    # Port 0 too: the address must be one of this machine's.
+    with socket.socket(socket.AF_INET6 if addr.version == 6 else socket.AF_INET) as s:
         try:
             s.bind((host, port))
         except OSError as e:
@@ -139,7 +140,7 @@ def _live_port(a: argparse.Namespace) -> int | None:
             else:
                 err.print(f"[bold red]error:[/] --live {port}: {host}:{port} is taken ({e.strerror}); give another port, or 0")
             sys.exit(EXIT_BAD_INPUT)
-    if not ipaddress.ip_address(host).is_loopback and not getattr(a, "live_url", None):
+    if not addr.is_loopback and not getattr(a, "live_url", None):
         err.print(f"[yellow]warning:[/] live view on {host}: whoever reaches that interface can watch the run "
                   "(the WebSocket has no authentication)")  # fmt: skip
     return int(port)

@@ -2,8 +2,8 @@
 after a kill) that follows the run directory as the processes write it — robot_sim's truth and
 scan journals, the CAN listener's candump logs, the firmwares' tlogs — and writes run.mcap
 (hil.run_mcap) from them in sim-time batches. It reads only what the processes already write
-for the report, so recording costs the robots nothing but the CPU of this thread, at normal
-priority (report.json "recording").
+for the report, so recording costs the robots nothing but the CPU of this thread: in the recorder,
+at SCHED_FIFO 1, below every process of the fleet (report.json "recording").
 
 Time. Lockstep: a CAN frame belongs to the tick of the SYNC before it (frames before the first
 SYNC to tick 0), and the firmware stamps its tlog with the run's epoch + control time

@@ -23,6 +23,13 @@ from hil.fleet_run import free_ports
 REPO = Path(__file__).resolve().parent.parent
 
 
+def _assert_follows_as_the_reference(sc: scenario.Scenario, rep: dict) -> None:
+    """The fleet's processes on SocketCAN follow as the reference engine does: the paper's E
+    within 20 %."""
+    sim_e = metrics.compute(sc, engine_sim.run(sc))["E_m"]
+    assert abs(rep["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e, (rep["metrics"]["E_m"], sim_e)
+
+
 @pytest.mark.vcan
 def test_cia402_over_socketcan() -> None:
     from firmware.io.drive_master import DriveMaster
@@ -65,8 +72,7 @@ def test_fleet_lockstep_over_vcan(tmp_path: Path) -> None:
     res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "socketcan", insecure=True)
     assert res.failure is None, res.failure
     assert res.report["transport"] == "socketcan"
-    sim_e = metrics.compute(sc, engine_sim.run(sc))["E_m"]
-    assert abs(res.report["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e
+    _assert_follows_as_the_reference(sc, res.report)
     assert all(c["bus"].startswith("socketcan:vcan") and c["errors"] == 0 for c in res.report["can"].values())
 
 
@@ -126,10 +132,8 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     assert rep["failure"] is None and rep["clock"] == "lockstep" and rep["transport"] == "socketcan"
     assert [c["bus"] for c in rep["can"].values()] == ["socketcan:vcan0", "socketcan:vcan1"]
     assert all(c["errors"] == 0 for c in rep["can"].values())
-    # The fleet's processes on SocketCAN follow as the reference engine does (the paper's E).
     sc = scenario.with_duration(scenario.load("exp3-enhanced"), 2.0)
-    sim_e = metrics.compute(sc, engine_sim.run(sc))["E_m"]
-    assert abs(rep["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e, (rep["metrics"]["E_m"], sim_e)
+    _assert_follows_as_the_reference(sc, rep)
     ids = [str(r["id"]) for r in rep["robots"]]  # 0 (the leader) and 1
     counts: dict[str, int] = {}
     for m in mcap_read.messages(out / "run.mcap"):
