@@ -26,6 +26,12 @@ VCAN_LINKS = 4
 GUEST_ADDR = "10.0.2.15"
 _GUEST_MAC = "52:54:00:cf:00:01"
 BOOT_TIMEOUT_S = 1800  # software emulation is slow; the caller's own test bounds apply inside
+# Linux's x86 COMMAND_LINE_SIZE is 2048 bytes, and virtme-ng puts every shared folder's path on it
+# (about 80 bytes and the path each, on top of ~650 of its own). Past the limit the guest kernel
+# panics before its console is up and the VM hangs: refuse long paths up front instead.
+PATHS_LIMIT = 1000
+# What the guest kernel prints when it dies (on its console, which run() keeps): no point waiting.
+_PANICS = ("Kernel panic - not syncing", "PANIC: early exception")
 
 
 class VmError(RuntimeError):
@@ -94,6 +100,11 @@ def run(
     rw_dirs: host folders the guest writes into (the rest of the host's file system is read-only
     there: what it writes elsewhere is lost). on_line: each line of output as it comes.
     forward_tcp: (host address, port) forwarded to GUEST_ADDR:port in the guest."""
+    paths = [str(cwd), *(str(d) for d in rw_dirs)]
+    if sum(len(p) for p in paths) > PATHS_LIMIT:
+        raise VmError(f"the folders shared with the VM have paths of {sum(len(p) for p in paths)} characters in all "
+                      f"({', '.join(paths)}); the guest kernel's command line, which carries them, has room for about "
+                      f"{PATHS_LIMIT}: use shorter paths (a shorter --out)")  # fmt: skip
     left = missing()
     if left:
         raise VmError("VM not set up: missing " + "; ".join(left))
@@ -119,27 +130,36 @@ def run(
                    f"ip link set \"$dev\" up && ip addr add {GUEST_ADDR}/24 dev \"$dev\" && ")  # fmt: skip
         script = f"export MPLCONFIGDIR={_quote(str(mpl))} && modprobe vcan && {net}cd {_quote(str(cwd))} && {up} && {inner}"
         # virtme-ng's own exit status and console are not reliable: the guest writes both to a
-        # shared folder instead.
-        wrapped = f"(sh -c {_quote(script)}) > {share}/out 2>&1; echo $? > {share}/rc"
+        # shared folder instead. The script goes there too: on the kernel command line (where
+        # --exec puts it, base64) it would eat the 2048 bytes that line has.
+        Path(share, "cmd.sh").write_text(f"({script}) > {share}/out 2>&1; echo $? > {share}/rc\n")
+        wrapped = f"sh {share}/cmd.sh"
         env = {**os.environ, "PATH": f"{Path(vng).parent}:{os.environ.get('PATH', '')}", "PYTHONDONTWRITEBYTECODE": "1"}
         rw = [a for d in rw_dirs for a in ("--rwdir", str(d))]
-        proc = subprocess.Popen(
-            # fmt: off
-            [vng, "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share, *rw,
-             *qemu, "--run", str(k), "--user", "root", "--exec", wrapped],
-            # fmt: on
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True, env=env, cwd=str(cwd),
-        )  # fmt: skip
-        _follow(proc, Path(share, "out"), timeout_s, on_line)
+        # --verbose: the guest's console (its boot log) comes out, kept on the host to tell a
+        # guest kernel's panic from a slow boot.
+        console = Path(share, "console.log")
+        with console.open("w") as con:
+            proc = subprocess.Popen(
+                # fmt: off
+                [vng, "--verbose", "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share, *rw,
+                 *qemu, "--run", str(k), "--user", "root", "--exec", wrapped],
+                # fmt: on
+                stdout=con, stderr=subprocess.STDOUT, text=True, env=env, cwd=str(cwd),
+            )  # fmt: skip
+            _follow(proc, Path(share, "out"), console, timeout_s, on_line)
         out = Path(share, "out").read_text(errors="replace") if Path(share, "out").exists() else ""
         rc_file = Path(share, "rc")
         if not rc_file.exists():
-            raise VmError("the VM ended without running the command (boot failed?)\n" + out[-2000:])
+            raise VmError("the VM ended without running the command (boot failed?)\n" + (out or _tail(console))[-2000:])
         return int(rc_file.read_text().strip() or 1), out
 
 
-def _follow(proc: subprocess.Popen[str], out: Path, timeout_s: float, on_line: Callable[[str], None] | None) -> None:
-    """Wait for the VM, handing on each whole line the guest writes to its output file."""
+def _follow(
+    proc: subprocess.Popen[str], out: Path, console: Path, timeout_s: float, on_line: Callable[[str], None] | None,
+) -> None:  # fmt: skip
+    """Wait for the VM, handing on each whole line the guest writes to its output file; end it
+    at once when its kernel panics (it would hang there, not exit)."""
     deadline = time.monotonic() + timeout_s
     pos, rest = 0, ""
     while True:
@@ -157,11 +177,24 @@ def _follow(proc: subprocess.Popen[str], out: Path, timeout_s: float, on_line: C
             if rest and on_line is not None:
                 on_line(rest)
             return
-        if time.monotonic() > deadline:
+        log = _tail(console)
+        panic = next((p for p in _PANICS if p in log), None)
+        if panic is not None or time.monotonic() > deadline:
             proc.kill()
             proc.wait()
-            raise VmError(f"VM did not finish within {timeout_s} s")
+            why = "its kernel panicked" if panic else f"it did not finish within {timeout_s} s"
+            raise VmError(f"VM: {why}; the end of its console:\n{log[-2000:]}")
         time.sleep(0.5)
+
+
+def _tail(path: Path, size: int = 8192) -> str:
+    """The end of a file that may not exist yet."""
+    try:
+        with path.open("rb") as f:
+            f.seek(max(0, f.seek(0, 2) - size))
+            return f.read().decode(errors="replace")
+    except FileNotFoundError:
+        return ""
 
 
 def _quote(s: str) -> str:

@@ -110,7 +110,9 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
         if os.environ.get("CI") == "true":
             raise
         pytest.skip(f"no VM here ({e}); CI runs it")
-    out, port = tmp_path / "vm-run", free_ports(1)[0]
+    # A deep --out: its path goes onto the guest kernel's command line (2048 bytes), as the command
+    # once did too, which panicked the guest at boot on CI's longer paths.
+    out, port = tmp_path.joinpath("d" * 100, "d" * 100, "vm-run"), free_ports(1)[0]
     log = tmp_path / "stderr.log"
     with log.open("w") as err:
         proc = subprocess.Popen(
@@ -120,6 +122,9 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
         )  # fmt: skip
         try:
             seen = live_client.watch(port, proc, ("/tf", "/robot1/can"), timeout_s=vm.BOOT_TIMEOUT_S, recv_s=120)
+        except AssertionError as e:
+            proc.wait(timeout=vm.BOOT_TIMEOUT_S)
+            raise AssertionError(f"{e}\n--- its stderr:\n{log.read_text()[-3000:]}") from e
         finally:
             proc.wait(timeout=vm.BOOT_TIMEOUT_S)
     stderr = log.read_text()

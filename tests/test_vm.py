@@ -1,0 +1,46 @@
+"""The VM runner's own failures, without booting a VM: paths the guest kernel's command line
+cannot carry are refused up front, and a guest kernel that panics ends the run at once with its
+console instead of hanging until the timeout (the VM does not exit on an early panic)."""
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hil import vm
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_paths_too_long_for_the_kernel_command_line_are_refused_before_booting(tmp_path: Path) -> None:
+    deep = tmp_path.joinpath(*["d" * 200] * 5)
+    with pytest.raises(vm.VmError, match="shorter --out"):
+        vm.run(["true"], cwd=tmp_path, rw_dirs=(deep,))
+
+
+def test_fleet_run_vm_with_an_out_path_the_guest_cannot_take_exits_2_and_says_so(tmp_path: Path) -> None:
+    deep = tmp_path.joinpath(*["d" * 200] * 5)
+    r = subprocess.run(
+        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--vm", "--duration", "1", "--out", str(deep)],
+        capture_output=True, text=True, cwd=REPO, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert "shorter --out" in " ".join(r.stderr.split()) and "Traceback" not in r.stderr
+
+
+def test_a_guest_kernel_panic_ends_the_vm_at_once_with_its_console(tmp_path: Path) -> None:
+    console = tmp_path / "console.log"
+    console.write_text("[    0.10] RIP: 0010:fortify_panic+0xf/0x11\nPANIC: early exception 0x06 IP 10:ffffffffba024489\n")
+    stand_in = subprocess.Popen(["sleep", "600"])  # a VM that would never end by itself
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(vm.VmError, match="kernel panicked") as e:
+            vm._follow(stand_in, tmp_path / "out", console, timeout_s=600, on_line=None)
+    finally:
+        if stand_in.poll() is None:
+            stand_in.kill()
+            stand_in.wait()
+    assert "fortify_panic" in str(e.value)  # the console's end, for whoever reads the error
+    assert stand_in.returncode is not None and time.monotonic() - t0 < 60
