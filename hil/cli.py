@@ -140,7 +140,7 @@ def _live_port(a: argparse.Namespace) -> int | None:
             else:
                 err.print(f"[bold red]error:[/] --live {port}: {host}:{port} is taken ({e.strerror}); give another port, or 0")
             sys.exit(EXIT_BAD_INPUT)
-    if not addr.is_loopback and not getattr(a, "live_url", None):
+    if not addr.is_loopback and not a.live_url:
         err.print(f"[yellow]warning:[/] live view on {host}: whoever reaches that interface can watch the run "
                   "(the WebSocket has no authentication)")  # fmt: skip
     return int(port)
@@ -307,6 +307,10 @@ def cmd_run(a: argparse.Namespace) -> int:
     dest = Path(a.out or f"runs/{sc.name}-hil")
     t0 = time.perf_counter()
 
+    def shown_url(bench: fleet_run.Bench) -> str | None:
+        """The live view's URL as a viewer here reaches it: the host's, for a run in the VM."""
+        return bench.live_url and (a.live_url or bench.live_url)
+
     def view(bench: fleet_run.Bench) -> Table:
         zenoh_sec = "[bold red]INSECURE zenoh[/]" if bench.insecure else "zenoh mTLS + ACL"
         t = Table(title=f"{sc.name} on the HIL fleet ({bench.clock}, {bench.transport}, {zenoh_sec})")
@@ -321,8 +325,8 @@ def cmd_run(a: argparse.Namespace) -> int:
                 f"t = {prog['t']:.2f} / {sc.duration_s:g} s ({rate:.2f}x real time), "
                 f"formation error {'-' if fe is None else f'{fe:.3f} m'}, collisions {prog['collisions']}",
             )
-        if bench.live_url:
-            t.add_row("live view", a.live_url or bench.live_url)
+        if shown_url(bench):
+            t.add_row("live view", shown_url(bench))
         for c in bench.children[1:]:
             st = [m for m in c.lines if "tick" in m]
             last = st[-1] if st else {}
@@ -337,9 +341,9 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     def plain(bench: fleet_run.Bench) -> None:
         """Not on a terminal (CI, a log file): a line every LOG_EVERY_S instead of a live table."""
-        if bench.live_url and not told[0]:
+        if shown_url(bench) and not told[0]:
             told[0] = True
-            err.print(f"live view: {a.live_url or bench.live_url} (Foxglove / Lichtblick: Open connection)", highlight=False)
+            err.print(f"live view: {shown_url(bench)} (Foxglove / Lichtblick: Open connection)", highlight=False)
         prog = bench.sim_progress()
         if prog is None or time.perf_counter() - last_line[0] < LOG_EVERY_S:
             return

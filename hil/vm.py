@@ -100,25 +100,27 @@ def run(
     rw_dirs: host folders the guest writes into (the rest of the host's file system is read-only
     there: what it writes elsewhere is lost). on_line: each line of output as it comes.
     forward_tcp: (host address, port) forwarded to GUEST_ADDR:port in the guest."""
-    paths = [str(cwd), *(str(d) for d in rw_dirs)]
-    if sum(len(p) for p in paths) > PATHS_LIMIT:
-        raise VmError(f"the folders shared with the VM have paths of {sum(len(p) for p in paths)} characters in all "
-                      f"({', '.join(paths)}); the guest kernel's command line, which carries them, has room for about "
-                      f"{PATHS_LIMIT}: use shorter paths (a shorter --out)")  # fmt: skip
-    left = missing()
-    if left:
-        raise VmError("VM not set up: missing " + "; ".join(left))
-    vng = _vng()
-    k = kernel()
-    assert vng is not None and k is not None
+    # matplotlib's cache: the guest's home is read-only, and every process would say so.
+    mpl = CACHE / "mpl"
     with tempfile.TemporaryDirectory(prefix="cf-vm-") as share:
+        # Every folder that goes onto the guest kernel's command line, the run's own ones too.
+        rw_dirs = (Path(share), *rw_dirs, mpl)
+        paths = [str(p) for p in (cwd, *rw_dirs)]
+        length = sum(len(p) for p in paths)
+        if length > PATHS_LIMIT:
+            raise VmError(f"the folders shared with the VM have paths of {length} characters in all ({', '.join(paths)}); "
+                          f"the guest kernel's command line, which carries them, has room for about {PATHS_LIMIT}: use "
+                          "shorter paths (a shorter --out)")  # fmt: skip
+        left = missing()
+        if left:
+            raise VmError("VM not set up: missing " + "; ".join(left))
+        vng = _vng()
+        k = kernel()
+        assert vng is not None and k is not None
         inner = " ".join(_quote(c) for c in command)
         # The links come from `fleet vcan up`, so the VM exercises that command too.
         up = f"{_quote(sys.executable)} -m hil.cli vcan up {VCAN_LINKS}"
-        # matplotlib's cache: the guest's home is read-only, and every process would say so.
-        mpl = CACHE / "mpl"
         mpl.mkdir(parents=True, exist_ok=True)
-        rw_dirs = (*rw_dirs, mpl)
         net, qemu = "", []
         if forward_tcp is not None:
             host, port = forward_tcp
@@ -142,7 +144,7 @@ def run(
         with console.open("w") as con:
             proc = subprocess.Popen(
                 # fmt: off
-                [vng, "--verbose", "--disable-kvm", "--cpus", "2", "--memory", "2G", "--rwdir", share, *rw,
+                [vng, "--verbose", "--disable-kvm", "--cpus", "2", "--memory", "2G", *rw,
                  *qemu, "--run", str(k), "--user", "root", "--exec", wrapped],
                 # fmt: on
                 stdout=con, stderr=subprocess.STDOUT, text=True, env=env, cwd=str(cwd),
