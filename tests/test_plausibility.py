@@ -3,6 +3,7 @@ reason, honest ones pass, on the guard alone and through a real zenoh link."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
@@ -98,12 +99,19 @@ def _short_square(tmp_path: Path) -> tuple[Any, Path]:
     return scenario.load(str(path)), path
 
 
+AHEAD = 1_000_000  # the forged leader's sequence numbers: beyond any the real one reaches in a test
+
+
 class Forger:
     """Issue 10's attack from outside: a process of its own opens a zenoh session to every
     robot's listen endpoint (read from the run's config files, as anyone on the network could
     find the ports) and re-publishes every state of the leader (robot 4) moved 42 m, on the
-    leader's key, and robot 2's states on robot 3's key. ``creds``: None (plain tcp), "none"
-    (TLS without a certificate), or a robot id whose stolen certificate and key it uses."""
+    leader's key, and robot 2's states on robot 3's key. The forged leader is numbered far ahead
+    of the real one, so no replay check can refuse it, however the race between the forgery and
+    the state it copies goes (a copy under the real number comes before or after the original,
+    as zenoh's paths happen to fall in a run: a duplicate or a replay then, not a jump). Only the
+    jump check stands. ``creds``: None (plain tcp), "none" (TLS without a certificate), or a
+    robot id whose stolen certificate and key it uses."""
 
     def __init__(self, run_dir: Path, creds: int | str | None) -> None:
         self.run_dir, self.creds = run_dir, creds
@@ -143,9 +151,7 @@ class Forger:
             s = decode(bytes(sample.payload.to_bytes()))
             if str(sample.key_expr).endswith("/4/state"):
                 moved = Pose(s.pose.x + 42.0, s.pose.y, s.pose.heading)
-                pub4.put(
-                    encode(RobotState(s.robot_id, s.seq, s.stamp_s, moved, s.v, s.omega, s.role, s.ref_position, s.ref_velocity))
-                )
+                pub4.put(encode(dataclasses.replace(s, seq=s.seq + AHEAD, pose=moved)))
                 self.forged["leader"] += 1
             elif str(sample.key_expr).endswith("/2/state"):
                 pub3.put(encode(s))
