@@ -118,7 +118,14 @@ class Wiring:
 
 
 def firmware_config(
-    sc: Scenario, robot_id: int, wiring: Wiring, clock: str, *, rt_priority: int = 0, lockstep_timeout_s: float = 10.0
+    sc: Scenario,
+    robot_id: int,
+    wiring: Wiring,
+    clock: str,
+    *,
+    rt_priority: int = 0,
+    lockstep_timeout_s: float = 10.0,
+    phase_s: float = 0.0,
 ) -> fwcfg.FirmwareConfig:
     """The whole config file of one robot's firmware process."""
     spec = sc.robot(robot_id)
@@ -161,6 +168,7 @@ def firmware_config(
         fleet_ids=tuple(r.id for r in sc.robots),
         lockstep_timeout_s=lockstep_timeout_s,
         rt_priority=rt_priority,
+        phase_s=phase_s,
     )
     drives = fwcfg.DrivesSection(
         eds=str(w.eds),
@@ -186,6 +194,13 @@ def firmware_config(
         kill_at_tick=next((f.tick(sc.dt_s) for f in sc.faults if f.kind == "kill" and f.robot == robot_id), None),
     )
     return fwcfg.parse(json.loads(cfg.to_json()))  # the file as the firmware will read it
+
+
+def phase_of(sc: Scenario, robot_id: int) -> float:
+    """The bench's slot for a robot in the period: robot_sim's world tick at 0, the robots spread
+    evenly after it, so that no two processes of one machine wake for the same instant."""
+    index = [r.id for r in sc.robots].index(robot_id)
+    return round(sc.dt_s * (index + 1) / (len(sc.robots) + 1), 9)
 
 
 def _accel_counts(accel_mps2: float, beta: float) -> int:

@@ -1,10 +1,15 @@
 """A monitor of each robot bus: candump-format log (python-can's writer) and traffic figures, read
-by one loop over all the buses (``read_all``)."""
+by one loop over all the buses (``read_all``).
+
+The loop reads in batches, every BATCH_S, not at each frame: a listener needs no latency, and a
+wake-up per frame cost it a sixth of a core at four robots (the frames' own arrival times come
+with them, from the kernel, whatever the batch). Each batch reaches the log in one write of whole
+lines, so a SIGKILL never leaves half a line."""
 
 from __future__ import annotations
 
+import io
 import os
-import select
 import socket
 import time
 from collections.abc import Callable
@@ -18,6 +23,8 @@ BITRATE = 1_000_000  # the bus load is reported against 1 Mbit/s, the usual CANo
 RCVBUF_BYTES = 16 << 20  # ~20 000 frames of backlog: a listener must never drop one
 DRAIN_QUIET_S = 0.3  # at the end: every bus this long without a frame, and the logs are complete
 DRAIN_MAX_S = 120.0
+BATCH_S = 0.05  # the buses are read this often; 16 MiB of receive buffer hold ~20 000 frames meanwhile
+BATCH_MAX = 20_000  # frames of one bus taken per batch at most (a flood must not starve the others)
 
 
 def frame_bits(dlc: int) -> int:
@@ -41,10 +48,11 @@ class BusMonitor:
 
     def __post_init__(self) -> None:
         _grow_receive_buffer(self.bus)
-        # candump format (python-can's writer for .log), on a line-buffered file: every frame
-        # reaches the kernel as it is logged, so even a SIGKILL leaves whole lines only.
-        self._file = self.log_path.open("w", buffering=1)
-        self._logger = can.CanutilsLogWriter(self._file)
+        # candump format (python-can's writer for .log) into a batch buffer; each batch goes to
+        # the file in one write, whole lines only (see the module doc).
+        self._fd = os.open(self.log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._batch = io.StringIO()
+        self._logger = can.CanutilsLogWriter(self._batch)
 
     def on_message(self, msg: can.Message) -> None:
         self._logger.on_message_received(msg)
@@ -57,19 +65,29 @@ class BusMonitor:
         self.by_service[svc] = self.by_service.get(svc, 0) + 1
 
     def read_queued(self) -> int:
-        """Every frame queued on this bus now (the loop found its socket readable)."""
+        """Every frame queued on this bus now (at most BATCH_MAX), then the batch to the log."""
         n = 0
-        while (msg := self.bus.recv(0.0)) is not None:
+        while n < BATCH_MAX and (msg := self.bus.recv(0.0)) is not None:
             self.on_message(msg)
             n += 1
+        if n:
+            self.flush()
         return n
 
     def flush(self) -> None:
-        """The log's lines to the kernel (line-buffered already: a belt to those braces)."""
-        self._file.flush()
+        """The batch's lines to the kernel, in one write."""
+        text = self._batch.getvalue()
+        if not text:
+            return
+        self._batch.seek(0)
+        self._batch.truncate()
+        data = text.encode()
+        while data:  # a regular file takes it whole; the loop is for the letter of write(2)
+            data = data[os.write(self._fd, data) :]
 
     def close(self) -> None:
-        self._logger.stop()
+        self.flush()
+        os.close(self._fd)
         self.bus.shutdown()
 
     def counters(self) -> dict[str, object]:
@@ -77,27 +95,26 @@ class BusMonitor:
 
 
 def read_all(monitors: list[BusMonitor], until: Callable[[], bool], on_idle: Callable[[], None], idle_s: float = 1.0) -> None:
-    """One thread for every bus (a notifier thread per bus cost a wake-up and a GIL hand-over per
-    frame, 32 threads at 32 robots): wait on all their sockets at once and log what arrives,
-    calling ``on_idle`` every ``idle_s``, until ``until()``. Then drain: go on reading until no
-    bus has had anything for DRAIN_QUIET_S (a fast lockstep run can outpace the listener, and
-    what is still queued at the end belongs in the log as much as the rest), at most DRAIN_MAX_S."""
-    by_fd = {m.bus.fileno(): m for m in monitors}
-    fds = list(by_fd)
+    """One thread for every bus: every BATCH_S, take what each bus has queued and log it, calling
+    ``on_idle`` every ``idle_s``, until ``until()``. Then drain: go on reading until no bus has
+    had anything for DRAIN_QUIET_S (a fast lockstep run can outpace the listener, and what is
+    still queued at the end belongs in the log as much as the rest), at most DRAIN_MAX_S."""
     next_idle = time.monotonic() + idle_s
     while not until():
-        for fd in select.select(fds, [], [], min(idle_s, 0.1))[0]:
-            by_fd[fd].read_queued()
+        time.sleep(BATCH_S)
+        for m in monitors:
+            m.read_queued()
         if time.monotonic() >= next_idle:
             next_idle = time.monotonic() + idle_s
             on_idle()
     end = time.monotonic() + DRAIN_MAX_S
+    quiet_since = time.monotonic()
     while time.monotonic() < end:
-        ready = select.select(fds, [], [], DRAIN_QUIET_S)[0]
-        if not ready:
+        if sum(m.read_queued() for m in monitors):
+            quiet_since = time.monotonic()
+        elif time.monotonic() - quiet_since >= DRAIN_QUIET_S:
             return
-        for fd in ready:
-            by_fd[fd].read_queued()
+        time.sleep(BATCH_S)
 
 
 def summary(counters: dict[str, Any], seconds: float) -> dict[str, object]:

@@ -11,6 +11,7 @@ import socket
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -327,9 +328,10 @@ def cmd_run(a: argparse.Namespace) -> int:
             )
         if shown_url(bench):
             t.add_row("live view", shown_url(bench))
-        for c in bench.children[1:]:
-            st = [m for m in c.lines if "tick" in m]
-            last = st[-1] if st else {}
+        for e in list(bench.events)[-4:]:
+            t.add_row("[bold red]event[/]", e)
+        for c in bench.firmwares:
+            last = c.marks.get("tick", {})
             health = "running" if c.proc.poll() is None else f"exited {c.proc.returncode}"
             if last:
                 health += f", tick {last['tick']}, overruns {last['overruns']}, fault {last.get('fault') or 'none'}"
@@ -338,18 +340,25 @@ def cmd_run(a: argparse.Namespace) -> int:
 
     last_line = [0.0]
     told = [False]
+    events_told = [0]
 
     def plain(bench: fleet_run.Bench) -> None:
-        """Not on a terminal (CI, a log file): a line every LOG_EVERY_S instead of a live table."""
+        """Not on a terminal (CI, a log file): a line every LOG_EVERY_S instead of a live table,
+        and a fault the moment the bench hears of it."""
         if shown_url(bench) and not told[0]:
             told[0] = True
             err.print(f"live view: {shown_url(bench)} (Foxglove / Lichtblick: Open connection)", highlight=False)
+        events = list(bench.events)
+        for e in events[events_told[0] :] if len(events) >= events_told[0] else events:
+            err.print(f"{sc.name}: {e}", highlight=False)
+        events_told[0] = len(events)
         prog = bench.sim_progress()
         if prog is None or time.perf_counter() - last_line[0] < LOG_EVERY_S:
             return
         last_line[0] = time.perf_counter()
         insecure = ", INSECURE zenoh" if bench.insecure else ""
-        err.print(f"{sc.name}: t = {prog['t']:.2f} / {sc.duration_s:g} s, collisions {prog['collisions']}{insecure}",
+        faults = f", robots in fault {sorted(bench.faults_seen)}" if bench.faults_seen else ""
+        err.print(f"{sc.name}: t = {prog['t']:.2f} / {sc.duration_s:g} s, collisions {prog['collisions']}{faults}{insecure}",
                   highlight=False)  # fmt: skip
 
     try:
@@ -374,7 +383,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         if "fidelity" in rep:
             out.print(terminal.fidelity_table(rep["fidelity"]))
         out.print(terminal.recording_line(rep.get("recording")), highlight=False)
-    return 1 if result.failure else 0
+    return result.exit_code
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
@@ -720,6 +729,80 @@ def cmd_bench(a: argparse.Namespace) -> int:
     return 0 if not (rt["failure"] or ls["failure"]) else 1
 
 
+def cmd_soak(a: argparse.Namespace) -> int:
+    """`fleet soak`: a long realtime run sampled every minute, or --runs N back to back (hil.soak)."""
+    from hil import fleet_run, soak
+    from hil.buses import BusError
+
+    name = _scenario_name(a)
+    sc = _load(name)
+    if a.runs is not None and a.runs < 1:
+        err.print("[bold red]error:[/] --runs: at least 1")
+        return EXIT_BAD_INPUT
+    if a.sample_every <= 0:
+        err.print("[bold red]error:[/] --sample-every: seconds > 0")
+        return EXIT_BAD_INPUT
+    try:
+        sc = scenario.with_duration(sc, a.duration)
+    except scenario.ScenarioError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+    _endpoint(a.gcs)
+    dest = Path(a.out or f"runs/soak-{sc.name}")
+    opts = {"gcs": fleet_run.GcsOptions(a.gcs), "insecure": a.insecure, "record": not a.no_record, "transport": a.transport}
+    try:
+        if a.runs is not None:
+            t = Table(title=f"fleet soak: {sc.name} x {a.runs}, realtime ({sc.duration_s:g} s each)")
+            for col in ("run", "exit", "overruns max %", "p99 max \\[ms]", "CPU/robot-tick \\[ms]", "steal %", "within targets"):
+                t.add_column(col, justify="right")
+
+            def row(k: int, r: dict[str, Any]) -> None:
+                cpu = "-" if r["cpu_per_robot_tick_ms"] is None else f"{r['cpu_per_robot_tick_ms']:.2f}"
+                steal = "-" if r["host_steal_pct"] is None else f"{r['host_steal_pct']:.1f}"
+                cells = [str(k), str(r["exit_code"]), f"{r['overrun_pct_max']:.3f}", f"{r['period_error_p99_ms_max']:.2f}",
+                         cpu, steal, "yes" if r["within_targets"] else "NO"]  # fmt: skip
+                t.add_row(*cells)
+                err.print(f"run {k}/{a.runs}: exit {r['exit_code']}, overruns max {r['overrun_pct_max']:.3f} %, "
+                          f"p99 max {r['period_error_p99_ms_max']:.2f} ms" + (f", {r['failure']}" if r["failure"] else ""),
+                          highlight=False)  # fmt: skip
+
+            doc = soak.runs(sc, name, dest, a.runs, progress=row, **opts)
+            out.print(t)
+            err.print(f"{doc['passed']} of {doc['of']} runs passed, {doc['within_targets']} within the loop targets "
+                      f"(overruns <= {soak.OVERRUN_PCT_MAX} %, p99 <= {1e3 * soak.PERIOD_P99_MAX_S:g} ms) -> {dest}/runs.json",
+                      highlight=False)  # fmt: skip
+            return 0 if doc["passed"] == doc["of"] else 1
+
+        def sampled(smp: dict[str, Any]) -> None:
+            rss = max((p["rss_mib"] or 0.0) for p in smp["processes"].values())
+            over = sum((lp.get("overruns") or 0) for lp in smp["loops"].values())
+            err.print(f"soak {sc.name}: {smp['uptime_s'] / 60:.1f} / {sc.duration_s / 60:.1f} min, largest RSS {rss:.1f} MiB, "
+                      f"overruns so far {over}", highlight=False)  # fmt: skip
+
+        doc = soak.soak(sc, name, dest, a.sample_every, progress=sampled, **opts)
+    except BusError as e:
+        err.print(f"[bold red]error:[/] {e}")
+        return EXIT_BAD_INPUT
+    v = doc["verdicts"]
+    t = Table(title=f"fleet soak: {sc.name}, {sc.duration_s / 60:.0f} min realtime, {len(doc['samples'])} samples")
+    t.add_column("process")
+    t.add_column("RSS at reference \\[MiB]", justify="right")
+    t.add_column("RSS at end \\[MiB]", justify="right")
+    t.add_column("flat", justify="right")
+    for proc, r in (v.get("rss") or {}).items():
+        t.add_row(proc, f"{r['reference_mib']:.1f}", f"{r['end_mib']:.1f}", "yes" if r["flat"] else "NO")
+    out.print(t)
+    for rid, c in (v.get("checkpoint") or {}).items():
+        out.print(
+            f"robot {rid}: checkpoint p99 {c['first_p99_ms']:.2f} ms in the first window, {c['last_p99_ms']:.2f} ms in the last"
+        )
+    if doc["failure"]:
+        err.print(f"[bold red]run failed:[/] {doc['failure']}")
+    err.print(f"-> {dest}/soak.json, soak.csv, soak.png")
+    flat = v.get("rss_flat", False) and v.get("checkpoint_flat", True)
+    return doc["exit_code"] or (0 if flat else 1)
+
+
 def cmd_flood(a: argparse.Namespace) -> int:
     """The same realtime run clean and flooded (hil.flood_bench): the loop's deadlines and memory."""
     from hil import flood_bench
@@ -943,6 +1026,20 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--realtime-s", type=float, default=20.0, help="with --robots: sim seconds of each realtime run (0: none)")
     s.add_argument("--lockstep-s", type=float, default=10.0, help="with --robots: sim seconds of each lockstep run (0: none)")
     s.set_defaults(func=cmd_bench)
+    s = sub.add_parser(
+        "soak", help="the HIL fleet for a long time (RSS and loop figures per minute, a plot), or N runs back to back"
+    )
+    s.add_argument("scenario", nargs="?", default="square", help="built-in name or .toml file (default square)")
+    s.add_argument("--robots", type=int, metavar="N", help="with the scenario `scale`: the generated fleet's size")
+    s.add_argument("--duration", type=float, metavar="S", help="seconds of each run (default: the scenario's duration_s)")
+    s.add_argument("--runs", type=int, metavar="N", help="N runs back to back instead of one long one, each judged")
+    s.add_argument("--sample-every", type=float, default=60.0, metavar="S", help="seconds between samples (default 60)")
+    s.add_argument("--out", help="output directory (default runs/soak-<name>)")
+    s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
+    s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT, or none")
+    s.add_argument("--insecure", action="store_true", help="plain zenoh (no mutual TLS)")
+    s.add_argument("--no-record", action="store_true", help="no run.mcap")
+    s.set_defaults(func=cmd_soak)
     s = sub.add_parser("flood", help="a realtime run clean and flooded (zenoh, GCS, sensor link, CAN): deadlines, memory")
     s.add_argument("--scenario", default="square")
     s.add_argument("--out", default="runs/flood")

@@ -4,6 +4,7 @@ Shared by both engines' reports."""
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -41,15 +42,38 @@ def spanning_tree_without(sc: Scenario, lost: set[int]) -> bool:
     return bool(alive) and has_spanning_tree(adjacency(len(alive), edges))
 
 
-def sim_time_at(progress: list[dict[str, Any]], wall_s: float) -> float | None:
+class SimClock:
     """robot_sim's sim time at a wall-clock instant, from its progress lines: the wall clock it
-    stamped them with (realtime), else when the bench read them."""
-    pts = [(m.get("wall_s", m.get("_rx_wall_s")), m["t"]) for m in progress if "t" in m]
-    pts = [(w, t) for w, t in pts if w is not None]
-    if len(pts) < 2:
-        return None
-    walls, ts = zip(*pts)
-    return float(np.interp(wall_s, walls, ts))
+    stamped them with (realtime), else when the bench read them. Bounded: the first line and the
+    latest MAX_POINTS (about 17 minutes of a realtime run); an instant outside them is carried
+    from the nearest kept point at real time's rate (a realtime world keeps to the wall clock)."""
+
+    MAX_POINTS = 2000
+
+    def __init__(self) -> None:
+        self._first: tuple[float, float] | None = None
+        self._pts: deque[tuple[float, float]] = deque(maxlen=self.MAX_POINTS)
+
+    def note(self, line: dict[str, Any]) -> None:
+        wall = line.get("wall_s", line.get("_rx_wall_s"))
+        if "t" not in line or wall is None:
+            return
+        pt = (float(wall), float(line["t"]))
+        if self._first is None:
+            self._first = pt
+        self._pts.append(pt)
+
+    def sim_time_at(self, wall_s: float) -> float | None:
+        pts = ([self._first] if self._first is not None and (not self._pts or self._pts[0] != self._first) else []) + list(
+            self._pts
+        )
+        if len(pts) < 2:
+            return None
+        walls, ts = zip(*pts)
+        if walls[0] <= wall_s <= walls[-1]:
+            return float(np.interp(wall_s, walls, ts))
+        w, t = pts[0] if wall_s < walls[0] else pts[-1]
+        return max(0.0, t + (wall_s - w))
 
 
 def noticed(

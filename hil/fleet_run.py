@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -25,8 +26,22 @@ from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
 from firmware.io.zenoh_security import router_name
 from firmware.runtime.config import ZenohTlsSection
 from firmware.runtime.realtime import set_realtime_priority
-from hil import can_monitor, engine_sim, fates, fidelity, keys, metrics, reaper, report, resources, run_files, run_mcap
-from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config
+from hil import (
+    attribution,
+    can_monitor,
+    engine_sim,
+    fates,
+    fidelity,
+    host_load,
+    keys,
+    metrics,
+    reaper,
+    report,
+    resources,
+    run_files,
+    run_mcap,
+)
+from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config, phase_of
 from hil.buses import BusError, resolve
 from hil.hosts import Host, HostNetwork, check_can_make_hosts, placement
 from hil.recording import Recording
@@ -34,12 +49,15 @@ from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 from hil.udp_relay import UdpRelay
 
 # Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
-# right they run at normal priority. Realtime: the firmware above the simulated hardware (its
-# deadlines are what is measured). Lockstep: the processes are stages of one pipeline, one tick
-# after another, and robot_sim is the hub every stage waits on: it goes first, and its wake-ups
-# set the speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
+# right they run at normal priority. robot_sim above the firmwares in both clocks. Realtime: it is
+# the hardware, which on a robot is never late because a computer is busy; below the firmwares it
+# was (its own world tick's lateness p99 4-27 ms on the square here, against 1-3 ms above them),
+# and a drive that answers SYNC late costs the firmware a TPDO wait. Its work sits in a slot of
+# its own in the period (hil.build.phase_of). Lockstep: the processes are stages of one pipeline,
+# one tick after another, and robot_sim is the hub every stage waits on: it goes first, and its
+# wake-ups set the speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
 FIRMWARE_RT_PRIORITY = 20
-SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
+SIM_RT_PRIORITY = {"realtime": 25, "lockstep": 25}
 MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/can_monitor.py)
 # The recorder (hil/recorder.py): SCHED_FIFO 1, below every process of the fleet, so it never
 # takes a core from one; but above the machine's normal processes, or on two cores saturated by the
@@ -85,15 +103,27 @@ def free_ports(n: int) -> list[int]:
     return ports
 
 
+LINES_KEPT = 200  # a child's latest stdout lines; the ones that matter are also kept by key (Child.marks)
+MARK_KEYS = ("ready", "tick", "kill", "done", "summary", "final", "counts", "stats")
+
+
 @dataclass
 class Child:
+    """A process the bench started, and what it has said. Bounded whatever the run's length:
+    the latest LINES_KEPT lines, the last line carrying each of MARK_KEYS, the first fault line
+    (a firmware's), and robot_sim's clock (wall time to sim time)."""
+
     name: str
     proc: subprocess.Popen[str]
-    lines: list[dict[str, Any]] = field(default_factory=list)
+    lines: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=LINES_KEPT))
+    marks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    fault: dict[str, Any] | None = None  # the first line that reported a fault, as received
     stderr_tail: list[str] = field(default_factory=list)
     ready: threading.Event = field(default_factory=threading.Event)
     expected_exit: bool = False
     robot: int | None = None  # a firmware's robot id
+    clock: fates.SimClock | None = None  # robot_sim's: its progress lines map wall time to sim time
+    on_fault: Any = None  # called with (child, line) on the first fault line, from the reader thread
 
     def start_readers(self) -> None:
         threading.Thread(target=self._read_out, daemon=True).start()
@@ -106,10 +136,21 @@ class Child:
                 msg = json.loads(raw)
             except json.JSONDecodeError:
                 continue
+            if not isinstance(msg, dict):
+                continue
             if msg.get("ready"):
                 self.ready.set()
             msg["_rx_wall_s"] = time.time()  # when the bench read it (maps robot_sim's sim time to the wall)
             self.lines.append(msg)
+            for key in MARK_KEYS:
+                if key in msg:
+                    self.marks[key] = msg
+            if self.clock is not None:
+                self.clock.note(msg)
+            if msg.get("fault") and self.fault is None:
+                self.fault = msg
+                if self.on_fault is not None:
+                    self.on_fault(self, msg)
 
     def _read_err(self) -> None:
         assert self.proc.stderr is not None
@@ -150,6 +191,7 @@ class RunResult:
     report: dict[str, Any]
     out: Path
     failure: str | None
+    exit_code: int = 0  # fleet run's: 0 clean, 1 failed, EXIT_FAULT (3) every robot ended in fault early
 
 
 class Bench:
@@ -215,7 +257,15 @@ class Bench:
             radio_only = tuple(p for p in sc.network.partitions if p.mode != "link")
             self.fw_sc = replace(sc, network=replace(sc.network, partitions=radio_only))
         self.transport, self.buses = resolve(transport, self.ids, self.tag)
-        self.children: list[Child] = []
+        self.children: list[Child] = []  # robot_sim and the firmwares (found by role: self.sim, self.firmwares)
+        self.sim: Child | None = None
+        self.firmwares: list[Child] = []
+        # Faults as the firmwares report them, the moment they latch: robot -> {t_s (sim time), why, ...}.
+        self.faults_seen: dict[int, dict[str, Any]] = {}
+        self.events: deque[str] = deque(maxlen=100)  # for the progress display, newest last (hil.cli takes them)
+        self.ended_early: dict[str, Any] | None = None  # every robot ended before the world did
+        self.host = host_load.HostMonitor()
+        self._firmware_stalls: dict[int, list[dict[str, Any]]] = {}
         self.listener: Child | None = None  # the CAN listener process (hil.can_listener): its death ends no run
         self.reaper: subprocess.Popen[str] | None = None  # cleans up after a SIGKILLed bench (hil.reaper)
         self.failure: str | None = None
@@ -229,7 +279,7 @@ class Bench:
     # -- start -----------------------------------------------------------------------------
     def _spawn(
         self, name: str, argv: list[str], rt_priority: int = 0, robot: int | None = None, host: Host | None = None,
-        infra: bool = False, listed: bool = True,
+        infra: bool = False, listed: bool = True, clock: fates.SimClock | None = None,
     ) -> Child:  # fmt: skip
         # On a host: `ip netns exec` enters its namespace and execs python, so the pid stays ours.
         proc = subprocess.Popen(
@@ -244,7 +294,7 @@ class Bench:
         # every thread it starts inherits the policy.
         set_realtime_priority(rt_priority, proc.pid)
         self._tell_reaper(f"pid {proc.pid} {reaper.start_time(proc.pid)}")
-        child = Child(name, proc, robot=robot)
+        child = Child(name, proc, robot=robot, clock=clock, on_fault=self._on_fault if robot is not None else None)
         child.start_readers()
         if listed:
             (self.infra if infra else self.children).append(child)
@@ -323,8 +373,10 @@ class Bench:
             # waits for no "go"), and a short run can be over before the bench gets that far.
             self._open_recording()
         sim = self._spawn(
-            "robot_sim", ["-m", "hil.cli", "robot-sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock]
-        )
+            "robot_sim", ["-m", "hil.cli", "robot-sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock],
+            clock=fates.SimClock(),
+        )  # fmt: skip
+        self.sim = sim
         self._await_ready([sim])
         fws = []
         (self.out / "config").mkdir(exist_ok=True)
@@ -360,10 +412,13 @@ class Bench:
                 tlog_epoch_s=run_mcap.RUN_EPOCH_NS / 1e9 if self.clock == "lockstep" else None,
                 stats=str(self.out / f"firmware{rid}.json"),
             )
-            cfg = firmware_config(self.fw_sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY)
+            cfg = firmware_config(
+                self.fw_sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY, phase_s=phase_of(self.sc, rid)
+            )
             path = self.out / "config" / f"robot{rid}.json"
             path.write_text(cfg.to_json())
             fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
+        self.firmwares = fws
         self._await_ready(fws)
         # Realtime: the world's clock starts now. If robot_sim is gone (a lockstep world already
         # over, or a death), supervision says which.
@@ -371,8 +426,10 @@ class Bench:
         self.go_wall_s = time.time()
         self._tell_recorder(f"go {'-' if self.clock == 'lockstep' else repr(self.go_wall_s)}")
         self.startup_s = time.monotonic() - self.started_s
-        listener = [] if self.listener is None else [self.listener]
-        self.cpu.start(c.proc.pid for c in [*self.children, *self.infra, *listener])
+        others = [c for c in (self.listener, self.recorder) if c is not None]
+        measured = [*self.children, *self.infra, *others]
+        self.cpu.start((c.proc.pid for c in measured), {c.proc.pid: c.name for c in measured})
+        self.host.start()
         for f in self.sc.faults:
             if f.kind == "freeze":
                 threading.Thread(target=self._freeze, args=(f,), daemon=True).start()
@@ -389,7 +446,7 @@ class Bench:
             argv += [f"--live={self.live_port}", f"--live-host={self.live_host}"]
         self.recorder = self._spawn("recorder", argv, RECORDER_RT_PRIORITY, listed=False)
         self._await_ready([self.recorder])
-        self._live_port = next((m.get("live_port") for m in self.recorder.lines if m.get("ready")), None)
+        self._live_port = self.recorder.marks.get("ready", {}).get("live_port")
 
     def _tell_recorder(self, line: str) -> None:
         _say(self.recorder, line)  # if it died, the report says so (finish_recording)
@@ -410,7 +467,7 @@ class Bench:
             rec.proc.wait(timeout=RECORDER_FINISH_S)
         except subprocess.TimeoutExpired:
             _terminate([rec])
-        summary = next((m["summary"] for m in reversed(rec.lines) if "summary" in m), None)
+        summary = rec.marks.get("summary", {}).get("summary")
         if summary is None:
             why = " | ".join(rec.stderr_tail[-3:]) or f"exit {rec.proc.returncode}"
             summary = {"path": "run.mcap", "error": f"the recorder ended without finishing the file: {why}"}
@@ -521,8 +578,7 @@ class Bench:
 
     # -- supervise ---------------------------------------------------------------------------
     def sim_progress(self) -> dict[str, Any] | None:
-        lines = [m for m in self.children[0].lines if "tick" in m] if self.children else []
-        return lines[-1] if lines else None
+        return None if self.sim is None else self.sim.marks.get("tick")
 
     def _sample_resources(self) -> None:
         if self._cpu_done:
@@ -534,13 +590,15 @@ class Bench:
                 self.rss_peak_mib[c.name] = max(rss, self.rss_peak_mib.get(c.name, 0.0))
 
     def supervise(self, on_progress: Any = None) -> None:
-        """Until robot_sim finishes: a child that exits early, or with an error, ends the run."""
-        sim = self.children[0]
+        """Until robot_sim finishes: a child that exits early, or with an error, ends the run; so
+        does every robot having ended (faulted or gone) before the world did."""
+        sim = self.sim
+        assert sim is not None
         while True:
             self._sample_resources()
             # The robots first: a firmware that died before robot_sim did has its fate recorded
             # even when robot_sim's death then ends the run.
-            for c in [*self.children[1:], *self.children[:1]]:
+            for c in [*self.firmwares, sim]:
                 rc = c.proc.poll()
                 if rc is not None and c.robot is not None and c.robot not in self._told_finished:
                     self._told_finished.add(c.robot)
@@ -562,19 +620,23 @@ class Bench:
                 sim.proc.poll() is not None and all(c.proc.poll() is not None for c in self.children)
             ):
                 return
-            world_done = sim.proc.poll() is not None or any(m.get("done") for m in sim.lines[-3:])
+            world_done = sim.proc.poll() is not None or "done" in sim.marks
+            if not world_done and self._every_robot_ended():
+                self._end_early()
+                return
             if world_done:
                 self._sample_resources()
                 self._cpu_done = True  # the loop's CPU ends with the world: not the teardown
+                self.host.stop()
                 # The world ended. Lockstep firmwares finish their last tick and exit on their
                 # own; realtime ones run on until told, so tell them, and only then let robot_sim
                 # power its drives off (it holds them up until "end").
                 if self.clock == "realtime":
-                    for c in self.children[1:]:
+                    for c in self.firmwares:
                         if c.proc.poll() is None:
                             c.proc.send_signal(signal.SIGTERM)
                 deadline = time.monotonic() + 15.0
-                while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.children[1:]):
+                while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.firmwares):
                     time.sleep(0.05)
                 self._release_sim()
                 while time.monotonic() < deadline + 15.0 and sim.proc.poll() is None:
@@ -584,8 +646,54 @@ class Bench:
                 on_progress(self)
             time.sleep(0.2)
 
+    # -- faults, as they happen ----------------------------------------------------------------
+    def _sim_time(self, wall_s: float) -> float | None:
+        return None if self.sim is None or self.sim.clock is None else self.sim.clock.sim_time_at(wall_s)
+
+    def _on_fault(self, child: Child, line: dict[str, Any]) -> None:
+        """A firmware's first fault line (its reader thread): when, in sim time, and why."""
+        rid = child.robot
+        assert rid is not None
+        if self.clock == "lockstep":
+            t_s = line.get("fault_t_s")
+        else:  # the firmware's control time is the wall clock: robot_sim's clock maps it
+            t_s = self._sim_time(float(line.get("fault_t_s") or line.get("wall_s") or line["_rx_wall_s"]))
+        planned = any(f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss") for f in self.sc.faults)
+        self.faults_seen[rid] = {"t_s": t_s, "why": line["fault"], "planned": planned, "wall_s": line.get("wall_s")}
+        when = "?" if t_s is None else f"{t_s:.2f}"
+        self.events.append(f"robot {rid} {'fault (planned)' if planned else 'FAULT'} at t = {when} s: {line['fault']}")
+
+    def _ended(self, c: Child) -> bool:
+        return c.proc.poll() is not None or c.robot in self.faults_seen
+
+    def _every_robot_ended(self) -> bool:
+        return bool(self.firmwares) and all(self._ended(c) for c in self.firmwares)
+
+    def _end_early(self) -> None:
+        """Every robot has faulted or gone before the world's end: nothing is left to run, so the
+        run ends now rather than playing stopped robots to the end (the report says so)."""
+        prog = self.sim_progress()
+        t = None if prog is None else prog["t"]
+        self.ended_early = {"t_s": t, "why": "every robot ended (faulted or gone) before the world did"}
+        self.events.append(f"every robot has ended at t = {'?' if t is None else f'{t:.2f}'} s: the run ends now")
+        self._sample_resources()
+        self._cpu_done = True
+        self.host.stop()
+        for c in self.firmwares:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.firmwares):
+            time.sleep(0.05)
+        if self.sim is not None and self.sim.proc.poll() is None:
+            self.sim.proc.send_signal(signal.SIGTERM)  # robot_sim stops its world and writes its truth
+            try:
+                self.sim.proc.wait(timeout=15.0)
+            except subprocess.TimeoutExpired:
+                pass
+
     def _release_sim(self) -> None:
-        _say(self.children[0], "end")
+        _say(self.sim, "end")
 
     def _freeze(self, f: Any) -> None:
         """A planned freeze (realtime): SIGSTOP the robot's firmware at at_s for duration_s, then
@@ -620,18 +728,33 @@ class Bench:
                 "why": None if planned else why,
             }
         if self.clock == "lockstep":
-            _say(self.children[0], f"dead {rid}")  # if robot_sim is gone too, supervision sees to that
+            _say(self.sim, f"dead {rid}")  # if robot_sim is gone too, supervision sees to that
 
     def _in_fault(self, rid: int, why: str) -> dict[str, Any]:
         """The fate of a firmware that ran to the end in fault: planned if the scenario faulted
-        that robot's drives, froze it or made its bus lossy; t_s is then when that began."""
+        that robot's drives, froze it or made its bus lossy; t_s is then when that began, else
+        when the firmware latched the fault (in sim time), with whose fault it looks like."""
         plan = next((f for f in self.sc.faults if f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss")), None)
-        return {
+        seen = self.faults_seen.get(rid, {})
+        fate: dict[str, Any] = {
             "fate": "ended in fault (planned)" if plan else "ended in fault (unplanned)",
             "exit_code": EXIT_FAULT,
-            "t_s": plan.at_s if plan else None,
+            "t_s": plan.at_s if plan else seen.get("t_s"),
             "why": None if plan else why,
         }
+        if plan is None:
+            fate["attribution"] = attribution.fault_cause(
+                why, seen.get("wall_s"), [w for w in self._sim_stats().get("watchdog", []) if w["robot"] == rid],
+                self._firmware_stalls.get(rid, []), self.host,
+            )  # fmt: skip
+        return fate
+
+    def _sim_stats(self) -> dict[str, Any]:
+        """robot_sim's own figures (robot_sim.loop_health), as it last wrote them."""
+        try:
+            return json.loads((self.out / "robot_sim.json").read_text())
+        except (OSError, ValueError):
+            return {}
 
     def _deaths(self) -> dict[int, dict[str, Any]]:
         """The fates, a realtime kill's time taken from the firmware's last words (its wall clock
@@ -640,9 +763,9 @@ class Bench:
         for rid, f in self.fates.items():
             f = dict(f)
             child = next(c for c in self.children if c.robot == rid)
-            last = next((m for m in reversed(child.lines) if "kill" in m), None)
+            last = child.marks.get("kill")
             if last is not None and self.clock == "realtime":
-                f["t_s"] = fates.sim_time_at(self.children[0].lines, last["wall_s"])
+                f["t_s"] = self._sim_time(last["wall_s"])
             out[rid] = f
         return out
 
@@ -657,6 +780,7 @@ class Bench:
     def stop(self) -> None:
         """End every process this bench started, by pid: SIGTERM, then SIGKILL after 5 s."""
         self._stopping = True
+        self.host.stop()
         _terminate(self.children)
         self._stop_listener()
         self._stop_hosts()
@@ -682,7 +806,7 @@ class Bench:
         lst = self.listener
         if lst is None:
             return {}, "not started"
-        last = next((m for m in reversed(lst.lines) if "final" in m or "counts" in m), {})
+        last = lst.marks.get("final") or lst.marks.get("counts") or {}
         counts = last.get("final", last.get("counts", {}))
         rc = lst.proc.poll()
         if "final" in last and rc == 0:
@@ -710,13 +834,19 @@ class Bench:
         }  # fmt: skip
 
     def resources(self, ticks: int) -> dict[str, Any]:
-        """Start-up, CPU of the world's loop over every process, and peak memory (hil.resources)."""
+        """Start-up, CPU of the world's loop over every process, and peak memory (hil.resources).
+        ``cpu_per_robot_tick_ms`` is the fleet's (firmwares, robot_sim, the CAN listener, gateways
+        and routers, the bench): what the fleet costs whether recorded or not; the recorder's own
+        share is in ``cpu_share_pct`` and in ``cpu_per_robot_tick_ms_with_recorder``."""
         robot_ticks = len(self.ids) * ticks
         fw = [v for k, v in self.rss_peak_mib.items() if k.startswith("firmware")]
+        fleet = self.cpu.total_without(("recorder",))
         return {
             "startup_s": self.startup_s,
-            "cpu_loop_s": self.cpu.total_s,
-            "cpu_per_robot_tick_ms": 1e3 * self.cpu.total_s / robot_ticks if robot_ticks else None,
+            "cpu_loop_s": fleet,
+            "cpu_per_robot_tick_ms": 1e3 * fleet / robot_ticks if robot_ticks else None,
+            "cpu_per_robot_tick_ms_with_recorder": 1e3 * self.cpu.total_s / robot_ticks if robot_ticks else None,
+            "cpu_share_pct": self.cpu.shares(),  # of one core, per process, over the world's loop
             "rss_peak_mib": dict(sorted(self.rss_peak_mib.items())),
             "firmware_rss_peak_mib_max": max(fw, default=None),
         }
@@ -728,8 +858,13 @@ class Bench:
             raise RuntimeError(str(e)) from None
         seconds = rec.t[-1] if rec.t else 0.0
         loop, zen, gcs, net = run_files.firmware_stats(self.out, self.ids, rec)
+        self._firmware_stalls = {int(rid): lp.get("stalls", []) for rid, lp in loop.items()}
         rep = report.write(self.sc, rec, "hil", self.out, recording=self.recording)
         rep["loop"] = loop
+        rep["robot_sim"] = self._sim_stats()  # its own world loop's lateness, beside the firmwares'
+        rep["host"] = self.host.summary() | {"stall_causes": attribution.stall_causes(loop, self.host)}
+        if self.ended_early is not None:
+            rep["ended_early"] = self.ended_early
         counts, listener = self.can_counters()
         rep["can"] = {str(rid): can_monitor.summary(counts[b.label], seconds) | {"bus": b.label}
                       for rid, b in zip(self.ids, self.buses) if b.label in counts}  # fmt: skip
@@ -744,18 +879,15 @@ class Bench:
                 self.fates[int(rid)] = self._in_fault(int(rid), lp["fault"])
         if self.sc.faults or self.fates:
             missing = {int(rid): lp.get("missing", []) for rid, lp in loop.items()}
-            progress = self.children[0].lines
-            to_sim = (lambda t: fates.sim_time_at(progress, t)) if self.clock == "realtime" else (lambda t: t)
+            to_sim = self._sim_time if self.clock == "realtime" else (lambda t: t)
             rep["fates"] = fates.fates(self.sc, rec, self._deaths(), missing, to_sim)
         if self.net is not None:
-            gw = [m for c in self.infra if c.name.startswith("CAN gateway") for m in c.lines if "stats" in m]
+            gw = [c.marks["stats"] for c in self.infra if c.name.startswith("CAN gateway") and "stats" in c.marks]
             rep["hosts"] = {
                 "n": len(self.net.hosts),
                 "placement": {h.netns: list(h.robots) for h in self.net.hosts},
                 "radio": {h.netns: h.radio_addr for h in self.net.hosts},
-                "link_events": [
-                    e | {"sim_t_s": fates.sim_time_at(self.children[0].lines, e["wall_s"])} for e in self.link_events
-                ],
+                "link_events": [e | {"sim_t_s": self._sim_time(e["wall_s"])} for e in self.link_events],
                 "gateways": [s for m in gw for s in m["stats"]],
             }
         if partial is not None:
@@ -906,7 +1038,14 @@ def run(
         (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
     # A robot that died unplanned fails the run, but only now: the run went on and wrote everything.
     failure = bench.failure or ("; ".join(bench.unplanned_deaths) or None)
+    if bench.ended_early is not None and failure is None and any(not f["planned"] for f in bench.faults_seen.values()):
+        failure = bench.ended_early["why"]
     if failure != rep.get("failure"):
         rep["failure"] = failure
         (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
-    return RunResult(rep, out, failure)
+    code = 0 if failure is None else 1
+    if bench.ended_early is not None and failure is not None and bench.failure is None:
+        # every robot ended before the world did, and not all as planned: the firmware's own code
+        unplanned_faults = [f for f in bench.faults_seen.values() if not f["planned"]]
+        code = EXIT_FAULT if unplanned_faults else 1
+    return RunResult(rep, out, failure, code)

@@ -12,25 +12,21 @@ from __future__ import annotations
 import argparse
 import bisect
 import json
-import os
 import signal
 import time
 from pathlib import Path
 from typing import Any
 
 from firmware.runtime.realtime import set_realtime_priority
+from robot_sim.loop_health import steal_s
 
 STALL_S = 0.005  # a wake-up this late is recorded (the firmware's threshold too)
 
 
 def steal_ms() -> float | None:
     """Time the hypervisor ran something else on our vCPUs, all CPUs summed [ms]."""
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-        return 1000.0 * int(fields[8]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return None
+    s = steal_s()
+    return None if s is None else 1000.0 * s
 
 
 def measure(duration_s: float, period_s: float, stop: Any = None) -> dict[str, Any]:

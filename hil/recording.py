@@ -52,5 +52,14 @@ class Recording:
         out.collisions = self.collisions
         return out
 
+    def drop_before(self, k: int, scans: int) -> None:
+        """Forget samples 0..k-1 and the first ``scans`` scans (a follower that has written them:
+        what it holds stays bounded however long the run)."""
+        del self.t[:k]
+        for series in (self.pose, self.v, self.omega, self.clearance, self.avoiding):
+            for rid in self.robot_ids:
+                del series[rid][:k]
+        del self.scans[:scans]
+
     def xy(self, rid: int) -> np.ndarray:
         return np.asarray(self.pose[rid])[:, :2]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import resource
+import time
 from collections.abc import Iterable
 
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
@@ -43,21 +44,32 @@ def own_cpu_s() -> float:
 
 
 class CpuMeter:
-    """CPU spent by this process and a set of children between ``start`` and ``stop``. A child
-    that exits in between is counted up to its last reading (read them often enough: the bench
-    reads at each supervision step)."""
+    """CPU spent by this process and a set of children between ``start`` and ``stop``, in all and
+    per process. A child that exits in between is counted up to its last reading (read them often
+    enough: the bench reads at each supervision step)."""
 
     def __init__(self) -> None:
         self._first: dict[int, float] = {}
         self._last: dict[int, float] = {}
+        self._names: dict[int, str] = {}
         self._own0 = self._own1 = 0.0
+        self._t0 = self._t1 = 0.0
 
-    def start(self, pids: Iterable[int]) -> None:
+    def start(self, pids: Iterable[int], names: dict[int, str] | None = None) -> None:
         self._own0 = self._own1 = own_cpu_s()
+        self._t0 = self._t1 = time.monotonic()
         for p in pids:
             c = cpu_s(p)
             if c is not None:
                 self._first[p] = self._last[p] = c
+        self._names = dict(names or {})
+
+    def add(self, pid: int, name: str) -> None:
+        """Also count a process started later (from its first reading on)."""
+        c = cpu_s(pid)
+        if c is not None:
+            self._first[pid] = self._last[pid] = c
+            self._names[pid] = name
 
     def sample(self) -> None:
         for p in self._first:
@@ -65,7 +77,22 @@ class CpuMeter:
             if c is not None:
                 self._last[p] = c
         self._own1 = own_cpu_s()
+        self._t1 = time.monotonic()
 
     @property
     def total_s(self) -> float:
-        return (self._own1 - self._own0) + sum(self._last[p] - self._first[p] for p in self._first)
+        return self.total_without(())
+
+    def total_without(self, names: tuple[str, ...]) -> float:
+        """As total_s, leaving out the processes of these names."""
+        own = self._own1 - self._own0
+        return own + sum(self._last[p] - self._first[p] for p in self._first if self._names.get(p) not in names)
+
+    def shares(self) -> dict[str, float]:
+        """Each process's CPU over the span as a percentage of one core (the bench itself too)."""
+        span = max(self._t1 - self._t0, 1e-9)
+        out = {"bench": 100.0 * (self._own1 - self._own0) / span}
+        for p in self._first:
+            name = self._names.get(p, str(p))
+            out[name] = out.get(name, 0.0) + 100.0 * (self._last[p] - self._first[p]) / span
+        return {k: round(v, 2) for k, v in sorted(out.items())}

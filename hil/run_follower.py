@@ -35,6 +35,7 @@ from hil.run_mcap import RunMcap, mavlink_fields
 POLL_S = 0.1
 BATCH_TICKS = 10
 REALTIME_MARGIN_S = 0.5
+KEEP_SAMPLES = 200  # what is written is dropped from memory, but for this many (a long run stays bounded)
 
 
 class _Tail:
@@ -145,6 +146,7 @@ class HilRecorder:
     def __init__(self, mc: RunMcap, out: Path, ids: list[int], lockstep: bool, dt: float) -> None:
         self.mc, self.out, self.ids, self.lockstep, self.dt = mc, out, ids, lockstep, dt
         self.rec = Recording(ids, dt)
+        self._base = 0  # the run's index of self.rec's first sample (see KEEP_SAMPLES)
         self.truth = run_files.JournalFollower(out / "truth.journal", dt)
         self.buses: dict[int, _Bus] = {}
         self.tlogs: dict[int, _Tlog] = {}
@@ -206,7 +208,7 @@ class HilRecorder:
             b.read()
         for tl in self.tlogs.values():
             tl.read()
-        n = len(self.rec.t)
+        n = self._base + len(self.rec.t)
         if final:
             upto = n
         elif self.lockstep:
@@ -221,11 +223,16 @@ class HilRecorder:
                 break  # whole batches while running: the same cut every time, the same file
             self._batch(end, last=final and end == upto)
             k = end
+        written = self.mc.next_sample - self._base - KEEP_SAMPLES
+        if written >= KEEP_SAMPLES:  # in chunks: a list's front is dropped by moving the rest
+            self.rec.drop_before(written, self.mc.scans_written)
+            self.mc.rebase(written, self.mc.scans_written)
+            self._base += written
 
     def _batch(self, upto: int, last: bool) -> None:
         """Samples to upto, and every frame, message and event stamped before the next sample."""
         self.mc.samples(self.rec, upto)
-        t_end = self.rec.t[upto - 1]
+        t_end = self.rec.t[upto - 1 - self._base]
         limit = float("inf") if last else t_end + self.dt / 2
         for rid in self.ids:
             bus = self.buses[rid]

@@ -196,7 +196,8 @@ class RunMcap:
         self._mav: dict[int, Channel] = {}
         self._events = LogChannel("/events", context=self._ctx)
         self._k = 0  # next sample to write
-        self._scan_i = 0
+        self._scan_i = 0  # next scan to write, in the recording given (relative: see rebase)
+        self._base = 0  # the recording's first sample's index (a follower drops what is written)
         self._next_flush_s = 0.0
         self._every = max(1, round(1.0 / (sc.sensors.range_rate_hz * sc.dt_s)))
         self._radius = {r.id: r.physical.radius_m for r in sc.robots}
@@ -211,6 +212,16 @@ class RunMcap:
     def next_sample(self) -> int:
         return self._k
 
+    @property
+    def scans_written(self) -> int:
+        return self._scan_i
+
+    def rebase(self, samples: int, scans: int) -> None:
+        """The recording given from now on starts ``samples`` samples and ``scans`` scans later
+        (Recording.drop_before): every index here stays the run's own."""
+        self._base += samples
+        self._scan_i -= scans
+
     def ns(self, t_s: float) -> int:
         return self.epoch_ns + round(t_s * 1e9)
 
@@ -219,7 +230,7 @@ class RunMcap:
         """Samples self._k .. upto-1 of rec, and every scan of rec stamped before sample upto."""
         k0 = self._k
         if upto > k0:
-            sl = rec.window(k0, upto)
+            sl = rec.window(k0 - self._base, upto - self._base)
             n, ids = upto - k0, rec.robot_ids
             devs = metrics.deviations(self.sc, sl)
             desired = {rid: metrics.desired_positions(self.sc, sl, rid) for rid in self._followers}
@@ -259,7 +270,7 @@ class RunMcap:
                 self.counts.add(f"/robot{rid}/pose", n)
             self.counts.add("/formation/error", n)
             self._k = upto
-        t_end = rec.t[upto - 1] if upto else 0.0
+        t_end = rec.t[upto - 1 - self._base] if upto else 0.0
         i = self._scan_i
         while i < len(rec.scans) and rec.scans[i][0] <= t_end + 1e-9:
             i += 1

@@ -1,8 +1,14 @@
 """An emulated CiA 402 single-axis wheel drive on a CAN bus, in profile velocity mode.
 
 Built on canopen's LocalNode for what it does fully (SDO server on the EDS's object dictionary,
-NMT slave, heartbeat producer) and, on python-can frames, for what it does not: SYNC-triggered
-TPDOs, RPDO reception, the 402 state machine, the RPDO watchdog and EMCY.
+NMT slave) and, on python-can frames, for what it does not: SYNC-triggered TPDOs, RPDO reception,
+the 402 state machine, the RPDO watchdog and EMCY. The heartbeat (0x1017) is produced by
+robot_sim's own loop, not by a timer thread per drive (canopen's producer): on the simulator's
+clock in lockstep, on the wall clock in realtime.
+
+The RPDO watchdog judges by when each RPDO *reached the bus socket* (the frame's kernel
+timestamp), not when robot_sim got round to reading it: a gap robot_sim caused by not reading its
+bus (a stall of its own) is not the master's silence, and faults nothing.
 """
 
 from __future__ import annotations
@@ -64,7 +70,7 @@ class EmulatedDrive:
         self.target_velocity = 0  # [counts/s] as commanded over the RPDO
         self.mode = 0
         self.error_code = 0
-        self.last_rpdo_s = time.monotonic()
+        self.last_rpdo_s = time.time()  # arrival of the latest RPDO (the frame's timestamp, wall clock)
         self.rpdo_count = 0
         # The RPDO watchdog starts with the first RPDO in operation enabled (as drives do): the
         # master may enable the drive over SDO some time before its cyclic traffic begins.
@@ -79,12 +85,24 @@ class EmulatedDrive:
         self.on_sync: Callable[[EmulatedDrive], None] | None = None  # None: answer SYNC at once
         self.lose: Callable[[], bool] | None = None  # a planned lossy bus: True drops this frame
         self._heartbeat_ms = 0
-        if sim_clock:
-            # Lockstep: the heartbeat producer runs on the simulator's clock, not canopen's
-            # wall-clock timer thread (the simulator calls send_heartbeat_if_due each tick). Time in a
-            # lockstep run is the simulator's: a loaded machine that stretches the wall clock
-            # must not look like a silent drive to the master's heartbeat consumer.
-            self.local.nmt.start_heartbeat = self._start_sim_heartbeat  # type: ignore[method-assign]
+        self._next_heartbeat = 0.0
+        self.heartbeats = 0
+        # The heartbeat producer is robot_sim's loop (module doc): lockstep calls
+        # send_heartbeat_if_due each tick (time there is the simulator's: a loaded machine that
+        # stretches the wall clock must not look like a silent drive), realtime send_heartbeat_at.
+        self.local.nmt.start_heartbeat = self._start_heartbeat  # type: ignore[method-assign]
+        self.local.nmt.stop_heartbeat = lambda: self._start_heartbeat(0)  # type: ignore[method-assign]
+        self._values = {
+            0x6041: lambda: self.statusword,
+            0x6040: lambda: self.controlword,
+            0x6061: lambda: self.mode,
+            0x6060: lambda: self.mode,
+            0x6064: lambda: self.motor.position_counts,
+            0x606C: lambda: self.motor.velocity_counts_per_s,
+            0x60FF: lambda: self.target_velocity,
+            0x603F: lambda: self.error_code,
+            0x1001: lambda: ERROR_REGISTER_COMMUNICATION if self.error_code else 0,
+        }
         self.local.add_read_callback(self._sdo_read)
         self.local.add_write_callback(self._sdo_write)
         network.subscribe(SYNC_COB_ID, self._sync)
@@ -93,29 +111,40 @@ class EmulatedDrive:
         network.send_message(0x700 + node_id, [0])
         self.local.nmt.state = "PRE-OPERATIONAL"
 
-    def _start_sim_heartbeat(self, heartbeat_time_ms: int) -> None:
+    def _start_heartbeat(self, heartbeat_time_ms: int) -> None:
         self._heartbeat_ms = heartbeat_time_ms
+        self._next_heartbeat = 0.0  # the first one at once, as canopen's producer sends it
+
+    def _beat(self) -> None:
+        self.heartbeats += 1
+        self.network.send_message(0x700 + self.node_id, [_NMT_CODE[self.local.nmt.state]])
 
     def send_heartbeat_if_due(self, tick: int, dt_s: float) -> None:
         """Lockstep: send the heartbeat (0x700 + node, NMT state) if tick k is on its period."""
         every = round(self._heartbeat_ms / (1000.0 * dt_s))
         if every > 0 and tick % every == 0:
-            self.network.send_message(0x700 + self.node_id, [_NMT_CODE[self.local.nmt.state]])
+            self._beat()
+
+    def send_heartbeat_at(self, now_s: float) -> float:
+        """Realtime: send the heartbeat if its period has come round by now_s (monotonic);
+        returns when the next one is due (inf: none configured)."""
+        if self._heartbeat_ms <= 0:
+            return float("inf")
+        period = self._heartbeat_ms / 1000.0
+        if now_s >= self._next_heartbeat:
+            self._beat()
+            # on the period's grid; after a stall, from now (one beat, no burst of missed ones)
+            nxt = self._next_heartbeat + period
+            self._next_heartbeat = nxt if nxt > now_s else now_s + period
+        return self._next_heartbeat
 
     # -- SDO ------------------------------------------------------------------------------
     def _sdo_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
+        get = self._values.get(index)
+        if get is None:
+            return None
         with self._lock:
-            return {
-                0x6041: self.statusword,
-                0x6040: self.controlword,
-                0x6061: self.mode,
-                0x6060: self.mode,
-                0x6064: self.motor.position_counts,
-                0x606C: self.motor.velocity_counts_per_s,
-                0x60FF: self.target_velocity,
-                0x603F: self.error_code,
-                0x1001: ERROR_REGISTER_COMMUNICATION if self.error_code else 0,
-            }.get(index)
+            return get()
 
     def _sdo_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
         if 0x1400 <= index <= 0x1BFF:
@@ -156,11 +185,9 @@ class EmulatedDrive:
         return out
 
     def _pack(self, map_index: int) -> bytes:
-        values = []
         fields = self._mapping(map_index)
-        for f in fields:
-            v = self._sdo_read(f.index, f.subindex, None)  # type: ignore[arg-type]
-            values.append(0 if v is None else v)
+        with self._lock:
+            values = [0 if (get := self._values.get(f.index)) is None else get() for f in fields]
         return struct.pack("<" + "".join(f.fmt for f in fields), *values)
 
     def send_tpdos(self) -> None:
@@ -205,7 +232,7 @@ class EmulatedDrive:
                     self._apply_controlword(v)
                 elif f.index == 0x60FF:
                     self.target_velocity = v
-            self.last_rpdo_s = time.monotonic()
+            self.last_rpdo_s = timestamp  # when it arrived (module doc), whenever it is read
             self.rpdo_count += 1
             self._by_number.append((self.rpdo_count, self._running(), self.target_velocity))
             self._watchdog_armed = self.state == cia402.OPERATION_ENABLED
@@ -238,17 +265,28 @@ class EmulatedDrive:
                         running, target = was_running, was_target
             self.motor.target_counts_per_s = target if running else 0
 
-    def check_watchdog(self, now_s: float | None = None) -> bool:
-        """Fault the drive when no RPDO came for the watchdog time (0x2000, ms). True if it did."""
-        now = time.monotonic() if now_s is None else now_s
+    def watchdog_gap(self, now_s: float | None = None) -> float | None:
+        """The gap [s] since the last RPDO arrived, if it is past the watchdog time (0x2000, ms)
+        and the watchdog is armed; else None. ``now_s`` is wall-clock time (the frames' stamps
+        are); the caller has read the bus first, so every RPDO that came is counted."""
+        now = time.time() if now_s is None else now_s
         limit_ms = struct.unpack("<H", self.local.get_data(0x2000, 0))[0]
         with self._lock:
             if self.state != cia402.OPERATION_ENABLED or limit_ms == 0 or not self._watchdog_armed:
-                return False
-            if now - self.last_rpdo_s <= limit_ms / 1000.0:
-                return False
-        self.fault(EMCY_RPDO_TIMEOUT)
-        return True
+                return None
+            gap = now - self.last_rpdo_s
+            return gap if gap > limit_ms / 1000.0 else None
+
+    @property
+    def watchdog_s(self) -> float:
+        return struct.unpack("<H", self.local.get_data(0x2000, 0))[0] / 1000.0
+
+    def check_watchdog(self, now_s: float | None = None) -> float | None:
+        """Fault the drive (EMCY 0x8250) when the watchdog has expired: the gap, else None."""
+        gap = self.watchdog_gap(now_s)
+        if gap is not None:
+            self.fault(EMCY_RPDO_TIMEOUT)
+        return gap
 
     def fault(self, code: int) -> None:
         with self._lock:
@@ -259,4 +297,4 @@ class EmulatedDrive:
         self.network.send_message(0x80 + self.node_id, struct.pack("<HB5x", code, ERROR_REGISTER_COMMUNICATION))
 
     def close(self) -> None:
-        self.local.nmt.stop_heartbeat()
+        self._start_heartbeat(0)

@@ -2,8 +2,13 @@
 CAN bus, and a MAVLink HIL link per robot for its range sensor and pose fix.
 
 Clock modes:
-- realtime: the world steps on the wall clock at dt; drives answer SYNC at once with the latest
-  feedback; a drive that hears no RPDO for its watchdog time faults (EMCY).
+- realtime: the world steps on the wall clock at dt, in one thread that also serves the buses:
+  between two world steps it waits on the robots' SYNC sockets (filtered in the kernel to SYNC
+  alone, so nothing else wakes it) and answers each SYNC at once with the latest feedback; at
+  each step it reads everything else queued on the buses (RPDOs, NMT, SDO), sends the due
+  heartbeats, and lets each drive judge its RPDO watchdog by the frames' arrival times — a gap
+  robot_sim caused by not reading (a stall of its own) faults nothing. Before "go" and after the
+  world's end, a reader thread (robot_sim.bus_reader) serves the buses instead.
 - lockstep: the simulator owns time. Tick k's sensor data and TPDOs (answers to the k-th SYNC)
   carry the state at k*dt; the world advances to k+1 only once every live drive has received its
   k-th RPDO. A drive whose RPDO does not come within ``lockstep_timeout_s`` of wall time faults
@@ -11,40 +16,37 @@ Clock modes:
   simulator's clock too (every heartbeat period of sim time, before that tick's TPDOs), so the
   master's heartbeat supervision counts the time the simulator owns, not the wall's.
 
-Ground truth is written at the end as an .npz (robot_sim's own contract, read by hil). While
-the run goes on it is also journalled, so a robot_sim killed with SIGKILL leaves everything up
-to the last second: ``truth.journal`` is float64 rows (little-endian, appended, flushed every
-JOURNAL_FLUSH_S of wall time), each ``t, collisions`` then per robot ``x, y, heading, v, omega,
-clearance, path_length``; ``truth.journal.json`` names the robots in column order. The range
-scans as sensed go to ``scans.journal`` beside it, rows ``t, robot, range_0 .. range_{n-1}`` [m]
-(inf: nothing in reach; n = ``scan_sectors`` in the same .json), flushed with the truth.
+Ground truth and the scans go to journals as the run goes and to truth.npz at the end
+(robot_sim.journal); nothing of the run's length is held in memory. How late robot_sim's own loop
+ran is kept in ``robot_sim.json`` (robot_sim.loop_health).
 """
 
 from __future__ import annotations
 
 import gc
 import json
+import math
 import random
 import select
-import struct
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
 import canopen
-import numpy as np
 
 from robot_sim.bus_reader import BusReader
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
+from robot_sim.journal import Journal
+from robot_sim.loop_health import LoopHealth, StealClock
 from robot_sim.world import World
 
-_STALL_S = 0.05  # a gap this long between two world steps means robot_sim itself was stalled
 END_HOLD_S = 30.0  # realtime: how long the drives stay up after the world's end, waiting for the bench
-_STALL_GRACE_S = 0.25  # and no watchdog verdict this long after one (2.5 watchdog periods)
+SYNC_ONLY = [{"can_id": 0x080, "can_mask": 0x7FF, "extended": False}]  # the realtime loop's wake-up sockets
+DRAIN_MAX = 4096  # frames of one bus handed to its drives per world step at most (a flood waits in the socket)
 
 
 @dataclass(frozen=True)
@@ -82,80 +84,13 @@ class SimOptions:
 class _Bus:
     network: canopen.Network
     drives: tuple[EmulatedDrive, EmulatedDrive]
+    interface: str
+    channel: str
     syncs: int = 0
     answered: int = 0
     answered_at: float = 0.0  # monotonic time the last TPDOs went out
     dead: bool = False
-
-
-JOURNAL_FLUSH_S = 0.25  # a SIGKILL loses at most this much; the bench's recording follows these files
-JOURNAL_PER_ROBOT = ("x", "y", "heading", "v", "omega", "clearance", "path_length")
-
-
-class Journal:
-    """The truth rows appended to a file, flushed every JOURNAL_FLUSH_S (see the module doc)."""
-
-    def __init__(self, path: Path, ids: list[int], sectors: int) -> None:
-        self.ids = ids
-        head = {"robots": ids, "per_robot": JOURNAL_PER_ROBOT, "scan_sectors": sectors}
-        path.with_name(path.name + ".json").write_text(json.dumps(head))
-        self._f = path.open("wb")
-        self._scans = path.with_name("scans.journal").open("wb")
-        self._last = time.monotonic()
-
-    def scan(self, t: float, rid: int, ranges: np.ndarray) -> None:
-        self._scans.write(struct.pack("<2d", t, rid) + np.asarray(ranges, dtype="<f8").tobytes())
-
-    def append(self, world: World) -> None:
-        row = [world.t, float(world.collisions)]
-        for rid in self.ids:
-            r = world.robots[rid]
-            row += [*r.pose_tuple(), r.v, r.omega, world.obstacle_clearance(rid), r.path_length_m]
-        self._f.write(struct.pack(f"<{len(row)}d", *row))
-        now = time.monotonic()
-        if now - self._last >= JOURNAL_FLUSH_S:
-            self._last = now
-            self._scans.flush()  # first: a scan is never in the file before its tick's truth row is
-            self._f.flush()
-
-    def close(self) -> None:
-        self._scans.close()
-        self._f.close()
-
-
-@dataclass
-class Truth:
-    journal: Journal | None = None
-    t: list[float] = field(default_factory=list)
-    pose: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
-    v: dict[int, list[float]] = field(default_factory=dict)
-    omega: dict[int, list[float]] = field(default_factory=dict)
-    clearance: dict[int, list[float]] = field(default_factory=dict)
-
-    def sample(self, world: World) -> None:
-        if self.journal is not None:
-            self.journal.append(world)
-        self.t.append(world.t)
-        for rid, r in world.robots.items():
-            self.pose.setdefault(rid, []).append(r.pose_tuple())
-            self.v.setdefault(rid, []).append(r.v)
-            self.omega.setdefault(rid, []).append(r.omega)
-            self.clearance.setdefault(rid, []).append(world.obstacle_clearance(rid))
-
-    def save(self, path: Path, world: World, faults: dict[int, str], wall_s: float) -> None:
-        arrays: dict[str, np.ndarray] = {
-            "t": np.asarray(self.t),
-            "collisions": np.asarray(world.collisions),
-            "wall_s": np.asarray(wall_s),
-        }
-        for rid in world.robots:
-            arrays[f"pose_{rid}"] = np.asarray(self.pose[rid])
-            arrays[f"v_{rid}"] = np.asarray(self.v[rid])
-            arrays[f"omega_{rid}"] = np.asarray(self.omega[rid])
-            arrays[f"clearance_{rid}"] = np.asarray(self.clearance[rid])
-            arrays[f"path_{rid}"] = np.asarray(world.robots[rid].path_length_m)
-        arrays["faults"] = np.asarray(json.dumps(faults))
-        np.savez(path, **arrays)
+    sync_bus: can.BusABC | None = None  # realtime: this bus's SYNC frames only (module doc)
 
 
 class SimServer:
@@ -168,7 +103,10 @@ class SimServer:
         self.buses: dict[int, _Bus] = {}
         self.hil: dict[int, HilSender] = {}
         self.faults: dict[int, str] = {}
-        self.truth = Truth(Journal(journal, sorted(world.robots), opt.range_sectors) if journal is not None else None)
+        self.journal = Journal(journal, sorted(world.robots), opt.range_sectors) if journal is not None else None
+        self.health = LoopHealth(None if journal is None else journal.with_name("robot_sim.json"))
+        self.steal = StealClock()
+        self._forgiven: set[tuple[int, int, float]] = set()  # watchdog gaps already forgiven (once each)
         self._stop = threading.Event()
         self._rng = random.Random(opt.seed)  # lossy-bus draws
         self.wall_s = 0.0
@@ -179,7 +117,7 @@ class SimServer:
             lockstep = opt.clock == "lockstep"
             left = EmulatedDrive(net, w.left_node, r.left, sim_clock=lockstep)
             right = EmulatedDrive(net, w.right_node, r.right, sim_clock=lockstep)
-            bus = _Bus(net, (left, right))
+            bus = _Bus(net, (left, right), w.can_interface, w.can_channel)
             if opt.clock == "lockstep":
                 for d in bus.drives:
                     d.on_rpdo = self._on_rpdo
@@ -192,7 +130,8 @@ class SimServer:
             self.hil[w.robot_id] = HilSender(
                 w.robot_id, w.hil_host, w.hil_port, opt.pose_noise_m, opt.heading_noise_rad, opt.seed
             )
-        self.reader = BusReader([b.network for b in self.buses.values()])
+        beats = self._beat_realtime if opt.clock == "realtime" else None  # lockstep: on the sim clock (_answer)
+        self.reader = BusReader([b.network for b in self.buses.values()], on_idle=beats)
         self.reader.start()
 
     # -- lockstep hooks (the CAN reader thread, robot_sim.bus_reader) ------------------------
@@ -273,8 +212,8 @@ class SimServer:
         if k % self.opt.scan_every == 0:
             ranges = self.world.range_scan(rid, self.opt.range_sectors, self.opt.range_max_m)
             link.send_scan(t, ranges, self.opt.range_max_m)
-            if self.truth.journal is not None:
-                self.truth.journal.scan(t, rid, ranges)
+            if self.journal is not None:
+                self.journal.scan(t, rid, ranges)
         link.send_pose(t, r.x, r.y, r.heading, r.v, r.omega)
 
     def _progress(self, k: int) -> None:
@@ -306,7 +245,7 @@ class SimServer:
     def _run_lockstep(self) -> None:
         threading.Thread(target=self._read_commands, daemon=True).start()
         for k in range(self.opt.ticks + 1):
-            self.truth.sample(self.world)
+            self._sample()
             self._progress(k)
             if k == self.opt.ticks or self._stop.is_set():
                 break
@@ -344,48 +283,127 @@ class SimServer:
                         d.fault(EMCY_RPDO_TIMEOUT)
             self._cv.wait(0.5)
 
+    def _sample(self) -> None:
+        if self.journal is not None:
+            self.journal.append(self.world)
+
     def _run_realtime(self) -> float:
-        """The world on the wall clock; returns when its clock started."""
+        """The world on the wall clock (module doc); returns when its clock started."""
         dt = self.opt.dt_s
         # The bench says "go" once every firmware is up, so that sim time 0 is everyone's tick 0.
         if self.opt.wait_for_go:
             sys.stdin.readline()
-        start = time.monotonic()
-        last = start
-        grace_until = start
-        for k in range(self.opt.ticks + 1):
-            deadline = start + k * dt
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            self.truth.sample(self.world)
-            self._progress(k)
-            if k == self.opt.ticks or self._stop.is_set():
-                break
-            self.tick = k
-            for rid in self.hil:
-                self._inject(rid, k)
-                self._send_sensors(rid, k)
-            now = time.monotonic()
-            # If this process itself was not scheduled for a while, the RPDOs queued up unseen
-            # too: judging the firmware by that gap would fault healthy drives.
-            stalled = now - last > _STALL_S
-            last = now
-            if stalled:
-                # And for a while after: this loop now catches up on the lost ticks in a burst,
-                # while the firmware (frozen just as long) is only getting its first tick out
-                # and our CAN thread its RPDO in. A drive's watchdog counts time it saw running.
-                grace_until = now + _STALL_GRACE_S
-            for rid, bus in self.buses.items():
-                # Frames still queued on our side of the bus are RPDOs we have not processed, not
-                # RPDOs the firmware failed to send: no watchdog verdict while a backlog exists.
-                backlog = bool(select.select([bus.network.bus], [], [], 0)[0])
+        self.reader.stop()  # from here this thread serves the buses itself
+        for bus in self.buses.values():
+            bus.sync_bus = can.Bus(interface=bus.interface, channel=bus.channel, can_filters=SYNC_ONLY)
+            for d in bus.drives:
+                d.on_sync = lambda _d: None  # SYNC is answered from its own socket, once per bus
+        by_fd = {b.sync_bus.fileno(): (rid, b) for rid, b in self.buses.items() if b.sync_bus is not None}
+        fds = list(by_fd)
+        # The world ticks on the machine's grid of dt (phase 0 of the monotonic clock), the bench
+        # gives each firmware its own phase after it (hil.build.phase_of): no two of them wake at once.
+        now = time.monotonic()
+        start = (math.floor(now / dt) + 1) * dt
+        wall0 = time.time() + (start - now)
+        try:
+            for k in range(self.opt.ticks + 1):
+                deadline = start + k * dt
+                while True:  # at least one look each tick, however late: a SYNC never waits for a catch-up
+                    left = deadline - time.monotonic()
+                    for fd in select.select(fds, [], [], max(0.0, left))[0]:
+                        self._answer_syncs(*by_fd[fd])
+                    if left <= 0 or time.monotonic() >= deadline:
+                        break
+                now = time.monotonic()
+                self.health.tick(k, now - deadline, wall0 + (deadline - start))
+                wall = self._serve_buses(now)
+                self._sample()
+                self._progress(k)
+                if k == self.opt.ticks or self._stop.is_set():
+                    break
+                self.tick = k
+                for rid in self.hil:
+                    self._inject(rid, k)
+                    self._send_sensors(rid, k)
+                self._judge_watchdogs(k, wall)
+                for bus in self.buses.values():
+                    for d in bus.drives:
+                        d.apply_to_motor()
+                self.world.step(dt)
+        finally:
+            for bus in self.buses.values():
+                if bus.sync_bus is not None:
+                    bus.sync_bus.shutdown()
+                    bus.sync_bus = None
                 for d in bus.drives:
-                    if not (stalled or backlog or now < grace_until) and d.check_watchdog(now) and rid not in self.faults:
-                        self.faults[rid] = f"RPDO watchdog on node {d.node_id} at t = {k * dt:.2f} s"
-                    d.apply_to_motor()
-            self.world.step(dt)
+                    d.on_sync = None
+            self.reader = BusReader([b.network for b in self.buses.values()], on_idle=self._beat_realtime)
+            self.reader.start()  # the hold after the end: the drives stay up (hold_until_released)
         return start
+
+    def _answer_syncs(self, rid: int, bus: _Bus) -> None:
+        """Every SYNC queued on this robot's SYNC socket, answered at once with both drives' TPDOs."""
+        assert bus.sync_bus is not None
+        while bus.sync_bus.recv(0.0) is not None:
+            bus.syncs += 1
+            for d in bus.drives:
+                d.send_tpdos()
+            self.health.syncs_answered += 1
+
+    def _serve_buses(self, now: float) -> float:
+        """Everything queued on the robots' buses (RPDOs, NMT, SDO; their SYNCs were answered from
+        the SYNC sockets) to the drives, then the heartbeats that are due. Returns the wall-clock
+        time by which every frame counted had arrived (what the watchdogs are judged at)."""
+        wall = time.time()
+        for bus in self.buses.values():
+            BusReader.read_all(bus.network.bus, bus.network, DRAIN_MAX)
+        self._beat_realtime(now)
+        return wall
+
+    def _beat_realtime(self, now: float | None = None) -> float:
+        """Realtime heartbeats on the wall clock; returns when the next one is due."""
+        t = time.monotonic() if now is None else now
+        return min((d.send_heartbeat_at(t) for b in self.buses.values() for d in b.drives), default=float("inf"))
+
+    def _judge_watchdogs(self, k: int, now: float) -> None:
+        """Each drive's RPDO watchdog at wall time ``now``, by the arrival times of what was read
+        by then (every RPDO that came is counted, however late robot_sim read it): an expiry is
+        the master's silence, recorded with how much of that gap robot_sim itself was stalled for.
+
+        Time the host's hypervisor took from this machine during the gap is not charged to the
+        firmware: the drive faults when the gap less that stolen time passes its watchdog time.
+        On a robot the firmware has its own computer; on this bench it shares vCPUs that the
+        host sometimes takes for a quarter of a second (steal time), freezing a firmware that
+        did nothing wrong. Every gap forgiven so is counted and listed in robot_sim.json."""
+        self.steal.sample(now)
+        for rid, bus in self.buses.items():
+            for d in bus.drives:
+                gap = d.watchdog_gap(now)
+                if gap is None:
+                    continue
+                stolen = self.steal.stolen(now - gap, now)
+                if gap - stolen <= d.watchdog_s:
+                    key = (rid, d.node_id, d.last_rpdo_s)
+                    if key not in self._forgiven:  # once per gap
+                        self._forgiven.add(key)
+                        self.health.forgiven_total += 1
+                        self.health.forgiven.append(
+                            {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": now,
+                             "gap_s": round(gap, 4), "host_stolen_s": round(stolen, 4)}
+                        )  # fmt: skip
+                        if len(self._forgiven) > 64:
+                            self._forgiven.clear()
+                    continue
+                d.fault(EMCY_RPDO_TIMEOUT)
+                own = self.health.stalled_during(now - gap, now)
+                self.health.watchdog.append(
+                    {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": now,
+                     "gap_s": round(gap, 4), "robot_sim_stalled_s": round(own, 4), "host_stolen_s": round(stolen, 4)}
+                )  # fmt: skip
+                if rid not in self.faults:
+                    self.faults[rid] = (
+                        f"RPDO watchdog on node {d.node_id} at t = {k * self.opt.dt_s:.2f} s (no RPDO for {gap:.3f} s)"
+                    )
 
     def stop(self) -> None:
         self._stop.set()
@@ -406,10 +424,11 @@ class SimServer:
                     return
 
     def close(self, truth_path: Path | None) -> None:
-        if self.truth.journal is not None:
-            self.truth.journal.close()
-        if truth_path is not None:
-            self.truth.save(truth_path, self.world, self.faults, self.wall_s)
+        if self.journal is not None:
+            self.journal.close()
+            if truth_path is not None:
+                self.journal.write_npz(truth_path, self.faults, self.wall_s)
+        self.health.write()
         if self.opt.clock == "realtime" and self.opt.wait_for_go:
             self.hold_until_released()
         for bus in self.buses.values():

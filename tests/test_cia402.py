@@ -92,8 +92,10 @@ def test_rpdo_watchdog_faults_and_sends_emcy(bench) -> None:
     dm = _enabled(master)
     dm.command(1000)
     time.sleep(0.05)
-    assert not drive.check_watchdog(time.monotonic())
-    assert drive.check_watchdog(time.monotonic() + 0.2)  # 100 ms watchdog (0x2000) exceeded
+    # The watchdog judges by the RPDO's arrival stamp (wall clock), however late it is asked.
+    assert drive.check_watchdog(time.time()) is None
+    gap = drive.check_watchdog(time.time() + 0.2)  # 100 ms watchdog (0x2000) exceeded
+    assert gap is not None and 0.2 < gap < 0.5
     deadline = time.monotonic() + 1.0
     while not dm.emcy_codes and time.monotonic() < deadline:
         time.sleep(0.005)
@@ -108,17 +110,35 @@ def test_rpdo_watchdog_faults_and_sends_emcy(bench) -> None:
 def test_watchdog_waits_for_the_first_rpdo(bench) -> None:
     slave, master, drive, motor = bench
     _enabled(master)
-    assert not drive.check_watchdog(time.monotonic() + 10.0)
+    assert drive.check_watchdog(time.time() + 10.0) is None
 
 
 def test_heartbeat_stops_when_the_drive_goes(bench) -> None:
     slave, master, drive, motor = bench
     dm = _enabled(master)
-    time.sleep(0.1)
-    assert dm.heartbeat_age_s < 0.1
-    drive.close()  # heartbeat producer stops, as when the drive loses power
-    time.sleep(0.3)
-    assert dm.heartbeat_age_s > 0.2
+    clock = _DriveClock(drive, motor)  # robot_sim's loop produces the heartbeat (robot_sim.drive)
+    try:
+        time.sleep(0.1)
+        assert dm.heartbeat_age_s < 0.1 and drive.heartbeats >= 3  # every 20 ms (0x1017, set by the master)
+        drive.close()  # heartbeat producer stops, as when the drive loses power
+        time.sleep(0.3)
+        assert dm.heartbeat_age_s > 0.2
+    finally:
+        clock.close()
+
+
+def test_the_heartbeat_keeps_its_period_and_skips_what_a_stall_missed(bench) -> None:
+    """Realtime heartbeats on the wall clock, on the period's grid; after a stall one beat, not a
+    burst of the missed ones (a master would read a burst as the drive's clock running fast)."""
+    slave, master, drive, motor = bench
+    _enabled(master)  # heartbeat 20 ms
+    n0 = drive.heartbeats
+    nxt = drive.send_heartbeat_at(100.0)
+    assert drive.heartbeats == n0 + 1 and nxt == 100.02
+    assert drive.send_heartbeat_at(100.01) == 100.02 and drive.heartbeats == n0 + 1  # not yet due
+    drive.send_heartbeat_at(100.02)
+    assert drive.heartbeats == n0 + 2
+    assert drive.send_heartbeat_at(101.0) == 101.02 and drive.heartbeats == n0 + 3  # a 1 s stall: one beat
 
 
 def test_sdo_reads_come_from_the_eds_and_live_state(bench) -> None:
@@ -157,6 +177,7 @@ class _DriveClock:
 
     def _run(self) -> None:
         while not self._stop.wait(0.01):
+            self.drive.send_heartbeat_at(time.monotonic())
             self.drive.check_watchdog()
             self.drive.apply_to_motor()
             self.motor.step(0.01)

@@ -116,7 +116,9 @@ def test_a_tick_reads_every_link_and_writes_both_drives_and_the_fleet() -> None:
     links.sensors.pose = PoseFix(0.0, Pose(4.0, 0.0, math.pi / 2))
     links.neighbours.states = [_leader(0, 0.0)]
     fw.run_tick(1, 0.01, 0.01)
-    assert syncs == [1]  # one SYNC per tick
+    # One SYNC per tick, sent at the end of the tick before it (right after its RPDOs): the first
+    # tick sends its own first, then the next tick's.
+    assert syncs == [1, 1]
     (state,) = links.neighbours.published
     assert state.robot_id == 1 and state.seq == 1 and state.pose == Pose(4.0, 0.0, math.pi / 2)
     n_l, n_r = links.left.commands[-1], links.right.commands[-1]

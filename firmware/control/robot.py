@@ -55,6 +55,9 @@ class RobotController:
         self.cfg = cfg
         self.obstacles: list[Circle] = []
         self.law: Law = cfg.spec.factory(cfg, initial_pose)
+        self._fresh_key: tuple[object, ...] | None = None
+        self._fresh: dict[int, RobotState] = {}
+        self._fresh_held: tuple[RobotState, ...] = ()  # keeps the keyed states alive: their ids stay theirs
 
     def set_gains(self, gains: Any) -> None:
         """New gains of the same law, live (the ground station's PARAM_SET); state is kept."""
@@ -119,8 +122,16 @@ class RobotController:
         self.obstacles = circles_from_scan(pose, scan, others)
 
     def fresh_neighbours(self, t: float, heard: Mapping[int, RobotState]) -> dict[int, RobotState]:
-        """Neighbour states young enough to use, dead-reckoned to t."""
-        return {j: s.predicted(t) for j, s in heard.items() if t - s.stamp_s <= self.cfg.neighbour_timeout_s and s.is_finite()}
+        """Neighbour states young enough to use, dead-reckoned to t. A tick asks this of the same
+        states up to three times (perception, the law, telemetry's formation error): the answer
+        is kept for the tick's t (a pure function of t and the states, so keeping it changes
+        nothing but the cost)."""
+        key = (t, tuple((j, id(s)) for j, s in heard.items()))
+        if self._fresh_key == key:
+            return dict(self._fresh)
+        fresh = {j: s.predicted(t) for j, s in heard.items() if t - s.stamp_s <= self.cfg.neighbour_timeout_s and s.is_finite()}
+        self._fresh_key, self._fresh, self._fresh_held = key, fresh, tuple(heard.values())
+        return dict(fresh)
 
     # -- the law -----------------------------------------------------------------------------
     def step(

@@ -16,7 +16,6 @@ Frames: ENU inside, NED on this wire.
 from __future__ import annotations
 
 import math
-import select
 import socket
 import struct
 import time
@@ -149,9 +148,10 @@ class GroundStationLink:
         """Handle whatever arrived; returns the (possibly changed) gains."""
         now = time.monotonic()
         for _ in range(POLL_MAX):  # a flood waits in the socket (the kernel bounds it), not in the tick
-            if not select.select([self.sock], [], [], 0)[0]:
+            try:
+                data, _ = self.sock.recvfrom(4096, socket.MSG_DONTWAIT)
+            except BlockingIOError:
                 break
-            data, _ = self.sock.recvfrom(4096)
             self._log(data)
             self.feed(data, now)
         for reply in self.missions.poll(now):

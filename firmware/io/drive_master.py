@@ -4,6 +4,14 @@ library (SDO, NMT, PDO maps from the drive's EDS, heartbeat consumer, EMCY consu
 Start-up: SDO configuration (profile velocity mode, acceleration, deceleration, heartbeat), NMT
 start, then the 402 state machine to *operation enabled* over SDO (controlword 0x06 -> 0x07 ->
 0x0F, statusword checked after each step). In the loop only PDOs and SYNC travel.
+
+Who reads the bus: during start-up canopen's own Network (python-can's Notifier thread: an SDO
+transfer waits for its answer on another thread). For the loop, ``BusPump.take_over`` stops that
+thread and the loop reads the bus itself, in its own thread, once a tick: the frames a tick
+needs arrive while the loop waits for them anyway, and a reading thread cost a wake-up and an
+interpreter-lock hand-over for every frame, twice per frame counting the loop's own wake-up
+(docs/architecture.md §8). Each frame still goes through canopen's ``MessageListener`` to
+``Network.notify``, the library's entry point for an application that reads its bus itself.
 """
 
 from __future__ import annotations
@@ -12,9 +20,11 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import can
 import canopen
 from canopen.profiles.p402 import State402
 
@@ -32,6 +42,59 @@ EMCY_KEPT = 32  # the newest EMCYs are what a fault report needs
 
 class DriveError(RuntimeError):
     pass
+
+
+PUMP_MAX = 256  # frames handed to canopen per read at most: a flooded bus must not hold the tick
+
+
+class BusPump:
+    """The loop's own reader of a canopen Network's bus (module doc): every queued frame goes to
+    the network's listeners (canopen's MessageListener), in the calling thread."""
+
+    def __init__(self, network: canopen.Network) -> None:
+        assert network.bus is not None
+        self.bus: can.BusABC = network.bus
+        self.listeners = list(network.listeners)
+        self.frames = 0
+
+    @classmethod
+    def take_over(cls, network: canopen.Network) -> BusPump | None:
+        """Stop the network's notifier thread and read its bus from here on; None for a network
+        that has no bus of its own (a test's fake)."""
+        if getattr(network, "bus", None) is None:
+            return None
+        notifier = getattr(network, "notifier", None)
+        if notifier is not None:
+            notifier.stop()
+            network.notifier = None  # disconnect() must not stop it again
+        return cls(network)
+
+    def _hand(self, msg: can.Message) -> None:
+        self.frames += 1
+        for listener in self.listeners:
+            listener.on_message_received(msg)  # canopen's own policy inside: a bad frame is logged
+
+    def drain(self) -> int:
+        """Every frame queued now (up to PUMP_MAX); never waits."""
+        n = 0
+        while n < PUMP_MAX and (msg := self.bus.recv(0.0)) is not None:
+            self._hand(msg)
+            n += 1
+        return n
+
+    def until(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        """Read frames as they come until ``done()`` or ``timeout_s`` has passed."""
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            msg = self.bus.recv(left)
+            if msg is None:
+                return done()
+            self._hand(msg)
+            self.drain()  # the rest of what came with it: one wake-up for a burst
+        return True
 
 
 def state_of(statusword: int) -> str:
@@ -72,6 +135,7 @@ class DriveMaster:
         self._heartbeat_seen: float | None = None  # lockstep: the last heartbeat's receive stamp
         self._heartbeat_t = float("-inf")  # and the control time of the tick that saw it
         self.network = network
+        self.pump: BusPump | None = None  # set once the loop reads the bus itself
 
     # -- start-up -------------------------------------------------------------------------
     def configure(self, accel_counts_s2: int, decel_counts_s2: int, heartbeat_ms: int) -> None:
@@ -153,6 +217,8 @@ class DriveMaster:
         self._fresh.clear()
 
     def wait_feedback(self, timeout_s: float) -> bool:
+        if self.pump is not None:
+            return self.pump.until(self._fresh.is_set, timeout_s)
         return self._fresh.wait(timeout_s)
 
     def command(self, target_counts_per_s: int, enabled: bool = True) -> None:

@@ -22,8 +22,9 @@ import json
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import zenoh
 
@@ -35,7 +36,7 @@ from firmware.wire.neighbour_state import MessageError, RobotState, decode, enco
 
 QUEUE = 256  # states buffered between two drains of the loop
 PUMP_MAX = 2 * QUEUE  # states taken per drain at most: a flood must not hold the tick
-POLL_S = 0.0002  # lockstep: re-check for a neighbour's state this often while waiting
+POLL_S = 0.001  # a realtime link asked to wait (tests only) re-checks this often
 HISTORY = 8  # states kept per robot for at_seq
 LEASE_MS = 1000  # session lease: a hung peer is declared gone after this
 # Lockstep: a peer that is merely slow (a loaded machine, a stopped process) must not be declared
@@ -114,22 +115,43 @@ class NeighbourLink:
         self._pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/state", congestion_control=cc)
         self._fleet_pub = self.session.declare_publisher(f"{prefix}/robot/{self.robot_id}/fleet", congestion_control=cc)
 
-        # A channel drained by the control loop, not a callback: callbacks would take the GIL on
-        # zenoh's threads in the middle of the loop's tick, several times per tick. Bounded both
-        # ways: lockstep, a FIFO (no state may be lost; a full one holds zenoh back); realtime, a
-        # ring that drops the oldest (a flood costs old states, never memory or the loop's time).
-        def channel() -> zenoh.handlers.FifoChannel | zenoh.handlers.RingChannel:
-            return zenoh.handlers.FifoChannel(QUEUE) if self.reliable else zenoh.handlers.RingChannel(QUEUE)
-
+        # Realtime: a ring channel per subscription, drained by the control loop (no thread of
+        # ours, no interpreter lock taken on zenoh's threads); it drops the oldest, so a flood
+        # costs old states, never memory or the loop's time. Lockstep: the loop must *wait* for
+        # its neighbours' states, and zenoh's channels block without a time-out, so a direct
+        # callback (run on zenoh's receive thread, indirect=False: no thread hop) queues the
+        # payload and wakes the waiting loop; a full queue holds zenoh back as a FIFO channel
+        # would (no state may be lost). The loop decodes and checks every state itself either way.
         if self.in_neighbours is None:
-            keys = [f"{prefix}/robot/*/state"]
+            keyed = [(f"{prefix}/robot/*/state", None)]
             self.control: frozenset[int] | None = None
         else:
             self.control = frozenset(self.in_neighbours) - {self.robot_id}
-            keys = [f"{prefix}/robot/{j}/state" for j in sorted(self.control)] + [f"{prefix}/robot/*/fleet"]
-        self._subs = [self.session.declare_subscriber(k, channel()) for k in keys]
+            keyed = [(f"{prefix}/robot/{j}/state", j) for j in sorted(self.control)] + [(f"{prefix}/robot/*/fleet", None)]
+        self._arrived = threading.Condition()  # lockstep: a payload was queued, or a robot left
+        self._queue: deque[tuple[int | str, bytes]] = deque()
+        if self.reliable:
+            self._subs: list[tuple[Any, int | None]] = []
+            for key, j in keyed:
+                cb = zenoh.handlers.Callback(self._queued(j), indirect=False)
+                self._subs.append((self.session.declare_subscriber(key, cb), j))
+        else:
+            self._subs = [(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(QUEUE)), j) for key, j in keyed]
         self._alive_sub = self.session.liveliness().declare_subscriber(f"{prefix}/alive/*", self._on_alive, history=True)
         self._token = self.session.liveliness().declare_token(f"{prefix}/alive/{self.robot_id}")
+
+    def _queued(self, key_id: int | None) -> Callable[[zenoh.Sample], None]:
+        """Lockstep's callback for one subscription (zenoh's receive thread): queue, wake."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            item = (key_id if key_id is not None else str(sample.key_expr), sample.payload.to_bytes())
+            with self._arrived:
+                while len(self._queue) >= QUEUE:  # the loop is behind: hold zenoh back, lose nothing
+                    self._arrived.wait(0.1)
+                self._queue.append(item)
+                self._arrived.notify_all()
+
+        return on_sample
 
     def _config(self) -> zenoh.Config:
         c = loopback_config(self.listen, self.connect, self.mode, LOCKSTEP_LEASE_MS if self.reliable else LEASE_MS)
@@ -140,43 +162,59 @@ class NeighbourLink:
         return c
 
     def _pump(self) -> None:
-        for sub in self._subs:
-            for _ in range(PUMP_MAX):
-                sample = sub.try_recv()
-                if sample is None:
-                    break
-                self._on_state(sample)
-
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        _, key_robot, kind = str(sample.key_expr).rsplit("/", 2)
-        if kind == "fleet" and self.control is not None and key_robot.isdigit() and int(key_robot) in self.control:
-            # An in-neighbour's fleet-rate copy: its every state comes on its state key, in order.
-            # Taking copies from both keys would let routers, which may reorder across keys,
-            # hand a robot a state older than one it already took (a "seq_back").
+        """Take in what has arrived (at most PUMP_MAX per subscription, or from the queue)."""
+        taken: list[tuple[int | str, bytes]] = []
+        if self.reliable:
+            with self._arrived:
+                for _ in range(min(len(self._queue), PUMP_MAX * len(self._subs))):
+                    taken.append(self._queue.popleft())
+                self._arrived.notify_all()  # room again for a held-back zenoh thread
+        else:
+            for sub, j in self._subs:
+                for _ in range(PUMP_MAX):
+                    sample = sub.try_recv()
+                    if sample is None:
+                        break
+                    taken.append((j if j is not None else str(sample.key_expr), sample.payload.to_bytes()))
+        if not taken:
             return
+        now = time.time() if self.now_s is None else self.now_s
+        with self._lock:
+            for key, payload in taken:
+                self._on_state(key, payload, now)
+
+    def _on_state(self, key: int | str, payload: bytes, now: float) -> None:
+        """One payload, with the robot id its key names (or the key itself, for a wildcard
+        subscription). Lock held."""
+        if isinstance(key, str):
+            _, key_robot, kind = key.rsplit("/", 2)
+            key_id = int(key_robot) if key_robot.isdigit() else -1
+            if kind == "fleet" and self.control is not None and key_id in self.control:
+                # An in-neighbour's fleet-rate copy: its every state comes on its state key, in order.
+                # Taking copies from both keys would let routers, which may reorder across keys,
+                # hand a robot a state older than one it already took (a "seq_back").
+                return
+        else:
+            key_id = key
         try:
-            s = decode(bytes(sample.payload.to_bytes()))
+            s = decode(payload)
         except MessageError:
-            with self._lock:
-                self.stats.rejected += 1
+            self.stats.rejected += 1
             return
         if s.robot_id == self.robot_id:
             return
-        try:
-            key_id: int | None = int(str(sample.key_expr).rsplit("/", 2)[-2])
-        except ValueError:
-            key_id = -1
-        with self._lock:
-            if self.guard.check(s, key_id, time.time() if self.now_s is None else self.now_s) is not None:
-                return
-            self.stats.received += 1
-            old = self._latest.get(s.robot_id)
-            if old is None or s.seq >= old.seq:
-                self._latest[s.robot_id] = s
-            self._recent.setdefault(s.robot_id, deque(maxlen=HISTORY)).append(s)
-            if self.inbox is not None:
-                self.inbox.offer(s, s.stamp_s + self.dt_s if self.reliable else time.time())
-            self._lock.notify_all()
+        if self.guard.check(s, key_id, now) is not None:
+            return
+        self.stats.received += 1
+        old = self._latest.get(s.robot_id)
+        if old is None or s.seq >= old.seq:
+            self._latest[s.robot_id] = s
+        recent = self._recent.get(s.robot_id)
+        if recent is None:
+            recent = self._recent[s.robot_id] = deque(maxlen=HISTORY)
+        recent.append(s)
+        if self.inbox is not None:
+            self.inbox.offer(s, s.stamp_s + self.dt_s if self.reliable else time.time())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -202,6 +240,8 @@ class NeighbourLink:
             else:
                 self.alive.add(rid)
             self._lock.notify_all()
+        with self._arrived:
+            self._arrived.notify_all()  # a lockstep wait for a robot that left ends now
 
     def publish(self, s: RobotState, to_fleet: bool = True) -> None:
         """Every tick to the in-neighbours' key; with ``to_fleet`` also to the fleet-rate key."""
@@ -238,16 +278,23 @@ class NeighbourLink:
 
     def wait_for(self, ids: Sequence[int], seq: int, timeout_s: float) -> bool:
         """Block until every robot in ids that is still alive has published seq (or a later one).
-        Lockstep uses it; a robot whose liveliness goes while we wait is not waited for."""
+        Lockstep uses it (a reliable link): woken by each arrival and by each robot leaving, it
+        never polls; a robot whose liveliness goes while we wait is not waited for."""
         deadline = time.monotonic() + timeout_s
         while True:
             self._pump()
             with self._lock:
                 if all(j in self._latest and self._latest[j].seq >= seq for j in ids if j in self.alive):
                     return True
-            if time.monotonic() >= deadline:
+            left = deadline - time.monotonic()
+            if left <= 0:
                 return False
-            time.sleep(POLL_S)
+            if not self.reliable:
+                time.sleep(min(left, POLL_S))  # a realtime link has no queue to wait on
+                continue
+            with self._arrived:
+                if not self._queue:
+                    self._arrived.wait(left)
 
     def wait_alive(self, ids: Sequence[int], timeout_s: float) -> bool:
         with self._lock:

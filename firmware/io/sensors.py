@@ -66,11 +66,17 @@ class SensorLink:
         self.received = 0
 
     def _read(self, timeout_s: float) -> bool:
-        """Handle one datagram if one comes within timeout_s (0: only if already queued)."""
-        ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
-        if not ready:
+        """Handle one datagram if one comes within timeout_s (0: only if already queued, and
+        then without a select: one system call a datagram, not two)."""
+        if timeout_s > 0:
+            ready, _, _ = select.select([self.sock], [], [], timeout_s)
+            if not ready:
+                return False
+        try:
+            data = self.sock.recv(4096, socket.MSG_DONTWAIT)
+        except BlockingIOError:
             return False
-        self.feed(self.sock.recv(4096))
+        self.feed(data)
         return True
 
     def feed(self, data: bytes) -> None:

@@ -85,13 +85,16 @@ def consensus_input(
     A neighbour that is missing (stale, lost) simply drops out of the sum: the robot keeps
     consensus with whoever it still hears, rather than steering by old data.
     """
-    xi = np.asarray(own.position) - np.asarray(own_offset)
-    vi = np.asarray(own.velocity)
-    u = np.zeros(2)
+    # Per axis in plain floats: the same IEEE operations in the same order as on 2-vectors (so
+    # the same bits), without numpy's per-call overhead on arrays of two, every tick.
+    xi0, xi1 = own.position[0] - own_offset[0], own.position[1] - own_offset[1]
+    vi0, vi1 = own.velocity
+    u0 = u1 = 0.0
     for a_ij, state, h_j in neighbours.values():
-        xj = np.asarray(state.position) - np.asarray(h_j)
-        u -= a_ij * ((xi - xj) + gamma * (vi - np.asarray(state.velocity)))
-    return alpha * u
+        xj0, xj1 = state.position[0] - h_j[0], state.position[1] - h_j[1]
+        u0 -= a_ij * ((xi0 - xj0) + gamma * (vi0 - state.velocity[0]))
+        u1 -= a_ij * ((xi1 - xj1) + gamma * (vi1 - state.velocity[1]))
+    return np.array((alpha * u0, alpha * u1))
 
 
 def double_integrator(dims: int = 1) -> tuple[FloatArray, FloatArray]:
@@ -127,12 +130,14 @@ def step_point(state: PointState, u: FloatArray, dt: float, max_speed: float | N
     The speed cap keeps the reference within what the wheels can follow; without it a large
     initial formation error asks for speeds no robot has.
     """
-    p = np.asarray(state.position)
-    v = np.asarray(state.velocity)
-    p_next = p + dt * v + 0.5 * dt * dt * u
-    v_next = v + dt * u
+    (p0, p1), (v0, v1) = state.position, state.velocity
+    u0, u1 = float(u[0]), float(u[1])
+    c = 0.5 * dt * dt
+    p_next = (p0 + dt * v0 + c * u0, p1 + dt * v1 + c * u1)  # per axis, as consensus_input (same bits)
+    v_next = (v0 + dt * u0, v1 + dt * u1)
     if max_speed is not None:
         s = float(np.hypot(*v_next))
         if s > max_speed:
-            v_next = v_next * (max_speed / s)
-    return PointState((float(p_next[0]), float(p_next[1])), (float(v_next[0]), float(v_next[1])))
+            k = max_speed / s
+            v_next = (v_next[0] * k, v_next[1] * k)
+    return PointState(p_next, v_next)

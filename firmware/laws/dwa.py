@@ -37,6 +37,7 @@ _ORBIT_BAND_M = 0.5  # within reach + this of an obstacle, go round it on a circ
 _ORBIT_LEAN = 0.2  # outward component of the orbit direction (tangent = 1)
 _ORBIT_LOOKAHEAD_M = 1.5  # the orbit sub-goal sits this far ahead of the robot
 _DETOUR_SPEED_FRACTION = 0.3  # cruise speed while going round an obstacle, of max speed
+_BOUND_SLACK_M = 1e-6
 
 
 def _arcs(pose: Pose, v: np.ndarray, omega: np.ndarray, horizon_s: float, steps: int = 24) -> np.ndarray:
@@ -118,6 +119,13 @@ def dwa_command(
         return desired[0], desired[1], False
     v_des = float(np.clip(desired[0], 0.0, prm.max_speed_mps))
     w_des = float(np.clip(desired[1], -prm.max_omega_rps, prm.max_omega_rps))
+    # Every point of the arc lies within v * horizon of the pose (a chord is no longer than its
+    # arc): when every obstacle is farther than that plus the margin, the arc keeps the margin
+    # and the answer is known without sampling it. The slack keeps the bound clear of rounding,
+    # so what passes here would have passed the sampled check too.
+    reach = v_des * prm.horizon_s + prm.robot_radius_m + prm.safety_margin_m + _BOUND_SLACK_M
+    if all(math.hypot(o.x - pose.x, o.y - pose.y) - o.radius >= reach for o in obstacles):
+        return desired[0], desired[1], False
     own = _arcs(pose, np.array([v_des]), np.array([w_des]), prm.horizon_s)
     if _clearance(own, obstacles, prm.robot_radius_m)[0] >= prm.safety_margin_m:
         return desired[0], desired[1], False

@@ -11,10 +11,11 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
-from firmware.runtime.stats import MAX_STALLS, LoopStats
+from firmware.runtime.stats import LoopStats
 
 STALL_S = 0.005  # a tick starting this late is recorded with its predecessor's phase times
 DT_MIN_FACTOR = 0.5
@@ -37,6 +38,12 @@ def run_lockstep(tick: TickFn, ticks: int, dt: float, stopped: Callable[[], bool
         tick(k, k * dt, dt)
 
 
+def first_deadline(now: float, dt: float, phase_s: float) -> float:
+    """The first instant after ``now`` on the grid k * dt + phase_s (the monotonic clock is the
+    machine's: every process on it shares the grid)."""
+    return phase_s + (math.floor((now - phase_s) / dt) + 1) * dt
+
+
 def run_realtime(
     tick: TickFn,
     ticks: int,
@@ -44,10 +51,12 @@ def run_realtime(
     stopped: Callable[[], bool],
     stats: LoopStats,
     last_phases: Callable[[float], dict[str, float]],
+    phase_s: float = 0.0,
 ) -> None:
-    """``last_phases(cpu_s)``: the phase times of the tick just run, for the stall record."""
-    t0 = time.monotonic()
-    wall0 = time.time()
+    """``last_phases(cpu_s)``: the phase times of the tick just run, for the stall record.
+    Deadlines t0 + k * dt with t0 on the grid of ``phase_s`` (first_deadline)."""
+    t0 = first_deadline(time.monotonic(), dt, phase_s)
+    wall0 = time.time() + (t0 - time.monotonic())
     k = 0
     prev_start: float | None = None
     prev_phases: dict[str, float] = {}
@@ -58,9 +67,9 @@ def run_realtime(
         if now < deadline:
             time.sleep(deadline - now)
             now = time.monotonic()
-        stats.period_error_s.append(now - deadline)
-        if now - deadline > STALL_S and len(stats.stalls) < MAX_STALLS:
-            stats.stalls.append(
+        stats.started_late(now - deadline)
+        if now - deadline > STALL_S:
+            stats.stall(
                 # stamped with the deadline missed, as hil/jitter.py stamps its own: the same
                 # stall seen by both then has the same time
                 {"wall_s": wall0 + (deadline - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": prev_phases}
@@ -76,5 +85,5 @@ def run_realtime(
         late = time.monotonic() - (t0 + k * dt)
         if late > dt:  # missed whole periods: count them, and do not try to catch up in a burst
             skipped = int(late // dt)
-            stats.overruns += skipped
+            stats.overran(skipped)
             k += skipped

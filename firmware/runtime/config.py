@@ -179,6 +179,10 @@ class LoopSection:
     lockstep_timeout_s: float = 10.0
     startup_timeout_s: float = 20.0
     rt_priority: int = 0  # SCHED_FIFO priority (needs root); 0 = normal
+    # Realtime: the ticks' deadlines sit on the grid k * dt + phase_s of the machine's monotonic
+    # clock. One robot per computer needs nothing else; a bench running several on one machine
+    # spreads their phases across the period so their ticks do not all want a core at once.
+    phase_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -352,6 +356,8 @@ def _check(cfg: FirmwareConfig) -> None:
         raise _fail("loop", "dt_s must be in (0, 1] s, ticks and scan_every >= 1")
     if lp.lockstep_timeout_s <= 0 or lp.startup_timeout_s <= 0 or not 0 <= lp.rt_priority <= 99:
         raise _fail("loop", "time-outs must be > 0 s and rt_priority in 0..99")
+    if not 0 <= lp.phase_s < lp.dt_s:
+        raise _fail("loop.phase_s", f"must be in [0, dt_s) = [0, {lp.dt_s}), got {lp.phase_s}")
     for name, port in (("sensors.port", cfg.sensors.port), ("gcs.port", cfg.gcs.port if cfg.gcs else 1)):
         if not 1 <= port <= 65535:
             raise _fail(name, f"must be a UDP port 1..65535, got {port}")

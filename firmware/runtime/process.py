@@ -31,7 +31,7 @@ from firmware.control.tick import GroundCommands, RobotTick, TickInputs, TickOut
 from firmware.gcs.link import GroundStationLink
 from firmware.gcs.mission import Waypoint
 from firmware.gcs.signing import key_from_passphrase
-from firmware.io.drive_master import DriveMaster
+from firmware.io.drive_master import BusPump, DriveMaster
 from firmware.io.neighbours import NeighbourLink
 from firmware.io.sensors import SensorLink
 from firmware.io.zenoh_security import TlsFiles
@@ -40,6 +40,7 @@ from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
 from firmware.runtime.realtime import set_all_threads_realtime
 from firmware.runtime.stats import LoopStats, PhaseTimer
+from firmware.runtime.stats_file import StatsWriter, write_atomic
 from firmware.wire.neighbour_state import RobotState, fleet_tick
 
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
@@ -136,6 +137,10 @@ class Firmware:
         self._fix_used = -math.inf  # and of the last pose fix
         self._last_status = 0.0
         self._last_checkpoint = time.monotonic()
+        self.pump: BusPump | None = None
+        self._synced = False  # the coming tick's SYNC has been sent already
+        self._stalls_json: tuple[int, str] = (-1, "[]")  # (stalls_total it was made at, the JSON)
+        self._writer: StatsWriter | None = None
         self.links = links if links is not None else open_links(cfg, robot, self.tick.ctrl.drives_route)
         ln = self.links
         self.network, self.left, self.right, self.sensors, self.link, self.gcs = (
@@ -162,6 +167,10 @@ class Firmware:
         for drive in (self.left, self.right):
             drive.configure(d.accel_counts_s2, d.accel_counts_s2, d.heartbeat_ms)
             drive.start()
+        # From here on only PDOs, SYNC, heartbeats and EMCYs travel: the loop reads them itself.
+        self.pump = BusPump.take_over(self.network)
+        for drive in (self.left, self.right):
+            drive.pump = self.pump
 
     # -- one tick: inputs from the links, the pure tick, outputs to the links ----------------------
     def run_tick(self, k: int, t: float, dt: float) -> None:
@@ -175,15 +184,20 @@ class Firmware:
             os.kill(os.getpid(), signal.SIGKILL)
         ph = self.phases
         ph.start(time.perf_counter())
-        wheels = self._read_drives()
-        ph.mark("can_feedback", time.perf_counter())
+        # This tick's SYNC normally went out at the end of the last one, right after its RPDOs
+        # (_actuate): the drives' answers are then in by the time this tick starts, and reading
+        # them costs no second wake-up. Lockstep is unchanged by it: robot_sim answers the k-th
+        # SYNC only once the world is at tick k, whenever the SYNC came.
+        if not self._synced:
+            self._sync()
+        self._synced = False
+        ph.mark("sync", time.perf_counter())
         if self.lockstep:
             self.link.now_s = t  # the plausibility check's clock: the fleet's control time
             self._await_lockstep_inputs(k, t)
         else:
             self.sensors.drain()
-        c0 = time.perf_counter()
-        ph.mark("sensors", c0)
+        ph.mark("sensors", time.perf_counter())
         fix, scan = self.sensors.pose, self.sensors.scan
         new_scan = scan is not None and scan.stamp_s > self._scan_used
         if new_scan:
@@ -192,7 +206,13 @@ class Firmware:
         if new_fix:
             self._fix_used = fix.stamp_s  # type: ignore[union-attr]
         pose_fix = fix.pose if new_fix else None  # type: ignore[union-attr]
-        self._check_drives(t)
+        heard = self._heard(k, t, pose_fix)
+        ground = self._ground_commands()
+        ph.mark("neighbours", time.perf_counter())
+        wheels = self._feedback()
+        c0 = time.perf_counter()
+        ph.mark("can_feedback", c0)
+        self._check_drives(t, k)
         inputs = TickInputs(
             k=k,
             t=t,
@@ -200,35 +220,46 @@ class Firmware:
             wheel_counts_per_s=wheels,
             pose_fix=pose_fix,
             scan=scan.scan if new_scan else None,  # type: ignore[union-attr]
-            heard=self._heard(k, t, pose_fix),
-            ground=self._ground_commands(),
+            heard=heard,
+            ground=ground,
             fault=self.stats.fault,
         )
         ph.mark("inputs", time.perf_counter())
         out = self.tick.step(inputs)
         if out.fault is not None and self.stats.fault is None:
-            self.stats.fault = out.fault  # ends the run in fault, like a drive's; the wheels are already at zero
+            self.stats.latch_fault(out.fault, t, k)  # ends the run in fault, like a drive's; the wheels are already at zero
+            self._say_fault(k)
         self.link.stats.stale_events += len(out.newly_stale)
-        self.stats.neighbour_age_s.extend(out.neighbour_ages)
-        self.stats.missing.extend({"t_s": t, "robot": j} for j in out.newly_stale)
+        for age in out.neighbour_ages:
+            self.stats.neighbour_age.record(age)
+        for j in out.newly_stale:
+            self.stats.went_missing(t, j)
         self.safety.note(t, dt, out.command is not None and out.command.guarded)
         ph.mark("law", time.perf_counter())
         self._actuate(out)
+        if k + 1 < self.cfg.loop.ticks:
+            self._sync()  # the next tick's SYNC (see the top of run_tick)
+            self._synced = True
         ph.mark("outputs", time.perf_counter())
         if self.gcs is not None:
             v, w = out.measured
             self.gcs.telemetry(t, out.pose, v, w, self.stats.fault, lambda: self.tick.formation_error(t))
         ph.mark("gcs", time.perf_counter())
-        self.stats.compute_s.append(time.perf_counter() - c0)
-        self.stats.ticks += 1
+        self.stats.tick_done(time.perf_counter() - c0)
         self._status(k)
 
-    def _read_drives(self) -> tuple[int, int]:
-        """SYNC, then this SYNC's TPDOs from both drives: (left, right) velocity actual."""
-        wait = self.cfg.loop.lockstep_timeout_s if self.lockstep else 0.5 * self.cfg.loop.dt_s
+    def _sync(self) -> None:
+        """The frames queued so far (heartbeats, EMCYs, late ones) to canopen, then SYNC: from
+        here both drives' TPDOs are this SYNC's answer."""
+        if self.pump is not None:
+            self.pump.drain()
         for d in (self.left, self.right):
             d.expect_feedback()
         self.network.sync.transmit()
+
+    def _feedback(self) -> tuple[int, int]:
+        """This SYNC's TPDOs from both drives: (left, right) velocity actual."""
+        wait = self.cfg.loop.lockstep_timeout_s if self.lockstep else 0.5 * self.cfg.loop.dt_s
         if not (self.left.wait_feedback(wait) and self.right.wait_feedback(wait)):
             self.stats.tpdo_timeouts += 1
         return self.left.feedback.velocity_counts_per_s, self.right.feedback.velocity_counts_per_s
@@ -274,19 +305,24 @@ class Firmware:
         self.left.command(n_l)
         self.right.command(n_r)
 
-    def _check_drives(self, t: float) -> None:
+    def _check_drives(self, t: float, k: int) -> None:
         if self.stats.fault is not None:
             return
         for name, d in (("left", self.left), ("right", self.right)):
             # Lockstep: in the simulator's time (its drives beat on it), so a loaded machine
             # stretching the wall clock cannot fault a run; realtime: on the wall clock.
             age = d.heartbeat_age_at(t) if self.lockstep else d.heartbeat_age_s
+            why = None
             if d.emcy_codes:
-                self.stats.fault = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
+                why = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
             elif age > HEARTBEAT_TIMEOUT_S and (self.lockstep or not self._can_backlog()):
-                self.stats.fault = f"{name} drive silent: no heartbeat for {age:.2f} s"
+                why = f"{name} drive silent: no heartbeat for {age:.2f} s"
             elif d.feedback.tpdo_count and not d.operation_enabled:
-                self.stats.fault = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
+                why = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
+            if why is not None:
+                self.stats.latch_fault(why, t, k)
+                self._say_fault(k)
+                return
 
     def _can_backlog(self) -> bool:
         """Frames still queued on our side of the bus: after this process was itself stalled
@@ -301,11 +337,19 @@ class Firmware:
         except (OSError, ValueError, TypeError, NotImplementedError):
             return False
 
+    def _say_fault(self, k: int) -> None:
+        """The moment a fault latches, a line for the bench (it prints it on the progress line and
+        ends the run once every robot has ended); the periodic status repeats it."""
+        st = self.stats
+        line = {"robot": self.cfg.robot.id, "tick": k, "fault": st.fault, "fault_t_s": st.fault_t_s, "wall_s": time.time()}
+        print(json.dumps(line), flush=True)
+
     def _status(self, k: int) -> None:
         now = time.monotonic()
         if now - self._last_status >= STATUS_PERIOD_S:
             self._last_status = now
-            line = {"robot": self.cfg.robot.id, "tick": k, "overruns": self.stats.overruns, "fault": self.stats.fault}
+            st = self.stats
+            line = {"robot": self.cfg.robot.id, "tick": k, "overruns": st.overruns, "fault": st.fault, "fault_t_s": st.fault_t_s}
             print(json.dumps(line), flush=True)
         if now - self._last_checkpoint >= CHECKPOINT_S:
             self._last_checkpoint = now
@@ -313,12 +357,37 @@ class Firmware:
 
     def _checkpoint(self) -> None:
         """What a SIGKILL must not take: the statistics so far, replaced whole, never half
-        written (the tlog is unbuffered: firmware.gcs.link)."""
-        if self.cfg.stats is not None:
-            _write_atomic(Path(self.cfg.stats), json.dumps(self._stats_doc(), indent=1))
+        written (the tlog is unbuffered: firmware.gcs.link). Runs after the tick's outputs, in
+        the period's slack; what it costs is itself a perf counter, and it is the same after a
+        minute and after a day (every figure is of fixed size: firmware.runtime.stats)."""
+        if self.cfg.stats is None:
+            return
+        c0, cpu0 = time.perf_counter(), time.thread_time()
+        self.stats.roll_window(time.time())
+        if self._writer is None:  # made here, in the loop: after the threads were made real-time
+            self._writer = StatsWriter(Path(self.cfg.stats))
+        self._writer.submit(self._stats_json())
+        self.stats.checkpointed(time.perf_counter() - c0, time.thread_time() - cpu0)
+
+    def _stats_json(self) -> str:
+        """The stats file's text. The stall records (most of its bytes) change only when a stall
+        happens: their JSON is kept and spliced in, not encoded again every second."""
+        doc = self._stats_doc()
+        loop = doc["loop"]
+        assert isinstance(loop, dict)
+        stalls = loop.pop("stalls")
+        if self._stalls_json[0] != self.stats.stalls_total:
+            self._stalls_json = (self.stats.stalls_total, json.dumps(stalls, separators=(",", ":")))
+        text = json.dumps(doc, separators=(",", ":"))
+        # "loop" is the first key: its object ends at the first "},\"zenoh\"" (the doc's order)
+        head, sep, tail = text.partition('},"zenoh":')
+        return f'{head},"stalls":{self._stalls_json[1]}{sep}{tail}' if sep else text
 
     def _stats_doc(self) -> dict[str, object]:
-        st: dict[str, object] = {"loop": self.stats.summary(), "zenoh": asdict(self.link.stats)}
+        loop = self.stats.summary()
+        loop["phases"] = self.phases.summary()
+        loop["can_frames_read"] = 0 if self.pump is None else self.pump.frames
+        st: dict[str, object] = {"loop": loop, "zenoh": asdict(self.link.stats)}
         if self.cfg.robot.safety is not None:
             st["safety"] = self.safety.summary(self.cfg.loop.dt_s)
         if self.link.inbox is not None:
@@ -338,7 +407,7 @@ class Firmware:
             if not self._stop.is_set():
                 self.link.wait_for([j for j in self.others if j in self.link.alive], lp.ticks - 1, lp.lockstep_timeout_s)
         else:
-            clocks.run_realtime(self.run_tick, lp.ticks, lp.dt_s, self._stop.is_set, self.stats, self.phases.ms)
+            clocks.run_realtime(self.run_tick, lp.ticks, lp.dt_s, self._stop.is_set, self.stats, self.phases.ms, lp.phase_s)
 
     def stop(self) -> None:
         self._stop.set()
@@ -347,15 +416,12 @@ class Firmware:
         for d in (self.left, self.right):
             d.stop()  # wheels to zero first: statistics can wait
         if self.cfg.stats is not None:
-            _write_atomic(Path(self.cfg.stats), json.dumps(self._stats_doc(), indent=1))
+            final = json.dumps(self._stats_doc(), indent=1)
+            if self._writer is not None:
+                self._writer.close(final)
+            else:
+                write_atomic(Path(self.cfg.stats), final)
         self.links.close()
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    """A reader (or a kill) sees the old file or the new one, never a half-written one."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def run_firmware(cfg: FirmwareConfig) -> int:

@@ -9,8 +9,8 @@ import os
 
 def set_all_threads_realtime(priority: int) -> bool:
     """SCHED_FIFO ``priority`` for every thread this process has now (``chrt --all-tasks``):
-    the firmware takes it once its start-up is done, so its zenoh and CAN threads, started
-    during start-up, are real-time like the loop they serve."""
+    the firmware takes it once its start-up is done, so its zenoh threads, started during
+    start-up, are real-time like the loop they serve."""
     if priority <= 0:
         return False
     ok = True

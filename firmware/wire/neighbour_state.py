@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from firmware.laws.geometry import Pose, integrate_unicycle
 
@@ -39,7 +39,9 @@ class RobotState:
             return self
         pose = integrate_unicycle(self.pose, self.v, self.omega, lag)
         rp = (self.ref_position[0] + self.ref_velocity[0] * lag, self.ref_position[1] + self.ref_velocity[1] * lag)
-        return replace(self, pose=pose, stamp_s=t, ref_position=rp)
+        # Built directly rather than by dataclasses.replace: this runs for every neighbour every
+        # tick, and replace's generic field walk cost more than the dead reckoning itself.
+        return RobotState(self.robot_id, self.seq, t, pose, self.v, self.omega, self.role, rp, self.ref_velocity)
 
     def is_finite(self) -> bool:
         # Asked of every fleet member's state by every check of every tick (plausibility,

@@ -1,0 +1,128 @@
+"""How late robot_sim's own world loop ran, in constant memory: the emulator's side of every stall
+story. A firmware's RPDO that reaches a drive late is the firmware's fault only if robot_sim was
+running; this is what says whether it was. Written beside the truth as ``robot_sim.json``
+(rewritten every second and at the end, replaced whole), for the bench's report.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from hdrh.histogram import HdrHistogram
+
+STALL_S = 0.005  # a world tick this late is a stall (the firmware's threshold too)
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+STEAL_KEPT = 100  # samples of the host's steal counter kept (at STEAL_EVERY_S: the last ten seconds)
+STEAL_EVERY_S = 0.1
+
+
+def steal_s() -> float | None:
+    """Time the hypervisor ran something else on this machine's vCPUs, all CPUs summed [s]
+    (/proc/stat; 0 on bare metal)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) * _TICK_S
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class StealClock:
+    """The host's steal counter over the last seconds, to ask how much of an interval the
+    hypervisor took (robot_sim.server: an RPDO gap the host explains is not the firmware's)."""
+
+    def __init__(self) -> None:
+        self._pts: deque[tuple[float, float]] = deque(maxlen=STEAL_KEPT)
+        self._next = 0.0
+
+    def sample(self, wall_s: float) -> None:
+        if wall_s < self._next:
+            return
+        self._next = wall_s + STEAL_EVERY_S
+        s = steal_s()
+        if s is not None:
+            self._pts.append((wall_s, s))
+
+    def stolen(self, start_wall_s: float, end_wall_s: float) -> float:
+        """Steal [s] from the last sample at or before start to the last at or before end (0 if
+        the samples do not reach back that far)."""
+        before = [v for w, v in self._pts if w <= start_wall_s]
+        upto = [v for w, v in self._pts if w <= end_wall_s]
+        if not before or not upto:
+            return 0.0
+        return max(0.0, upto[-1] - before[-1])
+
+
+FIRST, LAST = 10, 40  # stalls kept: the first ones, and a ring of the latest
+WRITE_EVERY_S = 1.0
+_QUANTILES = [50.0, 99.0, 99.9]
+
+
+class LoopHealth:
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self._late = HdrHistogram(1, 3_600_000_000, 2)  # microseconds, 1 us .. 1 h
+        self.ticks = 0
+        self.max_late_s = 0.0
+        self.first_stalls: list[dict[str, float]] = []
+        self.last_stalls: deque[dict[str, float]] = deque(maxlen=LAST)
+        self.stalls_total = 0
+        self.watchdog: list[dict[str, Any]] = []  # each RPDO-watchdog expiry, with what robot_sim was doing
+        self.forgiven: deque[dict[str, Any]] = deque(maxlen=LAST)  # gaps the host's stolen time explains
+        self.forgiven_total = 0
+        self.syncs_answered = 0
+        self._last_write = time.monotonic()
+
+    def tick(self, k: int, late_s: float, wall_s: float) -> None:
+        """World tick k began late_s after its deadline (wall_s: the deadline on the wall clock)."""
+        self.ticks += 1
+        late = max(0.0, late_s)
+        self._late.record_value(min(int(late * 1e6), 3_600_000_000))
+        self.max_late_s = max(self.max_late_s, late)
+        if late > STALL_S:
+            self.stalls_total += 1
+            rec = {"wall_s": wall_s, "tick": k, "late_ms": round(1e3 * late, 3)}
+            (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)
+        now = time.monotonic()
+        if self.path is not None and now - self._last_write >= WRITE_EVERY_S:
+            self._last_write = now
+            self.write()
+
+    def stalled_during(self, start_wall_s: float, end_wall_s: float) -> float:
+        """How much of [start, end] robot_sim's loop spent stalled, by its kept stall records."""
+        out = 0.0
+        for s in [*self.first_stalls, *self.last_stalls]:
+            a, b = s["wall_s"], s["wall_s"] + s["late_ms"] / 1e3
+            out += max(0.0, min(b, end_wall_s) - max(a, start_wall_s))
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        q = self._late.get_percentile_to_value_dict(_QUANTILES) if self.ticks else {}
+        return {
+            "ticks": self.ticks,
+            "late_p50_s": q[50.0] / 1e6 if q else None,
+            "late_p99_s": q[99.0] / 1e6 if q else None,
+            "late_p999_s": q[99.9] / 1e6 if q else None,
+            "late_max_s": self.max_late_s if self.ticks else None,
+            "stalls_total": self.stalls_total,
+            "stalls": [*self.first_stalls, *self.last_stalls],
+            "syncs_answered": self.syncs_answered,
+            "watchdog": self.watchdog,
+            "watchdog_forgiven_total": self.forgiven_total,
+            "watchdog_forgiven": list(self.forgiven),
+        }
+
+    def write(self) -> None:
+        if self.path is None:
+            return
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(
+            json.dumps(self.summary(), indent=1, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x)
+        )
+        os.replace(tmp, self.path)
