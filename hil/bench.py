@@ -65,7 +65,7 @@ def run(out: Path, name: str = "square", progress: Any = None) -> dict[str, Any]
     return result
 
 
-PROBE_PRIORITY = 30  # above every bench process (firmware 20, robot_sim 25, the CAN listener 5)
+PROBE_PRIORITY = 30  # above every bench process (firmware 20, robot_sim 10 (lockstep 25), the CAN listener 5)
 LATE_S = 0.010  # a firmware tick this late is an overrun
 
 

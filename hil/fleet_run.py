@@ -49,15 +49,18 @@ from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 from hil.udp_relay import UdpRelay
 
 # Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
-# right they run at normal priority. robot_sim above the firmwares in both clocks. Realtime: it is
-# the hardware, which on a robot is never late because a computer is busy; below the firmwares it
-# was (its own world tick's lateness p99 4-27 ms on the square here, against 1-3 ms above them),
-# and a drive that answers SYNC late costs the firmware a TPDO wait. Its work sits in a slot of
-# its own in the period (hil.build.phase_of). Lockstep: the processes are stages of one pipeline,
-# one tick after another, and robot_sim is the hub every stage waits on: it goes first, and its
-# wake-ups set the speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
+# right they run at normal priority. Realtime: the firmwares above the simulated hardware. On a
+# robot the drives are hardware of their own and take none of the firmware's CPU; on this bench
+# they share two cores with it, and above the firmwares robot_sim's world tick (a few ms at four
+# robots) lands on their deadlines: period error p99 4.3-5.2 ms with robot_sim below, 5.4-10.8 ms
+# with it above, in interleaved runs here. robot_sim's own lateness is measured and reported beside
+# the firmwares' (robot_sim.loop_health), its drives judge the RPDO watchdog by arrival stamps (a
+# robot_sim running late faults nothing), and each robot has its slot in the period
+# (hil.build.phase_of). Lockstep: the processes are stages of one pipeline, one tick after
+# another, and robot_sim is the hub every stage waits on: it goes first, and its wake-ups set the
+# speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
 FIRMWARE_RT_PRIORITY = 20
-SIM_RT_PRIORITY = {"realtime": 25, "lockstep": 25}
+SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
 MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/can_monitor.py)
 # The recorder (hil/recorder.py): SCHED_FIFO 1, below every process of the fleet, so it never
 # takes a core from one; but above the machine's normal processes, or on two cores saturated by the
@@ -623,6 +626,8 @@ class Bench:
             world_done = sim.proc.poll() is not None or "done" in sim.marks
             if not world_done and self._every_robot_ended():
                 self._end_early()
+                if on_progress is not None:
+                    on_progress(self)  # the faults and the early end, said before the report
                 return
             if world_done:
                 self._sample_resources()

@@ -167,7 +167,7 @@ class HilRecorder:
     def open_sources(self, go_wall_s: float | None) -> None:
         epoch_s = self.mc.epoch_ns / 1e9 if go_wall_s is None else go_wall_s
         if go_wall_s is not None:
-            self.mc.epoch_ns = round(go_wall_s * 1e9)
+            self.mc.set_epoch(round(go_wall_s * 1e9))
         self.buses = {rid: _Bus(rid, self.out / "can" / f"robot{rid}.log", self.lockstep, epoch_s, self.dt) for rid in self.ids}
         self.tlogs = {rid: _Tlog(rid, self.out / "mavlink" / f"robot{rid}.tlog", epoch_s) for rid in self.ids}
 

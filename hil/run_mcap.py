@@ -168,9 +168,11 @@ class RunMcap:
             writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_threads=0),
         )  # fmt: skip
         self._writer.write_metadata("run", meta)
-        if scenario_file is not None:
-            name, data = scenario_file
-            self._writer.attach(log_time=epoch_ns, create_time=epoch_ns, name=name, media_type="application/toml", data=data)
+        # What is stamped at the run's start waits for the run's epoch (a realtime recorder learns
+        # it at "go", after the file is open): one run, one epoch, in every record of the file.
+        self._begun = False
+        self._scenario_file = scenario_file
+        self._begins = f"run begins: {sc.name} on {meta.get('engine', '?')}, {len(sc.robots)} robots, {sc.duration_s:g} s"
         self.server = None
         if live_port is not None:
             # Loopback unless asked otherwise: the live view is for this machine's viewer
@@ -206,7 +208,23 @@ class RunMcap:
         self._plan = plan_events(sc)
         self._plan_i = 0
         self._last_t = 0.0
-        self.event(0.0, f"run begins: {sc.name} on {meta.get('engine', '?')}, {len(ids)} robots, {sc.duration_s:g} s")
+
+    def set_epoch(self, epoch_ns: int) -> None:
+        """The run's epoch, when it is only known after the file was opened (realtime: "go")."""
+        if self._begun:
+            raise RuntimeError("the recording's epoch is fixed once anything is stamped with it")
+        self.epoch_ns = epoch_ns
+
+    def _begin(self) -> None:
+        """The scenario file and the "run begins" event, at the epoch: before the first stamped record."""
+        if self._begun:
+            return
+        self._begun = True
+        if self._scenario_file is not None:
+            name, data = self._scenario_file
+            ns = self.epoch_ns
+            self._writer.attach(log_time=ns, create_time=ns, name=name, media_type="application/toml", data=data)
+        self.event(0.0, self._begins)
 
     @property
     def next_sample(self) -> int:
@@ -228,6 +246,7 @@ class RunMcap:
     # -- samples and scans ---------------------------------------------------------------------
     def samples(self, rec: Recording, upto: int) -> None:
         """Samples self._k .. upto-1 of rec, and every scan of rec stamped before sample upto."""
+        self._begin()
         k0 = self._k
         if upto > k0:
             sl = rec.window(k0 - self._base, upto - self._base)
@@ -341,6 +360,7 @@ class RunMcap:
     # -- wires and events ----------------------------------------------------------------------
     def can(self, rid: int, t: float, message: bytes) -> None:
         """One frame of robot rid's bus, as its JSON message (hil.can_decode.FrameDecoder.record)."""
+        self._begin()
         ch = self._can.get(rid)
         if ch is None:
             ch = self._can[rid] = _json_channel(f"/robot{rid}/can", "consensus_fleet.CanFrame", _CAN_SCHEMA, self._ctx)
@@ -348,6 +368,7 @@ class RunMcap:
         self.counts.add(f"/robot{rid}/can")
 
     def mavlink(self, rid: int, t: float, direction: str, msg: dict[str, Any]) -> None:
+        self._begin()
         ch = self._mav.get(rid)
         if ch is None:
             ch = self._mav[rid] = _json_channel(
@@ -357,6 +378,7 @@ class RunMcap:
         self.counts.add(f"/robot{rid}/mavlink")
 
     def event(self, t: float, text: str, source: str = "bench", level: str = "info") -> None:
+        self._begin()
         ns = self.ns(t)
         self._events.log(Log(timestamp=_ts(ns), level=_LEVEL[level], message=text, name=source), log_time=ns)
         self.counts.add("/events")

@@ -58,6 +58,16 @@ def loop_table(rep: dict[str, Any]) -> Table:
             "-" if c.get("bus_load_pct") is None else f"{c['bus_load_pct']:.1f}",
             str(lp["fault"] or "-"),
         )
+    sim = rep.get("robot_sim") or {}
+    if sim.get("late_p99_s") is not None:  # the emulated hardware's own loop, beside the firmwares'
+        t.add_row("robot_sim", str(sim["ticks"]), "-", f"{1e3 * sim['late_p99_s']:.3f}", "-", "-",
+                  f"{sim.get('stalls_total', 0)} stalls")  # fmt: skip
+    host = rep.get("host") or {}
+    res = rep.get("resources") or {}
+    if host.get("steal_pct") is not None:
+        cpu = res.get("cpu_per_robot_tick_ms")
+        t.caption = (f"host: steal {host['steal_pct']:.1f} % of CPU time, CPU pressure {host['cpu_pressure_some_pct']:.0f} %"
+                     + ("" if cpu is None else f"; fleet CPU {cpu:.2f} ms per robot-tick"))  # fmt: skip
     return t
 
 

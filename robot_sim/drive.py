@@ -76,12 +76,12 @@ class EmulatedDrive:
         # master may enable the drive over SDO some time before its cyclic traffic begins.
         self._watchdog_armed = False
         self._maps: dict[int, list[_Mapped]] = {}
+        self._structs: dict[int, struct.Struct] = {}
         self._cobs: dict[int, tuple[int, int]] = {}
         self._sync_count = 0
         # (RPDO number, running, target) of the last few RPDOs: lockstep applies exactly the
         # k-th, even if a later one (the master's shutdown "disable") is already in.
         self._by_number: deque[tuple[int, bool, int]] = deque(maxlen=8)
-        self.on_rpdo: Callable[[EmulatedDrive], None] | None = None  # lockstep: the simulator's hook
         self.on_sync: Callable[[EmulatedDrive], None] | None = None  # None: answer SYNC at once
         self.lose: Callable[[], bool] | None = None  # a planned lossy bus: True drops this frame
         self._heartbeat_ms = 0
@@ -103,6 +103,8 @@ class EmulatedDrive:
             0x603F: lambda: self.error_code,
             0x1001: lambda: ERROR_REGISTER_COMMUNICATION if self.error_code else 0,
         }
+        # The watchdog time (0x2000, ms), asked every tick: kept here, and changed by an SDO write
+        self._watchdog_ms = struct.unpack("<H", self.local.get_data(0x2000, 0))[0]
         self.local.add_read_callback(self._sdo_read)
         self.local.add_write_callback(self._sdo_write)
         network.subscribe(SYNC_COB_ID, self._sync)
@@ -150,7 +152,10 @@ class EmulatedDrive:
         if 0x1400 <= index <= 0x1BFF:
             self._maps.clear()
             self._cobs.clear()
+            self._structs.clear()
         value = od.decode_raw(data)
+        if index == 0x2000:
+            self._watchdog_ms = int(value)
         with self._lock:
             if index == 0x6040:
                 self._apply_controlword(int(value))
@@ -184,11 +189,18 @@ class EmulatedDrive:
             out.append(_Mapped(idx, sub, _FMT[(signed, bits)]))
         return out
 
+    def _struct(self, map_index: int, fields: list[_Mapped]) -> struct.Struct:
+        """The map's frame layout, compiled once per mapping (cleared with it)."""
+        got = self._structs.get(map_index)
+        if got is None:
+            got = self._structs[map_index] = struct.Struct("<" + "".join(f.fmt for f in fields))
+        return got
+
     def _pack(self, map_index: int) -> bytes:
         fields = self._mapping(map_index)
         with self._lock:
             values = [0 if (get := self._values.get(f.index)) is None else get() for f in fields]
-        return struct.pack("<" + "".join(f.fmt for f in fields), *values)
+        return self._struct(map_index, fields).pack(*values)
 
     def send_tpdos(self) -> None:
         """Send TPDO1 and TPDO2 with the current feedback (on SYNC, or when lockstep releases it)."""
@@ -222,10 +234,10 @@ class EmulatedDrive:
         if self.local.nmt.state != "OPERATIONAL" or (self.lose is not None and self.lose()):
             return
         fields = self._mapping(0x1600)
-        fmt = "<" + "".join(f.fmt for f in fields)
-        if len(data) < struct.calcsize(fmt):
+        layout = self._struct(0x1600, fields)
+        if len(data) < layout.size:
             return
-        values = struct.unpack_from(fmt, bytes(data))
+        values = layout.unpack_from(bytes(data))
         with self._lock:
             for f, v in zip(fields, values):
                 if f.index == 0x6040:
@@ -236,8 +248,6 @@ class EmulatedDrive:
             self.rpdo_count += 1
             self._by_number.append((self.rpdo_count, self._running(), self.target_velocity))
             self._watchdog_armed = self.state == cia402.OPERATION_ENABLED
-        if self.on_rpdo is not None:
-            self.on_rpdo(self)
 
     # -- 402 ------------------------------------------------------------------------------
     def _apply_controlword(self, cw: int) -> None:
@@ -270,7 +280,7 @@ class EmulatedDrive:
         and the watchdog is armed; else None. ``now_s`` is wall-clock time (the frames' stamps
         are); the caller has read the bus first, so every RPDO that came is counted."""
         now = time.time() if now_s is None else now_s
-        limit_ms = struct.unpack("<H", self.local.get_data(0x2000, 0))[0]
+        limit_ms = self._watchdog_ms
         with self._lock:
             if self.state != cia402.OPERATION_ENABLED or limit_ms == 0 or not self._watchdog_armed:
                 return None
@@ -279,7 +289,7 @@ class EmulatedDrive:
 
     @property
     def watchdog_s(self) -> float:
-        return struct.unpack("<H", self.local.get_data(0x2000, 0))[0] / 1000.0
+        return self._watchdog_ms / 1000.0
 
     def check_watchdog(self, now_s: float | None = None) -> float | None:
         """Fault the drive (EMCY 0x8250) when the watchdog has expired: the gap, else None."""

@@ -44,12 +44,13 @@ class HilSender:
 
     def send_scan(self, t_s: float, ranges_ccw_m: np.ndarray, max_range_m: float) -> None:
         """ranges_ccw_m[k]: range at 360/SECTORS * k degrees CCW from the heading; inf = nothing."""
-        n = len(ranges_ccw_m)
+        r = np.asarray(ranges_ccw_m, dtype=float)
+        n = len(r)
         max_cm = min(int(max_range_m * 100), 65534)
-        dist = [65535] * SECTORS  # UINT16_MAX: sector not used
-        for j in range(n):
-            r = ranges_ccw_m[(-j) % n]  # FRD sector j is j increments clockwise = CCW sector -j
-            dist[j] = max_cm + 1 if not math.isfinite(r) else max(0, min(max_cm, int(round(r * 100))))
+        frd = r[(-np.arange(n)) % n]  # FRD sector j is j increments clockwise = CCW sector -j
+        cm = np.clip(np.rint(np.where(np.isfinite(frd), frd, 0.0) * 100), 0, max_cm)
+        used = np.where(np.isfinite(frd), cm, max_cm + 1).astype(int).tolist()
+        dist = used + [65535] * (SECTORS - n)  # UINT16_MAX: sector not used
         inc = 360.0 / n
         self.mav.send(
             self.mav.obstacle_distance_encode(

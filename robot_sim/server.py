@@ -47,6 +47,7 @@ from robot_sim.world import World
 END_HOLD_S = 30.0  # realtime: how long the drives stay up after the world's end, waiting for the bench
 SYNC_ONLY = [{"can_id": 0x080, "can_mask": 0x7FF, "extended": False}]  # the realtime loop's wake-up sockets
 DRAIN_MAX = 4096  # frames of one bus handed to its drives per world step at most (a flood waits in the socket)
+LOCKSTEP_POLL_S = 0.05  # lockstep: the longest wait on the buses before the time-outs and stop are looked at
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,6 @@ class SimServer:
         self.world = world
         self.opt = opt
         self._cv = threading.Condition()
-        self._awaited = 0  # lockstep: the RPDO count the world's loop waits for
         self.tick = 0
         self.buses: dict[int, _Bus] = {}
         self.hil: dict[int, HilSender] = {}
@@ -119,8 +119,6 @@ class SimServer:
             right = EmulatedDrive(net, w.right_node, r.right, sim_clock=lockstep)
             bus = _Bus(net, (left, right), w.can_interface, w.can_channel)
             if opt.clock == "lockstep":
-                for d in bus.drives:
-                    d.on_rpdo = self._on_rpdo
                 left.on_sync = lambda _d, rid=w.robot_id: self._on_sync(rid)
                 right.on_sync = lambda _d: None  # one SYNC per bus: the left drive counts it
             self.buses[w.robot_id] = bus
@@ -140,16 +138,6 @@ class SimServer:
             bus = self.buses[rid]
             bus.syncs += 1
             self._answer(rid, bus)
-
-    def _on_rpdo(self, _drive: EmulatedDrive) -> None:
-        # Wake the world's loop only for the RPDO it is waiting for last: eight per tick would
-        # cost seven wake-ups (and GIL hand-overs) that find it still has to wait.
-        with self._cv:
-            if not self._pending_any(self._awaited):
-                self._cv.notify_all()
-
-    def _pending_any(self, count: int) -> bool:
-        return any(not b.dead and (b.drives[0].rpdo_count < count or b.drives[1].rpdo_count < count) for b in self.buses.values())
 
     def _can_lost(self, rid: int) -> bool:
         """Whether this frame on robot rid's bus is lost (a planned can_loss window)."""
@@ -243,7 +231,12 @@ class SimServer:
         self.wall_s = time.monotonic() - t0  # the world's loop only: start-up (and the wait for "go") not counted
 
     def _run_lockstep(self) -> None:
+        """The world at the firmwares' pace (module doc), this thread serving the buses itself:
+        a reader thread handing each frame over cost a wake-up and an interpreter-lock hand-over
+        per frame, ten a tick at four robots."""
         threading.Thread(target=self._read_commands, daemon=True).start()
+        self.reader.stop()
+        by_fd = {b.network.bus.fileno(): b for b in self.buses.values()}
         for k in range(self.opt.ticks + 1):
             self._sample()
             self._progress(k)
@@ -253,14 +246,15 @@ class SimServer:
                 self.tick = k
                 for rid, bus in self.buses.items():
                     self._answer(rid, bus)
-                self._wait_rpdos(k + 1)
+            self._serve_until_rpdos(k + 1, by_fd)
             for bus in self.buses.values():
                 for d in bus.drives:
                     d.apply_to_motor(None if bus.dead else k + 1)
             self.world.step(self.opt.dt_s)
 
-    def _wait_rpdos(self, count: int) -> None:
-        """Wait (lock held) until every live drive has had `count` RPDOs; fault the late ones.
+    def _serve_until_rpdos(self, count: int, by_fd: dict[int, _Bus]) -> None:
+        """Serve the buses (SYNCs answered as they come, SDO for a firmware still starting) until
+        every live drive has had `count` RPDOs; fault the late ones.
 
         A robot is late when its RPDOs have not come `lockstep_timeout_s` after its TPDOs for the
         tick went out. One that has not sent this tick's SYNC yet is not late: its firmware may
@@ -270,18 +264,22 @@ class SimServer:
         def pending(bus: _Bus) -> bool:
             return not bus.dead and any(d.rpdo_count < count for d in bus.drives)
 
-        self._awaited = count
-        while any(pending(b) for b in self.buses.values()):
-            if self._stop.is_set():
-                return
-            now = time.monotonic()
-            for rid, bus in self.buses.items():
-                if pending(bus) and bus.answered >= count and now - bus.answered_at > self.opt.lockstep_timeout_s:
-                    bus.dead = True
-                    self.faults[rid] = f"no RPDO for tick {count - 1} within {self.opt.lockstep_timeout_s} s"
-                    for d in bus.drives:
-                        d.fault(EMCY_RPDO_TIMEOUT)
-            self._cv.wait(0.5)
+        fds = list(by_fd)
+        while True:
+            with self._cv:
+                if not any(pending(b) for b in self.buses.values()) or self._stop.is_set():
+                    return
+                now = time.monotonic()
+                for rid, bus in self.buses.items():
+                    if pending(bus) and bus.answered >= count and now - bus.answered_at > self.opt.lockstep_timeout_s:
+                        bus.dead = True
+                        self.faults[rid] = f"no RPDO for tick {count - 1} within {self.opt.lockstep_timeout_s} s"
+                        for d in bus.drives:
+                            d.fault(EMCY_RPDO_TIMEOUT)
+            # a bounded wait: a "dead" from the bench (another thread) must not wait for a frame
+            for fd in select.select(fds, [], [], LOCKSTEP_POLL_S)[0]:
+                bus = by_fd[fd]
+                BusReader.read_all(bus.network.bus, bus.network)
 
     def _sample(self) -> None:
         if self.journal is not None:

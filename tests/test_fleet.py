@@ -3,6 +3,7 @@ vcan in the VM), zenoh and MAVLink. Lockstep runs are asserted exactly, realtime
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -349,3 +350,47 @@ def test_the_safety_layer_acts_the_same_in_lockstep_and_keeps_a_realtime_fleet_a
     assert rt.failure is None, rt.failure
     assert rt.report["metrics"]["collisions"] == 0 and rt.report["metrics"]["min_interrobot_distance_m"] > 0.6
     assert rt.report["safety"]["1"]["active_ticks"] > 100
+
+
+def test_a_fleet_whose_robots_all_fault_ends_at_once_with_exit_3(tmp_path: Path) -> None:
+    """Each robot's left drive reports a fault (an EMCY on its bus, sent from outside with
+    python-can, as a real drive's over-current would be): each fault is on the progress output
+    as it happens with the robot and the sim time, the report gives each its t_s, and once every
+    robot is in fault the run ends at once (not 30 s later) with exit 3."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--duration", "30", "--out", str(out),
+           "--gcs", "none", "--insecure", "--no-record"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        # the firmwares' first statistics checkpoint: their loops are running
+        while not all((out / f"firmware{rid}.json").exists() for rid in (0, 1)):
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                proc.stderr.read() if proc.poll() is not None else "slow start"
+            )
+            time.sleep(0.2)
+        time.sleep(1.0)
+        t_sent = time.monotonic()
+        for b in json.loads((out / "can" / "listener.json").read_text()):
+            bus = can.Bus(interface=b["interface"], channel=b["channel"])
+            try:  # node 1 (the left drive): EMCY 0x2310 (continuous over-current), error register 0x02
+                bus.send(can.Message(arbitration_id=0x081, data=[0x10, 0x23, 0x02, 0, 0, 0, 0, 0], is_extended_id=False))
+            finally:
+                bus.shutdown()
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    took = time.monotonic() - t_sent
+    assert proc.returncode == 3, stderr[-2000:]
+    assert took < 25.0  # at once: not the remaining ~28 s of the world
+    for rid in (0, 1):
+        assert re.search(rf"robot {rid} FAULT at t = \d+\.\d\d s: left drive EMCY 0x2310", stderr), stderr[-2000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["ended_early"]["t_s"] < 29.0
+    for rid in ("0", "1"):
+        fate = rep["fates"]["robots"][rid]
+        assert fate["fate"] == "ended in fault (unplanned)" and fate["why"] == "left drive EMCY 0x2310"
+        assert fate["t_s"] is not None and 0.5 < fate["t_s"] <= rep["ended_early"]["t_s"] + 0.5
+        assert rep["loop"][rid]["fault_t_s"] is not None

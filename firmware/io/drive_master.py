@@ -44,6 +44,19 @@ class DriveError(RuntimeError):
     pass
 
 
+_STRUCT = {  # CiA 301 data types of the objects a PDO maps, as struct codes
+    canopen.objectdictionary.INTEGER8: "b", canopen.objectdictionary.UNSIGNED8: "B",
+    canopen.objectdictionary.INTEGER16: "h", canopen.objectdictionary.UNSIGNED16: "H",
+    canopen.objectdictionary.INTEGER32: "i", canopen.objectdictionary.UNSIGNED32: "I",
+}  # fmt: skip
+
+
+def _layout(m: canopen.pdo.PdoMap) -> tuple[struct.Struct, list[int]]:
+    """A PDO map's frame layout (little-endian, in map order) and the objects' indices, from the
+    map as canopen read it from the EDS."""
+    return struct.Struct("<" + "".join(_STRUCT[v.od.data_type] for v in m)), [v.od.index for v in m]
+
+
 PUMP_MAX = 256  # frames handed to canopen per read at most: a flooded bus must not hold the tick
 
 
@@ -132,6 +145,7 @@ class DriveMaster:
         self._fresh = threading.Event()  # the cyclic TPDO arrived since the last SYNC
         self._cyclic: canopen.pdo.PdoMap | None = None
         self._rpdo_layout: tuple[int, struct.Struct, list[int]] | None = None
+        self._tpdo_layouts: dict[int, tuple[struct.Struct, list[int]]] = {}  # id(PdoMap) -> its layout
         self._heartbeat_seen: float | None = None  # lockstep: the last heartbeat's receive stamp
         self._heartbeat_t = float("-inf")  # and the control time of the tick that saw it
         self.network = network
@@ -154,6 +168,7 @@ class DriveMaster:
         self._cyclic = next(m for m in self.node.tpdo.map.values() if m.enabled and m.trans_type == 1)
         for m in self.node.tpdo.map.values():
             if m.enabled:
+                self._tpdo_layouts[id(m)] = _layout(m)
                 m.add_callback(self._on_tpdo)
 
     # -- what a flood must not grow (the notifier's thread) --------------------------------
@@ -197,16 +212,21 @@ class DriveMaster:
 
     # -- loop -----------------------------------------------------------------------------
     def _on_tpdo(self, m: canopen.pdo.PdoMap) -> None:
-        """Any TPDO: take the mapped objects it carries, whichever the EDS put where."""
+        """Any TPDO: take the mapped objects it carries, whichever the EDS put where. Unpacked
+        here by the map's layout (read once from the map: _layout) rather than through each
+        variable's ``raw``: this runs twice a tick, and canopen's per-variable decoding cost
+        more than the rest of the frame's handling."""
         fb = self.feedback
-        for var in m:
-            idx = var.od.index
+        layout, order = self._tpdo_layouts[id(m)]
+        if len(m.data) < layout.size:
+            return  # a short frame carries none of the map (the fuzz tests' rule: change nothing)
+        for idx, value in zip(order, layout.unpack_from(bytes(m.data))):
             if idx == 0x6041:
-                fb.statusword = var.raw
+                fb.statusword = value
             elif idx == 0x606C:
-                fb.velocity_counts_per_s = var.raw
+                fb.velocity_counts_per_s = value
             elif idx == 0x6064:
-                fb.position_counts = var.raw
+                fb.position_counts = value
         if m is self._cyclic:
             fb.stamp_s = time.monotonic()
             fb.tpdo_count += 1
@@ -227,8 +247,8 @@ class DriveMaster:
         generic encoding costs more than the rest of the send."""
         if self._rpdo_layout is None:
             rpdo = self.node.rpdo[1]
-            fmt = "<" + "".join({(0x6040, 16): "H", (0x60FF, 32): "i"}[(v.od.index, len(v.od))] for v in rpdo)
-            self._rpdo_layout = (rpdo.cob_id, struct.Struct(fmt), [v.od.index for v in rpdo])
+            layout, order = _layout(rpdo)
+            self._rpdo_layout = (rpdo.cob_id, layout, order)
         cob, layout, order = self._rpdo_layout
         values = {0x6040: CW_ENABLE_OPERATION if enabled else CW_DISABLE, 0x60FF: target_counts_per_s if enabled else 0}
         self.network.send_message(cob, layout.pack(*(values[i] for i in order)))

@@ -19,6 +19,7 @@ endpoints are parameters so robots on several hosts can be connected (or routed)
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from collections import deque
@@ -46,6 +47,18 @@ LOCKSTEP_LEASE_MS = 10_000
 
 
 MODES = ("peer", "client")
+# zenoh's own runtimes (receive, transmit, accept, network) handed over to its application one,
+# a single worker thread: the realtime loop's states then cost a fifth less of zenoh's thread CPU
+# (4 firmwares on the square here: 16-17 % of a core in all against 21-22 %), its wake-ups and
+# thread hand-overs between them gone. Realtime only: there nothing of ours blocks a zenoh thread;
+# lockstep's callbacks may hold theirs while the loop catches up, and must not hold the only one.
+ONE_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
+
+
+def prefer_one_runtime() -> None:
+    """Use ONE_RUNTIME unless the environment already says how (ZENOH_RUNTIME is zenoh's own
+    setting, read once when the process's first session opens)."""
+    os.environ.setdefault("ZENOH_RUNTIME", ONE_RUNTIME)
 
 
 def loopback_config(listen: Sequence[str], connect: Sequence[str], mode: str = "peer", lease_ms: int = LEASE_MS) -> zenoh.Config:

@@ -7,9 +7,11 @@ from __future__ import annotations
 import math
 import select
 import socket
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -33,13 +35,13 @@ class Scan:
     scan: RangeScan | None  # None: every sector unknown (the sensor gave nothing)
 
 
-def pose_from_odometry(m: mavlink.MAVLink_odometry_message) -> Pose:
+def pose_from_odometry(m: Any) -> Pose:
     w, _, _, z = m.q
     yaw_ned = 2.0 * math.atan2(z, w)
     return Pose(m.y, m.x, wrap_angle(math.pi / 2 - yaw_ned))
 
 
-def scan_from_obstacle_distance(m: mavlink.MAVLink_obstacle_distance_message) -> RangeScan:
+def scan_from_obstacle_distance(m: Any) -> RangeScan:
     inc_deg = m.increment_f if math.isfinite(m.increment_f) and m.increment_f > 0 else float(m.increment)
     used = [d for d in m.distances if d != 65535]
     n = len(used)
@@ -49,6 +51,53 @@ def scan_from_obstacle_distance(m: mavlink.MAVLink_obstacle_distance_message) ->
         d = used[(-k) % n]
         ranges.append(math.inf if d > m.max_distance else d / 100.0)
     return RangeScan(ranges, -math.radians(m.angle_offset), math.radians(inc_deg), m.max_distance / 100.0)
+
+
+_CRC = struct.Struct("<H")
+
+
+class _Fields:
+    """A message's fields by name (what _handle reads), without pymavlink's message object."""
+
+    def __init__(self, names: tuple[str, ...], counts: tuple[int, ...], flat: tuple[Any, ...]) -> None:
+        i = 0
+        for name, count in zip(names, counts):
+            setattr(self, name, list(flat[i : i + count]) if count else flat[i])
+            i += count or 1
+
+
+def _layout(cls: Any) -> tuple[Any, tuple[str, ...], tuple[int, ...]]:
+    return cls, tuple(cls.ordered_fieldnames), tuple(cls.array_lengths)
+
+
+_FAST = {c.id: _layout(c) for c in (mavlink.MAVLink_odometry_message, mavlink.MAVLink_obstacle_distance_message)}
+
+
+def _one_unsigned_frame(data: bytes) -> tuple[int, _Fields] | None:
+    """The sensor computer's common case, decoded by pymavlink's own message definitions (CRC
+    extra, wire layout, field order) without its stream parser: a datagram that is exactly one
+    unsigned MAVLink 2 ODOMETRY or OBSTACLE_DISTANCE frame with a good checksum, as (message id,
+    its fields). pymavlink's parser costs about 50 us a frame here, most of it in generic
+    bookkeeping and building the message object, and the loop gets one every tick. Anything else
+    (signed, several frames, other messages, garbage) is None: the parser's."""
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] != 0 or n != 12 + data[1]:
+        return None
+    msg_id = data[7] | data[8] << 8 | data[9] << 16
+    fast = _FAST.get(msg_id)
+    if fast is None:
+        return None
+    cls, names, counts = fast
+    crc = mavlink.x25crc(data[1 : n - 2])
+    crc.accumulate(bytes((cls.crc_extra,)))
+    if crc.crc != _CRC.unpack_from(data, n - 2)[0]:
+        return None
+    size = cls.unpacker.size
+    payload = data[10 : n - 2]
+    if len(payload) > size:
+        return None
+    flat = cls.unpacker.unpack(payload + bytes(size - len(payload)))  # MAVLink 2 trims trailing zeros
+    return msg_id, _Fields(names, counts, flat)
 
 
 class SensorLink:
@@ -82,8 +131,12 @@ class SensorLink:
     def feed(self, data: bytes) -> None:
         """One datagram's bytes: whatever parses as ODOMETRY or OBSTACLE_DISTANCE updates the
         fix or the scan; anything else (other messages, garbage, bad CRCs) is ignored."""
+        fast = _one_unsigned_frame(data)
+        if fast is not None:
+            self._handle(*fast)
+            return
         for m in parse_datagram(self.mav, data, (mavlink.MAVError,)):
-            self._handle(m)
+            self._handle(m.get_msgId() if hasattr(m, "get_msgId") else -1, m)
 
     def drain(self) -> None:
         """What has arrived, up to DRAIN_MAX datagrams: robot_sim sends two or three a tick, and
@@ -92,12 +145,12 @@ class SensorLink:
             if not self._read(0.0):
                 return
 
-    def _handle(self, m: object) -> None:
-        if isinstance(m, mavlink.MAVLink_odometry_message):
+    def _handle(self, msg_id: int, m: Any) -> None:
+        if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
             valid = m.quality != -1 and all(math.isfinite(v) for v in (m.x, m.y, *m.q))
             valid = valid and abs(m.x) <= MAX_POSITION_M and abs(m.y) <= MAX_POSITION_M
             self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m) if valid else None)
-        elif isinstance(m, mavlink.MAVLink_obstacle_distance_message):
+        elif msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE:
             # a scan whose orientation is not a number cannot place any reading: no scan
             known = any(d != 65535 for d in m.distances) and math.isfinite(m.angle_offset)
             self.scan = Scan(m.time_usec / 1e6, scan_from_obstacle_distance(m) if known else None)

@@ -32,7 +32,7 @@ from firmware.gcs.link import GroundStationLink
 from firmware.gcs.mission import Waypoint
 from firmware.gcs.signing import key_from_passphrase
 from firmware.io.drive_master import BusPump, DriveMaster
-from firmware.io.neighbours import NeighbourLink
+from firmware.io.neighbours import NeighbourLink, prefer_one_runtime
 from firmware.io.sensors import SensorLink
 from firmware.io.zenoh_security import TlsFiles
 from firmware.laws.geometry import Pose
@@ -98,6 +98,8 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
     z = cfg.zenoh
     radio = cfg.network.model() if cfg.network is not None else None
     lockstep = cfg.loop.clock == "lockstep"
+    if not lockstep:
+        prefer_one_runtime()
     neighbours = NeighbourLink(
         z.fleet,
         robot.robot_id,

@@ -9,7 +9,6 @@ checkpoint serialises, is the same after a minute and after a week.
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +28,7 @@ class Window:
     window object lives for the whole run (reset at each roll: nothing allocated per window)."""
 
     index: int = 0
-    start_wall_s: float = field(default_factory=time.time)
+    start_wall_s: float | None = None  # the first checkpoint's: windows count from there
     ticks: int = 0
     overruns: int = 0
     period_error: Perf = field(default_factory=Perf)
@@ -126,6 +125,8 @@ class LoopStats:
     def roll_window(self, now_wall_s: float) -> None:
         """Close the window if WINDOW_S has passed (called at each checkpoint)."""
         w = self.window
+        if w.start_wall_s is None:
+            w.start_wall_s = now_wall_s
         if now_wall_s - w.start_wall_s < WINDOW_S:
             return
         self.last_window = w.summary(now_wall_s)

@@ -1,0 +1,139 @@
+"""What a loop keeps about itself is the same size after a minute and after a day: the firmware's
+statistics (through its own tick, on fake links) and robot_sim's (its loop health and the truth
+journal) after 1 000 and after 100 000 ticks; no per-tick figure is a growing list. And the
+checkpoint text a firmware writes is the same size too."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import tracemalloc
+from pathlib import Path
+
+from test_firmware_tick import _firmware, _leader
+
+from firmware.io.sensors import PoseFix
+from firmware.laws.geometry import Pose
+from firmware.runtime.perf import Perf
+from firmware.runtime.stats import LAST_STALLS, MAX_MISSING, LoopStats
+from hil import build, scenario
+from robot_sim.journal import Journal
+from robot_sim.loop_health import LoopHealth
+
+
+def _tick_firmware(fw, links, k0: int, k1: int) -> None:  # type: ignore[no-untyped-def]
+    rng = random.Random(k0)
+    for k in range(k0, k1):
+        t = k * 0.01
+        links.neighbours.states = [_leader(k - 1, (k - 1) * 0.01)]
+        links.sensors.pose = PoseFix(t, Pose(4.0, 4.0 * t, math.pi / 2))
+        fw.run_tick(k, t, 0.01)
+        # the fakes keep what they were given, for other tests' asserts: not here
+        for kept in (links.neighbours.published, links.neighbours.to_fleet, links.left.commands, links.right.commands):
+            kept.clear()
+        # what the realtime clock records around the tick (firmware.runtime.clocks), with more
+        # stalls and lost neighbours than any run has, so every ring fills in the first 1 000 ticks
+        late = 0.006 + rng.random() * 0.02 if k % 15 == 0 else rng.expovariate(1 / 0.0003)
+        fw.stats.started_late(late)
+        if late > 0.005:
+            fw.stats.stall({"wall_s": t, "tick": k, "late_ms": 1e3 * late, "prev_tick_ms": fw.phases.ms(0.001)})
+        if k % 4 == 0:
+            fw.stats.went_missing(t, 0)
+        if k % 100 == 0:  # a checkpoint a second, windows rolled on control time
+            fw.stats.roll_window(t)
+            fw.stats.checkpointed(0.001, 0.0008)
+
+
+def test_a_firmwares_statistics_are_the_same_size_after_1000_and_100000_ticks() -> None:
+    fw, links, _ = _firmware("realtime")
+    _tick_firmware(fw, links, 1, 1_000)
+    size_1k, text_1k = fw.stats.footprint, fw._stats_json()
+    _tick_firmware(fw, links, 1_000, 85_000)
+    # Memory over the last 10 000 ticks, traced (tracing all of them would triple the time) after
+    # 5 000 traced ones (so what a ring replaces was traced when it was made): what grows by a
+    # few bytes a tick shows here as tens of kB.
+    tracemalloc.start()
+    _tick_firmware(fw, links, 85_000, 90_000)
+    before = tracemalloc.take_snapshot()
+    _tick_firmware(fw, links, 90_000, 100_000)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if "/firmware/" in str(s.traceback))
+    size_100k, text_100k = fw.stats.footprint, fw._stats_json()
+    assert fw.stats.ticks == 99_999
+    assert size_100k["perf_counts"] == size_1k["perf_counts"]
+    assert size_100k["stalls"] == size_1k["stalls"] and size_100k["missing"] == size_1k["missing"] == MAX_MISSING
+    assert fw.stats.stalls_total > 10 * LAST_STALLS  # the rings did fill and turn over
+    # The file's text: the same records, a few more digits at most.
+    doc_1k, doc_100k = json.loads(text_1k), json.loads(text_100k)
+    assert len(doc_100k["loop"]["stalls"]) == len(doc_1k["loop"]["stalls"])
+    assert abs(len(text_100k) - len(text_1k)) < 0.10 * len(text_1k)  # the stall records' stamps have more digits
+    assert doc_100k["loop"]["window"]["ticks"] == 6000  # a whole window of 60 s
+    assert grown < 16_000, f"the firmware's objects grew by {grown} bytes over the last 10 000 ticks"
+
+
+def test_perf_quantiles_are_hdrhistograms_own() -> None:
+    """The numpy read of the histogram gives exactly what hdrhistogram's own loop gives."""
+    p = Perf()
+    rng = random.Random(7)
+    for _ in range(20_000):
+        p.record(rng.lognormvariate(-7.5, 1.0))
+    ours = p.quantiles()
+    theirs = p._h.get_percentile_to_value_dict([50.0, 99.0, 99.9])
+    assert ours == {q: v / 1e6 for q, v in theirs.items()}
+    assert p.n == 20_000 and p.max_s >= ours[99.9] >= ours[99.0] >= ours[50.0] > 0
+    p.record(float("nan"))  # a clock gone wrong is not a duration
+    assert p.n == 20_000
+
+
+def test_robot_sims_loop_keeps_nothing_per_tick(tmp_path: Path) -> None:
+    sc = scenario.load("square")
+    world = build.world(sc)
+    ids = sorted(world.robots)
+    journal = Journal(tmp_path / "truth.journal", ids, 72)
+    health = LoopHealth(tmp_path / "robot_sim.json")
+    rng = random.Random(3)
+
+    def run(k0: int, k1: int) -> None:
+        for k in range(k0, k1):
+            for r in world.robots.values():
+                r.left.target_counts_per_s, r.right.target_counts_per_s = 3000, 3100
+            world.step(0.01)
+            journal.append(world)
+            late = 0.006 if k % 20 == 0 else rng.expovariate(1 / 0.0005)
+            health.tick(k, late, 1.0e9 + k * 0.01)
+
+    run(0, 1_000)
+    summary_1k = json.dumps(health.summary())
+    run(1_000, 85_000)
+    tracemalloc.start()
+    run(85_000, 90_000)
+    before = tracemalloc.take_snapshot()
+    run(90_000, 100_000)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if "/robot_sim/" in str(s.traceback))
+    summary_100k = json.dumps(health.summary())
+    assert health.ticks == 100_000 and health.stalls_total >= 5000
+    assert len(health.summary()["stalls"]) == len(json.loads(summary_1k)["stalls"]) == 50
+    assert abs(len(summary_100k) - len(summary_1k)) < 0.05 * len(summary_1k)
+    assert grown < 16_000, f"robot_sim's objects grew by {grown} bytes over the last 10 000 ticks"
+    journal.close()
+    # The truth is on disk, every row of it, and truth.npz is written from the file.
+    journal.write_npz(tmp_path / "truth.npz", {}, 1.0)
+    import numpy as np
+
+    z = np.load(tmp_path / "truth.npz")
+    assert z["t"].shape == (100_000,) and z[f"pose_{ids[0]}"].shape == (100_000, 3)
+    assert math.isclose(float(z["t"][-1]), world.t)
+
+
+def test_a_window_of_the_loop_rolls_over_in_place() -> None:
+    st = LoopStats()
+    for k in range(12_000):
+        st.tick_done(0.001)
+        st.started_late(0.0002)
+        if k % 100 == 0:
+            st.roll_window(k * 0.01)
+    assert st.last_window is not None and st.last_window["ticks"] == 6001 and st.window.index == 1  # ticks 0..6000
