@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from hil import fates, metrics, plots
+from hil import fates, layout, metrics, plots
 from hil.recording import Recording
 from hil.scenario import Scenario
 
@@ -85,6 +85,7 @@ def write(sc: Scenario, rec: Recording, engine: str, out: Path, recording: dict[
         report["recording"] = recording
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     write_trajectories(rec, out / "trajectories.csv")
+    layout.write(sc, out / "foxglove-layout.json", rec)  # for the recording: the whole run in view
     plots.trajectories(sc, rec, out / "trajectories.png")
     plots.deviation(sc, rec, metrics.deviations(sc, rec), out / "deviation.png")
     return report

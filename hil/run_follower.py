@@ -11,8 +11,11 @@ SYNC to tick 0), and the firmware stamps its tlog with the run's epoch + control
 same file. A batch of ticks is written once every source has passed it: the truth journal
 (minus its newest row: that tick's scans may not be flushed yet) and every live bus two SYNCs
 further (a ground-station message received in tick k+1 is stamped with tick k's time).
-Realtime: the epoch is the wall clock at "go", so candump and tlog stamps are used as they are;
-a batch is written once the truth is 0.5 s past it."""
+Realtime: the epoch is the wall clock at "go", so candump and tlog stamps are used as they are,
+but for what came before "go" (the drives' SDO configuration, the first heartbeats): stamped at
+the run's start, so that the recording begins where its world does, with every robot's frame
+(a viewer opened at the file's first instant has /tf at once); a batch is written once the truth
+is 0.5 s past it."""
 
 from __future__ import annotations
 
@@ -85,7 +88,7 @@ class _Bus:
             if self.lockstep:
                 t = max(self.syncs - 1, 0) * self.dt
             else:
-                t = ts - self.epoch_s
+                t = max(0.0, ts - self.epoch_s)  # before "go" (the drives' configuration): at the run's start
             self.pending.append((t, arb_id, data_b))
 
     def ready_tick(self) -> int:
@@ -118,7 +121,7 @@ class _Tlog:
                 continue
             for m in msgs:
                 if m.get_type() != "BAD_DATA":
-                    self.pending.append((stamp / 1e6 - self.epoch_s, m))
+                    self.pending.append((max(0.0, stamp / 1e6 - self.epoch_s), m))
 
 
 def _packet_len(b: bytes) -> int | None:

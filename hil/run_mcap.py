@@ -4,7 +4,7 @@ channels are this recording's contract (README "Recordings", docs/architecture.m
 
 | channel | schema | rate |
 |---|---|---|
-| /tf | foxglove.FrameTransform (world -> robot<i>) | every sample, one per robot |
+| /tf | foxglove.FrameTransforms (world -> robot<i>, every robot in one message) | every sample |
 | /robot<i>/pose | foxglove.PoseInFrame | every sample |
 | /robot<i>/scan | foxglove.LaserScan (72 sectors from the heading, CCW) | every scan |
 | /world/obstacles | foxglove.SceneUpdate (cylinders) | every sim second |
@@ -33,13 +33,14 @@ from typing import Any
 import foxglove
 import numpy as np
 from foxglove import Channel, Context
-from foxglove.channels import FrameTransformChannel, LaserScanChannel, LogChannel, PoseInFrameChannel, SceneUpdateChannel
+from foxglove.channels import FrameTransformsChannel, LaserScanChannel, LogChannel, PoseInFrameChannel, SceneUpdateChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
     ArrowPrimitive,
     Color,
     CylinderPrimitive,
     FrameTransform,
+    FrameTransforms,
     LinePrimitive,
     LinePrimitiveLineType,
     Log,
@@ -50,6 +51,7 @@ from foxglove.messages import (
     Quaternion,
     SceneEntity,
     SceneUpdate,
+    TextPrimitive,
     Timestamp,
     Vector3,
 )
@@ -58,6 +60,8 @@ from hil import metrics
 from hil.recording import Recording
 from hil.scenario import Scenario, source
 
+LABEL_PX = 18.0  # a robot's number, in screen pixels (scale invariant)
+EDGE_PX = 2.0  # a live edge of the digraph, in screen pixels
 # 2026-01-01T00:00:00Z: the epoch of lockstep and reference-engine recordings (a clock starting at
 # 0 shows 1970 in every viewer; a wall-clock start would make two identical runs differ).
 # Realtime HIL runs use the wall clock at the world's start instead.
@@ -187,7 +191,9 @@ class RunMcap:
                 self._writer.close()
                 raise RuntimeError(f"live view on {live_host}:{live_port}: {e}") from None
         ids = [r.id for r in sc.robots]
-        self._tf = FrameTransformChannel("/tf", context=self._ctx)
+        # Every robot's transform in one message a sample: a viewer that seeks is given the latest
+        # message of each topic, and with one message per robot only the last robot had a frame.
+        self._tf = FrameTransformsChannel("/tf", context=self._ctx)
         self._pose = {i: PoseInFrameChannel(f"/robot{i}/pose", context=self._ctx) for i in ids}
         self._scan = {i: LaserScanChannel(f"/robot{i}/scan", context=self._ctx) for i in ids}
         self._obstacles = SceneUpdateChannel("/world/obstacles", context=self._ctx)
@@ -268,14 +274,16 @@ class RunMcap:
             for j, t in enumerate(sl.t):
                 k, ns = k0 + j, self.ns(t)
                 ts = _ts(ns)
+                tfs = []
                 for rid in ids:
                     (x, y), q = xy[rid][j], Quaternion(x=0.0, y=0.0, z=half[rid][0][j], w=half[rid][1][j])
                     v = Vector3(x=x, y=y, z=0.0)
-                    self._tf.log(FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=frames[rid], translation=v,
-                                                rotation=q), log_time=ns)  # fmt: skip
+                    tfs.append(FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=frames[rid],
+                                              translation=v, rotation=q))  # fmt: skip
                     self._pose[rid].log(
                         PoseInFrame(timestamp=ts, frame_id=WORLD, pose=Pose(position=v, orientation=q)), log_time=ns
                     )
+                self._tf.log(FrameTransforms(transforms=tfs), log_time=ns)
                 row = {"max_m": float(dmax[j]), "rms_m": float(drms[j]), "deviation_m": dict(zip(names, dev_rows[j]))}
                 self._formation.log(row, log_time=ns)
                 if k % per_second == 0:  # static, but a late live viewer must see them too
@@ -284,7 +292,7 @@ class RunMcap:
                     self._log_robots(
                         ns, t, {rid: sl.pose[rid][j] for rid in ids}, {rid: desired[rid][j] for rid in self._followers}
                     )
-            self.counts.add("/tf", n * len(ids))
+            self.counts.add("/tf", n)
             for rid in ids:
                 self.counts.add(f"/robot{rid}/pose", n)
             self.counts.add("/formation/error", n)
@@ -337,6 +345,9 @@ class RunMcap:
                                              size=Vector3(x=2 * r, y=2 * r, z=0.1), bottom_scale=1.0, top_scale=1.0, color=col)],
                 arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.12), orientation=_UP), shaft_length=r,
                                        shaft_diameter=0.04, head_length=0.12, head_diameter=0.1, color=col)],
+                # the robot's number in screen pixels, on top: a 0.8 m robot in a 100 m scene is a speck
+                texts=[TextPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.5), orientation=_UP), billboard=True,
+                                     font_size=LABEL_PX, scale_invariant=True, color=col, text=str(rid))],
             ))  # fmt: skip
             if rid in desired:
                 dx, dy = desired[rid]
@@ -352,8 +363,8 @@ class RunMcap:
         for receiver, sender in live_edges(self.sc, poses, t, self.gone):
             (xs, ys, _), (xr, yr, _) = poses[sender], poses[receiver]
             pts += [Point3(x=xs, y=ys, z=0.2), Point3(x=xr, y=yr, z=0.2)]
-        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_ORIGIN, thickness=0.03, scale_invariant=False, points=pts,
-                             color=Color(r=0.1, g=0.6, b=0.9, a=0.8))  # fmt: skip
+        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_ORIGIN, thickness=EDGE_PX, scale_invariant=True,
+                             points=pts, color=Color(r=0.1, g=0.6, b=0.9, a=0.8))  # fmt: skip
         self._graph.log(SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=WORLD, id="edges", lines=[line])]), log_time=ns)
         self.counts.add("/world/graph")
 

@@ -23,18 +23,15 @@ from typing import Any
 from hil import fleet_run, scenario
 from hil.bench import _cpus, _loop_figures, _platform_figures, _start_probe
 
-GOALS = {  # issue 11
-    "realtime_robots": 16,
+GOALS = {  # issue 19 (issue 11's, where it kept them)
+    "cpu_per_robot_tick_ms_4": 1.1,
+    "realtime_robots": 8,  # overruns <= 0.1 %
+    "overrun_pct": 0.1,
     "period_error_p99_ms": 1.0,
-    "world_speed": 0.99,
-    "overrun_pct_over_probe": 0.05,
-    "lockstep_speed_4": 10.0,
-    "lockstep_speed_32": 1.0,
-    "cpu_per_robot_tick_ms_16": 0.6,
-    "cost_growth_32_vs_4": 1.5,
+    "robots_that_start_and_run": 16,  # realtime, to the end, without a fault
+    "lockstep_speed_4": 5.0,
+    "lockstep_speed_32": 0.4,
     "startup_32_s": 15.0,
-    "firmware_rss_mib": 60.0,
-    "compute_p99_ms": 0.5,
 }
 
 
@@ -57,6 +54,9 @@ def _one(n: int, clock: str, duration_s: float, out: Path) -> dict[str, Any]:
     entry["wall_per_robot_tick_ms"] = 1e3 * rep["wall_s"] / (n * ticks) if rep.get("wall_s") else None
     entry["resources"] = rep.get("resources")
     entry["sim_faults"] = rep.get("sim_faults")
+    entry["host_steal_pct"] = _get(rep, "host", "steal_pct")
+    late = _get(rep, "robot_sim", "late_p99_s")
+    entry["robot_sim_late_p99_ms"] = None if late is None else 1e3 * late
     entry["formation_error_rms_m"] = rep["metrics"]["formation_error_rms_m"]
     if probe is not None and (out / "jitter.json").exists():
         entry["platform"] = _platform_figures(json.loads((out / "jitter.json").read_text()), rep)
@@ -113,11 +113,25 @@ def row(n: int, runs: dict[str, Any]) -> dict[str, Any]:
         "ls_wall_per_robot_tick_ms": ls.get("wall_per_robot_tick_ms"),
         "ls_cpu_per_robot_tick_ms": _get(ls, "resources", "cpu_per_robot_tick_ms"),
         "ls_failure": ls.get("failure"),
+        "rt_cpu_share_pct": _shares(_get(rt, "resources", "cpu_share_pct")),
+        "rt_host_steal_pct": rt.get("host_steal_pct"),
         "startup_s": _get(ls, "resources", "startup_s") or _get(rt, "resources", "startup_s"),
         "firmware_rss_mib": max(
             (v for v in (_get(rt, "resources", "firmware_rss_peak_mib_max"), _get(ls, "resources", "firmware_rss_peak_mib_max"))
              if v is not None), default=None),
     }  # fmt: skip
+
+
+def _shares(shares: dict[str, float] | None) -> dict[str, float] | None:
+    """Per-process CPU shares (% of a core) grouped: the firmwares' mean, and each other process."""
+    if not shares:
+        return None
+    fw = [v for k, v in shares.items() if k.startswith("firmware")]
+    out = {k: v for k, v in shares.items() if not k.startswith("firmware")}
+    if fw:
+        out["firmware (each, mean)"] = round(sum(fw) / len(fw), 2)
+        out["firmwares (all)"] = round(sum(fw), 2)
+    return dict(sorted(out.items()))
 
 
 def summary(result: dict[str, Any]) -> list[dict[str, Any]]:
@@ -139,8 +153,9 @@ def markdown(result: dict[str, Any]) -> str:
         f"{m['cpus']} CPUs, Python {m['python']} ({m['platform']}).",
         "",
         "| robots | realtime: overruns % (probe %) | period error p99 [ms] | world speed | compute p99 [ms] "
-        "| CPU / robot-tick [ms] | lockstep speed | lockstep wall / robot-tick [ms] | start-up [s] | firmware RSS [MiB] |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| CPU / robot-tick [ms] | host steal % | lockstep speed | lockstep wall / robot-tick [ms] | start-up [s] "
+        "| firmware RSS [MiB] |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in result["summary"]:
         rt_fail = " (failed)" if r["rt_failure"] else ""
@@ -148,9 +163,16 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(
             f"| {r['robots']} | {_f(r['rt_overrun_pct'], 3)} ({_f(r['probe_overrun_pct'], 3)}){rt_fail} "
             f"| {_f(r['rt_period_error_p99_ms'])} | {_f(r['rt_world_speed'], 3)}x | {_f(r['rt_compute_p99_ms'])} "
-            f"| {_f(r['rt_cpu_per_robot_tick_ms'])} | {_f(r['ls_speed'])}x{ls_fail} | {_f(r['ls_wall_per_robot_tick_ms'])} "
-            f"| {_f(r['startup_s'], 1)} | {_f(r['firmware_rss_mib'], 0)} |"
+            f"| {_f(r['rt_cpu_per_robot_tick_ms'])} | {_f(r['rt_host_steal_pct'], 1)} | {_f(r['ls_speed'])}x{ls_fail} "
+            f"| {_f(r['ls_wall_per_robot_tick_ms'])} | {_f(r['startup_s'], 1)} | {_f(r['firmware_rss_mib'], 0)} |"
         )
+    lines += ["", "CPU per process in realtime, % of one core (report.json `resources.cpu_share_pct`):", ""]
+    names = sorted({k for r in result["summary"] for k in (r["rt_cpu_share_pct"] or {})})
+    if names:
+        lines += ["| robots | " + " | ".join(names) + " |", "|---:|" + "---:|" * len(names)]
+        for r in result["summary"]:
+            sh = r["rt_cpu_share_pct"] or {}
+            lines.append(f"| {r['robots']} | " + " | ".join(_f(sh.get(k), 1) for k in names) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -177,7 +199,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     a.plot(n, ys("rt_cpu_per_robot_tick_ms"), "s-", label="CPU, realtime")
     a.plot(n, ys("ls_cpu_per_robot_tick_ms"), "o-", label="CPU, lockstep")
     a.plot(n, ys("ls_wall_per_robot_tick_ms"), "^-", label="wall, lockstep")
-    a.axhline(GOALS["cpu_per_robot_tick_ms_16"], color="0.5", lw=0.8, ls="--", label="goal (CPU at 16)")
+    a.axhline(GOALS["cpu_per_robot_tick_ms_4"], color="0.5", lw=0.8, ls="--", label="goal (CPU at 4)")
     a.set(xscale="log", xlabel="robots", ylabel="ms per robot-tick", title="cost of one robot-tick, all processes")
     a.legend()
     a = ax[1][0]

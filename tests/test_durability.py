@@ -158,13 +158,13 @@ def test_sigkill_of_fleet_run_leaves_no_process_namespace_or_link(tmp_path: Path
     # kill (the flush, the 0.5 s its writer stays behind the truth in realtime, its 0.1 s polls).
     counts, last_ns = mcap_read.salvage(cut)
     assert last_ns is not None and last_ns / 1e9 >= killed - 2.5, (counts, last_ns)
-    assert counts["/tf"] >= 4 * 100 * 3 and all(counts[f"/robot{rid}/can"] > 0 for rid in (1, 2, 3, 4))
+    assert counts["/tf"] >= 100 * 3 and all(counts[f"/robot{rid}/can"] > 0 for rid in (1, 2, 3, 4))
     # The reaper then wrote it again from the run's files, whole and indexed, to where the truth ends.
     whole: dict[str, int] = {}
     for m in mcap_read.messages(out / "run.mcap"):
         whole[m.topic] = whole.get(m.topic, 0) + 1
-    samples = sum(1 for _ in (out / "trajectories.csv").open()) - 1
-    assert whole["/tf"] == samples and rep["recording"]["rewritten_by_reaper"]
+    rows = sum(1 for _ in (out / "trajectories.csv").open()) - 1  # a row per sample and robot
+    assert 4 * whole["/tf"] == rows and rep["recording"]["rewritten_by_reaper"]
     assert all(whole[f"/robot{rid}/can"] >= counts[f"/robot{rid}/can"] for rid in (1, 2, 3, 4))
     killed_events = [
         m.value.message for m in mcap_read.messages(out / "run.mcap", {"/events"}) if "was killed" in m.value.message

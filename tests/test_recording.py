@@ -9,19 +9,21 @@ import os
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import live_client
 import pytest
 
-from hil import mcap_read
+from hil import engine_sim, mcap_read, scenario
 from hil.can_decode import FrameDecoder
 from hil.fleet_run import free_ports
+from hil.run_mcap import RUN_EPOCH_NS
 
 FLEET = [sys.executable, "-m", "hil.cli"]
 IDS = (1, 2, 3, 4)
 SCHEMAS = {
-    "/tf": "foxglove.FrameTransform",
+    "/tf": "foxglove.FrameTransforms",
     "/robot1/pose": "foxglove.PoseInFrame",
     "/robot1/scan": "foxglove.LaserScan",
     "/world/obstacles": "foxglove.SceneUpdate",
@@ -49,6 +51,15 @@ def _read(path: Path) -> tuple[dict[str, int], dict[str, str], dict[str, list]]:
     return counts, schemas, values
 
 
+def _one_epoch(values: dict[str, list], duration_s: float) -> None:
+    """Every message of the file on the run's one epoch: nothing before "run begins" (the epoch,
+    sim time 0), nothing after its duration (and the run's end), the first /tf at the epoch."""
+    begins = next(m for m in values["/events"] if m.value.message.startswith("run begins"))
+    stamps = [m.log_time_ns for msgs in values.values() for m in msgs]
+    assert min(stamps) == begins.log_time_ns == values["/tf"][0].log_time_ns
+    assert max(stamps) - min(stamps) <= (duration_s + 1.0) * 1e9
+
+
 def _csv_pose(path: Path, rid: int, k: int) -> tuple[float, float]:
     with path.open() as f:
         rows = [r for r in csv.DictReader(f) if int(r["robot_id"]) == rid]
@@ -59,7 +70,8 @@ def _check_common(out: Path, rep: dict, counts: dict[str, int], schemas: dict[st
     samples = rep["ticks"] + 1
     for topic, name in SCHEMAS.items():
         assert schemas.get(topic) == name, (topic, schemas.get(topic))
-    assert counts["/tf"] == len(IDS) * samples and counts["/formation/error"] == samples
+    assert counts["/tf"] == samples and counts["/formation/error"] == samples
+    assert all(len(m.value.transforms) == len(IDS) for m in values["/tf"])  # every robot in each: a seek finds them all
     for rid in IDS:
         assert counts[f"/robot{rid}/pose"] == samples
         assert counts[f"/robot{rid}/scan"] == rep["ticks"] // 10  # one scan every 10th tick, from tick 0
@@ -102,6 +114,8 @@ def test_fleet_run_lockstep_records_can_mavlink_and_compares(tmp_path: Path) -> 
     rep = json.loads((b / "report.json").read_text())
     counts, schemas, values = _read(b / "run.mcap")
     _check_common(b, rep, counts, schemas, values)
+    _one_epoch(values, 2.0)
+    assert values["/tf"][0].log_time_ns == RUN_EPOCH_NS  # lockstep: the fixed epoch, the same file every time
     for rid in IDS:
         assert counts[f"/robot{rid}/can"] == rep["can"][str(rid)]["frames"]
         assert schemas[f"/robot{rid}/can"] == "consensus_fleet.CanFrame"
@@ -150,7 +164,7 @@ def test_live_view_serves_the_channels_and_sim_time(tmp_path: Path) -> None:
     try:
         seen = live_client.watch(port, proc, ("/tf", "/robot1/scan", "/world/robots"), timeout_s=120)
         assert seen.info["op"] == "serverInfo" and "time" in seen.info["capabilities"]
-        assert seen.channels["/tf"]["schemaName"] == "foxglove.FrameTransform"
+        assert seen.channels["/tf"]["schemaName"] == "foxglove.FrameTransforms"
         assert seen.channels["/robot1/scan"]["schemaName"] == "foxglove.LaserScan"
         assert seen.times == sorted(seen.times) and seen.times[-1] > seen.times[0]
         assert 1_767_225_600 * 10**9 <= seen.times[0] < (1_767_225_600 + 30) * 10**9  # the run's epoch + sim time
@@ -225,3 +239,32 @@ def test_terminal_tables_fit_80_columns(tmp_path: Path) -> None:
     assert "\u2026" not in r.stdout and all(len(ln) <= 80 for ln in r.stdout.splitlines())
     assert "final deviation, robot 1" in r.stdout and " mm" in r.stdout and "E (paper Eq. 16)" in r.stdout
     assert '{"' not in r.stdout  # no JSON strings
+
+
+def test_the_docs_layout_is_the_squares_and_a_runs_layout_frames_its_scene(tmp_path: Path) -> None:
+    """docs/foxglove-layout.json is what hil.layout makes for the square (it cannot drift from
+    the template), and a run's own layout frames every robot's path and the obstacles."""
+    from hil import layout
+
+    root = Path(__file__).resolve().parent.parent
+    sc = scenario.load("square")
+    assert json.loads((root / "docs" / "foxglove-layout.json").read_text()) == layout.for_scenario(sc)
+    rec = engine_sim.run(scenario.with_duration(scenario.load("exp3-enhanced"), 3.0))
+    cam = layout.for_scenario(scenario.load("exp3-enhanced"), rec)["configById"]["3D!fleet"]["cameraState"]
+    x0, y0, x1, y1 = layout.extent(scenario.load("exp3-enhanced"), rec)
+    assert y1 - y0 > 10.0  # the leader's 12 m along y, known only from the run
+    cx, cy, _ = cam["targetOffset"]
+    assert x0 <= cx <= x1 and y0 <= cy <= y1 and cam["distance"] >= layout.DISTANCE_PER_M * (y1 - y0)
+
+
+@pytest.mark.fleet
+def test_a_realtime_recording_is_on_the_runs_one_epoch(tmp_path: Path) -> None:
+    """Realtime: the epoch is the wall clock at "go"; the drives' configuration before it is
+    stamped at the run's start, and nothing (the "run begins" event included) sits on the
+    lockstep epoch a year away, which made Lichtblick refuse the time range."""
+    out = tmp_path / "rt"
+    _fleet("run", "exp3-enhanced", "--duration", "3", "--gcs", "none", "--insecure", "--out", str(out))
+    counts, _, values = _read(out / "run.mcap")
+    _one_epoch(values, 3.0)
+    assert abs(values["/tf"][0].log_time_ns / 1e9 - time.time()) < 600  # today's wall clock, not 2026-01-01
+    assert counts["/robot0/can"] > 0

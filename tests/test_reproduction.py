@@ -72,7 +72,7 @@ def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "report.json").read_text())
     assert tuple(rep) == (*REPORT_KEYS, "safety", "recording") and rep["engine"] == "sim" and rep["ticks"] == 1000
-    assert "recording" in OPTIONAL_KEYS and rep["recording"]["messages"]["/tf"] == 2 * 1001
+    assert "recording" in OPTIONAL_KEYS and rep["recording"]["messages"]["/tf"] == 1001  # both robots in each
     assert (
         "safety" in OPTIONAL_KEYS
         and set(rep["safety"]) == {"0", "1"}
