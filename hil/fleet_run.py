@@ -636,13 +636,7 @@ class Bench:
                 # The world ended. Lockstep firmwares finish their last tick and exit on their
                 # own; realtime ones run on until told, so tell them, and only then let robot_sim
                 # power its drives off (it holds them up until "end").
-                if self.clock == "realtime":
-                    for c in self.firmwares:
-                        if c.proc.poll() is None:
-                            c.proc.send_signal(signal.SIGTERM)
-                deadline = time.monotonic() + 15.0
-                while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.firmwares):
-                    time.sleep(0.05)
+                deadline = self._stop_firmwares(signal_them=self.clock == "realtime")
                 self._release_sim()
                 while time.monotonic() < deadline + 15.0 and sim.proc.poll() is None:
                     time.sleep(0.05)
@@ -650,6 +644,18 @@ class Bench:
             if on_progress is not None:
                 on_progress(self)
             time.sleep(0.2)
+
+    def _stop_firmwares(self, signal_them: bool, grace_s: float = 15.0) -> float:
+        """SIGTERM the firmwares still running (if asked), and wait up to grace_s for every one
+        to be gone; returns that deadline."""
+        if signal_them:
+            for c in self.firmwares:
+                if c.proc.poll() is None:
+                    c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.firmwares):
+            time.sleep(0.05)
+        return deadline
 
     # -- faults, as they happen ----------------------------------------------------------------
     def _sim_time(self, wall_s: float) -> float | None:
@@ -684,12 +690,7 @@ class Bench:
         self._sample_resources()
         self._cpu_done = True
         self.host.stop()
-        for c in self.firmwares:
-            if c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 15.0
-        while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.firmwares):
-            time.sleep(0.05)
+        self._stop_firmwares(signal_them=True)
         if self.sim is not None and self.sim.proc.poll() is None:
             self.sim.proc.send_signal(signal.SIGTERM)  # robot_sim stops its world and writes its truth
             try:

@@ -26,16 +26,21 @@ def cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) * _TICK_S  # fields 14 and 15 of proc(5)
 
 
-def peak_rss_mib(pid: int) -> float | None:
-    """VmHWM of a live process [MiB], None once it is gone."""
+def status_mib(pid: int, field: str) -> float | None:
+    """A memory field of /proc/<pid>/status (VmHWM: peak resident, VmRSS: resident now) [MiB],
+    None once the process is gone."""
     try:
         with open(f"/proc/{pid}/status") as f:
             for line in f:
-                if line.startswith("VmHWM:"):
+                if line.startswith(field + ":"):
                     return int(line.split()[1]) / 1024.0
     except OSError:
         return None
     return None
+
+
+def peak_rss_mib(pid: int) -> float | None:
+    return status_mib(pid, "VmHWM")
 
 
 def own_cpu_s() -> float:

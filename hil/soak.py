@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,15 +32,7 @@ PERIOD_P99_MAX_S = 0.001
 
 
 def rss_mib(pid: int) -> float | None:
-    """VmRSS of a live process [MiB], None once it is gone."""
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
+    return resources.status_mib(pid, "VmRSS")
 
 
 @dataclass
@@ -63,6 +56,7 @@ class Sampler:
             self.started = self._last_t = now
             self.next_at = now + self.every_s
             self._cpu = {c.proc.pid: resources.cpu_s(c.proc.pid) or 0.0 for c in _processes(bench)}
+            self._cpu[os.getpid()] = resources.cpu_s(os.getpid()) or 0.0
             return
         if now < self.next_at:
             return
@@ -76,15 +70,15 @@ class Sampler:
         self._last_t = now
         prog = bench.sim_progress() or {}
         s: dict[str, Any] = {"uptime_s": round(now - self.started, 1), "sim_t_s": prog.get("t"), "processes": {}}
-        for c in _processes(bench):
-            cpu = resources.cpu_s(c.proc.pid)
-            prev = self._cpu.get(c.proc.pid)
-            s["processes"][c.name] = {
-                "rss_mib": rss_mib(c.proc.pid),
+        for name, pid in [*((c.name, c.proc.pid) for c in _processes(bench)), ("bench", os.getpid())]:
+            cpu = resources.cpu_s(pid)
+            prev = self._cpu.get(pid)
+            s["processes"][name] = {
+                "rss_mib": rss_mib(pid),
                 "cpu_pct": None if cpu is None or prev is None else round(100.0 * (cpu - prev) / span, 2),
             }
             if cpu is not None:
-                self._cpu[c.proc.pid] = cpu
+                self._cpu[pid] = cpu
         s["loops"] = {}
         for rid in bench.ids:
             st = _read_json(self.out / f"firmware{rid}.json")
@@ -122,12 +116,17 @@ def soak(
 ) -> dict[str, Any]:
     """One long realtime run, sampled (module doc). ``run``: fleet_run.run's options."""
     out.mkdir(parents=True, exist_ok=True)
-    sampler = Sampler(every_s, out, on_sample=progress)
+    head = {"scenario": sc.name, "duration_s": sc.duration_s, "sample_every_s": every_s}
+
+    def sampled(smp: dict[str, Any]) -> None:
+        # what is sampled so far, on disk as it comes: an interrupted soak keeps its record
+        (out / "soak.json").write_text(json.dumps(head | {"samples": sampler.samples, "running": True}, indent=1))
+        if progress is not None:
+            progress(smp)
+
+    sampler = Sampler(every_s, out, on_sample=sampled)
     res = fleet_run.run(sc, scenario_arg, out, "realtime", run.pop("transport", "auto"), on_progress=sampler, **run)
-    doc = {
-        "scenario": sc.name,
-        "duration_s": sc.duration_s,
-        "sample_every_s": every_s,
+    doc = head | {
         "failure": res.failure,
         "exit_code": res.exit_code,
         "samples": sampler.samples,

@@ -76,7 +76,7 @@ class LoopHealth:
         self.watchdog: list[dict[str, Any]] = []  # each RPDO-watchdog expiry, with what robot_sim was doing
         self.forgiven: deque[dict[str, Any]] = deque(maxlen=LAST)  # gaps the host's stolen time explains
         self.forgiven_total = 0
-        self.syncs_answered = 0
+        self.frames_read = 0  # realtime: frames read off the buses by the world loop
         self._last_write = time.monotonic()
 
     def tick(self, k: int, late_s: float, wall_s: float) -> None:
@@ -112,7 +112,7 @@ class LoopHealth:
             "late_max_s": self.max_late_s if self.ticks else None,
             "stalls_total": self.stalls_total,
             "stalls": [*self.first_stalls, *self.last_stalls],
-            "syncs_answered": self.syncs_answered,
+            "frames_read": self.frames_read,
             "watchdog": self.watchdog,
             "watchdog_forgiven_total": self.forgiven_total,
             "watchdog_forgiven": list(self.forgiven),

@@ -3,12 +3,11 @@ CAN bus, and a MAVLink HIL link per robot for its range sensor and pose fix.
 
 Clock modes:
 - realtime: the world steps on the wall clock at dt, in one thread that also serves the buses:
-  between two world steps it waits on the robots' SYNC sockets (filtered in the kernel to SYNC
-  alone, so nothing else wakes it) and answers each SYNC at once with the latest feedback; at
-  each step it reads everything else queued on the buses (RPDOs, NMT, SDO), sends the due
-  heartbeats, and lets each drive judge its RPDO watchdog by the frames' arrival times — a gap
-  robot_sim caused by not reading (a stall of its own) faults nothing. Before "go" and after the
-  world's end, a reader thread (robot_sim.bus_reader) serves the buses instead.
+  at each world tick it reads everything queued on them since the last (RPDOs, then the SYNCs
+  after them, each answered with the drives' TPDOs; NMT, SDO), sends the heartbeats that are due
+  on the wall clock, and lets each drive judge its RPDO watchdog by the frames' arrival times — a
+  gap robot_sim caused by not reading (a stall of its own) faults nothing. Before "go" and after
+  the world's end, a reader thread (robot_sim.bus_reader) serves the buses instead.
 - lockstep: the simulator owns time. Tick k's sensor data and TPDOs (answers to the k-th SYNC)
   carry the state at k*dt; the world advances to k+1 only once every live drive has received its
   k-th RPDO. A drive whose RPDO does not come within ``lockstep_timeout_s`` of wall time faults
@@ -45,7 +44,6 @@ from robot_sim.loop_health import LoopHealth, StealClock
 from robot_sim.world import World
 
 END_HOLD_S = 30.0  # realtime: how long the drives stay up after the world's end, waiting for the bench
-SYNC_ONLY = [{"can_id": 0x080, "can_mask": 0x7FF, "extended": False}]  # the realtime loop's wake-up sockets
 DRAIN_MAX = 4096  # frames of one bus handed to its drives per world step at most (a flood waits in the socket)
 LOCKSTEP_POLL_S = 0.05  # lockstep: the longest wait on the buses before the time-outs and stop are looked at
 
@@ -85,13 +83,10 @@ class SimOptions:
 class _Bus:
     network: canopen.Network
     drives: tuple[EmulatedDrive, EmulatedDrive]
-    interface: str
-    channel: str
     syncs: int = 0
     answered: int = 0
     answered_at: float = 0.0  # monotonic time the last TPDOs went out
     dead: bool = False
-    sync_bus: can.BusABC | None = None  # realtime: this bus's SYNC frames only (module doc)
 
 
 class SimServer:
@@ -117,7 +112,7 @@ class SimServer:
             lockstep = opt.clock == "lockstep"
             left = EmulatedDrive(net, w.left_node, r.left, sim_clock=lockstep)
             right = EmulatedDrive(net, w.right_node, r.right, sim_clock=lockstep)
-            bus = _Bus(net, (left, right), w.can_interface, w.can_channel)
+            bus = _Bus(net, (left, right))
             if opt.clock == "lockstep":
                 left.on_sync = lambda _d, rid=w.robot_id: self._on_sync(rid)
                 right.on_sync = lambda _d: None  # one SYNC per bus: the left drive counts it
@@ -292,12 +287,6 @@ class SimServer:
         if self.opt.wait_for_go:
             sys.stdin.readline()
         self.reader.stop()  # from here this thread serves the buses itself
-        for bus in self.buses.values():
-            bus.sync_bus = can.Bus(interface=bus.interface, channel=bus.channel, can_filters=SYNC_ONLY)
-            for d in bus.drives:
-                d.on_sync = lambda _d: None  # SYNC is answered from its own socket, once per bus
-        by_fd = {b.sync_bus.fileno(): (rid, b) for rid, b in self.buses.items() if b.sync_bus is not None}
-        fds = list(by_fd)
         # The world ticks on the machine's grid of dt (phase 0 of the monotonic clock), the bench
         # gives each firmware its own phase after it (hil.build.phase_of): no two of them wake at once.
         now = time.monotonic()
@@ -306,12 +295,8 @@ class SimServer:
         try:
             for k in range(self.opt.ticks + 1):
                 deadline = start + k * dt
-                while True:  # at least one look each tick, however late: a SYNC never waits for a catch-up
-                    left = deadline - time.monotonic()
-                    for fd in select.select(fds, [], [], max(0.0, left))[0]:
-                        self._answer_syncs(*by_fd[fd])
-                    if left <= 0 or time.monotonic() >= deadline:
-                        break
+                if (left := deadline - time.monotonic()) > 0:
+                    time.sleep(left)
                 now = time.monotonic()
                 self.health.tick(k, now - deadline, wall0 + (deadline - start))
                 wall = self._serve_buses(now)
@@ -329,32 +314,25 @@ class SimServer:
                         d.apply_to_motor()
                 self.world.step(dt)
         finally:
-            for bus in self.buses.values():
-                if bus.sync_bus is not None:
-                    bus.sync_bus.shutdown()
-                    bus.sync_bus = None
-                for d in bus.drives:
-                    d.on_sync = None
             self.reader = BusReader([b.network for b in self.buses.values()], on_idle=self._beat_realtime)
             self.reader.start()  # the hold after the end: the drives stay up (hold_until_released)
         return start
 
-    def _answer_syncs(self, rid: int, bus: _Bus) -> None:
-        """Every SYNC queued on this robot's SYNC socket, answered at once with both drives' TPDOs."""
-        assert bus.sync_bus is not None
-        while bus.sync_bus.recv(0.0) is not None:
-            bus.syncs += 1
-            for d in bus.drives:
-                d.send_tpdos()
-            self.health.syncs_answered += 1
-
     def _serve_buses(self, now: float) -> float:
-        """Everything queued on the robots' buses (RPDOs, NMT, SDO; their SYNCs were answered from
-        the SYNC sockets) to the drives, then the heartbeats that are due. Returns the wall-clock
-        time by which every frame counted had arrived (what the watchdogs are judged at)."""
+        """Everything queued on the robots' buses since the last world tick, in each bus's order:
+        RPDOs, and the SYNCs after them, each answered here with both drives' TPDOs (NMT, SDO
+        too); then the heartbeats that are due. Returns the wall-clock time by which every frame
+        counted had arrived (what the watchdogs are judged at).
+
+        A SYNC is answered at the world's next tick, not the instant it arrives: the TPDOs carry
+        the same values either way (motor and encoder change only when the world steps, after
+        this), the firmware reads them at its own next tick, which the phases put after this one
+        (hil.build.phase_of), and robot_sim wakes once a tick instead of once per robot more.
+        """
         wall = time.time()
         for bus in self.buses.values():
-            BusReader.read_all(bus.network.bus, bus.network, DRAIN_MAX)
+            n = BusReader.read_all(bus.network.bus, bus.network, DRAIN_MAX)
+            self.health.frames_read += n
         self._beat_realtime(now)
         return wall
 

@@ -9,6 +9,8 @@ import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
+import pytest
+
 from firmware.io.drive_master import Feedback
 from firmware.io.neighbours import LinkStats
 from firmware.io.sensors import PoseFix
@@ -181,3 +183,36 @@ def test_the_fleet_hears_a_state_at_the_scan_rate_and_at_the_last_tick() -> None
     every, ticks = fw.cfg.loop.scan_every, fw.cfg.loop.ticks
     assert [k for k in range(3 * every) if fw.fleet_tick(k)] == [every - 1, 2 * every - 1, 3 * every - 1]
     assert fw.fleet_tick(ticks - 1)
+
+
+def test_the_next_ticks_sync_follows_this_ticks_rpdos_and_the_last_tick_sends_none() -> None:
+    """SYNC at the end of the tick before (docs/architecture.md §10.2): in each tick the drives'
+    RPDOs first, then the next tick's SYNC; the run's last tick sends no SYNC for a tick that
+    will not come."""
+    fw, links, syncs = _firmware("realtime")
+    order: list[str] = []
+    links.network.sync.transmit = lambda: order.append("SYNC")  # type: ignore[attr-defined]
+    links.left.command = lambda n: order.append("RPDO left")  # type: ignore[method-assign]
+    links.right.command = lambda n: order.append("RPDO right")  # type: ignore[method-assign]
+    links.sensors.pose = PoseFix(0.0, Pose(4.0, 0.0, math.pi / 2))
+    links.neighbours.states = [_leader(0, 0.0)]
+    fw.run_tick(1, 0.01, 0.01)
+    assert order == ["SYNC", "RPDO left", "RPDO right", "SYNC"]  # its own (the first), then the next one's
+    order.clear()
+    fw.run_tick(2, 0.02, 0.01)
+    assert order == ["RPDO left", "RPDO right", "SYNC"]
+    order.clear()
+    last = fw.cfg.loop.ticks - 1
+    fw.run_tick(last, last * 0.01, 0.01)
+    assert order == ["RPDO left", "RPDO right"]
+
+
+def test_deadlines_sit_on_the_machines_grid_at_the_robots_phase() -> None:
+    from firmware.runtime.clocks import first_deadline
+    from hil import build, scenario
+
+    assert first_deadline(100.0031, 0.01, 0.002) == pytest.approx(100.012)
+    assert first_deadline(100.012, 0.01, 0.002) == pytest.approx(100.022)  # strictly after now
+    sc = scenario.load("square")
+    phases = [build.phase_of(sc, r.id) for r in sc.robots]
+    assert phases == pytest.approx([0.002, 0.004, 0.006, 0.008])  # robot_sim's world at 0

@@ -127,3 +127,38 @@ def test_thread_safe_bus_concurrent_writes_and_filters() -> None:
         while (m := rx.recv(0.2)) is not None:
             got.append(m)
         assert len(got) == 200 and all(m.arbitration_id == 0x123 and bytes(m.data) == bytes(keep.data) for m in got)
+
+
+def test_filters_act_in_the_kernel_and_frames_keep_their_arrival_time() -> None:
+    """can_filters compile to a socket filter: a SYNC-only bus is not even woken by other frames
+    (select says so), python-can's filter semantics hold (mask, the extended flag where given),
+    and a frame read late still carries the time it reached the socket (SO_TIMESTAMPNS)."""
+    ch = f"filt-{next(_channels)}"
+    tx = can.Bus(interface="cfloop", channel=ch)
+    sync_only = can.Bus(interface="cfloop", channel=ch, can_filters=[{"can_id": 0x080, "can_mask": 0x7FF, "extended": False}])
+    tpdos = can.Bus(interface="cfloop", channel=ch, can_filters=[{"can_id": 0x180, "can_mask": 0x780}])
+    everything = can.Bus(interface="cfloop", channel=ch)
+    try:
+        import select
+
+        tx.send(can.Message(arbitration_id=0x201, data=[1], is_extended_id=False))
+        time.sleep(0.05)
+        assert select.select([sync_only], [], [], 0.1)[0] == []  # nothing for it: not woken
+        sent_at = time.time()
+        for arb, ext in ((0x080, False), (0x181, False), (0x182, False), (0x080, True), (0x1000180, True), (0x701, False)):
+            tx.send(can.Message(arbitration_id=arb, data=[2], is_extended_id=ext))
+        time.sleep(0.3)  # read late: the stamps are still the frames' arrival
+        got = {name: [] for name in ("sync", "tpdo", "all")}
+        for name, bus in (("sync", sync_only), ("tpdo", tpdos), ("all", everything)):
+            while (m := bus.recv(0.0)) is not None:
+                got[name].append(m)
+        assert [(m.arbitration_id, m.is_extended_id) for m in got["sync"]] == [(0x080, False)]
+        assert [m.arbitration_id for m in got["tpdo"]] == [0x181, 0x182, 0x1000180]  # no "extended": both kinds
+        assert len(got["all"]) == 7
+        assert all(sent_at - 0.05 < m.timestamp < sent_at + 0.15 for m in got["all"][1:])
+        assert sync_only._kernel_filtered and tpdos._kernel_filtered
+        # recv(0) reads what is queued without a select, and says None when nothing is
+        assert everything.recv(0.0) is None
+    finally:
+        for bus in (tx, sync_only, tpdos, everything):
+            bus.shutdown()

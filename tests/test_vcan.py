@@ -141,9 +141,12 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     _assert_follows_as_the_reference(sc, rep)
     ids = [str(r["id"]) for r in rep["robots"]]  # 0 (the leader) and 1
     counts: dict[str, int] = {}
+    frames_in_tf: set[int] = set()
     for m in mcap_read.messages(out / "run.mcap"):
         counts[m.topic] = counts.get(m.topic, 0) + 1
-    assert counts["/tf"] == 2 * (rep["ticks"] + 1)
+        if m.topic == "/tf":
+            frames_in_tf.add(len(m.value.transforms))
+    assert counts["/tf"] == rep["ticks"] + 1 and frames_in_tf == {len(ids)}  # one FrameTransforms a sample, every robot
     for rid, ch in zip(ids, ("vcan0", "vcan1")):
         msgs = list(can.LogReader(str(out / "can" / f"robot{rid}.log")))
         assert len(msgs) == rep["can"][rid]["frames"] == counts[f"/robot{rid}/can"] > 0 and {m.channel for m in msgs} == {ch}

@@ -50,6 +50,9 @@ def _ned_to_enu(north: float, east: float) -> tuple[float, float]:
     return east, north
 
 
+TLOG_PENDING_MAX = 1 << 16  # bytes of tlog records held between two writes at most
+
+
 @dataclass
 class LinkStats:
     commands: int = 0
@@ -85,9 +88,11 @@ class GroundStationLink:
         # .tlog: each message as sent or received, after an 8-byte big-endian time in
         # microseconds, the format pymavlink's tools (mavlogdump, MAVExplorer) read. Written here
         # because pymavlink's own setup_logfile records nothing on UDP links.
-        # Unbuffered: each record reaches the file whole, in one write, so a SIGKILL never
-        # leaves half a record (a few dozen small writes a second).
+        # Whole records only, gathered and written in one write once a second by the loop's
+        # checkpoint (flush_tlog): a SIGKILL loses at most that second and never leaves half a
+        # record; a write per message cost a system call each.
         self._tlog = tlog.open("wb", buffering=0) if tlog is not None else None
+        self._tlog_pending = bytearray()
         # None: wall-clock stamps (a real robot, realtime); else epoch + control time (lockstep,
         # where the control time is the run's time and the wall's is meaningless).
         self._tlog_epoch_s = tlog_epoch_s
@@ -123,7 +128,11 @@ class GroundStationLink:
     def _log(self, buf: bytes) -> None:
         if self._tlog is not None:
             now = time.time() if self._tlog_epoch_s is None else self._tlog_epoch_s + self._t
-            self._tlog.write(struct.pack(">Q", round(now * 1e6)) + buf)
+            self._tlog_pending += struct.pack(">Q", round(now * 1e6)) + buf
+            # Lockstep (control-time stamps) writes through: the recording cuts its batches by
+            # sim time, and a record held for a second of wall time would land in a later one.
+            if self._tlog_epoch_s is not None or len(self._tlog_pending) > TLOG_PENDING_MAX:
+                self.flush_tlog()
 
     def send(self, msg: Any) -> None:
         if msg is None:
@@ -319,7 +328,13 @@ class GroundStationLink:
             for msg_id in due:
                 self.send(STREAMS[msg_id][0](self.mav, snap))
 
+    def flush_tlog(self) -> None:
+        if self._tlog is not None and self._tlog_pending:
+            self._tlog.write(self._tlog_pending)
+            self._tlog_pending.clear()
+
     def close(self) -> None:
         self.sock.close()
         if self._tlog is not None:
+            self.flush_tlog()
             self._tlog.close()

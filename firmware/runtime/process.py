@@ -359,7 +359,7 @@ class Firmware:
 
     def _checkpoint(self) -> None:
         """What a SIGKILL must not take: the statistics so far, replaced whole, never half
-        written (the tlog is unbuffered: firmware.gcs.link). Runs after the tick's outputs, in
+        written (and the tlog's records of the last second, whole: firmware.gcs.link). Runs after the tick's outputs, in
         the period's slack; what it costs is itself a perf counter, and it is the same after a
         minute and after a day (every figure is of fixed size: firmware.runtime.stats)."""
         if self.cfg.stats is None:
@@ -369,6 +369,8 @@ class Firmware:
         if self._writer is None:  # made here, in the loop: after the threads were made real-time
             self._writer = StatsWriter(Path(self.cfg.stats))
         self._writer.submit(self._stats_json())
+        if self.gcs is not None:
+            self.gcs.flush_tlog()
         self.stats.checkpointed(time.perf_counter() - c0, time.thread_time() - cpu0)
 
     def _stats_json(self) -> str:
