@@ -1,8 +1,11 @@
-"""Every decoder the firmware and the bench expose to the outside, fuzzed: 10 000 cases each
-(derandomised, so CI runs the same cases every time). The outcome rule: no exception but the
+"""Every decoder the firmware and the bench expose to the outside, fuzzed: 3 000 cases each
+(derandomised, so CI runs the same cases every time; FLEET_FUZZ_EXAMPLES=N runs N, e.g. 100 000
+overnight: most of the time is Hypothesis building the cases, ~9 ms a scenario document, not the
+decoders). The outcome rule: no exception but the
 decoder's own refusal, no hang, and nothing non-finite gets past it."""
 
 import math
+import os
 import string
 import struct
 
@@ -19,7 +22,8 @@ from hil.can_gateway import decode as can_decode
 from hil.scenario import ScenarioError, parse
 
 pytestmark = pytest.mark.fuzz
-CASES = settings(max_examples=10_000, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+EXAMPLES = int(os.environ.get("FLEET_FUZZ_EXAMPLES", "3000"))
+CASES = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
@@ -253,7 +257,7 @@ def can_pair():
     from robot_sim.drive import EDS_PATH, EmulatedDrive
     from robot_sim.motor import Motor, MotorParams
 
-    logging.getLogger("canopen").setLevel(logging.CRITICAL)  # each refusal is logged; 10 000 of them here
+    logging.getLogger("canopen").setLevel(logging.CRITICAL)  # each refusal is logged; thousands of them here
     slave, master = canopen.Network(), canopen.Network()
     slave.connect(interface="virtual", channel="fuzz-drive")
     master.connect(interface="virtual", channel="fuzz-master")
