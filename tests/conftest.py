@@ -10,7 +10,7 @@ import pytest
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "fleet: starts real bench processes (robot_sim, firmware)")
     config.addinivalue_line("markers", "vcan: needs SocketCAN vcan links (run in the QEMU VM where the host has none)")
-    config.addinivalue_line("markers", "fuzz: property tests of a decoder, 3 000 cases each by default, FLEET_FUZZ_EXAMPLES=N (run by `make test` and CI)")
+    config.addinivalue_line("markers", "fuzz: decoder property tests, 3 000 cases each, FLEET_FUZZ_EXAMPLES=N (make test, CI)")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
