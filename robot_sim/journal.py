@@ -9,6 +9,9 @@ time), each ``t, collisions`` then per robot ``x, y, heading, v, omega, clearanc
 flush. At the end, ``truth.npz`` (robot_sim's contract with the bench: ``t``, ``pose_<id>`` (n, 3),
 ``v_<id>``, ``omega_<id>``, ``clearance_<id>``, ``path_<id>``, ``collisions``, ``wall_s``,
 ``faults`` as JSON) is written from the journal file, a chunk at a time.
+
+The loop only packs rows into memory; every JOURNAL_FLUSH_S they are handed to robot_sim.disk's
+thread, which writes them (scans first), so the world loop never waits on the file system.
 """
 
 from __future__ import annotations
@@ -20,44 +23,56 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_sim.disk import DiskThread
 from robot_sim.world import World
 
 JOURNAL_FLUSH_S = 0.25  # a SIGKILL loses at most this much; the bench's recording follows these files
+JOURNAL_BUF_MAX = 1 << 16  # bytes packed before a flush at most, however fast the loop runs (lockstep)
 JOURNAL_PER_ROBOT = ("x", "y", "heading", "v", "omega", "clearance", "path_length")
 
 
 class Journal:
-    def __init__(self, path: Path, ids: list[int], sectors: int) -> None:
+    def __init__(self, path: Path, ids: list[int], sectors: int, disk: DiskThread) -> None:
         self.path = path
+        self._disk = disk
         self.ids = ids
         head = {"robots": ids, "per_robot": JOURNAL_PER_ROBOT, "scan_sectors": sectors}
         path.with_name(path.name + ".json").write_text(json.dumps(head))
-        self._f = path.open("wb")
-        self._scans = path.with_name("scans.journal").open("wb")
+        self._f = path.open("wb", buffering=0)
+        self._scans = path.with_name("scans.journal").open("wb", buffering=0)
+        self._rows_buf = bytearray()  # packed since the last flush: JOURNAL_FLUSH_S of rows at most
+        self._scans_buf = bytearray()
         self._row = struct.Struct(f"<{2 + len(JOURNAL_PER_ROBOT) * len(ids)}d")
         self._last = time.monotonic()
         self.rows = 0
 
     def scan(self, t: float, rid: int, ranges: np.ndarray) -> None:
-        self._scans.write(struct.pack("<2d", t, rid) + np.asarray(ranges, dtype="<f8").tobytes())
+        self._scans_buf += struct.pack("<2d", t, rid)
+        self._scans_buf += np.asarray(ranges, dtype="<f8").tobytes()
 
     def append(self, world: World) -> None:
         row = [world.t, float(world.collisions)]
         for rid in self.ids:
             r = world.robots[rid]
             row += [*r.pose_tuple(), r.v, r.omega, world.obstacle_clearance(rid), r.path_length_m]
-        self._f.write(self._row.pack(*row))
+        self._rows_buf += self._row.pack(*row)
         self.rows += 1
         now = time.monotonic()
-        if now - self._last >= JOURNAL_FLUSH_S:
+        if now - self._last >= JOURNAL_FLUSH_S or len(self._rows_buf) + len(self._scans_buf) > JOURNAL_BUF_MAX:
             self._last = now
             self.flush()
 
     def flush(self) -> None:
-        self._scans.flush()  # first: a scan is never in the file before its tick's truth row is
-        self._f.flush()
+        # scans first: a scan is never in the file before its tick's truth row is
+        self._disk.append(self._scans, bytes(self._scans_buf))
+        self._disk.append(self._f, bytes(self._rows_buf))
+        self._scans_buf.clear()
+        self._rows_buf.clear()
 
     def close(self) -> None:
+        """The last rows handed over and everything written (the caller's disk thread drained)."""
+        self.flush()
+        self._disk.drain()
         self._scans.close()
         self._f.close()
 

@@ -1,7 +1,9 @@
 """How late robot_sim's own world loop ran, in constant memory: the emulator's side of every stall
 story. A firmware's RPDO that reaches a drive late is the firmware's fault only if robot_sim was
 running; this is what says whether it was. Written beside the truth as ``robot_sim.json``
-(rewritten every second and at the end, replaced whole), for the bench's report.
+(rewritten every second and at the end, replaced whole, by robot_sim.disk's thread), for the
+bench's report. Each stall keeps the phase times of the world tick before it (PHASES): a stall
+after short phases was the loop not being run (the scheduler, the host), a long phase names itself.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from hdrh.histogram import HdrHistogram
+
+from robot_sim.disk import DiskThread, replace_file
 
 STALL_S = 0.005  # a world tick this late is a stall (the firmware's threshold too)
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
@@ -62,16 +66,23 @@ class StealClock:
 FIRST, LAST = 10, 40  # stalls kept: the first ones, and a ring of the latest
 WRITE_EVERY_S = 1.0
 _QUANTILES = [50.0, 99.0, 99.9]
+# The realtime world loop's phases in order (robot_sim.server._run_realtime stamps their ends).
+PHASES = ("serve_buses", "journal", "progress", "sensors", "watchdogs", "motors", "world_step")
+
+
+def _finite_or_none(x: object) -> object:
+    return None if isinstance(x, float) and not math.isfinite(x) else x
 
 
 class LoopHealth:
-    def __init__(self, path: Path | None) -> None:
+    def __init__(self, path: Path | None, disk: DiskThread | None = None) -> None:
         self.path = path
+        self._disk = disk
         self._late = HdrHistogram(1, 3_600_000_000, 2)  # microseconds, 1 us .. 1 h
         self.ticks = 0
         self.max_late_s = 0.0
-        self.first_stalls: list[dict[str, float]] = []
-        self.last_stalls: deque[dict[str, float]] = deque(maxlen=LAST)
+        self.first_stalls: list[dict[str, Any]] = []
+        self.last_stalls: deque[dict[str, Any]] = deque(maxlen=LAST)
         self.stalls_total = 0
         self.watchdog: list[dict[str, Any]] = []  # each RPDO-watchdog expiry, with what robot_sim was doing
         self.forgiven: deque[dict[str, Any]] = deque(maxlen=LAST)  # gaps the host's stolen time explains
@@ -79,15 +90,18 @@ class LoopHealth:
         self.frames_read = 0  # realtime: frames read off the buses by the world loop
         self._last_write = time.monotonic()
 
-    def tick(self, k: int, late_s: float, wall_s: float) -> None:
-        """World tick k began late_s after its deadline (wall_s: the deadline on the wall clock)."""
+    def tick(self, k: int, late_s: float, wall_s: float, stamps: list[float] | None = None) -> None:
+        """World tick k began late_s after its deadline (wall_s: the deadline on the wall clock);
+        ``stamps``: the tick before's start and the end of each of its PHASES (monotonic)."""
         self.ticks += 1
         late = max(0.0, late_s)
         self._late.record_value(min(int(late * 1e6), 3_600_000_000))
         self.max_late_s = max(self.max_late_s, late)
         if late > STALL_S:
             self.stalls_total += 1
-            rec = {"wall_s": wall_s, "tick": k, "late_ms": round(1e3 * late, 3)}
+            rec: dict[str, Any] = {"wall_s": wall_s, "tick": k, "late_ms": round(1e3 * late, 3)}
+            if stamps and stamps[0]:
+                rec["prev_tick_ms"] = {n: round(1e3 * (stamps[i + 1] - stamps[i]), 3) for i, n in enumerate(PHASES)}
             (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)
         now = time.monotonic()
         if self.path is not None and now - self._last_write >= WRITE_EVERY_S:
@@ -118,11 +132,12 @@ class LoopHealth:
             "watchdog_forgiven": list(self.forgiven),
         }
 
-    def write(self) -> None:
+    def write(self, now: bool = False) -> None:
+        """The file replaced: by the disk thread, or here when ``now`` (the loop is over)."""
         if self.path is None:
             return
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(
-            json.dumps(self.summary(), indent=1, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x)
-        )
-        os.replace(tmp, self.path)
+        text = json.dumps(self.summary(), indent=1, default=_finite_or_none)
+        if self._disk is not None and not now:
+            self._disk.replace(self.path, text)
+        else:
+            replace_file(self.path, text)

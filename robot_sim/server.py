@@ -37,10 +37,11 @@ import can
 import canopen
 
 from robot_sim.bus_reader import BusReader
+from robot_sim.disk import DiskThread
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.journal import Journal
-from robot_sim.loop_health import LoopHealth, StealClock
+from robot_sim.loop_health import PHASES, LoopHealth, StealClock
 from robot_sim.world import World
 
 END_HOLD_S = 30.0  # realtime: how long the drives stay up after the world's end, waiting for the bench
@@ -98,8 +99,10 @@ class SimServer:
         self.buses: dict[int, _Bus] = {}
         self.hil: dict[int, HilSender] = {}
         self.faults: dict[int, str] = {}
-        self.journal = Journal(journal, sorted(world.robots), opt.range_sectors) if journal is not None else None
-        self.health = LoopHealth(None if journal is None else journal.with_name("robot_sim.json"))
+        # Every file write of the run goes through this thread, never the world loop (robot_sim.disk).
+        self.disk = DiskThread() if journal is not None else None
+        self.journal = Journal(journal, sorted(world.robots), opt.range_sectors, self.disk) if self.disk else None
+        self.health = LoopHealth(None if journal is None else journal.with_name("robot_sim.json"), self.disk)
         self.steal = StealClock()
         self._forgiven: set[tuple[int, int, float]] = set()  # watchdog gaps already forgiven (once each)
         self._stop = threading.Event()
@@ -292,27 +295,38 @@ class SimServer:
         now = time.monotonic()
         start = (math.floor(now / dt) + 1) * dt
         wall0 = time.time() + (start - now)
+        # the tick's start and each phase's end (loop_health.PHASES), kept for a stall's record
+        stamps = [0.0] * (len(PHASES) + 1)
+        clock = time.monotonic
         try:
             for k in range(self.opt.ticks + 1):
                 deadline = start + k * dt
-                if (left := deadline - time.monotonic()) > 0:
+                if (left := deadline - clock()) > 0:
                     time.sleep(left)
-                now = time.monotonic()
-                self.health.tick(k, now - deadline, wall0 + (deadline - start))
+                now = clock()
+                self.health.tick(k, now - deadline, wall0 + (deadline - start), stamps)
+                stamps[0] = now
                 wall = self._serve_buses(now)
+                stamps[1] = clock()
                 self._sample()
+                stamps[2] = clock()
                 self._progress(k)
+                stamps[3] = clock()
                 if k == self.opt.ticks or self._stop.is_set():
                     break
                 self.tick = k
                 for rid in self.hil:
                     self._inject(rid, k)
                     self._send_sensors(rid, k)
+                stamps[4] = clock()
                 self._judge_watchdogs(k, wall)
+                stamps[5] = clock()
                 for bus in self.buses.values():
                     for d in bus.drives:
                         d.apply_to_motor()
+                stamps[6] = clock()
                 self.world.step(dt)
+                stamps[7] = clock()
         finally:
             self.reader = BusReader([b.network for b in self.buses.values()], on_idle=self._beat_realtime)
             self.reader.start()  # the hold after the end: the drives stay up (hold_until_released)
@@ -404,7 +418,9 @@ class SimServer:
             self.journal.close()
             if truth_path is not None:
                 self.journal.write_npz(truth_path, self.faults, self.wall_s)
-        self.health.write()
+        self.health.write(now=True)
+        if self.disk is not None:
+            self.disk.close()
         if self.opt.clock == "realtime" and self.opt.wait_for_go:
             self.hold_until_released()
         for bus in self.buses.values():

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import random
 import tracemalloc
 from pathlib import Path
@@ -18,8 +19,9 @@ from firmware.laws.geometry import Pose
 from firmware.runtime.perf import Perf
 from firmware.runtime.stats import LAST_STALLS, MAX_MISSING, LoopStats
 from hil import build, scenario
+from robot_sim.disk import DiskThread
 from robot_sim.journal import Journal
-from robot_sim.loop_health import LoopHealth
+from robot_sim.loop_health import PHASES, LoopHealth
 
 
 def _tick_firmware(fw, links, k0: int, k1: int) -> None:  # type: ignore[no-untyped-def]
@@ -91,9 +93,11 @@ def test_robot_sims_loop_keeps_nothing_per_tick(tmp_path: Path) -> None:
     sc = scenario.load("square")
     world = build.world(sc)
     ids = sorted(world.robots)
-    journal = Journal(tmp_path / "truth.journal", ids, 72)
-    health = LoopHealth(tmp_path / "robot_sim.json")
+    disk = DiskThread()
+    journal = Journal(tmp_path / "truth.journal", ids, 72, disk)
+    health = LoopHealth(tmp_path / "robot_sim.json", disk)
     rng = random.Random(3)
+    stamps = [0.0] * (len(PHASES) + 1)
 
     def run(k0: int, k1: int) -> None:
         for k in range(k0, k1):
@@ -102,24 +106,32 @@ def test_robot_sims_loop_keeps_nothing_per_tick(tmp_path: Path) -> None:
             world.step(0.01)
             journal.append(world)
             late = 0.006 if k % 20 == 0 else rng.expovariate(1 / 0.0005)
-            health.tick(k, late, 1.0e9 + k * 0.01)
+            health.tick(k, late, 1.0e9 + k * 0.01, stamps)
+            stamps[:] = [k * 0.01 + 1e-4 * i for i in range(len(stamps))]
 
     run(0, 1_000)
     summary_1k = json.dumps(health.summary())
     run(1_000, 85_000)
     tracemalloc.start()
     run(85_000, 90_000)
+    journal.flush()  # what is in flight (JOURNAL_BUF_MAX at most) written at both snapshots
+    assert disk.drain()
     before = tracemalloc.take_snapshot()
     run(90_000, 100_000)
+    journal.flush()
+    assert disk.drain()
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
     grown = sum(s.size_diff for s in after.compare_to(before, "filename") if "/robot_sim/" in str(s.traceback))
     summary_100k = json.dumps(health.summary())
     assert health.ticks == 100_000 and health.stalls_total >= 5000
     assert len(health.summary()["stalls"]) == len(json.loads(summary_1k)["stalls"]) == 50
+    assert health.summary()["stalls"][-1]["prev_tick_ms"] == dict.fromkeys(PHASES, 0.1)  # the tick before's phases
     assert abs(len(summary_100k) - len(summary_1k)) < 0.05 * len(summary_1k)
     assert grown < 16_000, f"robot_sim's objects grew by {grown} bytes over the last 10 000 ticks"
     journal.close()
+    disk.close()
+    assert json.loads((tmp_path / "robot_sim.json").read_text())["ticks"] > 0  # written by the disk thread
     # The truth is on disk, every row of it, and truth.npz is written from the file.
     journal.write_npz(tmp_path / "truth.npz", {}, 1.0)
     import numpy as np
@@ -137,3 +149,58 @@ def test_a_window_of_the_loop_rolls_over_in_place() -> None:
         if k % 100 == 0:
             st.roll_window(k * 0.01)
     assert st.last_window is not None and st.last_window["ticks"] == 6001 and st.window.index == 1  # ticks 0..6000
+
+
+def test_robot_sims_loop_hands_its_files_over_and_never_waits_on_them() -> None:
+    """The world loop is the drives' heartbeat: with the disk thread stuck in a write (here, a pipe
+    nobody reads), handing over a megabyte returns at once; it is all written, in order, when
+    the disk moves again. A file to replace keeps only its newest text."""
+    r, w = os.pipe()
+    disk = DiskThread()
+    sink = os.fdopen(w, "wb", buffering=0)
+    chunks = [bytes([k]) * 100_000 for k in range(10)]
+    for c in chunks:  # the pipe holds 64 kB: the writer is stuck in the first write
+        disk.append(sink, c)
+    assert disk.waits == 0 and not disk.drain(timeout_s=0.0)
+    got = bytearray()
+    with os.fdopen(r, "rb", buffering=0) as src:
+        while len(got) < 1_000_000:
+            got += src.read(1 << 16)
+    assert disk.drain() and bytes(got) == b"".join(chunks)
+    sink.close()
+    disk.close()
+
+
+def test_robot_sims_file_to_replace_keeps_its_newest_text(tmp_path: Path) -> None:
+    disk = DiskThread()
+    for k in range(200):
+        disk.replace(tmp_path / "robot_sim.json", f"text {k}")
+    assert disk.drain()
+    disk.close()
+    assert (tmp_path / "robot_sim.json").read_text() == "text 199" and not list(tmp_path.glob("*.tmp"))
+
+
+def test_the_firmwares_writer_takes_the_tlog_in_order_and_drops_rather_than_wait(tmp_path: Path) -> None:
+    """The firmware's loop hands the tlog's second of records to its statistics writer: with the
+    writer stuck (a pipe nobody reads), the hand-over returns at once, up to APPEND_BACKLOG_MAX;
+    beyond it a batch is dropped and counted, never waited for."""
+    from firmware.runtime.stats_file import APPEND_BACKLOG_MAX, StatsWriter
+
+    r, w = os.pipe()
+    sink = os.fdopen(w, "wb", buffering=0)
+    writer = StatsWriter(tmp_path / "firmware1.json")
+    batch = 100_000
+    kept = [bytes([k]) * batch for k in range(APPEND_BACKLOG_MAX // batch)]
+    for b in kept:
+        writer.append(sink, b)
+    writer.append(sink, b"x" * batch)  # over the backlog: dropped
+    assert writer.dropped_bytes == batch
+    writer.submit('{"loop": {}}')
+    got = bytearray()
+    with os.fdopen(r, "rb", buffering=0) as src:
+        while len(got) < len(kept) * batch:
+            got += src.read(1 << 16)
+    writer.close()
+    sink.close()
+    assert bytes(got) == b"".join(kept)
+    assert json.loads((tmp_path / "firmware1.json").read_text()) == {"loop": {}}

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -88,9 +88,9 @@ class GroundStationLink:
         # .tlog: each message as sent or received, after an 8-byte big-endian time in
         # microseconds, the format pymavlink's tools (mavlogdump, MAVExplorer) read. Written here
         # because pymavlink's own setup_logfile records nothing on UDP links.
-        # Whole records only, gathered and written in one write once a second by the loop's
-        # checkpoint (flush_tlog): a SIGKILL loses at most that second and never leaves half a
-        # record; a write per message cost a system call each.
+        # Whole records only, gathered and handed once a second by the loop's checkpoint to the
+        # statistics writer's thread (take_tlog; firmware.runtime.stats_file): a SIGKILL loses
+        # at most that second and never leaves half a record, and the loop never waits on a file.
         self._tlog = tlog.open("wb", buffering=0) if tlog is not None else None
         self._tlog_pending = bytearray()
         # None: wall-clock stamps (a real robot, realtime); else epoch + control time (lockstep,
@@ -327,6 +327,16 @@ class GroundStationLink:
             snap = self.snapshot()
             for msg_id in due:
                 self.send(STREAMS[msg_id][0](self.mav, snap))
+
+    @property
+    def tlog_file(self) -> BinaryIO | None:
+        return self._tlog
+
+    def take_tlog(self) -> bytes:
+        """The records gathered since the last take, for a writer that is not the loop."""
+        data = bytes(self._tlog_pending)
+        self._tlog_pending.clear()
+        return data
 
     def flush_tlog(self) -> None:
         if self._tlog is not None and self._tlog_pending:

@@ -368,9 +368,9 @@ class Firmware:
         self.stats.roll_window(time.time())
         if self._writer is None:  # made here, in the loop: after the threads were made real-time
             self._writer = StatsWriter(Path(self.cfg.stats))
+        if self.gcs is not None and self.gcs.tlog_file is not None:
+            self._writer.append(self.gcs.tlog_file, self.gcs.take_tlog())
         self._writer.submit(self._stats_json())
-        if self.gcs is not None:
-            self.gcs.flush_tlog()
         self.stats.checkpointed(time.perf_counter() - c0, time.thread_time() - cpu0)
 
     def _stats_json(self) -> str:
@@ -391,6 +391,8 @@ class Firmware:
         loop = self.stats.summary()
         loop["phases"] = self.phases.summary()
         loop["can_frames_read"] = 0 if self.pump is None else self.pump.frames
+        # tlog bytes the writer thread dropped rather than make the loop wait on the disk
+        loop["tlog_dropped_bytes"] = 0 if self._writer is None else self._writer.dropped_bytes
         st: dict[str, object] = {"loop": loop, "zenoh": asdict(self.link.stats)}
         if self.cfg.robot.safety is not None:
             st["safety"] = self.safety.summary(self.cfg.loop.dt_s)

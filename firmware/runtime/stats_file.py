@@ -1,18 +1,26 @@
 """The statistics file, replaced whole every checkpoint (a reader, or a kill, sees the old file or
-the new one, never half of one), written by a thread of its own at normal priority.
+the new one, never half of one), and the ground-station tlog's records of the last second, both
+written by a thread of its own at normal priority: the loop thread never waits on a file.
 
 The loop only hands over the text it made (a few kB, firmware.runtime.stats): the file system's
 part (open, write, rename) cost 0.4-0.6 ms of the loop's time on this project's machines, most of
 it in rename(2), and it releases the interpreter lock throughout, so on another thread it costs
 the loop nothing. The writer holds one pending text at most: if it falls behind (a saturated
-machine starves a normal-priority thread), the newest text replaces the unwritten one.
+machine starves a normal-priority thread), the newest text replaces the unwritten one. Appends
+(the tlog) are written in order; beyond APPEND_BACKLOG_MAX bytes unwritten, a batch is dropped
+and counted (``dropped_bytes``) rather than the loop made to wait for the disk. A write can wait on
+the file system for over a second on this project's machines (robot_sim.disk says when).
 """
 
 from __future__ import annotations
 
 import os
 import threading
+from collections import deque
 from pathlib import Path
+from typing import BinaryIO
+
+APPEND_BACKLOG_MAX = 1 << 20
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -33,6 +41,9 @@ class StatsWriter:
         self._pending: str | None = None
         self._cv = threading.Condition()
         self._closed = False
+        self._appends: deque[tuple[BinaryIO, bytes]] = deque()
+        self._backlog = 0
+        self.dropped_bytes = 0
         self.written = 0
         self.replaced = 0  # texts that a newer one replaced before they were written
         self._thread = threading.Thread(target=self._run, name="stats writer", daemon=True)
@@ -44,6 +55,18 @@ class StatsWriter:
             self._pending = text
             self._cv.notify()
 
+    def append(self, f: BinaryIO, data: bytes) -> None:
+        """``data`` at the end of ``f`` (unbuffered), after what was handed over before."""
+        if not data:
+            return
+        with self._cv:
+            if self._backlog + len(data) > APPEND_BACKLOG_MAX:
+                self.dropped_bytes += len(data)
+                return
+            self._appends.append((f, data))
+            self._backlog += len(data)
+            self._cv.notify()
+
     def _run(self) -> None:
         # Normal scheduling, whatever the loop's: a thread inherits its creator's policy, and the
         # file system must never take a real-time core (firmware.runtime.realtime sets the rest).
@@ -53,16 +76,25 @@ class StatsWriter:
             pass
         while True:
             with self._cv:
-                while self._pending is None and not self._closed:
+                while self._pending is None and not self._appends and not self._closed:
                     self._cv.wait()
+                appends, self._appends = self._appends, deque()
                 text, self._pending = self._pending, None
-                if text is None:
+                if text is None and not appends:
                     return
-            write_atomic(self.path, text)
-            self.written += 1
+            for f, data in appends:
+                view = memoryview(data)
+                while view:
+                    view = view[f.write(view) or 0 :]
+                with self._cv:
+                    self._backlog -= len(data)
+            if text is not None:
+                write_atomic(self.path, text)
+                self.written += 1
 
     def close(self, final: str | None = None) -> None:
-        """Stop the thread; the final text (or the one pending) written here, before returning."""
+        """Stop the thread (the appends handed over written first); the final text (or the one
+        pending) written here, before returning."""
         with self._cv:
             pending, self._pending = self._pending, None
             self._closed = True
