@@ -751,7 +751,7 @@ class Bench:
         if plan is None:
             fate["attribution"] = attribution.fault_cause(
                 why, seen.get("wall_s"), [w for w in self._sim_stats().get("watchdog", []) if w["robot"] == rid],
-                self._firmware_stalls.get(rid, []), self.host,
+                self._firmware_stalls.get(rid, []), self.host, self._sim_stats().get("stalls", []),
             )  # fmt: skip
         return fate
 

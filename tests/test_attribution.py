@@ -1,0 +1,30 @@
+"""Whose a fault was (hil.attribution), on the records the processes keep of themselves."""
+
+from __future__ import annotations
+
+from hil.attribution import fault_cause
+
+# robot_sim's own late world ticks as robot_sim.json keeps them: one wait of 1.18 s, the ticks
+# after it catching up (a one-hour soak, t = 117 s, that lost all four robots)
+SIM_STALLS = [{"wall_s": 593.3977 + 0.01 * k, "tick": 11671 + k, "late_ms": 1177.2 - 10.0 * k} for k in range(3)]
+
+
+def test_a_drive_silent_while_robot_sims_loop_was_stalled_is_the_emulators() -> None:
+    why = "left drive silent: no heartbeat for 0.36 s"
+    got = fault_cause(why, 593.6698, [], [], None, SIM_STALLS)
+    assert got["cause"].startswith("emulator") and got["silent_s"] == 0.36
+    assert 0.25 < got["robot_sim_stalled_s"] <= 0.36
+
+
+def test_a_drive_silent_while_robot_sim_ran_is_the_drives() -> None:
+    why = "left drive silent: no heartbeat for 0.36 s"
+    got = fault_cause(why, 500.0, [], [], None, SIM_STALLS)  # robot_sim's stall was a minute later
+    assert got["cause"] == "drive (silent)" and got["robot_sim_stalled_s"] == 0.0
+
+
+def test_an_rpdo_watchdog_expiry_inside_robot_sims_own_stall_is_the_emulators() -> None:
+    rec = {"robot": 1, "node": 2, "wall_s": 600.0, "gap_s": 0.3, "robot_sim_stalled_s": 0.25, "host_stolen_s": 0.0}
+    got = fault_cause("right drive EMCY 0x8250", 600.01, [rec], [], None)
+    assert got["cause"].startswith("emulator")
+    rec_quiet = rec | {"robot_sim_stalled_s": 0.0}
+    assert fault_cause("right drive EMCY 0x8250", 600.01, [rec_quiet], [], None)["cause"] == "firmware (it sent no RPDO)"
