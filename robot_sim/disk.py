@@ -1,12 +1,13 @@
 """robot_sim's file writes, made by a thread of their own at normal priority, never by the world loop.
 
 The world loop is the drives' heartbeat: while it waits, every emulated drive on every bus falls
-silent and every firmware faults (0.35 s without a heartbeat). A write(2) or rename(2) to a file
-can wait on the file system for as long as it likes (on this project's machines: ext4 mounted
-with ``discard`` in a VM, whose journal commits wait for the disk); a one-hour soak once lost the
-whole fleet at t = 117 s to a 1.18 s wait of robot_sim's loop with its cores idle, the loop then
-writing its journal and its statistics file itself. The loop now only hands bytes over: the
-journal's rows and scans in order (appends), the statistics file whole (the newest text wins).
+silent and every firmware faults (0.35 s without a heartbeat). A write(2) or rename(2) can wait
+on the file system and the block device for as long as they like (here a VM's virtio disk). A
+one-hour soak once lost the whole fleet at t = 117 s to a 1.18 s wait of robot_sim's loop, the
+cores idle and no steal, while that loop wrote its journals and statistics file itself: the
+cause was not proven (the loop's stall records now carry its phase times, loop_health.PHASES),
+but those writes were the only calls in it that can block so long. So the loop only hands bytes
+over: the journal's rows and scans in order (appends), the statistics file whole (newest wins).
 
 Bounded: what is handed over and not yet written is at most PENDING_MAX bytes; beyond that the
 loop waits for the writer (a disk that cannot take 35 kB/s for minutes), counted in ``waits``.

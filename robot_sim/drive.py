@@ -8,7 +8,11 @@ clock in lockstep, on the wall clock in realtime.
 
 The RPDO watchdog judges by when each RPDO *reached the bus socket* (the frame's kernel
 timestamp), not when robot_sim got round to reading it: a gap robot_sim caused by not reading its
-bus (a stall of its own) is not the master's silence, and faults nothing.
+bus (a stall of its own) is not the master's silence, and faults nothing. It counts on the
+monotonic clock, as a drive's own timer does: the stamps are wall-clock time, and the wall clock
+steps (NTP; this project's VM, restored from a snapshot, stepped it 7 s and every drive faulted).
+A frame's age when read is taken from its stamp, bounded by how long ago the bus was last read
+(``read_clock``): it cannot have arrived before that read emptied the socket.
 """
 
 from __future__ import annotations
@@ -70,7 +74,9 @@ class EmulatedDrive:
         self.target_velocity = 0  # [counts/s] as commanded over the RPDO
         self.mode = 0
         self.error_code = 0
-        self.last_rpdo_s = time.time()  # arrival of the latest RPDO (the frame's timestamp, wall clock)
+        self.last_rpdo_s = time.monotonic()  # arrival of the latest RPDO, monotonic clock (module doc)
+        # (wall, monotonic, the longest a frame read now can have waited) of the read under way
+        self.read_clock: tuple[float, float, float] | None = None
         self.rpdo_count = 0
         # The RPDO watchdog starts with the first RPDO in operation enabled (as drives do): the
         # master may enable the drive over SDO some time before its cyclic traffic begins.
@@ -244,10 +250,18 @@ class EmulatedDrive:
                     self._apply_controlword(v)
                 elif f.index == 0x60FF:
                     self.target_velocity = v
-            self.last_rpdo_s = timestamp  # when it arrived (module doc), whenever it is read
+            self.last_rpdo_s = self._arrival(timestamp)  # when it arrived (module doc), whenever it is read
             self.rpdo_count += 1
             self._by_number.append((self.rpdo_count, self._running(), self.target_velocity))
             self._watchdog_armed = self.state == cia402.OPERATION_ENABLED
+
+    def _arrival(self, stamp_wall: float) -> float:
+        """A frame's arrival on the monotonic clock, from its wall-clock stamp (module doc)."""
+        if self.read_clock is None:  # the bus reader thread (start-up, the hold after the end)
+            wall, mono, max_age = time.time(), time.monotonic(), 1.0
+        else:
+            wall, mono, max_age = self.read_clock
+        return mono - min(max(wall - stamp_wall, 0.0), max_age)
 
     # -- 402 ------------------------------------------------------------------------------
     def _apply_controlword(self, cw: int) -> None:
@@ -277,9 +291,9 @@ class EmulatedDrive:
 
     def watchdog_gap(self, now_s: float | None = None) -> float | None:
         """The gap [s] since the last RPDO arrived, if it is past the watchdog time (0x2000, ms)
-        and the watchdog is armed; else None. ``now_s`` is wall-clock time (the frames' stamps
-        are); the caller has read the bus first, so every RPDO that came is counted."""
-        now = time.time() if now_s is None else now_s
+        and the watchdog is armed; else None. ``now_s`` is monotonic time; the caller has read
+        the bus first, so every RPDO that came is counted."""
+        now = time.monotonic() if now_s is None else now_s
         limit_ms = self._watchdog_ms
         with self._lock:
             if self.state != cia402.OPERATION_ENABLED or limit_ms == 0 or not self._watchdog_armed:

@@ -88,6 +88,7 @@ class _Bus:
     answered: int = 0
     answered_at: float = 0.0  # monotonic time the last TPDOs went out
     dead: bool = False
+    read_mono: float | None = None  # realtime: when the world loop last emptied this bus's socket
 
 
 class SimServer:
@@ -104,6 +105,7 @@ class SimServer:
         self.journal = Journal(journal, sorted(world.robots), opt.range_sectors, self.disk) if self.disk else None
         self.health = LoopHealth(None if journal is None else journal.with_name("robot_sim.json"), self.disk)
         self.steal = StealClock()
+        self._mono_to_wall = time.time() - time.monotonic()
         self._forgiven: set[tuple[int, int, float]] = set()  # watchdog gaps already forgiven (once each)
         self._stop = threading.Event()
         self._rng = random.Random(opt.seed)  # lossy-bus draws
@@ -295,6 +297,7 @@ class SimServer:
         now = time.monotonic()
         start = (math.floor(now / dt) + 1) * dt
         wall0 = time.time() + (start - now)
+        self._mono_to_wall = wall0 - start  # fixed for the run: a step of the wall clock moves no deadline
         # the tick's start and each phase's end (loop_health.PHASES), kept for a stall's record
         stamps = [0.0] * (len(PHASES) + 1)
         clock = time.monotonic
@@ -306,7 +309,7 @@ class SimServer:
                 now = clock()
                 self.health.tick(k, now - deadline, wall0 + (deadline - start), stamps)
                 stamps[0] = now
-                wall = self._serve_buses(now)
+                read_at = self._serve_buses(now)
                 stamps[1] = clock()
                 self._sample()
                 stamps[2] = clock()
@@ -319,7 +322,7 @@ class SimServer:
                     self._inject(rid, k)
                     self._send_sensors(rid, k)
                 stamps[4] = clock()
-                self._judge_watchdogs(k, wall)
+                self._judge_watchdogs(k, read_at)
                 stamps[5] = clock()
                 for bus in self.buses.values():
                     for d in bus.drives:
@@ -336,7 +339,7 @@ class SimServer:
         """Everything queued on the robots' buses since the last world tick, in each bus's order:
         RPDOs, and the SYNCs after them, each answered here with both drives' TPDOs (NMT, SDO
         too); then the heartbeats that are due. Returns the wall-clock time by which every frame
-        counted had arrived (what the watchdogs are judged at).
+        counted had arrived (what the watchdogs are judged at), on the monotonic clock.
 
         A SYNC is answered at the world's next tick, not the instant it arrives: the TPDOs carry
         the same values either way (motor and encoder change only when the world steps, after
@@ -345,10 +348,17 @@ class SimServer:
         """
         wall = time.time()
         for bus in self.buses.values():
+            # a frame read now came after the last read that emptied the socket (drive.py's doc)
+            max_age = 1.0 if bus.read_mono is None else now - bus.read_mono + 0.001
+            for d in bus.drives:
+                d.read_clock = (wall, now, max_age)
             n = BusReader.read_all(bus.network.bus, bus.network, DRAIN_MAX)
+            bus.read_mono = now if n < DRAIN_MAX else None
+            for d in bus.drives:
+                d.read_clock = None
             self.health.frames_read += n
         self._beat_realtime(now)
-        return wall
+        return now
 
     def _beat_realtime(self, now: float | None = None) -> float:
         """Realtime heartbeats on the wall clock; returns when the next one is due."""
@@ -356,7 +366,7 @@ class SimServer:
         return min((d.send_heartbeat_at(t) for b in self.buses.values() for d in b.drives), default=float("inf"))
 
     def _judge_watchdogs(self, k: int, now: float) -> None:
-        """Each drive's RPDO watchdog at wall time ``now``, by the arrival times of what was read
+        """Each drive's RPDO watchdog at monotonic time ``now``, by the arrival times of what was read
         by then (every RPDO that came is counted, however late robot_sim read it): an expiry is
         the master's silence, recorded with how much of that gap robot_sim itself was stalled for.
 
@@ -366,6 +376,7 @@ class SimServer:
         host sometimes takes for a quarter of a second (steal time), freezing a firmware that
         did nothing wrong. Every gap forgiven so is counted and listed in robot_sim.json."""
         self.steal.sample(now)
+        wall_now = now + self._mono_to_wall  # the records' wall time, as the stall records have it
         for rid, bus in self.buses.items():
             for d in bus.drives:
                 gap = d.watchdog_gap(now)
@@ -378,16 +389,16 @@ class SimServer:
                         self._forgiven.add(key)
                         self.health.forgiven_total += 1
                         self.health.forgiven.append(
-                            {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": now,
+                            {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": wall_now,
                              "gap_s": round(gap, 4), "host_stolen_s": round(stolen, 4)}
                         )  # fmt: skip
                         if len(self._forgiven) > 64:
                             self._forgiven.clear()
                     continue
                 d.fault(EMCY_RPDO_TIMEOUT)
-                own = self.health.stalled_during(now - gap, now)
+                own = self.health.stalled_during(wall_now - gap, wall_now)
                 self.health.watchdog.append(
-                    {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": now,
+                    {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": wall_now,
                      "gap_s": round(gap, 4), "robot_sim_stalled_s": round(own, 4), "host_stolen_s": round(stolen, 4)}
                 )  # fmt: skip
                 if rid not in self.faults:

@@ -92,9 +92,9 @@ def test_rpdo_watchdog_faults_and_sends_emcy(bench) -> None:
     dm = _enabled(master)
     dm.command(1000)
     time.sleep(0.05)
-    # The watchdog judges by the RPDO's arrival stamp (wall clock), however late it is asked.
-    assert drive.check_watchdog(time.time()) is None
-    gap = drive.check_watchdog(time.time() + 0.2)  # 100 ms watchdog (0x2000) exceeded
+    # The watchdog judges by the RPDO's arrival (its stamp, on the monotonic clock), however late it is asked.
+    assert drive.check_watchdog(time.monotonic()) is None
+    gap = drive.check_watchdog(time.monotonic() + 0.2)  # 100 ms watchdog (0x2000) exceeded
     assert gap is not None and 0.2 < gap < 0.5
     deadline = time.monotonic() + 1.0
     while not dm.emcy_codes and time.monotonic() < deadline:
@@ -110,7 +110,27 @@ def test_rpdo_watchdog_faults_and_sends_emcy(bench) -> None:
 def test_watchdog_waits_for_the_first_rpdo(bench) -> None:
     slave, master, drive, motor = bench
     _enabled(master)
-    assert drive.check_watchdog(time.time() + 10.0) is None
+    assert drive.check_watchdog(time.monotonic() + 10.0) is None
+
+
+def test_a_step_of_the_wall_clock_faults_no_drive(bench) -> None:
+    """The frames' stamps are wall-clock time; the wall clock steps (a VM restored from a snapshot
+    stepped it 7 s on this project's machine, and every drive of a fleet faulted). An RPDO read
+    just after such a step looks 7 s old by its stamp: its age is bounded by when its bus was last
+    emptied, and the watchdog counts on the monotonic clock."""
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    dm.command(1000)
+    time.sleep(0.05)
+    n = drive.rpdo_count
+    mono = time.monotonic()
+    drive.read_clock = (time.time() + 7.0, mono, 0.011)  # the wall clock stepped 7 s; the bus was read 11 ms ago
+    cob = 0x200 + drive.node_id
+    slave.notify(cob, bytearray(struct.pack("<Hi", 0x000F, 1000)), time.time())  # as the world loop reads it
+    drive.read_clock = None
+    assert drive.rpdo_count == n + 1
+    assert drive.check_watchdog(mono + 0.05) is None  # 61 ms since it arrived: within the 100 ms
+    assert drive.check_watchdog(mono + 0.2) is not None  # and the watchdog still runs
 
 
 def test_heartbeat_stops_when_the_drive_goes(bench) -> None:
@@ -245,3 +265,18 @@ def test_identity_and_device_objects_a_master_reads(bench) -> None:
     assert node.sdo[0x1008].raw == "cf-wheel-drive"  # segmented SDO upload
     assert node.sdo[0x1005].raw == 0x80 and node.sdo[0x1018][1].raw == 0x0CF1
     assert node.sdo[0x6502].raw == 0x04
+
+
+def test_the_masters_heartbeat_age_counts_on_the_monotonic_clock(bench) -> None:
+    """The firmware's heartbeat consumer: a heartbeat whose wall-clock stamp looks 7 s old (the wall
+    clock stepped after it came) is seen as just arrived, within the loop's tick; its age then
+    grows with the monotonic clock, whatever the wall clock does."""
+    from firmware.io.drive_master import HEARTBEAT_SEEN_AGE_MAX_S
+
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    dm.node.nmt.timestamp = time.time() - 7.0
+    assert dm.heartbeat_age_s <= HEARTBEAT_SEEN_AGE_MAX_S + 0.05
+    dm.node.nmt.timestamp = time.time()  # a new one
+    first = dm.heartbeat_age_s
+    assert 0.0 <= first < 0.05 and dm.heartbeat_age_s >= first  # the same heartbeat: only older

@@ -39,6 +39,8 @@ SDO_TIMEOUT_S = 10.0  # each 402 step must be reflected in the statusword within
 SDO_QUEUE_MAX = 16  # an SDO transfer waits for one response at a time
 EMCY_KEPT = 32  # the newest EMCYs are what a fault report needs
 
+HEARTBEAT_SEEN_AGE_MAX_S = 0.1  # a heartbeat is seen within a tick of its arrival, a stall aside
+
 
 class DriveError(RuntimeError):
     pass
@@ -148,6 +150,7 @@ class DriveMaster:
         self._tpdo_layouts: dict[int, tuple[struct.Struct, list[int]]] = {}  # id(PdoMap) -> its layout
         self._heartbeat_seen: float | None = None  # lockstep: the last heartbeat's receive stamp
         self._heartbeat_t = float("-inf")  # and the control time of the tick that saw it
+        self._heartbeat_mono = float("-inf")  # realtime: the latest heartbeat's arrival, monotonic clock
         self.network = network
         self.pump: BusPump | None = None  # set once the loop reads the bus itself
 
@@ -264,9 +267,21 @@ class DriveMaster:
 
     @property
     def heartbeat_age_s(self) -> float:
-        """Seconds since the drive's last heartbeat (inf before the first)."""
+        """Seconds since the drive's last heartbeat (inf before the first), on the monotonic clock.
+
+        A frame's stamp is wall-clock time (SocketCAN's, canopen's), and the wall clock steps (NTP;
+        a VM restored from a snapshot stepped it 7 s here once, and every drive of the fleet
+        looked silent). So a new heartbeat's age is read off its stamp once, when the loop first
+        sees it (at most HEARTBEAT_SEEN_AGE_MAX_S: the loop reads its bus every tick), and from
+        then on the monotonic clock counts."""
         ts = self.node.nmt.timestamp
-        return float("inf") if ts is None else time.time() - ts
+        if ts is None:
+            return float("inf")
+        now = time.monotonic()
+        if ts != self._heartbeat_seen:
+            self._heartbeat_seen = ts
+            self._heartbeat_mono = now - min(max(time.time() - ts, 0.0), HEARTBEAT_SEEN_AGE_MAX_S)
+        return now - self._heartbeat_mono
 
     @property
     def operation_enabled(self) -> bool:
