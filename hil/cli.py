@@ -786,8 +786,8 @@ def cmd_soak(a: argparse.Namespace) -> int:
     v = doc["verdicts"]
     t = Table(title=f"fleet soak: {sc.name}, {sc.duration_s / 60:.0f} min realtime, {len(doc['samples'])} samples")
     t.add_column("process")
-    t.add_column("RSS at reference \\[MiB]", justify="right")
-    t.add_column("RSS at end \\[MiB]", justify="right")
+    t.add_column("RssAnon at reference \\[MiB]", justify="right")
+    t.add_column("at end \\[MiB]", justify="right")
     t.add_column("flat", justify="right")
     for proc, r in (v.get("rss") or {}).items():
         t.add_row(proc, f"{r['reference_mib']:.1f}", f"{r['end_mib']:.1f}", "yes" if r["flat"] else "NO")

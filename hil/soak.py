@@ -35,6 +35,13 @@ def rss_mib(pid: int) -> float | None:
     return resources.status_mib(pid, "VmRSS")
 
 
+def anon_mib(pid: int) -> float | None:
+    """Anonymous resident memory (RssAnon): what a leak grows. VmRSS also counts file pages a
+    process maps, such as robot_sim mapping its hour of journal to write truth.npz at the end
+    (91 -> 176 MiB in the last sample of a soak, gone with the process)."""
+    return resources.status_mib(pid, "RssAnon")
+
+
 @dataclass
 class Sampler:
     """Samples a running Bench from its supervision loop (on_progress, every 0.2 s)."""
@@ -75,6 +82,7 @@ class Sampler:
             prev = self._cpu.get(pid)
             s["processes"][name] = {
                 "rss_mib": rss_mib(pid),
+                "anon_mib": anon_mib(pid),
                 "cpu_pct": None if cpu is None or prev is None else round(100.0 * (cpu - prev) / span, 2),
             }
             if cpu is not None:
@@ -149,7 +157,8 @@ def verdicts(samples: list[dict[str, Any]]) -> dict[str, Any]:
     end = samples[-1]
     rss: dict[str, Any] = {}
     for name, p in end["processes"].items():
-        a, b = (ref["processes"].get(name) or {}).get("rss_mib"), p.get("rss_mib")
+        key = "anon_mib" if p.get("anon_mib") is not None else "rss_mib"  # older soak.json: VmRSS only
+        a, b = (ref["processes"].get(name) or {}).get(key), p.get(key)
         if a is not None and b is not None:
             rss[name] = {
                 "reference_mib": round(a, 2),
@@ -196,6 +205,7 @@ def write_csv(samples: list[dict[str, Any]], path: Path) -> None:
                 "uptime_s",
                 "who",
                 "rss_mib",
+                "anon_mib",
                 "cpu_pct",
                 "ticks",
                 "overruns",
@@ -206,14 +216,14 @@ def write_csv(samples: list[dict[str, Any]], path: Path) -> None:
         )
         for s in samples:
             for name, p in s["processes"].items():
-                w.writerow([s["uptime_s"], name, p["rss_mib"], p["cpu_pct"], "", "", "", "", ""])
+                w.writerow([s["uptime_s"], name, p["rss_mib"], p.get("anon_mib"), p["cpu_pct"], "", "", "", "", ""])
             for rid, lp in s["loops"].items():
                 win = lp.get("window") or {}
                 ms = [
                     None if win.get(k) is None else round(1e3 * win[k], 4)
                     for k in ("period_error_p99_s", "compute_p99_s", "checkpoint_p99_s")
                 ]
-                w.writerow([s["uptime_s"], f"robot {rid}", "", "", win.get("ticks"), win.get("overruns"), *ms])
+                w.writerow([s["uptime_s"], f"robot {rid}", "", "", "", win.get("ticks"), win.get("overruns"), *ms])
 
 
 def plot(doc: dict[str, Any], path: Path) -> None:
@@ -224,11 +234,12 @@ def plot(doc: dict[str, Any], path: Path) -> None:
 
     samples = doc["samples"]
     t = [s["uptime_s"] / 60.0 for s in samples]
+    mem = "anon_mib" if any(p.get("anon_mib") is not None for p in samples[-1]["processes"].values()) else "rss_mib"
     fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     ax = axes[0]
     for name in samples[-1]["processes"]:
-        ax.plot(t, [(s["processes"].get(name) or {}).get("rss_mib") for s in samples], marker=".", label=name)
-    ax.set_ylabel("resident memory [MiB]")
+        ax.plot(t, [(s["processes"].get(name) or {}).get(mem) for s in samples], marker=".", label=name)
+    ax.set_ylabel("anonymous resident\nmemory (RssAnon) [MiB]" if mem == "anon_mib" else "resident memory (VmRSS) [MiB]")
     ax.set_title(f"fleet soak: {doc['scenario']}, {doc['duration_s'] / 60:.0f} min realtime")
     ax.legend(fontsize=7, ncol=3)
     for rid in samples[-1]["loops"]:

@@ -1,0 +1,45 @@
+"""`fleet soak`'s verdicts (hil.soak), on samples shaped as the soak takes them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from hil import soak
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _sample(minute: float, anon: float, rss: float, ckpt_s: float) -> dict:
+    win = {"ticks": 6000, "overruns": 0, "checkpoint_p99_s": ckpt_s, "period_error_p99_s": 1e-4}
+    return {
+        "uptime_s": 60.0 * minute,
+        "processes": {"robot_sim": {"rss_mib": rss, "anon_mib": anon, "cpu_pct": 12.0}},
+        "loops": {"1": {"ticks": int(6000 * minute), "overruns": 1, "fault": None, "window": win}},
+        "robot_sim": {},
+    }
+
+
+def test_memory_is_judged_by_what_a_leak_grows_against_the_fifth_minute() -> None:
+    # robot_sim maps its journal at the end (VmRSS 91 -> 176 MiB): file pages, not a leak
+    samples = [_sample(m, 60.0, 91.0, 0.0006) for m in range(1, 60)] + [_sample(60, 60.2, 176.0, 0.0006)]
+    v = soak.verdicts(samples)
+    assert v["reference_uptime_s"] == 300.0 and v["rss"]["robot_sim"]["growth_mib"] == 0.2 and v["rss_flat"]
+    assert v["loops"]["1"] == {"ticks": 360000, "overruns": 1, "overrun_pct": 0.0003, "fault": None}
+    leaking = samples[:-1] + [_sample(60, 66.0, 97.0, 0.0006)]
+    assert not soak.verdicts(leaking)["rss_flat"]
+
+
+def test_a_checkpoint_that_grows_with_uptime_is_not_flat() -> None:
+    samples = [_sample(m, 60.0, 91.0, 0.0006 * (1 + m / 10)) for m in range(1, 61)]
+    v = soak.verdicts(samples)
+    assert v["checkpoint"]["1"]["first_p99_ms"] == 0.66 and not v["checkpoint_flat"]
+    assert soak.verdicts([_sample(m, 60.0, 91.0, 0.0006) for m in range(1, 61)])["checkpoint_flat"]
+
+
+def test_fleet_soak_refuses_bad_input_before_anything_runs() -> None:
+    for args in (["--runs", "0"], ["--sample-every", "0"], ["--duration", "-5"], ["no-such-scenario"]):
+        p = subprocess.run([sys.executable, "-m", "hil.cli", "soak", *args], capture_output=True, text=True, cwd=REPO)
+        assert p.returncode == 2, (args, p.stdout, p.stderr)
+        assert "error" in p.stderr.lower()
