@@ -88,9 +88,11 @@ def test_sigkill_of_a_firmware_the_can_listener_and_robot_sim(tmp_path: Path) ->
     assert rep["can_listener"].startswith("died")
     for rid in (1, 2, 3, 4):
         assert kills["listener"] - 1.0 <= _last_can_stamp(tmp_path / "can" / f"robot{rid}.log") <= kills["listener"] + 0.5
-    # the killed firmware: its tlog to within a second of its death, and its last statistics
+    # the killed firmware: its tlog to within a checkpoint (1 s) of its death, plus the 0.1 s
+    # between two of its fastest stream's records and the few ms its writer's thread takes to
+    # write a checkpoint's batch (a kill inside them loses that batch too); its last statistics
     died = next(c.marks["kill"] for c in bench.children if c.robot == 2)
-    assert died["wall_s"] - 1.0 <= _last_tlog_stamp(tmp_path / "mavlink" / "robot2.tlog") <= died["wall_s"] + 0.1
+    assert died["wall_s"] - 1.15 <= _last_tlog_stamp(tmp_path / "mavlink" / "robot2.tlog") <= died["wall_s"] + 0.1
     st = json.loads((tmp_path / "firmware2.json").read_text())
     assert 200 <= st["loop"]["ticks"] <= 300  # checkpointed about 1 s before the kill at tick 300
     assert rep["fates"]["robots"]["2"]["fate"] == "killed (planned)"

@@ -259,3 +259,29 @@ def test_fleet_gcs_interactive_prompt_reports_errors_and_quits() -> None:
     assert r.returncode == 0
     assert "robot 9 not heard" in r.stderr and "usage: mode ROBOT" in r.stderr and "unknown action 'bogus'" in r.stderr
     assert r.stdout.count("sysid") == 4  # the (empty) vehicle table before each prompt
+
+
+def test_a_realtime_tlog_goes_to_its_sink_whole_and_in_order_never_written_by_the_loop(tmp_path) -> None:
+    """A realtime link with a sink (the firmware's statistics writer) never writes its tlog on the
+    loop's thread, not even past the 64 kB it gathers between two hand-overs; what the sink got,
+    then what close wrote, is every record in order, as pymavlink reads it."""
+    from pymavlink import mavutil
+
+    (port,) = free_ports(1)
+    tlog = tmp_path / "robot1.tlog"
+    link = GroundStationLink(1, "127.0.0.1", port, ConsensusGains(), tlog=tlog)
+    handed: list[tuple[object, bytes]] = []
+    link.tlog_to(lambda f, data: handed.append((f, data)))
+    for k in range(6000):  # 29 bytes a record: 174 kB, over TLOG_PENDING_MAX twice
+        link.send(link.mav.heartbeat_encode(M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_GENERIC, 0, k, 0))
+    assert tlog.stat().st_size == 0 and len(handed) >= 2
+    link.flush_tlog()
+    for f, data in handed:  # the sink's writer writes what it was handed, in order
+        f.write(data)
+    link.send(link.mav.heartbeat_encode(M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_GENERIC, 0, 6000, 0))
+    link.close()  # the sink is dropped at close: the last record written by the link itself
+    mlog = mavutil.mavlink_connection(str(tlog))
+    seen = []
+    while (m := mlog.recv_match(type="HEARTBEAT")) is not None:
+        seen.append(m.custom_mode)
+    assert seen == list(range(6001))

@@ -16,6 +16,7 @@ Frames: ENU inside, NED on this wire.
 from __future__ import annotations
 
 import math
+import os
 import socket
 import struct
 import time
@@ -44,6 +45,13 @@ _DEFAULT_DATUM = Datum(*DEFAULT_DATUM)
 POLL_MAX = 32  # datagrams handled per tick at most; a ground station sends a few a second
 M = mavlink  # short name for the many message ids below
 _XY_IGNORED = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+
+
+def _write_all(f: BinaryIO, data: bytes | bytearray) -> None:
+    """All of ``data`` to an unbuffered file (write(2) may take part of it)."""
+    view, fd = memoryview(data), f.fileno()
+    while view:
+        view = view[os.write(fd, view) :]
 
 
 def _ned_to_enu(north: float, east: float) -> tuple[float, float]:
@@ -88,11 +96,13 @@ class GroundStationLink:
         # .tlog: each message as sent or received, after an 8-byte big-endian time in
         # microseconds, the format pymavlink's tools (mavlogdump, MAVExplorer) read. Written here
         # because pymavlink's own setup_logfile records nothing on UDP links.
-        # Whole records only, gathered and handed once a second by the loop's checkpoint to the
-        # statistics writer's thread (take_tlog; firmware.runtime.stats_file): a SIGKILL loses
-        # at most that second and never leaves half a record, and the loop never waits on a file.
+        # Whole records only, gathered and handed once a second by the loop's checkpoint to a
+        # sink (tlog_to: the statistics writer's thread, firmware.runtime.stats_file): a SIGKILL
+        # loses at most that second and never leaves half a record, and the loop never waits on
+        # a file. Without a sink (no statistics file) the link writes them itself.
         self._tlog = tlog.open("wb", buffering=0) if tlog is not None else None
         self._tlog_pending = bytearray()
+        self._tlog_sink: Callable[[BinaryIO, bytes], None] | None = None
         # None: wall-clock stamps (a real robot, realtime); else epoch + control time (lockstep,
         # where the control time is the run's time and the wall's is meaningless).
         self._tlog_epoch_s = tlog_epoch_s
@@ -328,23 +338,24 @@ class GroundStationLink:
             for msg_id in due:
                 self.send(STREAMS[msg_id][0](self.mav, snap))
 
-    @property
-    def tlog_file(self) -> BinaryIO | None:
-        return self._tlog
-
-    def take_tlog(self) -> bytes:
-        """The records gathered since the last take, for a writer that is not the loop."""
-        data = bytes(self._tlog_pending)
-        self._tlog_pending.clear()
-        return data
+    def tlog_to(self, sink: Callable[[BinaryIO, bytes], None] | None) -> None:
+        """Hand the tlog's records to ``sink(file, data)`` from now on (a writer that is not the
+        loop, which must keep them in order); None: write them here again."""
+        self._tlog_sink = sink
 
     def flush_tlog(self) -> None:
-        if self._tlog is not None and self._tlog_pending:
-            self._tlog.write(self._tlog_pending)
-            self._tlog_pending.clear()
+        if self._tlog is None or not self._tlog_pending:
+            return
+        # Lockstep stamps write through (see _log); realtime ones go to the sink if there is one.
+        if self._tlog_sink is not None and self._tlog_epoch_s is None:
+            self._tlog_sink(self._tlog, bytes(self._tlog_pending))
+        else:
+            _write_all(self._tlog, self._tlog_pending)
+        self._tlog_pending.clear()
 
     def close(self) -> None:
         self.sock.close()
+        self._tlog_sink = None  # the sink's writer is closed before the links are
         if self._tlog is not None:
             self.flush_tlog()
             self._tlog.close()

@@ -368,8 +368,10 @@ class Firmware:
         self.stats.roll_window(time.time())
         if self._writer is None:  # made here, in the loop: after the threads were made real-time
             self._writer = StatsWriter(Path(self.cfg.stats))
-        if self.gcs is not None and self.gcs.tlog_file is not None:
-            self._writer.append(self.gcs.tlog_file, self.gcs.take_tlog())
+            if self.gcs is not None:
+                self.gcs.tlog_to(self._writer.append)
+        if self.gcs is not None:
+            self.gcs.flush_tlog()
         self._writer.submit(self._stats_json())
         self.stats.checkpointed(time.perf_counter() - c0, time.thread_time() - cpu0)
 

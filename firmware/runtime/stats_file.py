@@ -23,13 +23,17 @@ from typing import BinaryIO
 APPEND_BACKLOG_MAX = 1 << 20
 
 
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:  # write(2) may take part of it
+        view = view[os.write(fd, view) :]
+
+
 def write_atomic(path: Path, text: str) -> None:
     tmp = f"{path}.tmp"
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
-        data = text.encode()
-        while data:
-            data = data[os.write(fd, data) :]
+        _write_all(fd, text.encode())
     finally:
         os.close(fd)
     os.replace(tmp, path)
@@ -83,9 +87,7 @@ class StatsWriter:
                 if text is None and not appends:
                     return
             for f, data in appends:
-                view = memoryview(data)
-                while view:
-                    view = view[f.write(view) or 0 :]
+                _write_all(f.fileno(), data)
                 with self._cv:
                     self._backlog -= len(data)
             if text is not None:
