@@ -18,6 +18,8 @@ from firmware.runtime import config as fwcfg
 from hil.scenario import Physical, RobotSpec, Scenario
 from robot_sim.drive import EDS_PATH
 from robot_sim.motor import MotorParams
+from robot_sim.server import RobotWiring, SimOptions
+from robot_sim.spec import SimSpec
 from robot_sim.world import BodyParams, Obstacle, SimRobot, World
 
 # CANopen node ids of each robot's two wheel drives: the firmware's config and robot_sim's spec
@@ -223,3 +225,24 @@ def world(sc: Scenario) -> World:
         )
         robots[r.id] = SimRobot(r.id, BodyParams(p.wheel_base_m, p.radius_m, motor), *r.pose)
     return World(robots, [Obstacle(o.center[0], o.center[1], o.radius) for o in sc.obstacles])
+
+
+def sim_spec(
+    sc: Scenario,
+    clock: str,
+    wiring: list[RobotWiring],
+    truth: Path,
+    faults: list[tuple[int, int, int, str, int, float]],
+) -> SimSpec:
+    """robot_sim's whole input for a run of ``sc`` (robot_sim.spec: the world in its own terms)."""
+    opt = SimOptions(
+        clock=clock,
+        dt_s=sc.dt_s,
+        ticks=sc.ticks,
+        range_sectors=sc.sensors.range_sectors,
+        range_max_m=sc.sensors.range_max_m,
+        scan_every=scan_every(sc),
+        wait_for_go=clock == "realtime",
+        faults=tuple(faults),
+    )
+    return SimSpec(world(sc), wiring, opt, truth)

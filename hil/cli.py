@@ -578,12 +578,6 @@ def cmd_gcs(a: argparse.Namespace) -> int:
     return gcs_cli.main(a.connect, _signing_key(a.signing_key_file), a.wait, a.action, _fleet_secret(a.signing_secret_file))
 
 
-def cmd_robot_sim(a: argparse.Namespace) -> int:
-    from hil.processes import run_robot_sim
-
-    return run_robot_sim(Path(a.spec))
-
-
 def cmd_vcan(a: argparse.Namespace) -> int:
     from hil.buses import BusError, vcan_down, vcan_up
 
@@ -998,9 +992,6 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--address", action="append", help="ID=ADDR[,ADDR...]: where robot ID is reached (default 127.0.0.1)")
     s.add_argument("--router", action="append", help="K=ADDR[,ADDR...]: also a zenoh router k's certificate, at these addresses")
     s.set_defaults(func=cmd_keys)
-    s = sub.add_parser("robot-sim", help="the simulated hardware process (started by `fleet run`)")
-    s.add_argument("--spec", required=True)
-    s.set_defaults(func=cmd_robot_sim)
     s = sub.add_parser("vcan", help="create or delete SocketCAN vcan links (needs root and the vcan module)")
     s.add_argument("action", choices=("up", "down"))
     s.add_argument("count", type=int, nargs="?", default=4)

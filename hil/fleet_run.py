@@ -42,11 +42,14 @@ from hil import (
     run_mcap,
 )
 from hil.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config, phase_of
+from hil.build import sim_spec as build_sim_spec
 from hil.buses import BusError, resolve
 from hil.hosts import Host, HostNetwork, check_can_make_hosts, placement
 from hil.recording import Recording
 from hil.scenario import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
 from hil.udp_relay import UdpRelay
+from robot_sim.server import RobotWiring
+from robot_sim.spec import dump as dump_sim_spec
 
 # Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
 # right they run at normal priority. Realtime: the firmwares above the simulated hardware. On a
@@ -358,25 +361,16 @@ class Bench:
             self._start_hosts(zenoh_ports)
         else:
             self._make_keys()
-        spec = {
-            "scenario": self.scenario_arg,
-            "duration_s": self.sc.duration_s,  # the command line's --duration over the file's
-            "clock": self.clock,
-            "truth": str(self.out / "truth.npz"),
-            "robots": [
-                {"robot_id": rid, "can_interface": b.interface, "can_channel": b.channel, "hil_host": self._rig_addr(rid),
-                 "hil_port": hil_ports[rid], "left_node": LEFT_NODE, "right_node": RIGHT_NODE}
-                for rid, b in zip(self.ids, self.buses)
-            ],
-            "faults": sim_faults(self.sc),
-        }  # fmt: skip
-        (self.out / "sim-spec.json").write_text(json.dumps(spec, indent=1))
+        wiring = [RobotWiring(rid, b.interface, b.channel, self._rig_addr(rid), hil_ports[rid], LEFT_NODE, RIGHT_NODE)
+                  for rid, b in zip(self.ids, self.buses)]  # fmt: skip
+        dump_sim_spec(build_sim_spec(self.sc, self.clock, wiring, self.out / "truth.npz", sim_faults(self.sc)),
+                      self.out / "sim-spec.json")  # fmt: skip
         if self.record:
             # Before robot_sim starts: in lockstep the world runs as soon as the firmwares do (it
             # waits for no "go"), and a short run can be over before the bench gets that far.
             self._open_recording()
         sim = self._spawn(
-            "robot_sim", ["-m", "hil.cli", "robot-sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock],
+            "robot_sim", ["-m", "robot_sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock],
             clock=fates.SimClock(),
         )  # fmt: skip
         self.sim = sim

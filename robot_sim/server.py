@@ -459,7 +459,3 @@ def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: 
     finally:
         server.close(truth_path)
     return 0
-
-
-if __name__ == "__main__":  # pragma: no cover - started through hil
-    sys.exit("start robot_sim through `fleet run` (hil builds the world from the scenario)")
