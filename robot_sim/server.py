@@ -293,7 +293,7 @@ class SimServer:
             sys.stdin.readline()
         self.reader.stop()  # from here this thread serves the buses itself
         # The world ticks on the machine's grid of dt (phase 0 of the monotonic clock), the bench
-        # gives each firmware its own phase after it (hil.build.phase_of): no two of them wake at once.
+        # gives each firmware its own phase after it (hil.scenario.build.phase_of): no two of them wake at once.
         now = time.monotonic()
         start = (math.floor(now / dt) + 1) * dt
         wall0 = time.time() + (start - now)
@@ -344,7 +344,7 @@ class SimServer:
         A SYNC is answered at the world's next tick, not the instant it arrives: the TPDOs carry
         the same values either way (motor and encoder change only when the world steps, after
         this), the firmware reads them at its own next tick, which the phases put after this one
-        (hil.build.phase_of), and robot_sim wakes once a tick instead of once per robot more.
+        (hil.scenario.build.phase_of), and robot_sim wakes once a tick instead of once per robot more.
         """
         wall = time.time()
         for bus in self.buses.values():

@@ -3,7 +3,7 @@ the world (every robot's body, motors and start pose; the obstacles), each robot
 CAN bus, drive node ids, MAVLink HIL port), the clock and the faults robot_sim plays itself.
 
 A JSON document (docs/robot-sim.md), written by whoever builds the world — the bench builds it
-from a scenario (hil.build.sim_spec) — and read here with every field checked: robot_sim knows no
+from a scenario (hil.scenario.build.sim_spec) — and read here with every field checked: robot_sim knows no
 scenario schema and imports nothing of the bench. ``dump(load(doc))`` gives ``doc`` back.
 """
 

@@ -16,7 +16,7 @@ def pytest_configure(config: pytest.Config) -> None:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Without SocketCAN on this kernel the vcan tests are not collected here: test_vcan.py's
     VM test runs them inside a VM that has it (deselected, not skipped: they do run)."""
-    from hil.buses import kernel_has_socketcan
+    from hil.canbus.buses import kernel_has_socketcan
 
     if kernel_has_socketcan():
         return

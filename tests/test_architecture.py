@@ -1,6 +1,7 @@
-"""The import rules of docs/architecture.md §1, read from the source: what a folder name promises
-(laws and the tick have no clock and no I/O; firmware and robot_sim never import each other, nor
-the bench)."""
+"""The import rules of docs/architecture.md §1 and §2.1, read from the source: what a folder name
+promises (laws and the tick have no clock and no I/O; firmware and robot_sim never import each
+other, nor the bench; the bench's layers import one way; no module takes another's private
+names)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ ALLOWED = {
     "robot_sim": ("robot_sim",),
 }
 PURE = ("firmware.laws", "firmware.control", "firmware.wire")
+# The bench's layers, lowest first: each may import its own, those below it, firmware and robot_sim.
+HIL_LAYERS = ("scenario", "engine", "canbus", "net", "record", "gcs", "vm", "run", "perf", "cli")
 
 
 def _modules(top: str) -> list[tuple[str, Path]]:
@@ -61,3 +64,32 @@ def test_import_rules(module: str, path: Path) -> None:
     if pkg in PURE:
         roots = {n.split(".")[0] for n in _imports(path)}
         assert not roots & IO_AND_CLOCKS, f"{module} is pure but imports {sorted(roots & IO_AND_CLOCKS)}"
+
+
+def _hil_layer(module: str) -> int:
+    parts = module.split(".")
+    assert len(parts) >= 2 and parts[1] in HIL_LAYERS, f"{module}: every hil module lives in one of {HIL_LAYERS}"
+    return HIL_LAYERS.index(parts[1])
+
+
+@pytest.mark.parametrize("module, path", [m for m in _modules("hil") if m[0] != "hil"], ids=lambda x: str(x))
+def test_hil_layers_import_one_way(module: str, path: Path) -> None:
+    mine = _hil_layer(module)
+    up = {n for n in _imports(path) if n.startswith("hil.") and _hil_layer(n) > mine}
+    assert not up, f"{module} ({HIL_LAYERS[mine]}) imports from layers above it: {sorted(up)}"
+
+
+@pytest.mark.parametrize("module, path", _modules("firmware") + _modules("robot_sim") + _modules("hil"), ids=lambda x: str(x))
+def test_no_module_imports_anothers_private_names(module: str, path: Path) -> None:
+    taken = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("firmware", "robot_sim", "hil"):
+            taken += [f"{node.module}.{a.name}" for a in node.names if a.name.startswith("_")]
+    assert not taken, f"{module} imports private names: {taken}"
+
+
+def test_the_layer_rules_catch_an_upward_import(tmp_path: Path) -> None:
+    """The rule itself, on a module that breaks it: the reference engine reaching for the run."""
+    bad = tmp_path / "bad.py"
+    bad.write_text("from hil.run.fleet_run import Bench\n")
+    assert any(_hil_layer(n) > _hil_layer("hil.engine.reference") for n in _imports(bad) if n.startswith("hil."))

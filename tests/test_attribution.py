@@ -1,8 +1,8 @@
-"""Whose a fault was (hil.attribution), on the records the processes keep of themselves."""
+"""Whose a fault was (hil.run.attribution), on the records the processes keep of themselves."""
 
 from __future__ import annotations
 
-from hil.attribution import fault_cause
+from hil.run.attribution import fault_cause
 
 # robot_sim's own late world ticks as robot_sim.json keeps them: one wait of 1.18 s, the ticks
 # after it catching up (a one-hour soak, t = 117 s, that lost all four robots)

@@ -18,13 +18,15 @@ import can
 import pytest
 from pymavlink import mavutil
 
-from hil import fleet_run, mcap_read, scenario
+from hil import scenario
+from hil.record import mcap_read
+from hil.run import fleet_run
 
 pytestmark = pytest.mark.fleet
 
 
 def _square(tmp_path: Path, duration_s: float, extra: str = "") -> Path:
-    text = resources.files("hil.scenarios").joinpath("square.toml").read_text()
+    text = resources.files("hil.scenario.builtins").joinpath("square.toml").read_text()
     path = tmp_path / "sq.toml"
     path.write_text(text.replace("duration_s = 130.0", f"duration_s = {duration_s}") + extra)
     return path

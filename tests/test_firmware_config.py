@@ -13,7 +13,7 @@ import pytest
 
 from firmware.runtime.config import ConfigError, load, parse
 from hil import scenario
-from hil.build import Wiring, firmware_config, robot_config
+from hil.scenario.build import Wiring, firmware_config, robot_config
 
 BENCH_ONLY = ("hil", "robot_sim", "matplotlib", "rich", "scipy")
 

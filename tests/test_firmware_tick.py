@@ -19,7 +19,7 @@ from firmware.runtime.config import parse
 from firmware.runtime.process import Firmware, Links
 from firmware.wire.neighbour_state import RobotState
 from hil import scenario
-from hil.build import Wiring, firmware_config
+from hil.scenario.build import Wiring, firmware_config
 
 ENABLED = 0x0237  # statusword: operation enabled, remote
 
@@ -209,7 +209,8 @@ def test_the_next_ticks_sync_follows_this_ticks_rpdos_and_the_last_tick_sends_no
 
 def test_deadlines_sit_on_the_machines_grid_at_the_robots_phase() -> None:
     from firmware.runtime.clocks import first_deadline
-    from hil import build, scenario
+    from hil import scenario
+    from hil.scenario import build
 
     assert first_deadline(100.0031, 0.01, 0.002) == pytest.approx(100.012)
     assert first_deadline(100.012, 0.01, 0.002) == pytest.approx(100.022)  # strictly after now

@@ -14,14 +14,16 @@ import can
 import numpy as np
 import pytest
 
-from hil import engine_sim, fates, fleet_run, metrics, scenario
+from hil import scenario
+from hil.engine import fates, metrics, reference
+from hil.run import fleet_run
 
 pytestmark = pytest.mark.fleet
 
 
 def _sim_metrics(name: str) -> dict:
     sc = scenario.load(name)
-    return metrics.compute(sc, engine_sim.run(sc))
+    return metrics.compute(sc, reference.run(sc))
 
 
 def _run(name: str, out: Path, clock: str, transport: str = "auto") -> dict:
@@ -141,7 +143,7 @@ def test_a_silent_drive_faults_the_robot(tmp_path: Path) -> None:
 
 
 def test_vcan_command_reports_a_kernel_without_can() -> None:
-    from hil.buses import kernel_has_socketcan
+    from hil.canbus.buses import kernel_has_socketcan
 
     if kernel_has_socketcan():
         pytest.skip("this kernel has SocketCAN; the vcan tests cover it")  # not CI here: no CAN in CI's kernel
@@ -201,10 +203,10 @@ def test_lockstep_under_an_impaired_network_is_exact_and_equals_the_reference(tm
     ta, tb = _truth(tmp_path / "a"), _truth(tmp_path / "b")
     np.testing.assert_array_equal(ta["pose_1"], tb["pose_1"])
     assert runs[0]["network"] == runs[1]["network"] and runs[0]["network"]["1"]["dropped"] > 100
-    ref = engine_sim.run(sc)
+    ref = reference.run(sc)
     np.testing.assert_allclose(ta["pose_1"][:, :2], np.asarray(ref.pose[1])[:, :2], atol=1e-4)
     assert runs[0]["network"]["1"] == ref.network[1]  # the very same messages lost and delayed
-    ideal = engine_sim.run(scenario.load("exp3-enhanced"))
+    ideal = reference.run(scenario.load("exp3-enhanced"))
     assert np.max(np.abs(np.asarray(ideal.pose[1]) - np.asarray(ref.pose[1]))) > 1e-3  # and it did change the run
 
 
@@ -231,7 +233,12 @@ drive = "right"
 def test_planned_faults_in_lockstep_equal_the_reference_and_the_run_goes_on(tmp_path: Path) -> None:
     from importlib import resources
 
-    text = resources.files("hil.scenarios").joinpath("square.toml").read_text().replace("duration_s = 130.0", "duration_s = 12.0")
+    text = (
+        resources.files("hil.scenario.builtins")
+        .joinpath("square.toml")
+        .read_text()
+        .replace("duration_s = 130.0", "duration_s = 12.0")
+    )
     path = tmp_path / "square-faults.toml"
     path.write_text(text + FAULTS)
     sc = scenario.load(str(path))
@@ -243,7 +250,7 @@ def test_planned_faults_in_lockstep_equal_the_reference_and_the_run_goes_on(tmp_
     assert fate["1"]["fate"] == "ended in fault (planned)" and fate["3"]["fate"] == fate["4"]["fate"] == "ran to the end"
     assert rep["loop"]["1"]["fault"] == "right drive EMCY 0x2310" and rep["loop"]["3"]["fault"] is None
     assert all(lp["lockstep_timeouts"] == {"pose": 0, "scan": 0, "neighbours": 0} for lp in rep["loop"].values())
-    ref = engine_sim.run(sc)
+    ref = reference.run(sc)
     # The survivors that hear robot 2 counted it missing on the next tick, in both engines.
     assert rep["fates"]["noticed_after_s"] == fates.fates(sc, ref, ref.deaths, ref.missing)["noticed_after_s"]
     assert rep["fates"]["noticed_after_s"]["1<-2"] == pytest.approx(sc.dt_s)
@@ -277,7 +284,7 @@ def test_a_planned_kill_in_realtime_stops_the_wheels_within_the_watchdog(tmp_pat
     from importlib import resources
 
     path.write_text(
-        resources.files("hil.scenarios").joinpath("exp3-enhanced.toml").read_text()
+        resources.files("hil.scenario.builtins").joinpath("exp3-enhanced.toml").read_text()
         + '\n[[faults]]\nrobot = 1\nat_s = 5.0\nkind = "kill"\n'
     )
     res = fleet_run.run(scenario.load(str(path)), str(path), tmp_path / "run", "realtime", "auto")
@@ -291,7 +298,7 @@ def test_a_planned_kill_in_realtime_stops_the_wheels_within_the_watchdog(tmp_pat
 def test_realtime_faults_freeze_and_a_lossy_bus(tmp_path: Path) -> None:
     from importlib import resources
 
-    from hil.buses import BusError
+    from hil.canbus.buses import BusError
 
     extra = """
 [[faults]]
@@ -308,7 +315,7 @@ duration_s = 2.0
 ratio = 0.3
 """
     path = tmp_path / "rt-faults.toml"
-    path.write_text(resources.files("hil.scenarios").joinpath("exp3-enhanced.toml").read_text() + extra)
+    path.write_text(resources.files("hil.scenario.builtins").joinpath("exp3-enhanced.toml").read_text() + extra)
     sc = scenario.load(str(path))
     with pytest.raises(BusError, match="realtime"):
         fleet_run.Bench(sc, str(path), tmp_path / "ls", "lockstep", "auto")
@@ -330,9 +337,9 @@ ratio = 0.3
 
 
 def report_of_reference(sc: scenario.Scenario) -> dict:
-    from hil import report
+    from hil.engine import report
 
-    return report.build(sc, engine_sim.run(sc), "sim")
+    return report.build(sc, reference.run(sc), "sim")
 
 
 def test_the_safety_layer_acts_the_same_in_lockstep_and_keeps_a_realtime_fleet_apart(tmp_path: Path) -> None:
@@ -341,7 +348,7 @@ def test_the_safety_layer_acts_the_same_in_lockstep_and_keeps_a_realtime_fleet_a
     sc = scenario.load("tailgate")
     res = fleet_run.run(sc, "tailgate", tmp_path / "ls", "lockstep", "auto")
     assert res.failure is None, res.failure
-    ref = engine_sim.run(sc)
+    ref = reference.run(sc)
     np.testing.assert_allclose(_truth(tmp_path / "ls")["pose_1"][:, :2], np.asarray(ref.pose[1])[:, :2], atol=1e-4)
     assert res.report["safety"]["1"]["active_ticks"] == ref.safety[1]["active_ticks"] > 100
     assert res.report["metrics"]["collisions"] == 0

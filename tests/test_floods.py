@@ -15,8 +15,9 @@ import zenoh
 from firmware.io.neighbours import HISTORY, PUMP_MAX, QUEUE, NeighbourLink, loopback_config
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, encode
-from hil import flood_bench, scenario
-from hil.fleet_run import free_ports
+from hil import scenario
+from hil.perf import flood_bench
+from hil.run.fleet_run import free_ports
 
 COUNT = 100_000
 RSS_BOUND_KIB = 40_000
@@ -64,7 +65,12 @@ def test_a_zenoh_flood_is_bounded_per_drain_and_in_memory() -> None:
 
 @pytest.mark.fleet
 def test_the_fleet_runs_through_every_flood_at_once(tmp_path: Path) -> None:
-    text = resources.files("hil.scenarios").joinpath("square.toml").read_text().replace("duration_s = 130.0", "duration_s = 14.0")
+    text = (
+        resources.files("hil.scenario.builtins")
+        .joinpath("square.toml")
+        .read_text()
+        .replace("duration_s = 130.0", "duration_s = 14.0")
+    )
     path = tmp_path / "sq.toml"
     path.write_text(text)
     sc = scenario.load(str(path))
@@ -116,7 +122,7 @@ def test_mavlink_floods_leave_no_memory_behind() -> None:
     from firmware.control.controllers.consensus import ConsensusGains
     from firmware.gcs.link import GroundStationLink
     from firmware.io.sensors import SensorLink
-    from hil.flood import _mavlink_junk
+    from hil.perf.flood import _mavlink_junk
 
     one = _mavlink_junk(random.Random(3))
     junk = [one() for _ in range(2000)]

@@ -17,9 +17,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from firmware.io.plausibility import StateGuard
 from firmware.io.sensors import SensorLink
 from firmware.wire.neighbour_state import _WIRE, SCHEMA_VERSION, MessageError, RobotState, decode
-from hil.can_gateway import FrameError
-from hil.can_gateway import decode as can_decode
-from hil.scenario import ScenarioError, parse
+from hil.canbus.gateway import FrameError
+from hil.canbus.gateway import decode as can_decode
+from hil.scenario.schema import ScenarioError, parse
 
 pytestmark = pytest.mark.fuzz
 EXAMPLES = int(os.environ.get("FLEET_FUZZ_EXAMPLES", "3000"))
@@ -185,7 +185,7 @@ def _fields(cls: type) -> list[str]:
 def _structured() -> st.SearchStrategy[dict]:
     from firmware.control.registry import laws
     from firmware.control.safety import SafetyParams
-    from hil.scenario import MetricsSpec, Physical, Sensors
+    from hil.scenario.schema import MetricsSpec, Physical, Sensors
 
     val = st.one_of(scalars, st.integers(-3, 8), st.floats(-5.0, 120.0), st.lists(st.integers(-1, 6), max_size=3))
     vec = st.lists(st.one_of(st.floats(-50, 50), st.integers(-5, 5), scalars), min_size=0, max_size=4)
@@ -329,7 +329,7 @@ def _gcs_link(key: bytes | None = None):
     from firmware.control.controllers.apf import ApfGains
     from firmware.gcs.link import GroundStationLink
     from firmware.gcs.mission import Waypoint
-    from hil.fleet_run import free_ports
+    from hil.run.fleet_run import free_ports
 
     (port,) = free_ports(1)  # nobody listens there: replies go nowhere
     return GroundStationLink(GCS_ROBOT, "127.0.0.1", port, ApfGains(), route=[Waypoint(20.0, 20.0)], signing_key=key)

@@ -10,9 +10,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware.control.controllers.enhanced import EnhancedGains
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from hil import fleet_run, scenario
-from hil.fleet_run import GcsOptions, free_ports
-from hil.gcs_client import GroundStation
+from hil import scenario
+from hil.gcs.client import GroundStation
+from hil.run import fleet_run
+from hil.run.fleet_run import GcsOptions, free_ports
 
 pytestmark = pytest.mark.fleet
 

@@ -16,11 +16,12 @@ import can
 import numpy as np
 import pytest
 
-from hil import fleet_run, scenario
-from hil.buses import BusError
-from hil.can_gateway import FrameError, decode, encode
-from hil.fleet_run import _link_partitions, _plan_links
-from hil.hosts import _pid_of, placement
+from hil import scenario
+from hil.canbus.buses import BusError
+from hil.canbus.gateway import FrameError, decode, encode
+from hil.net.hosts import _pid_of, placement
+from hil.run import fleet_run
+from hil.run.fleet_run import _link_partitions, _plan_links
 
 
 def test_cannelloni_framing_is_the_documented_layout() -> None:
@@ -92,7 +93,7 @@ def test_placement_and_link_partition_plans() -> None:
 def _square_doc(duration: float, extra: str = "") -> dict:
     import tomllib
 
-    text = resources.files("hil.scenarios").joinpath("square.toml").read_text()
+    text = resources.files("hil.scenario.builtins").joinpath("square.toml").read_text()
     return tomllib.loads(text.replace("duration_s = 130.0", f"duration_s = {duration}") + extra)
 
 
@@ -110,7 +111,7 @@ def _ours(tag: str) -> list[str]:
 
 
 def _write(tmp_path: Path, name: str, duration: float, extra: str = "") -> Path:
-    text = resources.files("hil.scenarios").joinpath("square.toml").read_text()
+    text = resources.files("hil.scenario.builtins").joinpath("square.toml").read_text()
     path = tmp_path / name
     path.write_text(text.replace("duration_s = 130.0", f"duration_s = {duration}") + extra)
     return path
@@ -240,11 +241,12 @@ def test_hosts_without_root_exit_2_and_say_so(
     """As an ordinary user: the command exits 2 before anything starts. As root (CI), the same
     command with the process's euid made that of nobody, in-process (a subprocess as nobody could
     not read a checkout under /root)."""
-    from hil import cli, hosts
+    from hil.cli.main import main
+    from hil.net import hosts
 
     if os.geteuid() == 0:
         monkeypatch.setattr(hosts.os, "geteuid", lambda: 65534)
-    rc = cli.main(["run", "square", "--hosts", "2", "--out", str(tmp_path / "x")])
+    rc = main(["run", "square", "--hosts", "2", "--out", str(tmp_path / "x")])
     assert rc == 2
     assert "--hosts needs root" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()  # nothing started, nothing written

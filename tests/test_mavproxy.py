@@ -17,8 +17,9 @@ import pytest
 
 from firmware.control.controllers.apf import ApfGains
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
-from hil import fleet_run, scenario
-from hil.fleet_run import GcsOptions, free_ports
+from hil import scenario
+from hil.run import fleet_run
+from hil.run.fleet_run import GcsOptions, free_ports
 
 pytestmark = pytest.mark.fleet
 

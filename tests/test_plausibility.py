@@ -93,7 +93,12 @@ def _short_square(tmp_path: Path) -> tuple[Any, Path]:
 
     from hil import scenario
 
-    text = resources.files("hil.scenarios").joinpath("square.toml").read_text().replace("duration_s = 130.0", "duration_s = 8.0")
+    text = (
+        resources.files("hil.scenario.builtins")
+        .joinpath("square.toml")
+        .read_text()
+        .replace("duration_s = 130.0", "duration_s = 8.0")
+    )
     path = tmp_path / "sq.toml"
     path.write_text(text)
     return scenario.load(str(path)), path
@@ -182,7 +187,7 @@ def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
     """With --insecure anyone can publish, and the plausibility checks are all that stands: in
     lockstep the attacked run must be the clean (secure) run bit for bit, and the robots count
     what they refused."""
-    from hil import fleet_run
+    from hil.run import fleet_run
 
     sc, path = _short_square(tmp_path)
     none = fleet_run.GcsOptions("none")

@@ -12,8 +12,9 @@ import pytest
 from firmware.io.radio import Inbox, LinkQuality, NetworkModel, Partition, RadioRange
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, fleet_tick
-from hil import engine_sim, metrics, scenario
-from hil.scenario import ScenarioError, parse
+from hil import scenario
+from hil.engine import metrics, reference
+from hil.scenario.schema import ScenarioError, parse
 
 DT = 0.01
 
@@ -120,7 +121,7 @@ def test_bad_network_tables_name_their_field(network: dict, field: str) -> None:
     import tomllib
     from importlib import resources
 
-    doc = tomllib.loads(resources.files("hil.scenarios").joinpath("square.toml").read_text())
+    doc = tomllib.loads(resources.files("hil.scenario.builtins").joinpath("square.toml").read_text())
     doc = copy.deepcopy(doc) | {"network": network}
     with pytest.raises(ScenarioError, match="^" + re.escape(field) + ":"):
         parse(doc, "square")
@@ -128,10 +129,10 @@ def test_bad_network_tables_name_their_field(network: dict, field: str) -> None:
 
 def test_reference_engine_under_loss_delay_and_jitter_keeps_the_square() -> None:
     sc = scenario.with_network(SQUARE, 0.2, 50.0, 10.0, 1)
-    rec = engine_sim.run(sc)
+    rec = reference.run(sc)
     m = metrics.compute(sc, rec)
     assert m["goal_reached"] and m["collisions"] == 0
-    assert m["formation_error_rms_m"] < 1.2 * metrics.compute(SQUARE, engine_sim.run(SQUARE))["formation_error_rms_m"]
+    assert m["formation_error_rms_m"] < 1.2 * metrics.compute(SQUARE, reference.run(SQUARE))["formation_error_rms_m"]
     drops = [v["dropped"] for v in rec.network.values()]
     # What went on the air: each in-neighbour's every state, every other robot's every 10th
     # (the fleet rate, firmware.io.neighbours); a fifth of it lost.
@@ -139,7 +140,7 @@ def test_reference_engine_under_loss_delay_and_jitter_keeps_the_square() -> None
     ids = [r.id for r in sc.robots]
     sent = sum(sc.ticks if j in sc.in_neighbours(r) else fleet for r in ids for j in ids if j != r)
     assert all(d > 0 for d in drops) and math.isclose(sum(drops) / sent, 0.2, abs_tol=0.02)
-    again = engine_sim.run(sc)
+    again = reference.run(sc)
     assert again.pose == rec.pose  # seeded: the same run twice
 
 
@@ -149,9 +150,9 @@ def test_a_partition_hurts_the_formation_and_the_report_says_how_long_it_took_to
     base = scenario.load("exp3-enhanced")  # the follower keeps 2 m to the leader's right at 4 m/s
     cut = Partition(3.0, 4.0, (frozenset({0}), frozenset({1})))
     sc = dataclasses.replace(base, network=NetworkModel(partitions=(cut,)))
-    m = metrics.compute(sc, engine_sim.run(sc))
+    m = metrics.compute(sc, reference.run(sc))
     (p,) = m["partitions"]
-    ideal = metrics.compute(base, engine_sim.run(base))
+    ideal = metrics.compute(base, reference.run(base))
     assert "partitions" not in ideal
     # Deaf to its leader the follower stops (its leader's state goes stale after 0.3 s) and falls behind...
     assert p["formation_error_rms_m"] > 1.0

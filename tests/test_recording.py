@@ -15,10 +15,12 @@ from pathlib import Path
 import live_client
 import pytest
 
-from hil import engine_sim, mcap_read, scenario
-from hil.can_decode import FrameDecoder
-from hil.fleet_run import free_ports
-from hil.run_mcap import RUN_EPOCH_NS
+from hil import scenario
+from hil.canbus.decode import FrameDecoder
+from hil.engine import reference
+from hil.record import mcap_read
+from hil.record.run_mcap import RUN_EPOCH_NS
+from hil.run.fleet_run import free_ports
 
 FLEET = [sys.executable, "-m", "hil.cli"]
 IDS = (1, 2, 3, 4)
@@ -199,7 +201,7 @@ def test_replay_writes_a_gif_from_the_recording_or_the_csv(tmp_path: Path) -> No
 
 
 def test_replay_without_any_ffmpeg_says_how_to_get_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from hil import replay
+    from hil.record import replay
 
     run = tmp_path / "sim"
     _fleet("sim", "square", "--duration", "1", "--out", str(run))
@@ -242,14 +244,14 @@ def test_terminal_tables_fit_80_columns(tmp_path: Path) -> None:
 
 
 def test_the_docs_layout_is_the_squares_and_a_runs_layout_frames_its_scene(tmp_path: Path) -> None:
-    """docs/foxglove-layout.json is what hil.layout makes for the square (it cannot drift from
+    """docs/foxglove-layout.json is what hil.engine.layout makes for the square (it cannot drift from
     the template), and a run's own layout frames every robot's path and the obstacles."""
-    from hil import layout
+    from hil.engine import layout
 
     root = Path(__file__).resolve().parent.parent
     sc = scenario.load("square")
     assert json.loads((root / "docs" / "foxglove-layout.json").read_text()) == layout.for_scenario(sc)
-    rec = engine_sim.run(scenario.with_duration(scenario.load("exp3-enhanced"), 3.0))
+    rec = reference.run(scenario.with_duration(scenario.load("exp3-enhanced"), 3.0))
     cam = layout.for_scenario(scenario.load("exp3-enhanced"), rec)["configById"]["3D!fleet"]["cameraState"]
     x0, y0, x1, y1 = layout.extent(scenario.load("exp3-enhanced"), rec)
     assert y1 - y0 > 10.0  # the leader's 12 m along y, known only from the run

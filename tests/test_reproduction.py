@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from hil import engine_sim, metrics, scenario
-from hil.report import OPTIONAL_KEYS, REPORT_KEYS
-from hil.reproduce import TABLE1, reproduce
+from hil import scenario
+from hil.engine import metrics, reference
+from hil.engine.report import OPTIONAL_KEYS, REPORT_KEYS
+from hil.engine.reproduce import TABLE1, reproduce
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,7 @@ def test_square_followers_actually_avoided_something() -> None:
     """The square's obstacles are in the robots' way: DWA must have engaged for each follower,
     else the test above would pass on an empty course."""
     sc = scenario.load("square")
-    rec = engine_sim.run(sc)
+    rec = reference.run(sc)
     for r in sc.robots:
         if r.role == "follower":
             assert any(rec.avoiding[r.id]), f"robot {r.id} never avoided"
@@ -61,7 +62,7 @@ def test_square_followers_actually_avoided_something() -> None:
 
 def test_sim_is_deterministic() -> None:
     sc = scenario.load("fig6")
-    a, b = engine_sim.run(sc), engine_sim.run(sc)
+    a, b = reference.run(sc), reference.run(sc)
     assert a.pose == b.pose
 
 
@@ -95,12 +96,12 @@ def test_square_is_robust_to_where_the_obstacle_sits(dy: float) -> None:
     freezes in front of the obstacle (it did, at dy = 0.6, before the orbit sub-goal)."""
     import dataclasses
 
-    from hil.scenario import ObstacleSpec
+    from hil.scenario.schema import ObstacleSpec
 
     sc = scenario.load("square")
     obs = list(sc.obstacles)
     obs[0] = ObstacleSpec((obs[0].center[0], 50.0 + dy), obs[0].radius)
     sc = dataclasses.replace(sc, obstacles=tuple(obs))
-    m = metrics.compute(sc, engine_sim.run(sc))
+    m = metrics.compute(sc, reference.run(sc))
     assert m["goal_reached"] and m["collisions"] == 0
     assert all(d < 0.1 for d in m["final_deviation_m"].values())

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from hil.build import sim_spec
-from hil.fleet_run import sim_faults
-from hil.scenario import load as builtin
+from hil.run.fleet_run import sim_faults
+from hil.scenario.build import sim_spec
+from hil.scenario.schema import load as builtin
 from robot_sim.server import RobotWiring
 from robot_sim.spec import SpecError, parse, to_doc
 

@@ -14,9 +14,11 @@ from firmware.laws.obstacles import Circle
 from firmware.laws.safety import Hazard, barrier_filter, closest_admissible
 from firmware.runtime import config as fwcfg
 from firmware.wire.neighbour_state import RobotState
-from hil import build, engine_sim, metrics, scenario
-from hil.build import Wiring
-from hil.scenario import ScenarioError, parse
+from hil import scenario
+from hil.engine import metrics, reference
+from hil.scenario import build
+from hil.scenario.build import Wiring
+from hil.scenario.schema import ScenarioError, parse
 
 
 def _grid_best(u_nom, rows, n=401, span=4.0):
@@ -101,7 +103,7 @@ def test_activity_spans() -> None:
 
 def test_tailgating_collides_without_the_safety_layer_and_not_with_it() -> None:
     sc = scenario.load("tailgate")
-    rec = engine_sim.run(sc)
+    rec = reference.run(sc)
     m = metrics.compute(sc, rec)
     assert m["collisions"] == 0 and m["min_interrobot_distance_m"] > 2 * 0.3 + 0.05
     # The follower does the yielding. The leader hears it at the fleet rate only (not its
@@ -109,20 +111,20 @@ def test_tailgating_collides_without_the_safety_layer_and_not_with_it() -> None:
     # 0.2 m: it yields a little too, less than the follower.
     assert rec.safety[1]["active_ticks"] > 100 and rec.safety[0]["active_ticks"] < rec.safety[1]["active_ticks"]
     bare = scenario.without_safety(sc)
-    mb = metrics.compute(bare, engine_sim.run(bare))
+    mb = metrics.compute(bare, reference.run(bare))
     assert mb["collisions"] >= 1  # the scenario does need it
     impaired = scenario.with_network(sc, 0.6, 200.0, 50.0, 3)  # stale states: inflated, still apart
-    mi = metrics.compute(impaired, engine_sim.run(impaired))
+    mi = metrics.compute(impaired, reference.run(impaired))
     assert mi["collisions"] == 0 and mi["min_interrobot_distance_m"] > 0.6
 
 
 @pytest.mark.parametrize("name", ["fig6", "square", "exp3-enhanced"])
 def test_the_safety_layer_does_not_move_the_papers_runs(name: str) -> None:
     sc = scenario.load(name)
-    rec = engine_sim.run(sc)
+    rec = reference.run(sc)
     assert all(s["active_ticks"] == 0 for s in rec.safety.values())
     bare = scenario.without_safety(sc)
-    assert metrics.compute(sc, rec) == metrics.compute(bare, engine_sim.run(bare))
+    assert metrics.compute(sc, rec) == metrics.compute(bare, reference.run(bare))
 
 
 def test_safety_settings_are_validated_and_reach_the_firmware() -> None:

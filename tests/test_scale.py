@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 from firmware.wire.neighbour_state import fleet_tick
-from hil import engine_sim, fleet_run, scenario
+from hil import scenario
+from hil.engine import reference
+from hil.run import fleet_run
 
 pytestmark = pytest.mark.fleet
 
@@ -42,7 +44,7 @@ def test_scale_8_in_lockstep_is_exact_equals_the_reference_and_hears_only_what_i
     b = fleet_run.run(sc, "scale-8", tmp_path / "b", "lockstep", "auto", gcs=NONE, insecure=True)
     assert a.failure is None and b.failure is None, (a.failure, b.failure)
     ta, tb = _truth(tmp_path / "a"), _truth(tmp_path / "b")
-    ref = engine_sim.run(sc)
+    ref = reference.run(sc)
     for r in sc.robots:
         # Two runs, mutual TLS and plain: identical to the bit. The reference engine: to the
         # float32 of the pose fix (README "Known limits").
@@ -99,7 +101,7 @@ def test_a_loaded_machine_cannot_fault_a_lockstep_run_of_32_robots(tmp_path: Pat
     assert rep["failure"] is None and not rep["sim_faults"], (rep["failure"], rep["sim_faults"])
     assert all(lp["fault"] is None and lp["ticks"] == sc.ticks for lp in rep["loop"].values())
     assert rep["wall_s"] > 3.0  # the stalls really were inside the world's loop
-    truth, ref = _truth(tmp_path), engine_sim.run(sc)
+    truth, ref = _truth(tmp_path), reference.run(sc)
     for r in sc.robots:
         np.testing.assert_allclose(truth[f"pose_{r.id}"][:, :2], np.asarray(ref.pose[r.id])[:, :2], atol=1e-4)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from hil import scenario
-from hil.scenario import ScenarioError, parse
+from hil.scenario.schema import ScenarioError, parse
 
 MINIMAL = {
     "dt_s": 0.01,

@@ -1,4 +1,4 @@
-"""`fleet soak`'s verdicts (hil.soak), on samples shaped as the soak takes them."""
+"""`fleet soak`'s verdicts (hil.perf.soak), on samples shaped as the soak takes them."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hil import soak
+from hil.perf import soak
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -122,7 +122,8 @@ def test_measured_dt_is_bounded() -> None:
 def test_a_non_finite_state_or_command_is_a_fault_with_wheels_at_zero() -> None:
     """round(nan) in the wheel conversion used to raise and kill the process: now the tick faults,
     says why, commands zero and stays there."""
-    from hil import build, scenario
+    from hil import scenario
+    from hil.scenario import build
 
     sc = scenario.load("exp3-enhanced")
     tick = RobotTick(build.robot_config(sc, sc.robot(0)), Pose(0.0, 0.0, 0.0))

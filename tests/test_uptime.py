@@ -18,7 +18,8 @@ from firmware.io.sensors import PoseFix
 from firmware.laws.geometry import Pose
 from firmware.runtime.perf import Perf
 from firmware.runtime.stats import LAST_STALLS, MAX_MISSING, LoopStats
-from hil import build, scenario
+from hil import scenario
+from hil.scenario import build
 from robot_sim.disk import DiskThread
 from robot_sim.journal import Journal
 from robot_sim.loop_health import PHASES, LoopHealth

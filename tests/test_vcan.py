@@ -16,9 +16,13 @@ import canopen
 import live_client
 import pytest
 
-from hil import engine_sim, fleet_run, mcap_read, metrics, scenario, vm
-from hil.buses import kernel_has_socketcan
-from hil.fleet_run import free_ports
+from hil import scenario
+from hil.canbus.buses import kernel_has_socketcan
+from hil.engine import metrics, reference
+from hil.record import mcap_read
+from hil.run import fleet_run
+from hil.run.fleet_run import free_ports
+from hil.vm.qemu import qemu
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -26,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 def _assert_follows_as_the_reference(sc: scenario.Scenario, rep: dict) -> None:
     """The fleet's processes on SocketCAN follow as the reference engine does: the paper's E
     within 20 %."""
-    sim_e = metrics.compute(sc, engine_sim.run(sc))["E_m"]
+    sim_e = metrics.compute(sc, reference.run(sc))["E_m"]
     assert abs(rep["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e, (rep["metrics"]["E_m"], sim_e)
 
 
@@ -81,14 +85,14 @@ def test_vcan_suite_in_vm() -> None:
         pytest.skip("the host has SocketCAN: the vcan tests run directly")  # never on CI's kernel
     in_ci = os.environ.get("CI") == "true"
     try:
-        vm.setup(log=lambda m: print(f"[vm setup] {m}", file=sys.stderr))
-    except vm.VmError as e:
+        qemu.setup(log=lambda m: print(f"[vm setup] {m}", file=sys.stderr))
+    except qemu.VmError as e:
         if in_ci:
             raise
         pytest.skip(f"no VM here ({e}); CI runs it")
     # Not the fleet one: test_fleet_run_vm_brings_the_run_back runs a fleet on the VM's vcan as a
     # user does (fleet run --vm), with the same checks; twice cost CI 2.5 min.
-    rc, out = vm.run(
+    rc, out = qemu.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "-k", "not test_fleet_lockstep_over_vcan",
          "tests/test_vcan.py"],
         cwd=REPO,
@@ -105,8 +109,8 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     if kernel_has_socketcan():
         pytest.skip("the host has SocketCAN: fleet run --transport socketcan runs here directly")
     try:
-        vm.setup(log=lambda m: print(f"[vm setup] {m}", file=sys.stderr))
-    except vm.VmError as e:
+        qemu.setup(log=lambda m: print(f"[vm setup] {m}", file=sys.stderr))
+    except qemu.VmError as e:
         if os.environ.get("CI") == "true":
             raise
         pytest.skip(f"no VM here ({e}); CI runs it")
@@ -121,18 +125,18 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
             stdout=subprocess.DEVNULL, stderr=err, text=True, cwd=REPO,
         )  # fmt: skip
         try:
-            seen = live_client.watch(port, proc, ("/tf", "/robot1/can"), timeout_s=vm.BOOT_TIMEOUT_S, recv_s=120)
+            seen = live_client.watch(port, proc, ("/tf", "/robot1/can"), timeout_s=qemu.BOOT_TIMEOUT_S, recv_s=120)
         except AssertionError as e:
-            proc.wait(timeout=vm.BOOT_TIMEOUT_S)
+            proc.wait(timeout=qemu.BOOT_TIMEOUT_S)
             raise AssertionError(f"{e}\n--- its stderr:\n{log.read_text()[-3000:]}") from e
         finally:
-            proc.wait(timeout=vm.BOOT_TIMEOUT_S)
+            proc.wait(timeout=qemu.BOOT_TIMEOUT_S)
     stderr = log.read_text()
     assert proc.returncode == 0, stderr[-3000:]
     assert seen.channels["/robot1/can"]["schemaName"] == "consensus_fleet.CanFrame" and seen.data["/robot1/can"] > 0
     assert seen.times == sorted(seen.times) and seen.times[0] >= 1_767_225_600 * 10**9  # lockstep: the run epoch
     assert "lockstep, because" in stderr and "t = " in stderr  # why lockstep, and the guest's progress as it came
-    assert f"ws://127.0.0.1:{port}" in stderr and vm.GUEST_ADDR not in stderr  # the URL a viewer here uses, only
+    assert f"ws://127.0.0.1:{port}" in stderr and qemu.GUEST_ADDR not in stderr  # the URL a viewer here uses, only
     rep = json.loads((out / "report.json").read_text())
     assert rep["failure"] is None and rep["clock"] == "lockstep" and rep["transport"] == "socketcan"
     assert [c["bus"] for c in rep["can"].values()] == ["socketcan:vcan0", "socketcan:vcan1"]
@@ -156,6 +160,6 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
 @pytest.mark.vcan
 def test_vcan_links_are_up() -> None:
     """`fleet vcan up 4` (run by the VM, or by the user on a host with vcan) made working links."""
-    from hil.buses import link_exists
+    from hil.canbus.buses import link_exists
 
     assert all(link_exists(f"vcan{i}") for i in range(4))

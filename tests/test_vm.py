@@ -9,15 +9,15 @@ from pathlib import Path
 
 import pytest
 
-from hil import vm
+from hil.vm.qemu import qemu
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def test_paths_too_long_for_the_kernel_command_line_are_refused_before_booting(tmp_path: Path) -> None:
     deep = tmp_path.joinpath(*["d" * 200] * 5)
-    with pytest.raises(vm.VmError, match="shorter --out"):
-        vm.run(["true"], cwd=tmp_path, rw_dirs=(deep,))
+    with pytest.raises(qemu.VmError, match="shorter --out"):
+        qemu.run(["true"], cwd=tmp_path, rw_dirs=(deep,))
 
 
 def test_fleet_run_vm_with_an_out_path_the_guest_cannot_take_exits_2_and_says_so(tmp_path: Path) -> None:
@@ -36,8 +36,8 @@ def test_a_guest_kernel_panic_ends_the_vm_at_once_with_its_console(tmp_path: Pat
     stand_in = subprocess.Popen(["sleep", "600"])  # a VM that would never end by itself
     t0 = time.monotonic()
     try:
-        with pytest.raises(vm.VmError, match="kernel panicked") as e:
-            vm._follow(stand_in, tmp_path / "out", console, timeout_s=600, on_line=None)
+        with pytest.raises(qemu.VmError, match="kernel panicked") as e:
+            qemu._follow(stand_in, tmp_path / "out", console, timeout_s=600, on_line=None)
     finally:
         if stand_in.poll() is None:
             stand_in.kill()

@@ -14,8 +14,8 @@ from firmware.io.neighbours import NeighbourLink
 from firmware.io.sensors import SensorLink
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
-from hil.fleet_run import free_ports
-from hil.loopback_can import LoopbackMulticastBus, channel_address
+from hil.canbus.loopback import LoopbackMulticastBus, channel_address
+from hil.run.fleet_run import free_ports
 from robot_sim.hil_link import HilSender
 
 

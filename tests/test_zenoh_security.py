@@ -1,5 +1,5 @@
 """zenoh mutual TLS and access control, on loopback without a fleet: the rules
-firmware.io.zenoh_security builds, in a peer mesh and through a router (hil.zenoh_router)."""
+firmware.io.zenoh_security builds, in a peer mesh and through a router (hil.net.zenoh_router)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from firmware.io.neighbours import NeighbourLink, loopback_config
 from firmware.io.zenoh_security import TlsFiles, apply_tls, router_name
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, encode
-from hil import keys
-from hil.fleet_run import free_ports
-from hil.zenoh_router import router_config, secure
+from hil.net import keys
+from hil.net.zenoh_router import router_config, secure
+from hil.run.fleet_run import free_ports
 
 
 def _state(rid: int, seq: int) -> bytes:

@@ -2,7 +2,7 @@
 states heard from the fleet, the ground station's commands, the drives' health, time and dt) to
 its outputs (wheel targets, own state to publish, what changed). No clock and no I/O.
 
-The reference engine (hil/engine_sim.py) calls it with ground truth and no buses; the firmware
+The reference engine (hil/engine/reference.py) calls it with ground truth and no buses; the firmware
 process (firmware/runtime/process.py) calls it between reading its links and writing them, on
 either clock. So both engines run the same tick by construction, not by keeping two copies alike.
 Order within a tick (docs/architecture.md, "The tick"): odometry (v = beta N) and the pose fix ->

@@ -3,7 +3,7 @@ the neighbour exchange, applied where a lossy radio acts — between a sender's 
 receiving firmware's use of the state (docs/architecture.md §6.5).
 
 The bench turns it on through the firmware config (``network``); on a real robot it is off and
-the real network does the impairing. The reference engine (hil/engine_sim.py) runs the same
+the real network does the impairing. The reference engine (hil/engine/reference.py) runs the same
 ``Inbox``, so the two engines drop and delay the same messages.
 
 Deterministic: whether a message is lost and how long it takes is a function of (seed, sender,

@@ -10,7 +10,7 @@ those names with ``default_permission: deny``, then lets each one publish only w
   check is the defence (egress is checked by the sender, who may be hostile).
 - in client mode (several hosts) a robot's only link is its host's router, so the robot trusts
   the routers it is told of for every robot's keys, and each router admits from robot j only
-  robot j's keys (hil.zenoh_router). Routers trust each other.
+  robot j's keys (hil.net.zenoh_router). Routers trust each other.
 
 zenoh drops refused messages silently (``put`` returns normally on both sides): what a robot
 can count of an attack is what still arrives and fails firmware.io.plausibility. See

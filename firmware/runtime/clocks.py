@@ -70,7 +70,7 @@ def run_realtime(
         stats.started_late(now - deadline)
         if now - deadline > STALL_S:
             stats.stall(
-                # stamped with the deadline missed, as hil/jitter.py stamps its own: the same
+                # stamped with the deadline missed, as hil/perf/jitter.py stamps its own: the same
                 # stall seen by both then has the same time
                 {"wall_s": wall0 + (deadline - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": prev_phases}
             )

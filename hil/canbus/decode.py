@@ -1,0 +1,88 @@
+"""A CAN frame of a robot's bus, decoded for the recording: the CANopen service, and for the PDOs
+their mapped CiA 402 objects by name, read from the drives' own EDS (robot_sim/eds, the one place
+the object dictionary is written down) rather than from a second copy of the layout here."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from typing import Any
+
+import canopen
+from canopen.profiles.p402 import State402
+
+from hil.canbus.monitor import service
+
+# The PDOs' communication/mapping parameter pairs: (COB-ID base, mapping index) of the EDS.
+_PDOS = {0x180: ("TPDO1", 0x1A00), 0x280: ("TPDO2", 0x1A01), 0x200: ("RPDO1", 0x1600)}
+_NMT_STATES = {0: "BOOTUP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
+
+
+def _eds() -> str:
+    return str(resources.files("robot_sim") / "eds" / "cf-wheel-drive.eds")
+
+
+class FrameDecoder:
+    """Decodes frames of drives with these node ids (the same EDS for each)."""
+
+    def __init__(self, node_ids: tuple[int, ...]) -> None:
+        od = canopen.objectdictionary.import_od(_eds(), node_ids[0])
+        self._layout: dict[int, tuple[str, list[tuple[str, canopen.objectdictionary.ODVariable, int]]]] = {}
+        for base, (name, mapping) in _PDOS.items():
+            fields = []
+            offset = 0
+            for sub in list(od[mapping].values())[1:]:
+                index, subindex, bits = sub.default >> 16, (sub.default >> 8) & 0xFF, sub.default & 0xFF
+                var = (
+                    od[index]
+                    if subindex == 0 and not isinstance(od[index], canopen.objectdictionary.ODRecord)
+                    else od[index][subindex]
+                )
+                fields.append((_snake(var.name), var, offset))
+                offset += bits // 8
+            for node in node_ids:
+                self._layout[base + node] = (name, fields)
+
+        self._seen: dict[tuple[int, bytes], tuple[dict[str, Any], bytes]] = {}
+
+    def decode(self, arb_id: int, data: bytes) -> dict[str, Any]:
+        """{service, node, and the decoded fields}; a frame that does not parse keeps its service only."""
+        return self.record(arb_id, data)[0]
+
+    def record(self, arb_id: int, data: bytes) -> tuple[dict[str, Any], bytes]:
+        """(the decoded fields, the recording's JSON message {id, data (hex), ...the fields}).
+        Cyclic traffic repeats itself (a wheel at constant speed): each distinct frame is decoded
+        and encoded once, which is most of what recording a bus costs."""
+        key = (arb_id, data)
+        hit = self._seen.get(key)
+        if hit is None:
+            if len(self._seen) > 50_000:
+                self._seen.clear()
+            dec = self._decode(arb_id, data)
+            hit = self._seen[key] = (dec, json.dumps({"id": arb_id, "data": data.hex(), **dec}).encode())
+        return hit
+
+    def _decode(self, arb_id: int, data: bytes) -> dict[str, Any]:
+        out: dict[str, Any] = {"service": service(arb_id)}
+        if arb_id not in (0x000, 0x080):
+            out["node"] = arb_id & 0x7F
+        pdo = self._layout.get(arb_id)
+        try:
+            if pdo is not None:
+                for name, var, offset in pdo[1]:
+                    size = len(var) // 8
+                    out[name] = var.decode_raw(bytes(data[offset : offset + size]))
+                if "statusword" in out:
+                    out["state402"] = next((s for s, (m, v) in State402.SW_MASK.items() if out["statusword"] & m == v), "?")
+            elif out["service"] == "EMCY" and len(data) >= 3:
+                out["error_code"] = f"0x{int.from_bytes(data[0:2], 'little'):04X}"
+                out["error_register"] = data[2]
+            elif out["service"] == "heartbeat" and data:
+                out["nmt_state"] = _NMT_STATES.get(data[0] & 0x7F, str(data[0]))
+        except (ValueError, IndexError, TypeError, canopen.ObjectDictionaryError):
+            out["undecodable"] = True  # a short or odd frame: the bytes are in the message anyway
+        return out
+
+
+def _snake(name: str) -> str:
+    return "_".join(name.lower().replace("-", " ").split())

@@ -1,0 +1,149 @@
+"""The floor under the fleet's cost: what one message of each field library costs in CPython on
+this machine, measured in isolation (one process, nothing else running), and what one robot's
+control tick costs in the reference engine. `fleet bench --robots` reports them beside the
+fleet's figures, so a reader can add up what a robot-tick cannot cost less than.
+
+Each figure is CPU time (process_time: every thread, Rust's included) per message, taking the
+median of a few repetitions. The paths are the bench's own:
+
+- ``can_frame``: one classic frame sent on a cfloop bus and received on another member
+  (python-can's send + recv, the kernel's loopback multicast);
+- ``canopen_tpdo``: one received TPDO through canopen's Network.notify into a RemoteNode's PDO
+  map, and its callback reading every mapped variable (as firmware.io.drive_master does);
+- ``zenoh_state``: one neighbour state encoded, put on one session and taken from another's
+  FIFO channel over TCP loopback, decoded;
+- ``mavlink_pose``: one ODOMETRY packed by pymavlink and parsed from its datagram;
+- ``tick_<n>``: one robot's tick (firmware.control.tick) in the reference engine on scale-<n>,
+  the world's physics included.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+REPS = 5
+
+
+def _per_op(setup_run: Callable[[int], None], n: int) -> float:
+    """Median CPU seconds per operation over REPS runs of n operations."""
+    out = []
+    for _ in range(REPS):
+        c0 = time.process_time()
+        setup_run(n)
+        out.append((time.process_time() - c0) / n)
+    return statistics.median(out)
+
+
+def can_frame(n: int = 5000) -> float:
+    import can
+
+    ch = f"costs-{time.monotonic_ns()}"
+    with can.Bus(interface="cfloop", channel=ch) as tx, can.Bus(interface="cfloop", channel=ch) as rx:
+        msg = can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False)
+
+        def go(k: int) -> None:
+            for _ in range(k):
+                tx.send(msg)
+                rx.recv(1.0)
+
+        return _per_op(go, n)
+
+
+def canopen_tpdo(n: int = 20000) -> float:
+    import canopen
+
+    from robot_sim.drive import EDS_PATH
+
+    net = canopen.Network()
+    node = canopen.RemoteNode(1, str(EDS_PATH))
+    net.add_node(node)
+    node.tpdo.read(from_od=True)
+    m = next(m for m in node.tpdo.map.values() if m.enabled)
+    m.add_callback(lambda pdo: [v.raw for v in pdo])  # as the drive master reads its feedback
+    data = bytearray(m.length // 8)
+
+    def go(k: int) -> None:
+        for _ in range(k):
+            net.notify(m.cob_id, data, 0.0)
+
+    return _per_op(go, n)
+
+
+def zenoh_state(n: int = 3000) -> float:
+    import zenoh
+
+    from firmware.io.neighbours import loopback_config
+    from firmware.laws.geometry import Pose
+    from firmware.wire.neighbour_state import RobotState, decode, encode
+    from hil.run.fleet_run import free_ports
+
+    pa, pb = free_ports(2)
+    a = zenoh.open(loopback_config([f"tcp/127.0.0.1:{pa}"], []))
+    b = zenoh.open(loopback_config([f"tcp/127.0.0.1:{pb}"], [f"tcp/127.0.0.1:{pa}"]))
+    try:
+        sub = b.declare_subscriber("costs/state", zenoh.handlers.FifoChannel(1024))
+        pub = a.declare_publisher("costs/state", congestion_control=zenoh.CongestionControl.BLOCK)
+        time.sleep(1.0)  # the sessions connect and the subscriber's interest reaches the publisher
+        s = RobotState(1, 0, 0.0, Pose(1.0, 2.0, 0.3), 1.0, 0.1, "follower", (1.0, 2.0), (0.5, 0.1))
+
+        def go(k: int) -> None:
+            for _ in range(k):
+                pub.put(encode(s))
+                decode(bytes(sub.recv().payload.to_bytes()))
+
+        return _per_op(go, n)
+    finally:
+        a.close()
+        b.close()
+
+
+def mavlink_pose(n: int = 5000) -> float:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from firmware.wire.mavlink_datagram import parse_datagram
+
+    tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx = mavlink.MAVLink(None)
+
+    def go(k: int) -> None:
+        for i in range(k):
+            msg = tx.odometry_encode(i, 1, 1, 1.0, 2.0, 0.0, [1.0, 0.0, 0.0, 0.0], 1.0, 0.0, 0.0, 0.0, 0.0, 0.1,
+                                     [float("nan")] * 21, [float("nan")] * 21)  # fmt: skip
+            parse_datagram(rx, msg.pack(tx), (mavlink.MAVError,))
+
+    return _per_op(go, n)
+
+
+def tick(n_robots: int, duration_s: float = 3.0) -> float:
+    from hil import scenario
+    from hil.engine import reference
+
+    sc = scenario.with_duration(scenario.load(f"scale-{n_robots}"), duration_s)
+    c0 = time.process_time()
+    reference.run(sc)
+    return (time.process_time() - c0) / (sc.ticks * n_robots)
+
+
+def measure(tick_sizes: tuple[int, ...] = (4, 32)) -> dict[str, Any]:
+    us = {
+        "can_frame": can_frame(),
+        "canopen_tpdo": canopen_tpdo(),
+        "zenoh_state": zenoh_state(),
+        "mavlink_pose": mavlink_pose(),
+    }
+    us |= {f"tick_{n}": tick(n) for n in tick_sizes}
+    return {"cpu_us_per_message": {k: round(1e6 * v, 2) for k, v in us.items()}}
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    res = measure()
+    print(json.dumps(res, indent=1))
+    if len(sys.argv) > 1:
+        Path(sys.argv[1]).write_text(json.dumps(res, indent=1))

@@ -1,0 +1,504 @@
+"""run.mcap: one recording of a run for Foxglove, Lichtblick and PlotJuggler, written with
+foxglove-sdk's built-in schemas; the same channels served live (``fleet run --live``). The
+channels are this recording's contract (README "Recordings", docs/architecture.md §7):
+
+| channel | schema | rate |
+|---|---|---|
+| /tf | foxglove.FrameTransforms (world -> robot<i>, every robot in one message) | every sample |
+| /robot<i>/pose | foxglove.PoseInFrame | every sample |
+| /robot<i>/scan | foxglove.LaserScan (72 sectors from the heading, CCW) | every scan |
+| /world/obstacles | foxglove.SceneUpdate (cylinders) | every sim second |
+| /world/robots | foxglove.SceneUpdate (footprints, heading arrows, desired places) | every scan tick |
+| /world/graph | foxglove.SceneUpdate (the digraph's live edges, receiver <- sender) | every scan tick |
+| /formation/error | JSON {max_m, rms_m, deviation_m: {follower: m}} | every sample |
+| /robot<i>/can | JSON {id, data, service, node, decoded PDO fields} | every frame on its bus (HIL) |
+| /robot<i>/mavlink | JSON {direction, type, fields} | every ground-station message (HIL) |
+| /events | foxglove.Log (faults, partitions, modes, missions, deaths) | as they happen |
+
+Every message is stamped with the run's epoch + sim time, on log_time and in its own timestamp:
+the same lockstep run gives the same bytes. The writer is flushed twice a sim second, so a run
+killed mid-way leaves a recording readable up to its last second (``mcap``'s StreamReader)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from dataclasses import dataclass, field
+from importlib import metadata as pkg_metadata
+from pathlib import Path
+from typing import Any
+
+import foxglove
+import numpy as np
+from foxglove import Channel, Context
+from foxglove.channels import FrameTransformsChannel, LaserScanChannel, LogChannel, PoseInFrameChannel, SceneUpdateChannel
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CylinderPrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    Point3,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
+
+from hil.engine import metrics
+from hil.engine.recording import Recording
+from hil.scenario.schema import Scenario, source
+
+LABEL_PX = 18.0  # a robot's number, in screen pixels (scale invariant)
+EDGE_PX = 2.0  # a live edge of the digraph, in screen pixels
+# 2026-01-01T00:00:00Z: the epoch of lockstep and reference-engine recordings (a clock starting at
+# 0 shows 1970 in every viewer; a wall-clock start would make two identical runs differ).
+# Realtime HIL runs use the wall clock at the world's start instead.
+RUN_EPOCH_NS = 1_767_225_600 * 10**9
+# Twice a sim second: a killed realtime run's file is readable to within about 1.5 s of the kill
+# (the flush, the 0.5 s the HIL recorder stays behind the truth, its polls); once a second left it
+# 2.6 s behind at times on 2 loaded cores.
+FLUSH_EVERY_S = 0.5
+OBSTACLES_EVERY_S = 1.0  # static, but a late live viewer must see them too
+LIVE_HOST = "127.0.0.1"  # the live view's interface unless --live-host names another
+WORLD = "world"
+
+
+def _json_channel(topic: str, name: str, schema: dict[str, Any], ctx: Context) -> Channel:
+    """A JSON channel with a named schema (the SDK would name a bare dict schema-<hash>)."""
+    sch = foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema, sort_keys=True).encode())
+    return Channel(topic, message_encoding="json", schema=sch, context=ctx)
+
+
+_FORMATION_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "max_m": {"type": "number"},
+        "rms_m": {"type": "number"},
+        "deviation_m": {"type": "object", "additionalProperties": {"type": "number"}},
+    },
+}
+_CAN_SCHEMA = {
+    "type": "object",
+    "properties": {"id": {"type": "integer"}, "data": {"type": "string"}, "service": {"type": "string"}},
+}
+_MAVLINK_SCHEMA = {"type": "object", "properties": {"direction": {"type": "string"}, "msg": {"type": "string"}}}
+_LEVEL = {"info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error}
+
+
+def _ts(ns: int) -> Timestamp:
+    return Timestamp(ns // 10**9, ns % 10**9)
+
+
+def _yaw(h: float) -> Quaternion:  # about z: the fleet's world is flat
+    return Quaternion(x=0.0, y=0.0, z=math.sin(h / 2), w=math.cos(h / 2))
+
+
+_UP = _yaw(0.0)
+_ORIGIN = Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_UP)
+
+
+def commit() -> str:
+    """The source's git commit, "unknown" outside a checkout."""
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent)
+        return r.stdout.strip() if r.returncode == 0 else "unknown"
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+
+
+def run_metadata(sc: Scenario, engine: str, **extra: str) -> dict[str, str]:
+    try:
+        version = pkg_metadata.version("consensus-fleet")
+    except pkg_metadata.PackageNotFoundError:
+        version = "unknown"
+    return {"scenario": sc.name, "seed": str(sc.network.seed), "engine": engine, "version": version, "commit": commit(),
+            "dt_s": repr(sc.dt_s), "duration_s": repr(sc.duration_s), "robots": ",".join(str(r.id) for r in sc.robots),
+            **extra}  # fmt: skip
+
+
+def open_run(sc: Scenario, scenario_arg: str, out: Path, *, engine: str, epoch_ns: int = RUN_EPOCH_NS,
+             live_port: int | None = None, live_host: str = LIVE_HOST, name: str = "run.mcap",
+             **meta: str) -> RunMcap:  # fmt: skip
+    """DIR/run.mcap for this run, the scenario's source attached."""
+    return RunMcap(out / name, sc, epoch_ns=epoch_ns, meta=run_metadata(sc, engine, **meta),
+                   scenario_file=source(scenario_arg), live_port=live_port, live_host=live_host)  # fmt: skip
+
+
+@dataclass
+class Counts:
+    """Messages written per channel, and the CPU the recording took (thread time)."""
+
+    messages: dict[str, int] = field(default_factory=dict)
+    cpu_s: float = 0.0
+
+    def add(self, topic: str, n: int = 1) -> None:
+        self.messages[topic] = self.messages.get(topic, 0) + n
+
+
+class RunMcap:
+    """The recording of one run. Feed it in sim-time order, batch by batch (``samples``, then
+    that batch's ``can`` / ``mavlink`` / ``event``, then ``end_batch``); calls in the same order
+    give the same file. Whoever feeds it adds the CPU it took to ``counts.cpu_s`` (per batch:
+    a clock read per CAN frame would cost about what the frame does)."""
+
+    def __init__(
+        self,
+        path: Path,
+        sc: Scenario,
+        *,
+        epoch_ns: int,
+        meta: dict[str, str],
+        scenario_file: tuple[str, bytes] | None = None,
+        live_port: int | None = None,
+        live_host: str = LIVE_HOST,
+    ) -> None:
+        self.sc, self.path, self.epoch_ns = sc, path, epoch_ns
+        self.counts = Counts()
+        self._ctx = Context()  # this run's own: nothing else logged in the process reaches the file
+        self._writer = foxglove.open_mcap(
+            path, allow_overwrite=True, context=self._ctx,
+            writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_threads=0),
+        )  # fmt: skip
+        self._writer.write_metadata("run", meta)
+        # What is stamped at the run's start waits for the run's epoch (a realtime recorder learns
+        # it at "go", after the file is open): one run, one epoch, in every record of the file.
+        self._begun = False
+        self._scenario_file = scenario_file
+        self._begins = f"run begins: {sc.name} on {meta.get('engine', '?')}, {len(sc.robots)} robots, {sc.duration_s:g} s"
+        self.server = None
+        if live_port is not None:
+            # Loopback unless asked otherwise: the live view is for this machine's viewer
+            # (README "Live view"; `fleet run --vm` binds the guest's own NIC, forwarded to the
+            # host's loopback).
+            try:
+                self.server = foxglove.start_server(
+                    name=f"consensus-fleet {sc.name}", host=live_host, port=live_port, context=self._ctx,
+                    capabilities=[foxglove.Capability.Time],
+                )  # fmt: skip
+            except RuntimeError as e:
+                self._writer.close()
+                raise RuntimeError(f"live view on {live_host}:{live_port}: {e}") from None
+        ids = [r.id for r in sc.robots]
+        # Every robot's transform in one message a sample: a viewer that seeks is given the latest
+        # message of each topic, and with one message per robot only the last robot had a frame.
+        self._tf = FrameTransformsChannel("/tf", context=self._ctx)
+        self._pose = {i: PoseInFrameChannel(f"/robot{i}/pose", context=self._ctx) for i in ids}
+        self._scan = {i: LaserScanChannel(f"/robot{i}/scan", context=self._ctx) for i in ids}
+        self._obstacles = SceneUpdateChannel("/world/obstacles", context=self._ctx)
+        self._robots = SceneUpdateChannel("/world/robots", context=self._ctx)
+        self._graph = SceneUpdateChannel("/world/graph", context=self._ctx)
+        self._formation = _json_channel("/formation/error", "consensus_fleet.FormationError", _FORMATION_SCHEMA, self._ctx)
+        self._can: dict[int, Channel] = {}
+        self._mav: dict[int, Channel] = {}
+        self._events = LogChannel("/events", context=self._ctx)
+        self._k = 0  # next sample to write
+        self._scan_i = 0  # next scan to write, in the recording given (relative: see rebase)
+        self._base = 0  # the recording's first sample's index (a follower drops what is written)
+        self._next_flush_s = 0.0
+        self._every = max(1, round(1.0 / (sc.sensors.range_rate_hz * sc.dt_s)))
+        self._radius = {r.id: r.physical.radius_m for r in sc.robots}
+        self._followers = [r.id for r in sc.robots if r.role == "follower"]
+        self.gone: dict[int, float] = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}  # robot -> t it left
+        self._plan = plan_events(sc)
+        self._plan_i = 0
+        self._last_t = 0.0
+
+    def set_epoch(self, epoch_ns: int) -> None:
+        """The run's epoch, when it is only known after the file was opened (realtime: "go")."""
+        if self._begun:
+            raise RuntimeError("the recording's epoch is fixed once anything is stamped with it")
+        self.epoch_ns = epoch_ns
+
+    def _begin(self) -> None:
+        """The scenario file and the "run begins" event, at the epoch: before the first stamped record."""
+        if self._begun:
+            return
+        self._begun = True
+        if self._scenario_file is not None:
+            name, data = self._scenario_file
+            ns = self.epoch_ns
+            self._writer.attach(log_time=ns, create_time=ns, name=name, media_type="application/toml", data=data)
+        self.event(0.0, self._begins)
+
+    @property
+    def next_sample(self) -> int:
+        return self._k
+
+    @property
+    def scans_written(self) -> int:
+        return self._scan_i
+
+    def rebase(self, samples: int, scans: int) -> None:
+        """The recording given from now on starts ``samples`` samples and ``scans`` scans later
+        (Recording.drop_before): every index here stays the run's own."""
+        self._base += samples
+        self._scan_i -= scans
+
+    def ns(self, t_s: float) -> int:
+        return self.epoch_ns + round(t_s * 1e9)
+
+    # -- samples and scans ---------------------------------------------------------------------
+    def samples(self, rec: Recording, upto: int) -> None:
+        """Samples self._k .. upto-1 of rec, and every scan of rec stamped before sample upto."""
+        self._begin()
+        k0 = self._k
+        if upto > k0:
+            sl = rec.window(k0 - self._base, upto - self._base)
+            n, ids = upto - k0, rec.robot_ids
+            devs = metrics.deviations(self.sc, sl)
+            desired = {rid: metrics.desired_positions(self.sc, sl, rid) for rid in self._followers}
+            # Per batch in numpy, per message only what the SDK needs: at 4 robots this is most
+            # of the recording's cost (README "Recordings" has the figure).
+            dev = np.array([devs[rid] for rid in self._followers]).reshape(len(self._followers), n)
+            dmax = dev.max(axis=0) if len(dev) else np.zeros(n)
+            drms = np.sqrt(np.mean(np.square(dev), axis=0)) if len(dev) else np.zeros(n)
+            dev_rows = dev.T.tolist()
+            names = [str(rid) for rid in self._followers]
+            pose = {rid: np.asarray(sl.pose[rid]) for rid in ids}
+            half = {rid: (np.sin(pose[rid][:, 2] / 2).tolist(), np.cos(pose[rid][:, 2] / 2).tolist()) for rid in ids}
+            xy = {rid: pose[rid][:, :2].tolist() for rid in ids}
+            frames = {rid: f"robot{rid}" for rid in ids}
+            per_second = round(OBSTACLES_EVERY_S / self.sc.dt_s)
+            for j, t in enumerate(sl.t):
+                k, ns = k0 + j, self.ns(t)
+                ts = _ts(ns)
+                tfs = []
+                for rid in ids:
+                    (x, y), q = xy[rid][j], Quaternion(x=0.0, y=0.0, z=half[rid][0][j], w=half[rid][1][j])
+                    v = Vector3(x=x, y=y, z=0.0)
+                    tfs.append(FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=frames[rid],
+                                              translation=v, rotation=q))  # fmt: skip
+                    self._pose[rid].log(
+                        PoseInFrame(timestamp=ts, frame_id=WORLD, pose=Pose(position=v, orientation=q)), log_time=ns
+                    )
+                self._tf.log(FrameTransforms(transforms=tfs), log_time=ns)
+                row = {"max_m": float(dmax[j]), "rms_m": float(drms[j]), "deviation_m": dict(zip(names, dev_rows[j]))}
+                self._formation.log(row, log_time=ns)
+                if k % per_second == 0:  # static, but a late live viewer must see them too
+                    self._log_obstacles(ns)
+                if k % self._every == 0:
+                    self._log_robots(
+                        ns, t, {rid: sl.pose[rid][j] for rid in ids}, {rid: desired[rid][j] for rid in self._followers}
+                    )
+            self.counts.add("/tf", n)
+            for rid in ids:
+                self.counts.add(f"/robot{rid}/pose", n)
+            self.counts.add("/formation/error", n)
+            self._k = upto
+        t_end = rec.t[upto - 1 - self._base] if upto else 0.0
+        i = self._scan_i
+        while i < len(rec.scans) and rec.scans[i][0] <= t_end + 1e-9:
+            i += 1
+        # By robot within a tick: robot_sim senses them in the order their SYNCs came in.
+        for t, rid, ranges in sorted(rec.scans[self._scan_i : i], key=lambda s: (s[0], s[1])):
+            self._log_scan(t, rid, ranges)
+        self._scan_i = i
+
+    def _log_scan(self, t: float, rid: int, ranges: Any) -> None:
+        n = len(ranges)
+        ns = self.ns(t)
+        self._scan[rid].log(
+            foxglove.messages.LaserScan(
+                timestamp=_ts(ns), frame_id=f"robot{rid}", pose=Pose(position=Vector3(x=0, y=0, z=0), orientation=_yaw(0.0)),
+                start_angle=0.0, end_angle=2 * math.pi * (n - 1) / n, ranges=[float(r) for r in ranges],
+            ), log_time=ns,
+        )  # fmt: skip
+        self.counts.add(f"/robot{rid}/scan")
+
+    def _log_obstacles(self, ns: int) -> None:
+        ents = [
+            SceneEntity(timestamp=_ts(ns), frame_id=WORLD, id=f"obstacle{k}",
+                        cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=o.center[0], y=o.center[1], z=0.25),
+                                                               orientation=_yaw(0.0)),
+                                                     size=Vector3(x=2 * o.radius, y=2 * o.radius, z=0.5),
+                                                     bottom_scale=1.0, top_scale=1.0, color=Color(r=0.5, g=0.5, b=0.5, a=0.8))])
+            for k, o in enumerate(self.sc.obstacles)
+        ]  # fmt: skip
+        self._obstacles.log(SceneUpdate(entities=ents), log_time=ns)
+        self.counts.add("/world/obstacles")
+
+    def _log_robots(self, ns: int, t: float, poses: dict[int, tuple[float, float, float]], desired: dict[int, Any]) -> None:
+        ts = _ts(ns)
+        ents = []
+        for rid in poses:
+            r = self._radius[rid]
+            gone = rid in self.gone and t >= self.gone[rid]
+            rgb = (0.4, 0.4, 0.4) if gone else _PALETTE[rid % len(_PALETTE)]
+            col = Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.6 if gone else 1.0)
+            # In the robot's own frame, frame-locked: a viewer moves it with /tf at the tick rate,
+            # though this entity itself is sent at the scan rate.
+            ents.append(SceneEntity(
+                timestamp=ts, frame_id=f"robot{rid}", id=f"robot{rid}", frame_locked=True,
+                cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.05), orientation=_UP),
+                                             size=Vector3(x=2 * r, y=2 * r, z=0.1), bottom_scale=1.0, top_scale=1.0, color=col)],
+                arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.12), orientation=_UP), shaft_length=r,
+                                       shaft_diameter=0.04, head_length=0.12, head_diameter=0.1, color=col)],
+                # the robot's number in screen pixels, on top: a 0.8 m robot in a 100 m scene is a speck
+                texts=[TextPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.5), orientation=_UP), billboard=True,
+                                     font_size=LABEL_PX, scale_invariant=True, color=col, text=str(rid))],
+            ))  # fmt: skip
+            if rid in desired:
+                dx, dy = desired[rid]
+                ents.append(SceneEntity(
+                    timestamp=ts, frame_id=WORLD, id=f"desired{rid}",
+                    cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=float(dx), y=float(dy), z=0.01), orientation=_UP),
+                                                 size=Vector3(x=2 * r, y=2 * r, z=0.02), bottom_scale=1.0, top_scale=1.0,
+                                                 color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.25))],
+                ))  # fmt: skip
+        self._robots.log(SceneUpdate(entities=ents), log_time=ns)
+        self.counts.add("/world/robots")
+        pts = []
+        for receiver, sender in live_edges(self.sc, poses, t, self.gone):
+            (xs, ys, _), (xr, yr, _) = poses[sender], poses[receiver]
+            pts += [Point3(x=xs, y=ys, z=0.2), Point3(x=xr, y=yr, z=0.2)]
+        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_ORIGIN, thickness=EDGE_PX, scale_invariant=True,
+                             points=pts, color=Color(r=0.1, g=0.6, b=0.9, a=0.8))  # fmt: skip
+        self._graph.log(SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=WORLD, id="edges", lines=[line])]), log_time=ns)
+        self.counts.add("/world/graph")
+
+    # -- wires and events ----------------------------------------------------------------------
+    def can(self, rid: int, t: float, message: bytes) -> None:
+        """One frame of robot rid's bus, as its JSON message (hil.canbus.decode.FrameDecoder.record)."""
+        self._begin()
+        ch = self._can.get(rid)
+        if ch is None:
+            ch = self._can[rid] = _json_channel(f"/robot{rid}/can", "consensus_fleet.CanFrame", _CAN_SCHEMA, self._ctx)
+        ch.log(message, log_time=self.ns(t))
+        self.counts.add(f"/robot{rid}/can")
+
+    def mavlink(self, rid: int, t: float, direction: str, msg: dict[str, Any]) -> None:
+        self._begin()
+        ch = self._mav.get(rid)
+        if ch is None:
+            ch = self._mav[rid] = _json_channel(
+                f"/robot{rid}/mavlink", "consensus_fleet.MavlinkMessage", _MAVLINK_SCHEMA, self._ctx
+            )
+        ch.log({"direction": direction, **msg}, log_time=self.ns(t))
+        self.counts.add(f"/robot{rid}/mavlink")
+
+    def event(self, t: float, text: str, source: str = "bench", level: str = "info") -> None:
+        self._begin()
+        ns = self.ns(t)
+        self._events.log(Log(timestamp=_ts(ns), level=_LEVEL[level], message=text, name=source), log_time=ns)
+        self.counts.add("/events")
+
+    def planned_events(self, t_end: float) -> None:
+        """The scenario's planned faults and partitions stamped up to t_end (the batch's end)."""
+        while self._plan_i < len(self._plan) and self._plan[self._plan_i][0] <= t_end + 1e-9:
+            self.event(*self._plan[self._plan_i])
+            self._plan_i += 1
+
+    def feed(self, rec: Recording, upto: int) -> None:
+        """The reference engine's batch: samples and scans to upto, the plan's events, the flush."""
+        c0 = time.thread_time()
+        self.samples(rec, upto)
+        t_end = rec.t[upto - 1]
+        self.planned_events(t_end)
+        self.end_batch(t_end)
+        self.counts.cpu_s += time.thread_time() - c0
+
+    def deaths(self, deaths: dict[int, dict[str, Any]]) -> None:
+        """Robots that left the fleet (their fates), as events at their times; the planned kills
+        are events of the plan already."""
+        for rid, f in sorted(deaths.items()):
+            if f.get("fate") == "killed (planned)" or f.get("t_s") is None:
+                continue
+            why = f": {f['why']}" if f.get("why") else ""
+            self.event(float(f["t_s"]), f"robot {rid} {f['fate']}{why}", f"robot{rid}", "error")
+
+    def end_batch(self, t: float) -> None:
+        """The batch up to sim time t is written: flush every FLUSH_EVERY_S, tell live viewers the time."""
+        if t >= self._next_flush_s:
+            self._writer.flush()
+            self._next_flush_s = (math.floor(t / FLUSH_EVERY_S + 1e-9) + 1) * FLUSH_EVERY_S
+        if self.server is not None:
+            self.server.broadcast_time(self.ns(t))
+        self._last_t = max(self._last_t, t)
+
+    def close(self) -> dict[str, Any]:
+        """Finish the file (summary, indexes); what report.json says of the recording."""
+        c0 = time.thread_time()
+        self.event(self._last_t, f"run ends at {self._last_t:.2f} s")
+        self._writer.close()
+        if self.server is not None:
+            self.server.stop()
+        self.counts.cpu_s += time.thread_time() - c0
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        ticks = max(self._k - 1, 1)
+        per_tick = self.counts.cpu_s / ticks
+        return {
+            "path": self.path.name,
+            "bytes": self.path.stat().st_size if self.path.exists() else 0,
+            "messages": dict(sorted(self.counts.messages.items())),
+            "cpu_s": self.counts.cpu_s,
+            "cpu_per_tick_us": 1e6 * per_tick,
+            "share_of_period_pct": 100.0 * per_tick / self.sc.dt_s,
+        }
+
+
+def live_edges(
+    sc: Scenario, poses: dict[int, tuple[float, float, float]], t: float, gone: dict[int, float]
+) -> list[tuple[int, int]]:
+    """(receiver, sender) of the digraph's edges that can carry a state at t: both robots there,
+    no partition between them, and (with a radio range) within reach."""
+    out = []
+    radio = sc.network.radio
+    for receiver, sender, _w in sc.edges:
+        if any(r in gone and t >= gone[r] for r in (receiver, sender)):
+            continue
+        if sc.network.partitioned(sender, receiver, t):
+            continue
+        if radio is not None:
+            (xs, ys, _), (xr, yr, _) = poses[sender], poses[receiver]
+            if math.hypot(xs - xr, ys - yr) >= radio.range_m:
+                continue
+        out.append((receiver, sender))
+    return out
+
+
+def plan_events(sc: Scenario) -> list[tuple[float, str, str, str]]:
+    """(t, text, source, level) of what the scenario plans: faults, partitions (start and end)."""
+    out: list[tuple[float, str, str, str]] = []
+    for f in sc.faults:
+        what = f.kind.replace("_", " ") + (f" ({f.drive} drive)" if f.kind == "drive_fault" else "")
+        out.append((f.at_s, f"planned fault: {what} of robot {f.robot}", f"robot{f.robot}", "warning"))
+        if f.duration_s > 0:
+            out.append((f.at_s + f.duration_s, f"planned fault over: {what} of robot {f.robot}", f"robot{f.robot}", "info"))
+    for k, p in enumerate(sc.network.partitions):
+        groups = " | ".join(",".join(str(r) for r in sorted(g)) for g in p.groups)
+        out.append((p.start_s, f"partition {k} begins ({p.mode}): {groups}", "network", "warning"))
+        out.append((p.end_s, f"partition {k} heals", "network", "info"))
+    return sorted(out, key=lambda e: e[0])
+
+
+_PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
+            (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81)]  # fmt: skip
+
+
+def mavlink_fields(msg: Any) -> dict[str, Any]:
+    """A pymavlink message as JSON-able fields (bytes as hex, NaN as null), its name as "msg"."""
+    d = msg.to_dict()
+    out: dict[str, Any] = {"msg": d.pop("mavpackettype", msg.get_type()), "sysid": msg.get_srcSystem()}
+    for k, v in d.items():
+        if isinstance(v, bytes | bytearray):
+            v = v.hex()
+        elif isinstance(v, float) and not math.isfinite(v):
+            v = None
+        elif isinstance(v, list):
+            v = [None if isinstance(x, float) and not math.isfinite(x) else x for x in v]
+        out[k] = v
+    return out
