@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run reproduce test lint setup vm-setup bench clean
+.PHONY: run reproduce test lint setup vm-setup bench clean docs reference
 
 $(BIN)/fleet: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,16 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# The docs site (MkDocs, Material theme) into site/, warnings as errors: a broken link or anchor
+# fails, and so does a generated page (docs/reference/, docs/index.md) older than the code.
+docs: setup
+	$(BIN)/python -m hil.cli.reference --check docs
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
+
+# Regenerate those pages from the code: the parsers, the declarations, the EDS, the README.
+reference: setup
+	$(BIN)/python -m hil.cli.reference docs
+
 # The QEMU VM for the vcan tests where the kernel has no CAN (Debian packages: needs root).
 vm-setup: setup
 	$(BIN)/fleet vm setup
@@ -43,4 +53,4 @@ bench: setup
 	$(BIN)/fleet bench --out runs/bench
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache site

@@ -17,7 +17,7 @@ def parser() -> argparse.ArgumentParser:
         prog="cf-firmware",
         description="consensus-fleet robot firmware: the 100 Hz control loop on CAN (CiA 402), zenoh and MAVLink",
     )
-    p.add_argument("--config", required=True, help="the robot's firmware config (JSON; README: 'The firmware config file')")
+    p.add_argument("--config", required=True, help="the robot's firmware config (JSON; docs: reference/firmware-config.md)")
     p.add_argument("--check", action="store_true", help="validate the config and print it, then exit")
     return p
 

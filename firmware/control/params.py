@@ -66,5 +66,5 @@ def validate(obj: Any) -> list[tuple[str, str]]:
 
 
 def describe(cls: type) -> list[tuple[str, Any, Bound]]:
-    """(name, default, bound) of each bounded field: what the README tables and PARAM lists show."""
+    """(name, default, bound) of each bounded field: what the docs' reference tables and PARAM lists show."""
     return [(f.name, f.default, f.metadata["bound"]) for f in fields(cls) if "bound" in f.metadata]

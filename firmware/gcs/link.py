@@ -70,7 +70,7 @@ class LinkStats:
     bad_signatures: int = 0  # dropped: signed, but not with this robot's key
     replayed: int = 0  # dropped: correctly signed but not newer than its stream's last (a replay)
     stale_stream: int = 0  # dropped: a new signed stream more than a minute behind the clock
-    setup_signing_refused: int = 0  # SETUP_SIGNING is never taken over this link (README "Security")
+    setup_signing_refused: int = 0  # SETUP_SIGNING is never taken over this link (docs/security.md)
     missions_accepted: int = 0
     items_reached: int = 0
 
@@ -287,7 +287,7 @@ class GroundStationLink:
         is secure in itself (a USB cable). This one is UDP over a network, where whoever can
         send can also listen: a key sent in clear would be everyone's, and with no key yet set
         anyone could set one and lock the owner out. So it is refused, always; keys come from
-        the robot's key file (`fleet keys`, README "Security")."""
+        the robot's key file (`fleet keys`, docs/security.md)."""
         self.stats.setup_signing_refused += 1
         self.send(self.mav.statustext_encode(M.MAV_SEVERITY_WARNING, b"SETUP_SIGNING refused: key comes from key file"))
 

@@ -38,8 +38,8 @@ class RadioRange:
     """Loss that grows with distance: the link's own loss up to ``near_m``, rising linearly to 1
     at ``range_m`` and beyond, from the sender's and receiver's positions at the time."""
 
-    range_m: float
-    near_m: float = 0.0
+    range_m: float  # nothing is heard beyond this distance [m]
+    near_m: float = 0.0  # up to this distance, only the link's own loss [m]
 
     def loss(self, base: float, distance_m: float) -> float:
         if distance_m <= self.near_m:

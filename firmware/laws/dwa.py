@@ -17,19 +17,19 @@ from firmware.laws.obstacles import Circle
 
 @dataclass(frozen=True)
 class DwaParams:
-    max_speed_mps: float = 2.0
-    max_omega_rps: float = 3.0
-    max_accel_mps2: float = 4.0
-    max_alpha_rps2: float = 12.0
+    max_speed_mps: float = 2.0  # the window's limits: forward speed [m/s] ...
+    max_omega_rps: float = 3.0  # ... turn rate [rad/s]
+    max_accel_mps2: float = 4.0  # ... acceleration [m/s^2]
+    max_alpha_rps2: float = 12.0  # ... angular acceleration [rad/s^2]
     window_s: float = 0.5  # how far ahead the dynamic window reaches [s]
     horizon_s: float = 2.0  # arc prediction length [s]
-    robot_radius_m: float = 0.3
+    robot_radius_m: float = 0.3  # footprint [m]
     safety_margin_m: float = 0.2  # wanted clearance along the predicted arc [m]
     hard_margin_m: float = 0.1  # never plan an arc closer than this [m] (the wheels lag the plan)
-    v_samples: int = 9
-    omega_samples: int = 21
-    w_clearance: float = 0.6
-    w_speed: float = 0.3
+    v_samples: int = 9  # speeds sampled across the window
+    omega_samples: int = 21  # turn rates sampled across it
+    w_clearance: float = 0.6  # an arc's score: weight of its clearance ...
+    w_speed: float = 0.3  # ... of its speed ...
     w_command: float = 1.0  # stay close to the pursuit of the detour sub-goal
 
 

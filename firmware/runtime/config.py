@@ -2,7 +2,7 @@
 and its law, the drives' wiring, the sensor link, zenoh, the ground station, the loop), in one
 JSON document, validated on load. The bench writes one per robot (``DIR/config/robot<id>.json``),
 ``fleet firmware`` writes one from a scenario for a real robot, and ``python -m firmware --config
-FILE`` runs it. README.md ("The firmware config file") documents it field by field.
+FILE`` runs it. docs/reference/firmware-config.md (generated from these dataclasses) documents it field by field.
 
 Errors name the field by its path (``robot.gains.k_v: ...``) and raise ConfigError; nothing
 starts on a bad file. Secrets are never in it: the signing key is a path to a key file.
@@ -45,23 +45,23 @@ class Neighbour:
 
 @dataclass(frozen=True)
 class RobotSection:
-    id: int
+    id: int  # this robot's id (its zenoh key, its MAVLink system id - 1)
     role: str  # "leader" | "follower"
     controller: str  # a law of firmware.control.registry
     pose: tuple[float, float, float]  # initial x [m], y [m], heading [rad] (CCW from east)
     gains: dict[str, float]  # the law's gains; missing ones take their defaults
-    wheel_base_m: float = 0.5
-    wheel_radius_m: float = 0.1
-    counts_per_rev: int = 4096
+    wheel_base_m: float = 0.5  # distance between the wheels [m]
+    wheel_radius_m: float = 0.1  # [m]
+    counts_per_rev: int = 4096  # encoder counts per wheel revolution (v = βN)
     max_wheel_counts_per_s: int | None = None  # the drive's limit on |target velocity|
     radius_m: float = 0.3  # footprint
-    leader: int | None = None
+    leader: int | None = None  # whom a basic/pid/enhanced follower follows
     follow_offset: tuple[float, float] = (0.0, 0.0)  # [m] (forward, left) in the leader's frame
     formation_offset: tuple[float, float] = (0.0, 0.0)  # h_i [m]
-    neighbours: tuple[Neighbour, ...] = ()
-    waypoints: tuple[tuple[float, float], ...] = ()
+    neighbours: tuple[Neighbour, ...] = ()  # its in-neighbours on the communication digraph (consensus)
+    waypoints: tuple[tuple[float, float], ...] = ()  # a planning leader's route [m], goal last
     dwa: DwaParams | None = None  # local obstacle avoidance; None = off
-    neighbour_timeout_s: float = 0.3
+    neighbour_timeout_s: float = 0.3  # a neighbour state older than this is stale [s]
     fleet_leader: int | None = None  # the fleet's leader: a formation follower holds when it loses it
     safety: SafetyParams | None = None  # the barrier filter after the law and DWA; None = off
     neighbour_max_speed_mps: float = 100.0  # a neighbour state farther than this speed allows is refused
@@ -71,9 +71,9 @@ class RobotSection:
 class DrivesSection:
     eds: str  # the drives' EDS file (the drive's own object dictionary)
     can_interface: str = "socketcan"  # python-can interface: socketcan, cfloop, virtual
-    can_channel: str = "can0"
-    left_node: int = 1
-    right_node: int = 2
+    can_channel: str = "can0"  # the bus: can0 on a robot, vcan<N> or a cfloop name on a bench
+    left_node: int = 1  # CANopen node id of the left wheel's drive
+    right_node: int = 2  # ... and of the right wheel's
     accel_counts_s2: int = 0xFFFFFFFF  # profile acceleration / deceleration (0x6083 / 0x6084)
     heartbeat_ms: int = 100  # producer heartbeat time asked of each drive (0x1017)
 
@@ -81,7 +81,7 @@ class DrivesSection:
 @dataclass(frozen=True)
 class SensorSection:
     host: str = "127.0.0.1"  # where the MAVLink sensor link (ODOMETRY, OBSTACLE_DISTANCE) arrives
-    port: int = 14600
+    port: int = 14600  # UDP port of the sensor link
 
 
 @dataclass(frozen=True)
@@ -96,8 +96,8 @@ class ZenohTlsSection:
 @dataclass(frozen=True)
 class ZenohSection:
     fleet: str = "default"  # key prefix fleet/<fleet>/...
-    listen: tuple[str, ...] = ("tls/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ("tls/127.0.0.1:7447",)  # zenoh endpoints this robot listens on (tls/ or tcp/ with insecure)
+    connect: tuple[str, ...] = ()  # endpoints it connects to: its peers, or its router(s)
     mode: str = "peer"  # peer (robots connect to each other), or client of the router(s) in connect
     tls: ZenohTlsSection | None = None  # required unless insecure
     insecure: bool = False  # plain, unauthenticated zenoh: anyone who reaches a port can publish
@@ -106,8 +106,8 @@ class ZenohSection:
 
 @dataclass(frozen=True)
 class GcsSection:
-    host: str = "127.0.0.1"
-    port: int = 14550
+    host: str = "127.0.0.1"  # the ground station's address (MAVLink 2 over UDP)
+    port: int = 14550  # its UDP port (QGroundControl and MAVProxy listen on 14550)
     datum: tuple[float, float, float] = DEFAULT_DATUM  # lat [deg], lon [deg], alt [m] of the local origin
     signing_key_file: str | None = None  # a file holding the passphrase; None: unsigned
     tlog: str | None = None  # record the ground-station traffic here
@@ -118,31 +118,31 @@ class GcsSection:
 
 @dataclass(frozen=True)
 class LinkSection:
-    sender: int
-    receiver: int
-    loss: float = 0.0
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
+    sender: int  # one link of the digraph, sender → receiver: its own quality
+    receiver: int  # (the receiver's side of it)
+    loss: float = 0.0  # probability a message is lost, 0..1
+    delay_s: float = 0.0  # latency [s]
+    jitter_s: float = 0.0  # extra latency, uniform in [0, jitter] [s]
 
 
 @dataclass(frozen=True)
 class PartitionSection:
-    start_s: float
-    end_s: float
-    groups: tuple[tuple[int, ...], ...]
+    start_s: float  # from this control time [s] ...
+    end_s: float  # ... until this one, only robots of one group hear each other
+    groups: tuple[tuple[int, ...], ...]  # the groups of robot ids
 
 
 @dataclass(frozen=True)
 class NetworkSection:
     """The simulated radio on the neighbour exchange (firmware.io.radio); absent on a real robot."""
 
-    seed: int = 0
-    loss: float = 0.0
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
-    links: tuple[LinkSection, ...] = ()
-    radio: RadioRange | None = None
-    partitions: tuple[PartitionSection, ...] = ()
+    seed: int = 0  # seed of losses and jitter: the same seed loses the same messages
+    loss: float = 0.0  # every link's loss probability, 0..1 (a link of links overrides)
+    delay_s: float = 0.0  # every link's latency [s]
+    jitter_s: float = 0.0  # every link's extra latency, uniform in [0, jitter] [s]
+    links: tuple[LinkSection, ...] = ()  # links with a quality of their own
+    radio: RadioRange | None = None  # a range beyond which nothing is heard (None: no range)
+    partitions: tuple[PartitionSection, ...] = ()  # planned partitions of the fleet
 
     def model(self) -> NetworkModel:
         return NetworkModel(
@@ -172,12 +172,12 @@ class NetworkSection:
 @dataclass(frozen=True)
 class LoopSection:
     clock: str  # realtime | lockstep
-    dt_s: float
-    ticks: int
+    dt_s: float  # the loop period [s] (the paper: 0.01)
+    ticks: int  # ticks to run (then the firmware stops the drives and exits)
     scan_every: int = 10  # ticks between range scans (lockstep waits for each)
     fleet_ids: tuple[int, ...] = ()  # every robot of the fleet (start-up waits for them on zenoh)
-    lockstep_timeout_s: float = 10.0
-    startup_timeout_s: float = 20.0
+    lockstep_timeout_s: float = 10.0  # lockstep: how long a tick waits for its TPDOs and neighbours [s]
+    startup_timeout_s: float = 20.0  # how long start-up waits for the drives and the fleet [s]
     rt_priority: int = 0  # SCHED_FIFO priority (needs root); 0 = normal
     # Realtime: the ticks' deadlines sit on the grid k * dt + phase_s of the machine's monotonic
     # clock. One robot per computer needs nothing else; a bench running several on one machine
@@ -187,12 +187,12 @@ class LoopSection:
 
 @dataclass(frozen=True)
 class FirmwareConfig:
-    schema: int
-    robot: RobotSection
-    drives: DrivesSection
-    loop: LoopSection
-    sensors: SensorSection = SensorSection()
-    zenoh: ZenohSection = ZenohSection()
+    schema: int  # the file's version (1)
+    robot: RobotSection  # the robot, its law and gains
+    drives: DrivesSection  # its two wheel drives on CAN
+    loop: LoopSection  # the control loop
+    sensors: SensorSection = SensorSection()  # the MAVLink sensor link (range scan, pose fix)
+    zenoh: ZenohSection = ZenohSection()  # the neighbour exchange
     gcs: GcsSection | None = None  # None: no ground-station link
     network: NetworkSection | None = None  # None: the network as it is (no simulated radio)
     stats: str | None = None  # write loop, zenoh and gcs statistics here at exit (JSON)

@@ -67,14 +67,12 @@ def _impaired(sc: scenario.Scenario, a: argparse.Namespace) -> scenario.Scenario
 def _network_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--robots", type=int, metavar="N", help="with the scenario `scale`: the generated fleet's size, 2-64")
     s.add_argument("--duration", type=float, metavar="S", help="simulated seconds to run (default: the scenario's duration_s)")
-    g = s.add_argument_group("network impairment (over the scenario's [network]; README: 'Impaired networks')")
+    g = s.add_argument_group("network impairment (over the scenario's [network]; docs: networks.md)")
     g.add_argument("--loss", type=float, help="probability a neighbour message is lost, 0..1")
     g.add_argument("--delay-ms", type=float, help="latency of every neighbour message [ms]")
     g.add_argument("--jitter-ms", type=float, help="extra latency, uniform in [0, J] per message [ms]")
     g.add_argument("--seed", type=int, help="seed of the losses and jitter (same seed, same messages lost)")
-    s.add_argument(
-        "--no-safety", action="store_true", help="turn every robot's safety layer off (README: 'Safety layer'), to compare"
-    )
+    s.add_argument("--no-safety", action="store_true", help="turn every robot's safety layer off (docs: safety.md), to compare")
 
 
 def cmd_scenarios(_: argparse.Namespace) -> int:
@@ -920,7 +918,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto")
     s.add_argument(
         "--hosts", type=int, default=0, metavar="N",
-        help="robots on N hosts: network namespaces, a zenoh router each, joined by bridges (root; README 'Several hosts')",
+        help="robots on N hosts: network namespaces, a zenoh router each, joined by bridges (root; docs: hosts.md)",
     )  # fmt: skip
     s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT for every robot's MAVLink, or none")
     s.add_argument(
@@ -933,7 +931,7 @@ def parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     _live_option(s)
     s.add_argument("--compare", action="store_true", help="also run the reference engine: report.json 'fidelity', fidelity.png")
-    s.add_argument("--no-record", action="store_true", help="no run.mcap (README 'Recordings': what recording costs)")
+    s.add_argument("--no-record", action="store_true", help="no run.mcap (docs: recordings.md, what recording costs)")
     s.add_argument(
         "--vm", action="store_true",
         help="run it in the QEMU VM on SocketCAN vcan (lockstep unless --clock says; the run directory comes back here)",
@@ -948,10 +946,10 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--fps", type=int, default=15, help="frames per second (default %(default)s)")
     s.set_defaults(func=cmd_replay)
     s = sub.add_parser("firmware", help="one robot's firmware process (what a real robot runs)")
-    s.add_argument("--robot-id", type=int, required=True)
+    s.add_argument("--robot-id", type=int, required=True, help="which robot of the scenario this firmware is")
     s.add_argument("--scenario", required=True, help="gives the robot's controller, gains, neighbours")
     s.add_argument("--can-interface", default="socketcan", help="python-can interface (socketcan, cfloop)")
-    s.add_argument("--can-channel", default="can0")
+    s.add_argument("--can-channel", default="can0", help="the SocketCAN interface of its drives")
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--sensor-port", type=int, default=14600, help="UDP port of the MAVLink sensor link on 127.0.0.1")
     s.add_argument("--fleet", default="default", help="zenoh key prefix fleet/<fleet>/...")
@@ -998,26 +996,29 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_keys)
     s = sub.add_parser("vcan", help="create or delete SocketCAN vcan links (needs root and the vcan module)")
     s.add_argument("action", choices=("up", "down"))
-    s.add_argument("count", type=int, nargs="?", default=4)
+    s.add_argument("count", type=int, nargs="?", default=4, help="how many: vcan0 .. vcan<count-1>")
     s.set_defaults(func=cmd_vcan)
     s = sub.add_parser(
-        "network-table", help="every built-in and scale-16, ideal vs impaired network, both engines: the README table"
+        "network-table",
+        help="every built-in and scale-16, ideal vs impaired network, both engines: the table of docs/networks.md",
     )
-    s.add_argument("--out", default="runs/network-table")
+    s.add_argument("--out", default="runs/network-table", help="output directory")
     s.add_argument("--hil", action="store_true", help="also on the HIL fleet in lockstep (long: about 20 min here)")
     s.add_argument("--scenario", action="append", help="only these (repeatable); default every built-in and scale-16")
-    s.add_argument("--loss", type=float, default=0.2)
-    s.add_argument("--delay-ms", type=float, default=50.0)
-    s.add_argument("--jitter-ms", type=float, default=10.0)
-    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--loss", type=float, default=0.2, help="the impaired network's loss probability")
+    s.add_argument("--delay-ms", type=float, default=50.0, help="... its latency [ms]")
+    s.add_argument("--jitter-ms", type=float, default=10.0, help="... its jitter [ms]")
+    s.add_argument("--seed", type=int, default=1, help="... the seed of its losses")
     s.set_defaults(func=cmd_network_table)
     s = sub.add_parser("hosts", help="list or remove the namespaces and links of --hosts runs whose bench is gone")
     s.add_argument("action", choices=("list", "clean"))
     s.set_defaults(func=cmd_hosts)
     s = sub.add_parser("bench", help="measure the HIL fleet: realtime loop health, lockstep speed, CAN load; --robots: scaling")
-    s.add_argument("--scenario", default="square")
-    s.add_argument("--out", default="runs/bench")
-    s.add_argument("--robots", help="fleet sizes, e.g. 2,4,8,16,32: the generated scale-N scenario at each (README 'Scale')")
+    s.add_argument("--scenario", default="square", help="built-in name or .toml file")
+    s.add_argument("--out", default="runs/bench", help="output directory")
+    s.add_argument(
+        "--robots", help="fleet sizes, e.g. 2,4,8,16,32: the generated scale-N scenario at each (docs: benchmarks.md, Scale)"
+    )
     s.add_argument("--realtime-s", type=float, default=20.0, help="with --robots: sim seconds of each realtime run (0: none)")
     s.add_argument("--lockstep-s", type=float, default=10.0, help="with --robots: sim seconds of each lockstep run (0: none)")
     s.set_defaults(func=cmd_bench)
@@ -1036,17 +1037,17 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--no-record", action="store_true", help="no run.mcap")
     s.set_defaults(func=cmd_soak)
     s = sub.add_parser("flood", help="a realtime run clean and flooded (zenoh, GCS, sensor link, CAN): deadlines, memory")
-    s.add_argument("--scenario", default="square")
-    s.add_argument("--out", default="runs/flood")
+    s.add_argument("--scenario", default="square", help="built-in name or .toml file")
+    s.add_argument("--out", default="runs/flood", help="output directory")
     s.add_argument("--kind", action="append", help="zenoh, gcs, sensor or can (repeatable; default all four at once)")
     s.add_argument("--count", type=int, default=100_000, help="messages per flood (default %(default)s)")
     s.add_argument("--start-s", type=float, default=5.0, help="sim time the floods start at (default %(default)s)")
     s.add_argument("--insecure", action="store_true", help="plain zenoh: the zenoh flood then reaches the robots")
     s.set_defaults(func=cmd_flood)
     s = sub.add_parser("bench-security", help="neighbour latency p50/p99 and CPU: plain zenoh against mutual TLS + ACL")
-    s.add_argument("--messages", type=int, default=3000)
+    s.add_argument("--messages", type=int, default=3000, help="neighbour states sent per configuration")
     s.add_argument("--rate", type=float, default=100.0, help="states per second (default %(default)s, the loop's rate)")
-    s.add_argument("--out", default="runs/bench-security.json")
+    s.add_argument("--out", default="runs/bench-security.json", help="the result file (JSON)")
     s.set_defaults(func=cmd_bench_security)
     s = sub.add_parser("vm", help="a QEMU VM with SocketCAN for kernels without it (setup, or run a command)")
     s.add_argument("action", choices=("setup", "run"))

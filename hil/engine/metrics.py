@@ -1,13 +1,13 @@
 """Metrics of a run, computed from ground truth, identical for both engines.
 
-Definitions (README "Metrics" documents them for users):
+Definitions (docs/reproduction.md documents them for users):
 - deviation of a follower: distance from its desired place. Leader-follower laws: the follow point
   (leader pose + follow_offset). Consensus: leader position - h_leader + h_i (or, leaderless, the
   mean of x_j - h_j over all robots, + h_i).
 - E (paper Eq. 16): mean deviation over the first N = e_window_ticks samples of the one follower.
 - settling (Table 1): the first tick from which |v_follower - v_leader| stays below
   settle_speed_tolerance_mps to the end; settling distance = the follower's distance to the
-  leader at that tick. Reproduces all five rows of the paper's Table 1 (see README).
+  leader at that tick. Reproduces all five rows of the paper's Table 1 (docs/reproduction.md).
 - formation settling: the first time from which every deviation stays below
   formation_tolerance_m for formation_hold_s.
 """

@@ -2,7 +2,7 @@
 network and on an impaired one (loss 0.2, delay 50 ms, jitter 10 ms, seed 1 by default), in the
 reference engine and, with ``--hil``, on the HIL fleet in lockstep. Formation error RMS, formation
 settling, collisions, goal reached and the safety layer's activity per run: DIR/network.json and
-the README's table (markdown on stdout)."""
+the table of docs/networks.md (markdown on stdout)."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def _f(x: float | None, nd: int) -> str:
 
 
 def markdown(result: dict[str, Any]) -> str:
-    """The README table: per scenario and engine, ideal → impaired."""
+    """The table of docs/networks.md: per scenario and engine, ideal → impaired."""
     lines = [
         "| scenario | engine | formation error RMS [m] | formation settling [s] | collisions | goal | safety layer [ticks] |",
         "|---|---|---|---|---|---|---|",

@@ -9,7 +9,7 @@ HIL fleet, one run at a time:
 
 and from both: start-up to the first tick, CPU per robot-tick over every process of the run
 (hil/run/resources.py), and each firmware's peak RSS. Writes DIR/bench.json, DIR/bench.png (the
-scaling curves) and DIR/bench.md (the README's table), and the runs under DIR/N<n>-<clock>/.
+scaling curves) and DIR/bench.md (the table of docs/benchmarks.md), and the runs under DIR/N<n>-<clock>/.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ batches held the GIL against the bench's many I/O threads (a reader per child's 
 then waited in a convoy: progress lines seconds late at 32 robots, an in-process zenoh session's
 callbacks a tick late.
 
-    python -m hil.record.recorder --out DIR --scenario S --duration S --clock C --transport T [--seed N] [--live PORT [--live-host A]]
+    python -m hil.record.recorder --out DIR --scenario S --duration S --clock C --transport T [--seed N]
+        [--live PORT [--live-host A]]
 
 Prints ``{"ready": true, "live_port": P}`` once the file (and the server) are open. Reads from
 stdin: ``go WALL_S`` (realtime: the world's start, the recording's epoch) or ``go -`` (lockstep),

@@ -1,6 +1,6 @@
 """run.mcap: one recording of a run for Foxglove, Lichtblick and PlotJuggler, written with
 foxglove-sdk's built-in schemas; the same channels served live (``fleet run --live``). The
-channels are this recording's contract (README "Recordings", docs/architecture.md §7):
+channels are this recording's contract (docs/recordings.md, docs/architecture.md §7):
 
 | channel | schema | rate |
 |---|---|---|
@@ -180,7 +180,7 @@ class RunMcap:
         self.server = None
         if live_port is not None:
             # Loopback unless asked otherwise: the live view is for this machine's viewer
-            # (README "Live view"; `fleet run --vm` binds the guest's own NIC, forwarded to the
+            # (docs/recordings.md, the live view; `fleet run --vm` binds the guest's own NIC, forwarded to the
             # host's loopback).
             try:
                 self.server = foxglove.start_server(
@@ -260,7 +260,7 @@ class RunMcap:
             devs = metrics.deviations(self.sc, sl)
             desired = {rid: metrics.desired_positions(self.sc, sl, rid) for rid in self._followers}
             # Per batch in numpy, per message only what the SDK needs: at 4 robots this is most
-            # of the recording's cost (README "Recordings" has the figure).
+            # of the recording's cost (docs/recordings.md has the figure).
             dev = np.array([devs[rid] for rid in self._followers]).reshape(len(self._followers), n)
             dmax = dev.max(axis=0) if len(dev) else np.zeros(n)
             drms = np.sqrt(np.mean(np.square(dev), axis=0)) if len(dev) else np.zeros(n)

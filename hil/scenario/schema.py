@@ -1,5 +1,5 @@
 """The scenario schema: one TOML file describes a run. This module is its only definition;
-README.md documents it field by field.
+docs/scenarios.md documents it, docs/reference/scenario.md (generated) every declared field.
 
 Loading validates everything before anything runs. A bad file raises ScenarioError naming the
 field and the reason (the CLI turns it into exit code 2).
@@ -90,7 +90,7 @@ class ObstacleSpec:
 
 
 FAULT_KINDS = ("kill", "freeze", "drive_fault", "sensor_dropout", "can_loss")
-REALTIME_ONLY_FAULTS = ("freeze", "can_loss")  # the HIL fleet in realtime plays them; see README
+REALTIME_ONLY_FAULTS = ("freeze", "can_loss")  # the HIL fleet in realtime plays them; docs/faults.md
 DRIVE_FAULT_EMCY = 0x2310  # CiA 301/402: continuous over-current, device output side
 _TIMED_FAULTS = ("freeze", "sensor_dropout", "can_loss")  # these need duration_s
 
