@@ -22,7 +22,7 @@ from hil.engine import metrics, reference
 from hil.record import mcap_read
 from hil.run import fleet_run
 from hil.run.fleet_run import free_ports
-from hil.vm.qemu import qemu
+from hil.vm import qemu
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.vm.qemu import qemu
+from hil.vm import qemu
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -44,3 +44,23 @@ def test_a_guest_kernel_panic_ends_the_vm_at_once_with_its_console(tmp_path: Pat
             stand_in.wait()
     assert "fortify_panic" in str(e.value)  # the console's end, for whoever reads the error
     assert stand_in.returncode is not None and time.monotonic() - t0 < 60
+
+
+def test_the_guests_command_is_built_from_the_parsed_arguments() -> None:
+    """`fleet run --vm` passes on every option the user gave, in its long form, whatever way it was
+    written; it drops what the VM run sets itself (--vm, --out, --clock, --transport, --live...)."""
+    from hil.cli.cmd_run import guest_argv
+    from hil.cli.main import parser
+
+    for argv in (
+        ["run", "square", "--vm", "--duration", "5", "--loss=0.1", "--live", "9000", "--insecure", "--gcs", "none",
+         "--out", "x", "--clock", "lockstep", "--transport", "socketcan", "--on-robot-failure", "stop"],
+        ["run", "--insecure", "--gcs=none", "square", "--loss", "0.1", "--live", "--vm", "--duration=5.0",
+         "--on-robot-failure=stop", "--live-host", "127.0.0.1"],
+    ):  # fmt: skip
+        a = parser().parse_args(argv)
+        assert guest_argv(a, a.run_parser) == [
+            "square", "--gcs", "none", "--on-robot-failure", "stop", "--insecure", "--duration", "5.0", "--loss", "0.1",
+        ]  # fmt: skip
+    a = parser().parse_args(["run", "scale", "--robots", "8", "--vm", "--no-safety", "--seed", "3"])
+    assert guest_argv(a, a.run_parser) == ["scale", "--robots", "8", "--seed", "3", "--no-safety"]
