@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from hil.run.attribution import fault_cause
+from hil.run.host_load import HostMonitor, Sample
 
 # robot_sim's own late world ticks as robot_sim.json keeps them: one wait of 1.18 s, the ticks
 # after it catching up (a one-hour soak, t = 117 s, that lost all four robots)
@@ -28,3 +29,25 @@ def test_an_rpdo_watchdog_expiry_inside_robot_sims_own_stall_is_the_emulators() 
     assert got["cause"].startswith("emulator")
     rec_quiet = rec | {"robot_sim_stalled_s": 0.0}
     assert fault_cause("right drive EMCY 0x8250", 600.01, [rec_quiet], [], None)["cause"] == "firmware (it sent no RPDO)"
+
+
+def _host_that_stole(at_wall_s: float, steal_s: float) -> HostMonitor:
+    """The host's record of one second around ``at_wall_s``, on this machine's two vCPUs."""
+    host = HostMonitor()
+    host.cpus = 2
+    host.add(Sample(wall_s=at_wall_s + 0.5, span_s=1.0, steal_s=steal_s, pressure_s=0.0))
+    return host
+
+
+def test_a_fault_while_the_hypervisor_took_the_vcpus_is_the_hosts() -> None:
+    """A soak's run 10 here: 0.89 s stolen of two vCPUs in 0.77 s, robot_sim stalled with it, every
+    drive's RPDO watchdog and heartbeat gone: the host's, not the emulator's it stalled."""
+    rec = {"robot": 2, "node": 1, "wall_s": 600.0, "gap_s": 0.545, "robot_sim_stalled_s": 0.5, "host_stolen_s": 0.0}
+    stole = _host_that_stole(599.7, steal_s=1.16)  # 58 % of the machine's CPU time
+    assert fault_cause("left drive EMCY 0x8250", 600.01, [rec], [], stole)["cause"].startswith("host")
+    why = "left drive silent: no heartbeat for 0.36 s"
+    got = fault_cause(why, 593.6698, [], [], _host_that_stole(593.5, steal_s=1.16), SIM_STALLS)
+    assert got["cause"].startswith("host") and got["host_stolen_share"] == 0.58
+    # the usual steal (a few %) leaves the verdict to the processes' own records
+    assert fault_cause("left drive EMCY 0x8250", 600.01, [rec], [], _host_that_stole(599.7, 0.1))["cause"].startswith("emulator")
+    assert fault_cause(why, 593.6698, [], [], _host_that_stole(593.5, 0.1), SIM_STALLS)["cause"].startswith("emulator")

@@ -7,6 +7,9 @@ a robot_sim that did not read its bus cannot cause one; the record still says ho
 robot_sim was itself stalled, and the verdict names whichever process (or the host) was not
 running when the RPDOs should have come. A drive gone silent (no heartbeat) is the emulator's when
 robot_sim's world loop — which sends every drive's heartbeat — was stalled for most of the silence.
+Either is the host's first when its hypervisor took a quarter or more of the machine's CPU time
+around it (HOST_STOLE): then robot_sim and the firmwares stalled because the host did (a VM's
+vCPUs stopped for most of a second, which no 100 ms watchdog outlives).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from hil.run.host_load import HostMonitor
 
 EMCY_RPDO_TIMEOUT = "0x8250"
 NEAR_S = 0.15  # a stall this close to a gap's end is part of it (the watchdog's 100 ms, and slack)
+HOST_STOLE = 0.25  # of the machine's CPU time, around the fault: normal steal here is 0.2-7 %
 _SILENT = re.compile(r"no heartbeat for ([0-9.]+) s")
 
 
@@ -40,6 +44,10 @@ def fault_cause(
     if silent and wall_s is not None:
         span = float(silent.group(1))
         own = _overlap(sim_stalls or [], wall_s - span, wall_s)
+        stolen = None if host is None else host.stolen_share(wall_s - 0.5 * span)
+        if stolen is not None and stolen >= HOST_STOLE:
+            return {"cause": "host (its hypervisor took the vCPUs)", "why": why, "silent_s": span,
+                    "robot_sim_stalled_s": round(own, 3), "host_stolen_share": round(stolen, 3)}  # fmt: skip
         if own >= 0.5 * span:
             return {"cause": "emulator (robot_sim's loop, the drives' heartbeat, was stalled)", "why": why,
                     "silent_s": span, "robot_sim_stalled_s": round(own, 3)}  # fmt: skip
@@ -55,13 +63,16 @@ def fault_cause(
     late_ms = max((float(s["late_ms"]) for s in own), default=0.0)
     sample = None if host is None else host.at(start + 0.5 * (end - start))
     steal_ms = None if sample is None else round(1e3 * sample.steal_s, 1)
+    stolen = None if host is None else host.stolen_share(start + 0.5 * (end - start))
     out = {
         "gap_s": rec["gap_s"],
         "robot_sim_stalled_s": rec.get("robot_sim_stalled_s", 0.0),
         "firmware_late_ms": round(late_ms, 2),
         "host_steal_ms": steal_ms,
     }
-    if float(rec.get("robot_sim_stalled_s", 0.0)) >= 0.5 * float(rec["gap_s"]):
+    if stolen is not None and stolen >= HOST_STOLE:
+        cause = "host (its hypervisor took the vCPUs)"
+    elif float(rec.get("robot_sim_stalled_s", 0.0)) >= 0.5 * float(rec["gap_s"]):
         cause = "emulator (robot_sim was itself stalled)"
     elif steal_ms is not None and steal_ms >= 50.0:
         cause = "host (its hypervisor took the vCPUs)"

@@ -71,17 +71,25 @@ class HostMonitor:
             stolen = 0.0 if s is None or last_s is None else s - last_s
             waited = 0.0 if p is None or last_p is None else p[0] - last_p[0]
             full = 0.0 if p is None or last_p is None else p[1] - last_p[1]
-            sample = Sample(time.time(), now - last_t, stolen, waited)
-            self.steal_total_s += stolen
-            self.pressure_total_s += waited
-            self.full_total_s += full
-            if self.worst is None or stolen > self.worst.steal_s:
-                self.worst = sample
-            if sample.wall_s - self._wall0 <= FIRST_S:
-                self._first.append(sample)
-            else:
-                self._ring.append(sample)
+            self.add(Sample(time.time(), now - last_t, stolen, waited), full)
             last_t, last_s, last_p = now, s, p
+
+    def add(self, sample: Sample, full_s: float = 0.0) -> None:
+        """One interval's figures (the sampling thread's; a test's own)."""
+        self.steal_total_s += sample.steal_s
+        self.pressure_total_s += sample.pressure_s
+        self.full_total_s += full_s
+        if self.worst is None or sample.steal_s > self.worst.steal_s:
+            self.worst = sample
+        if sample.wall_s - self._wall0 <= FIRST_S:
+            self._first.append(sample)
+        else:
+            self._ring.append(sample)
+
+    def stolen_share(self, wall_s: float) -> float | None:
+        """The share of the machine's CPU time the hypervisor took in the interval holding wall_s."""
+        s = self.at(wall_s)
+        return None if s is None or s.span_s <= 0 else s.steal_s / (s.span_s * self.cpus)
 
     def stop(self) -> None:
         self._stop.set()
