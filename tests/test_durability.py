@@ -75,7 +75,8 @@ def test_sigkill_of_a_firmware_the_can_listener_and_robot_sim(tmp_path: Path) ->
         kills["listener"] = time.time()
         _wait(lambda: at(6.0), 30.0)
         t_at_kill = bench.sim_progress()["t"]
-        bench.children[0].proc.send_signal(signal.SIGKILL)
+        assert bench.sim is not None
+        bench.sim.proc.send_signal(signal.SIGKILL)
         kills["robot_sim"] = time.time()
         bench.supervise()
     finally:

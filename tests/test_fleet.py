@@ -109,7 +109,7 @@ def test_a_dying_firmware_ends_the_run_and_is_named(tmp_path: Path) -> None:
     try:
         bench.start()
         time.sleep(1.0)
-        victim = bench.children[2]  # firmware 1
+        victim = next(c for c in bench.firmwares if c.robot == 1)
         os.kill(victim.proc.pid, signal.SIGKILL)
         t0 = time.monotonic()
         bench.supervise()
@@ -130,9 +130,10 @@ def test_a_silent_drive_faults_the_robot(tmp_path: Path) -> None:
     try:
         bench.start()
         time.sleep(1.0)
-        os.kill(bench.children[0].proc.pid, signal.SIGKILL)
+        assert bench.sim is not None
+        os.kill(bench.sim.proc.pid, signal.SIGKILL)
         time.sleep(1.5)  # > the heartbeat timeout
-        assert all(fw.proc.poll() is None for fw in bench.children[1:])
+        assert all(fw.proc.poll() is None for fw in bench.firmwares)
         bench.supervise()
     finally:
         bench.stop()
@@ -266,7 +267,7 @@ def test_an_unplanned_death_does_not_end_the_run_but_fails_it(tmp_path: Path) ->
     try:
         bench.start()
         time.sleep(2.0)
-        os.kill(bench.children[2].proc.pid, signal.SIGKILL)  # firmware 1, unannounced
+        os.kill(next(c for c in bench.firmwares if c.robot == 1).proc.pid, signal.SIGKILL)  # unannounced
         bench.supervise()
     finally:
         bench.stop()

@@ -16,8 +16,8 @@ from firmware.io.neighbours import HISTORY, PUMP_MAX, QUEUE, NeighbourLink, loop
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, encode
 from hil import scenario
+from hil.net.ports import free_ports
 from hil.perf import flood_bench
-from hil.run.fleet_run import free_ports
 
 COUNT = 100_000
 RSS_BOUND_KIB = 40_000

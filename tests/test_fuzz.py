@@ -329,7 +329,7 @@ def _gcs_link(key: bytes | None = None):
     from firmware.control.controllers.apf import ApfGains
     from firmware.gcs.link import GroundStationLink
     from firmware.gcs.mission import Waypoint
-    from hil.run.fleet_run import free_ports
+    from hil.net.ports import free_ports
 
     (port,) = free_ports(1)  # nobody listens there: replies go nowhere
     return GroundStationLink(GCS_ROBOT, "127.0.0.1", port, ApfGains(), route=[Waypoint(20.0, 20.0)], signing_key=key)

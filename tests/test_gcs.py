@@ -12,8 +12,9 @@ from firmware.control.controllers.enhanced import EnhancedGains
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from hil import scenario
 from hil.gcs.client import GroundStation
+from hil.net.ports import free_ports
 from hil.run import fleet_run
-from hil.run.fleet_run import GcsOptions, free_ports
+from hil.run.options import GcsOptions
 
 pytestmark = pytest.mark.fleet
 

@@ -16,7 +16,7 @@ from firmware.gcs.mission import Waypoint
 from firmware.gcs.signing import key_from_passphrase, robot_passphrase
 from firmware.laws.geometry import Pose
 from hil.gcs.client import GcsError, GroundStation
-from hil.run.fleet_run import free_ports
+from hil.net.ports import free_ports
 
 DATUM = Datum(*DEFAULT_DATUM)
 KEY = key_from_passphrase("consensus-fleet test key")

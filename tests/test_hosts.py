@@ -21,7 +21,8 @@ from hil.canbus.buses import BusError
 from hil.canbus.gateway import FrameError, decode, encode
 from hil.net.hosts import _pid_of, placement
 from hil.run import fleet_run
-from hil.run.fleet_run import _link_partitions, _plan_links
+from hil.run.fault_plan import link_partitions, plan_links
+from hil.run.options import GcsOptions
 
 
 def test_cannelloni_framing_is_the_documented_layout() -> None:
@@ -80,13 +81,13 @@ def test_placement_and_link_partition_plans() -> None:
     doc = _square_doc(16.0, '[[network.partitions]]\nstart_s = 7.0\nend_s = 10.0\ngroups = [[1, 2], [3, 4]]\nmode = "link"\n')
     sc = scenario.parse(doc, "x")
     with pytest.raises(BusError, match=r"partitions\[0\].*--hosts"):
-        _link_partitions(sc, "realtime", 0)
+        link_partitions(sc, "realtime", 0)
     with pytest.raises(BusError, match=r"partitions\[0\].*realtime"):
-        _link_partitions(sc, "lockstep", 2)
-    parts = _link_partitions(sc, "realtime", 2)
-    assert [cut for _, cut in _plan_links(parts, placement([1, 2, 3, 4], 2), [1, 2, 3, 4])] == [[1]]
+        link_partitions(sc, "lockstep", 2)
+    parts = link_partitions(sc, "realtime", 2)
+    assert [cut for _, cut in plan_links(parts, placement([1, 2, 3, 4], 2), [1, 2, 3, 4])] == [[1]]
     with pytest.raises(BusError, match=r"groups: host 0 \(robots \[1, 2, 3\]\) would be split"):
-        _plan_links(parts, [(1, 2, 3), (4,)], [1, 2, 3, 4])
+        plan_links(parts, [(1, 2, 3), (4,)], [1, 2, 3, 4])
     assert _pid_of("cf123r0") == 123 and _pid_of("cf123-h1") == 123 and _pid_of("cfloop") is None
 
 
@@ -122,11 +123,11 @@ def test_three_hosts_in_lockstep_equal_one_host(tmp_path: Path) -> None:
     _needs_root()
     path = _write(tmp_path, "sq.toml", 8.0)
     sc = scenario.load(str(path))
-    none = fleet_run.GcsOptions("none")
+    none = GcsOptions("none")
     one = fleet_run.run(sc, str(path), tmp_path / "one", "lockstep", "auto", gcs=none)
     # The three-host run has a ground station on loopback: the bench relays the vehicles to it.
     gcs = _GroundStation()
-    three = fleet_run.run(sc, str(path), tmp_path / "three", "lockstep", "auto", gcs=fleet_run.GcsOptions(gcs.endpoint), hosts=3)
+    three = fleet_run.run(sc, str(path), tmp_path / "three", "lockstep", "auto", gcs=GcsOptions(gcs.endpoint), hosts=3)
     gcs.stop()
     assert gcs.heartbeats == {2, 3, 4, 5}  # every vehicle (sysid = robot id + 1) reached it
     assert gcs.param_values > 0  # and the replies to its request went back to the vehicle on its host
@@ -195,7 +196,7 @@ def test_a_link_partition_takes_a_host_off_the_radio_and_heals(tmp_path: Path) -
     # (6 s, as this test had first, failed under load once in 15).
     path = _write(tmp_path, "sqlink.toml", 20.0, extra)
     res = fleet_run.run(scenario.load(str(path)), str(path), tmp_path / "run", "realtime", "auto",
-                        gcs=fleet_run.GcsOptions("none"), hosts=2)  # fmt: skip
+                        gcs=GcsOptions("none"), hosts=2)  # fmt: skip
     assert res.failure is None, res.failure
     rep = res.report
     ev = rep["hosts"]["link_events"]

@@ -18,8 +18,9 @@ import pytest
 from firmware.control.controllers.apf import ApfGains
 from firmware.gcs.datum import DEFAULT_DATUM, Datum
 from hil import scenario
+from hil.net.ports import free_ports
 from hil.run import fleet_run
-from hil.run.fleet_run import GcsOptions, free_ports
+from hil.run.options import GcsOptions
 
 pytestmark = pytest.mark.fleet
 

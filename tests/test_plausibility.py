@@ -20,6 +20,7 @@ from firmware.io.plausibility import StateGuard
 from firmware.io.zenoh_security import TlsFiles, apply_tls
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, decode, encode
+from hil.run.options import GcsOptions
 
 
 def _s(rid: int, seq: int, t: float, x: float, y: float = 0.0) -> RobotState:
@@ -190,7 +191,7 @@ def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
     from hil.run import fleet_run
 
     sc, path = _short_square(tmp_path)
-    none = fleet_run.GcsOptions("none")
+    none = GcsOptions("none")
     clean = fleet_run.run(sc, str(path), tmp_path / "clean", "lockstep", "auto", gcs=none)
     assert clean.failure is None, clean.failure
     assert clean.report["security"]["zenoh"].startswith("mutual TLS")

@@ -18,9 +18,9 @@ import pytest
 from hil import scenario
 from hil.canbus.decode import FrameDecoder
 from hil.engine import reference
+from hil.net.ports import free_ports
 from hil.record import mcap_read
 from hil.record.run_mcap import RUN_EPOCH_NS
-from hil.run.fleet_run import free_ports
 
 FLEET = [sys.executable, "-m", "hil.cli"]
 IDS = (1, 2, 3, 4)

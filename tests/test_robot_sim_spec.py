@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.run.fleet_run import sim_faults
+from hil.run.fault_plan import sim_faults
 from hil.scenario.build import sim_spec
 from hil.scenario.schema import load as builtin
 from robot_sim.server import RobotWiring

@@ -19,10 +19,11 @@ from firmware.wire.neighbour_state import fleet_tick
 from hil import scenario
 from hil.engine import reference
 from hil.run import fleet_run
+from hil.run.options import GcsOptions
 
 pytestmark = pytest.mark.fleet
 
-NONE = fleet_run.GcsOptions("none")
+NONE = GcsOptions("none")
 
 
 def _scale(n: int, seconds: float) -> scenario.Scenario:
@@ -76,7 +77,8 @@ def test_a_loaded_machine_cannot_fault_a_lockstep_run_of_32_robots(tmp_path: Pat
     stopped: list[str] = []
 
     def stall() -> None:
-        sim = bench.children[0]
+        sim = bench.sim
+        assert sim is not None
         deadline = time.monotonic() + 120.0
         while time.monotonic() < deadline and (bench.sim_progress() or {}).get("tick", 0) < 20:
             time.sleep(0.02)

@@ -19,9 +19,9 @@ import pytest
 from hil import scenario
 from hil.canbus.buses import kernel_has_socketcan
 from hil.engine import metrics, reference
+from hil.net.ports import free_ports
 from hil.record import mcap_read
 from hil.run import fleet_run
-from hil.run.fleet_run import free_ports
 from hil.vm import qemu
 
 REPO = Path(__file__).resolve().parent.parent

@@ -15,7 +15,7 @@ from firmware.io.sensors import SensorLink
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import MessageError, RobotState, decode, encode
 from hil.canbus.loopback import LoopbackMulticastBus, channel_address
-from hil.run.fleet_run import free_ports
+from hil.net.ports import free_ports
 from robot_sim.hil_link import HilSender
 
 

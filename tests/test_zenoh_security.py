@@ -14,8 +14,8 @@ from firmware.io.zenoh_security import TlsFiles, apply_tls, router_name
 from firmware.laws.geometry import Pose
 from firmware.wire.neighbour_state import RobotState, encode
 from hil.net import keys
+from hil.net.ports import free_ports
 from hil.net.zenoh_router import router_config, secure
-from hil.run.fleet_run import free_ports
 
 
 def _state(rid: int, seq: int) -> bytes:

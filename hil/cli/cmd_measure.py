@@ -13,6 +13,7 @@ from rich.table import Table
 
 from hil import scenario
 from hil.cli.common import UsageError, endpoint_arg, err, id_list_arg, load_scenario, out, scenario_name
+from hil.run.options import GcsOptions
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -182,7 +183,6 @@ def cmd_bench(a: argparse.Namespace) -> int:
 def cmd_soak(a: argparse.Namespace) -> int:
     """`fleet soak`: a long realtime run sampled every minute, or --runs N back to back (hil.perf.soak)."""
     from hil.canbus.buses import BusError
-    from hil.run import fleet_run
 
     name = scenario_name(a)
     sc = load_scenario(name)
@@ -196,7 +196,7 @@ def cmd_soak(a: argparse.Namespace) -> int:
         raise UsageError(str(e)) from None
     endpoint_arg(a.gcs)
     dest = Path(a.out or f"runs/soak-{sc.name}")
-    opts = {"gcs": fleet_run.GcsOptions(a.gcs), "insecure": a.insecure, "record": not a.no_record, "transport": a.transport}
+    opts = {"gcs": GcsOptions(a.gcs), "insecure": a.insecure, "record": not a.no_record, "transport": a.transport}
     try:
         if a.runs is not None:
             return _soak_runs(sc, name, dest, a.runs, opts)

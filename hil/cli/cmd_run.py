@@ -29,6 +29,7 @@ from hil.cli.common import (
     scenario_name,
     signing_key_arg,
 )
+from hil.run.options import GcsOptions
 
 if TYPE_CHECKING:
     from hil.scenario.build import Wiring
@@ -124,7 +125,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     endpoint_arg(a.gcs)
     datum_arg(a.datum)
     fleet_secret_arg(a.signing_secret_file)  # bad input stops here, before any process starts
-    gcs = fleet_run.GcsOptions(a.gcs, a.datum, str(Path(a.signing_secret_file).resolve()) if a.signing_secret_file else None)
+    gcs = GcsOptions(a.gcs, a.datum, str(Path(a.signing_secret_file).resolve()) if a.signing_secret_file else None)
     dest = Path(a.out or f"runs/{sc.name}-hil")
     view = RunView(sc, a.live_url)
     try:
@@ -174,7 +175,7 @@ def guest_argv(a: argparse.Namespace, run_parser: argparse.ArgumentParser) -> li
 def run_in_vm(a: argparse.Namespace, sc: scenario.Scenario) -> int:
     """`fleet run SCENARIO --vm`: the same command inside the QEMU VM on SocketCAN vcan, its run
     directory written straight into the host's (shared read-write with the guest)."""
-    from hil.run.fleet_run import free_ports
+    from hil.net.ports import free_ports
     from hil.vm import qemu
 
     if a.hosts:

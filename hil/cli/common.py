@@ -125,7 +125,7 @@ def fmt(x: float | None, nd: int = 4) -> str:
 
 def endpoint_arg(text: str) -> tuple[str, int] | None:
     """HOST:PORT, or none; exit 2 otherwise."""
-    from hil.run.fleet_run import parse_endpoint
+    from hil.run.options import parse_endpoint
 
     try:
         return parse_endpoint(text)

@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil.net.ports import free_ports
 from hil.run import fleet_run
+from hil.run.options import GcsOptions
 from hil.scenario.build import LEFT_NODE, RIGHT_NODE
 from hil.scenario.schema import Scenario
 
@@ -56,7 +58,7 @@ class Flooding:
 
     def on_progress(self, bench: fleet_run.Bench) -> None:
         prog = bench.sim_progress()
-        for c in bench.children[1:]:
+        for c in bench.firmwares:
             if c.robot is not None and (kib := rss_kib(c.proc.pid)) is not None:
                 self.rss_max[c.robot] = max(self.rss_max.get(c.robot, 0), kib)
                 if not self.started:
@@ -104,9 +106,9 @@ class Flooding:
 def run(sc: Scenario, name: str, out: Path, kinds: tuple[str, ...], count: int, start_s: float, insecure: bool,
         target: int | None = None) -> dict[str, Any]:  # fmt: skip
     """One flooded realtime run; its figures (and report.json in ``out``)."""
-    (port,) = fleet_run.free_ports(1)
+    (port,) = free_ports(1)
     follower = next((r.id for r in sc.robots if r.role == "follower"), sc.robots[0].id)
-    bench = fleet_run.Bench(sc, name, out, "realtime", "auto", gcs=fleet_run.GcsOptions(f"127.0.0.1:{port}"), insecure=insecure)
+    bench = fleet_run.Bench(sc, name, out, "realtime", "auto", gcs=GcsOptions(f"127.0.0.1:{port}"), insecure=insecure)
     flood = Flooding(bench, kinds, count, start_s, follower if target is None else target, port)
     try:
         bench.start()

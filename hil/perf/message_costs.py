@@ -79,7 +79,7 @@ def zenoh_state(n: int = 3000) -> float:
     from firmware.io.neighbours import loopback_config
     from firmware.laws.geometry import Pose
     from firmware.wire.neighbour_state import RobotState, decode, encode
-    from hil.run.fleet_run import free_ports
+    from hil.net.ports import free_ports
 
     pa, pb = free_ports(2)
     a = zenoh.open(loopback_config([f"tcp/127.0.0.1:{pa}"], []))

@@ -15,6 +15,7 @@ from typing import Any
 from hil import scenario
 from hil.engine import metrics, reference
 from hil.run import fleet_run
+from hil.run.options import GcsOptions
 
 GENERATED = ("scale-16",)
 
@@ -55,7 +56,7 @@ def run(
                 if progress:
                     progress(f"{name}, {label}, HIL lockstep")
                 t0 = time.perf_counter()
-                res = fleet_run.run(sc, name, out / f"{name}-{label}", "lockstep", "auto", gcs=fleet_run.GcsOptions("none"))
+                res = fleet_run.run(sc, name, out / f"{name}-{label}", "lockstep", "auto", gcs=GcsOptions("none"))
                 rep = res.report
                 row = _row(rep["metrics"], rep.get("safety", {}), time.perf_counter() - t0) if "metrics" in rep else {}
                 rows[name][f"hil/{label}"] = row | {"failure": res.failure}

@@ -23,6 +23,7 @@ from typing import Any
 from hil import scenario
 from hil.perf.timing import cpus, loop_figures, platform_figures, start_probe
 from hil.run import fleet_run
+from hil.run.options import GcsOptions
 
 GOALS = {  # issue 19 (issue 11's, where it kept them)
     "cpu_per_robot_tick_ms_4": 1.1,
@@ -40,7 +41,7 @@ def _one(n: int, clock: str, duration_s: float, out: Path) -> dict[str, Any]:
     sc = scenario.with_duration(scenario.load(f"scale-{n}"), duration_s)
     probe = start_probe(out / "jitter.json", duration_s + 90.0) if clock == "realtime" else None
     try:
-        res = fleet_run.run(sc, f"scale-{n}", out, clock, "auto", gcs=fleet_run.GcsOptions("none"))
+        res = fleet_run.run(sc, f"scale-{n}", out, clock, "auto", gcs=GcsOptions("none"))
     finally:
         if probe is not None:
             probe.terminate()

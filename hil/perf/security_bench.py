@@ -93,7 +93,7 @@ def _pair(secure: bool, n: int, rate_hz: float, poll_s: float) -> dict[str, Any]
 
             keys = Path(tmp) / "keys"
             hk.make(keys, "bench", [1, 2])
-        from hil.run.fleet_run import free_ports  # here: the two measured processes need none of the bench
+        from hil.net.ports import free_ports  # here: the two measured processes need none of the bench
 
         ports = dict(zip((1, 2), free_ports(2)))
         argv = [sys.executable, "-m", "hil.perf.security_bench", "--side", "X", "--ports", json.dumps(ports), "--n", str(n),

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.run import fleet_run, resources
+from hil.run.processes import Child
 from hil.scenario.schema import Scenario
 
 RSS_FLAT_MIB = 5.0  # the end may differ from the reference sample by at most this
@@ -103,7 +104,7 @@ class Sampler:
         return s
 
 
-def _processes(bench: fleet_run.Bench) -> list[fleet_run.Child]:
+def _processes(bench: fleet_run.Bench) -> list[Child]:
     return [c for c in (*bench.children, bench.listener, bench.recorder, *bench.infra) if c is not None]
 
 

@@ -10,184 +10,50 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
 from firmware.io.zenoh_security import router_name
 from firmware.runtime.config import ZenohTlsSection
 from firmware.runtime.realtime import set_realtime_priority
-from hil.canbus import monitor
 from hil.canbus.buses import BusError, resolve
-from hil.engine import fates, fidelity, metrics, reference, report
+from hil.engine import fates, metrics
 from hil.engine.recording import Recording
 from hil.net import keys
 from hil.net.hosts import Host, HostNetwork, check_can_make_hosts, placement
+from hil.net.ports import free_ports
 from hil.net.udp_relay import UdpRelay
-from hil.record import run_files, run_mcap
+from hil.record import run_mcap
 from hil.run import attribution, host_load, reaper, resources
+from hil.run.collect import collect as collect_report
+from hil.run.collect import sim_stats
+from hil.run.fault_plan import link_partitions, plan_links, sim_faults
+from hil.run.options import EXIT_FAULT, GcsOptions, RunResult
+from hil.run.processes import (
+    FIRMWARE_RT_PRIORITY,
+    MONITOR_RT_PRIORITY,
+    PLAN_RT_PRIORITY,
+    RECORDER_RT_PRIORITY,
+    SIM_RT_PRIORITY,
+    Child,
+    await_ready,
+    say,
+    terminate,
+)
 from hil.scenario.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config, phase_of
 from hil.scenario.build import sim_spec as build_sim_spec
-from hil.scenario.schema import DRIVE_FAULT_EMCY, REALTIME_ONLY_FAULTS, Scenario
+from hil.scenario.schema import REALTIME_ONLY_FAULTS, Scenario
 from robot_sim.server import RobotWiring
 from robot_sim.spec import dump as dump_sim_spec
 
-# Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
-# right they run at normal priority. Realtime: the firmwares above the simulated hardware. On a
-# robot the drives are hardware of their own and take none of the firmware's CPU; on this bench
-# they share two cores with it, and above the firmwares robot_sim's world tick (a few ms at four
-# robots) lands on their deadlines: period error p99 4.3-5.2 ms with robot_sim below, 5.4-10.8 ms
-# with it above, in interleaved runs here. robot_sim's own lateness is measured and reported beside
-# the firmwares' (robot_sim.loop_health), its drives judge the RPDO watchdog by arrival stamps (a
-# robot_sim running late faults nothing), and each robot has its slot in the period
-# (hil.scenario.build.phase_of). Lockstep: the processes are stages of one pipeline, one tick after
-# another, and robot_sim is the hub every stage waits on: it goes first, and its wake-ups set the
-# speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
-FIRMWARE_RT_PRIORITY = 20
-SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
-MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/canbus/monitor.py)
-# The recorder (hil/record/recorder.py): SCHED_FIFO 1, below every process of the fleet, so it never
-# takes a core from one; but above the machine's normal processes, or on two cores saturated by the
-# fleet it got only leftovers and a killed run's recording ended seconds before the kill.
-RECORDER_RT_PRIORITY = 1
-# The bench's planned acts in realtime (a freeze's SIGSTOP, a link partition's `ip link`): a thread
-# that sleeps to its instant and acts for a millisecond, above the fleet, because the act is what the
-# scenario times. At normal priority on two cores saturated by a --hosts fleet, CI saw a link come
-# back 0.25 s late (the thread's wake-up and the forked `ip` both queued behind SCHED_FIFO work).
-PLAN_RT_PRIORITY = 40
-EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
 RECORDER_FINISH_S = 300.0  # the recorder's last batches after a fast lockstep run (about 2 ms a tick at 32 robots)
-READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
-
-
-def _ephemeral_range() -> tuple[int, int]:
-    try:
-        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
-        return int(lo), int(hi)
-    except (OSError, ValueError):
-        return 32768, 60999  # Linux's default
-
-
-def free_ports(n: int) -> list[int]:
-    """n loopback ports free for both TCP and UDP, chosen below the kernel's ephemeral range: the
-    children bind them a moment later, and in that moment every other socket the bench's
-    processes open (bound to port 0) draws from the ephemeral range, so it cannot take one."""
-    lo, _ = _ephemeral_range()
-    low = max(1024, lo - 12_000)
-    rng = random.Random()  # not seeded: two benches on one machine must not pick alike
-    ports: list[int] = []
-    while len(ports) < n:
-        p = rng.randrange(low, lo)
-        if p in ports:
-            continue
-        try:
-            for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
-                with socket.socket(socket.AF_INET, kind) as s:
-                    s.bind(("127.0.0.1", p))
-        except OSError:
-            continue  # in use
-        ports.append(p)
-    return ports
-
-
-LINES_KEPT = 200  # a child's latest stdout lines; the ones that matter are also kept by key (Child.marks)
-MARK_KEYS = ("ready", "tick", "kill", "done", "summary", "final", "counts", "stats")
-
-
-@dataclass
-class Child:
-    """A process the bench started, and what it has said. Bounded whatever the run's length:
-    the latest LINES_KEPT lines, the last line carrying each of MARK_KEYS, the first fault line
-    (a firmware's), and robot_sim's clock (wall time to sim time)."""
-
-    name: str
-    proc: subprocess.Popen[str]
-    lines: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=LINES_KEPT))
-    marks: dict[str, dict[str, Any]] = field(default_factory=dict)
-    fault: dict[str, Any] | None = None  # the first line that reported a fault, as received
-    stderr_tail: list[str] = field(default_factory=list)
-    ready: threading.Event = field(default_factory=threading.Event)
-    expected_exit: bool = False
-    robot: int | None = None  # a firmware's robot id
-    clock: fates.SimClock | None = None  # robot_sim's: its progress lines map wall time to sim time
-    on_fault: Any = None  # called with (child, line) on the first fault line, from the reader thread
-
-    def start_readers(self) -> None:
-        threading.Thread(target=self._read_out, daemon=True).start()
-        threading.Thread(target=self._read_err, daemon=True).start()
-
-    def _read_out(self) -> None:
-        assert self.proc.stdout is not None
-        for raw in self.proc.stdout:
-            try:
-                msg = json.loads(raw)
-            except json.JSONDecodeError:
-                continue
-            if not isinstance(msg, dict):
-                continue
-            if msg.get("ready"):
-                self.ready.set()
-            msg["_rx_wall_s"] = time.time()  # when the bench read it (maps robot_sim's sim time to the wall)
-            self.lines.append(msg)
-            for key in MARK_KEYS:
-                if key in msg:
-                    self.marks[key] = msg
-            if self.clock is not None:
-                self.clock.note(msg)
-            if msg.get("fault") and self.fault is None:
-                self.fault = msg
-                if self.on_fault is not None:
-                    self.on_fault(self, msg)
-
-    def _read_err(self) -> None:
-        assert self.proc.stderr is not None
-        for raw in self.proc.stderr:
-            self.stderr_tail.append(raw.rstrip())
-            del self.stderr_tail[:-20]
-
-
-def parse_endpoint(text: str) -> tuple[str, int] | None:
-    """A ground-station endpoint HOST:PORT, or None for "none"; ValueError if it is neither."""
-    if text.lower() == "none":
-        return None
-    host, _, port = text.rpartition(":")
-    if not host or not port.isdigit():
-        raise ValueError(f"--gcs wants HOST:PORT or none, got {text!r}")
-    return host, int(port)
-
-
-@dataclass(frozen=True)
-class GcsOptions:
-    """Every robot's ground-station link: endpoint HOST:PORT (or none), datum, signing (a file
-    holding the fleet secret: each robot signs with its own key derived from it)."""
-
-    endpoint: str = "127.0.0.1:14550"
-    datum: str = ",".join(str(x) for x in DEFAULT_DATUM)
-    signing_secret_file: str | None = None
-
-    def endpoint_tuple(self) -> tuple[str, int] | None:
-        return parse_endpoint(self.endpoint)
-
-    def datum_tuple(self) -> tuple[float, float, float]:
-        d = parse_datum(self.datum)
-        return d.lat_deg, d.lon_deg, d.alt_m
-
-
-@dataclass
-class RunResult:
-    report: dict[str, Any]
-    out: Path
-    failure: str | None
-    exit_code: int = 0  # fleet run's: 0 clean, 1 failed, EXIT_FAULT (3) every robot ended in fault early
 
 
 class Bench:
@@ -241,7 +107,7 @@ class Bench:
         self.link_plan: list[tuple[Any, list[int]]] = []
         self.relay_addr: tuple[str, int] | None = None
         self.router_port = 0
-        link_plan = _link_partitions(sc, clock, hosts)
+        link_plan = link_partitions(sc, clock, hosts)
         if hosts:
             check_can_make_hosts()
             if transport == "socketcan":
@@ -249,7 +115,7 @@ class Bench:
                                "CAN-over-UDP gateway: use --transport loopback (or auto)")  # fmt: skip
             transport = "loopback"
             self.groups = placement(self.ids, hosts)
-            self.link_plan = _plan_links(link_plan, self.groups, self.ids)
+            self.link_plan = plan_links(link_plan, self.groups, self.ids)
             radio_only = tuple(p for p in sc.network.partitions if p.mode != "link")
             self.fw_sc = replace(sc, network=replace(sc.network, partitions=radio_only))
         self.transport, self.buses = resolve(transport, self.ids, self.tag)
@@ -261,7 +127,7 @@ class Bench:
         self.events: deque[str] = deque(maxlen=100)  # for the progress display, newest last (hil.cli takes them)
         self.ended_early: dict[str, Any] | None = None  # every robot ended before the world did
         self.host = host_load.HostMonitor()
-        self._firmware_stalls: dict[int, list[dict[str, Any]]] = {}
+        self.firmware_stalls: dict[int, list[dict[str, Any]]] = {}
         self.listener: Child | None = None  # the CAN listener process (hil.canbus.listener): its death ends no run
         self.reaper: subprocess.Popen[str] | None = None  # cleans up after a SIGKILLed bench (hil.run.reaper)
         self.failure: str | None = None
@@ -344,7 +210,7 @@ class Bench:
         spec = str(self.out / "can" / "listener.json")
         self.listener = self._spawn("CAN listener", ["-m", "hil.canbus.listener", "--spec", spec, f"--rt-priority={prio}"], prio,
                                     listed=False)  # fmt: skip
-        self._await_ready([self.listener])
+        await_ready([self.listener])
         ports = free_ports(2 * len(self.ids))
         hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
         zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
@@ -365,7 +231,7 @@ class Bench:
             clock=fates.SimClock(),
         )  # fmt: skip
         self.sim = sim
-        self._await_ready([sim])
+        await_ready([sim])
         fws = []
         (self.out / "config").mkdir(exist_ok=True)
         for rid, b in zip(self.ids, self.buses):
@@ -407,10 +273,10 @@ class Bench:
             path.write_text(cfg.to_json())
             fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
         self.firmwares = fws
-        self._await_ready(fws)
+        await_ready(fws)
         # Realtime: the world's clock starts now. If robot_sim is gone (a lockstep world already
         # over, or a death), supervision says which.
-        _say(sim, "go")
+        say(sim, "go")
         self.go_wall_s = time.time()
         self._tell_recorder(f"go {'-' if self.clock == 'lockstep' else repr(self.go_wall_s)}")
         self.startup_s = time.monotonic() - self.started_s
@@ -433,11 +299,11 @@ class Bench:
         if self.live_port is not None:
             argv += [f"--live={self.live_port}", f"--live-host={self.live_host}"]
         self.recorder = self._spawn("recorder", argv, RECORDER_RT_PRIORITY, listed=False)
-        self._await_ready([self.recorder])
+        await_ready([self.recorder])
         self._live_port = self.recorder.marks.get("ready", {}).get("live_port")
 
     def _tell_recorder(self, line: str) -> None:
-        _say(self.recorder, line)  # if it died, the report says so (finish_recording)
+        say(self.recorder, line)  # if it died, the report says so (finish_recording)
 
     @property
     def live_url(self) -> str | None:
@@ -449,12 +315,12 @@ class Bench:
         if rec is None:
             return
         self.recorder = None
-        deaths = {str(k): v for k, v in self._deaths().items()}
-        _say(rec, f"stop {json.dumps(deaths)}")
+        deaths = {str(k): v for k, v in self.deaths().items()}
+        say(rec, f"stop {json.dumps(deaths)}")
         try:
             rec.proc.wait(timeout=RECORDER_FINISH_S)
         except subprocess.TimeoutExpired:
-            _terminate([rec])
+            terminate([rec])
         summary = rec.marks.get("summary", {}).get("summary")
         if summary is None:
             why = " | ".join(rec.stderr_tail[-3:]) or f"exit {rec.proc.returncode}"
@@ -539,7 +405,7 @@ class Bench:
             self.relay_addr = (net.rig_gateway, free_ports(1)[0])
             self.relay = UdpRelay(self.relay_addr, (host_ip, ep[1]))
             self.relay.start()
-        self._await_ready(waiting)
+        await_ready(waiting)
 
     def _cut_links(self, part: Any, cut: list[int]) -> None:
         """A link-mode partition: the cut-off hosts' radio veths down from start_s to end_s."""
@@ -553,16 +419,6 @@ class Bench:
             for h in hosts:
                 self.net.set_radio(h, up)
             self.link_events.append({"t_s": t_s, "wall_s": time.time(), "hosts": cut, "link": "up" if up else "down"})
-
-    def _await_ready(self, children: list[Child]) -> None:
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        for c in children:
-            while not c.ready.wait(0.1):
-                if c.proc.poll() is not None:
-                    raise RuntimeError(f"{c.name} exited during start-up ({c.proc.returncode}): {' | '.join(c.stderr_tail[-3:])}")
-                if time.monotonic() > deadline:
-                    why = " | ".join(c.stderr_tail[-3:]) or "no message"
-                    raise RuntimeError(f"{c.name} not ready within {READY_TIMEOUT_S} s: {why}")
 
     # -- supervise ---------------------------------------------------------------------------
     def sim_progress(self) -> dict[str, Any] | None:
@@ -643,7 +499,7 @@ class Bench:
         return deadline
 
     # -- faults, as they happen ----------------------------------------------------------------
-    def _sim_time(self, wall_s: float) -> float | None:
+    def sim_time(self, wall_s: float) -> float | None:
         return None if self.sim is None or self.sim.clock is None else self.sim.clock.sim_time_at(wall_s)
 
     def _on_fault(self, child: Child, line: dict[str, Any]) -> None:
@@ -653,7 +509,7 @@ class Bench:
         if self.clock == "lockstep":
             t_s = line.get("fault_t_s")
         else:  # the firmware's control time is the wall clock: robot_sim's clock maps it
-            t_s = self._sim_time(float(line.get("fault_t_s") or line.get("wall_s") or line["_rx_wall_s"]))
+            t_s = self.sim_time(float(line.get("fault_t_s") or line.get("wall_s") or line["_rx_wall_s"]))
         planned = any(f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss") for f in self.sc.faults)
         self.faults_seen[rid] = {"t_s": t_s, "why": line["fault"], "planned": planned, "wall_s": line.get("wall_s")}
         when = "?" if t_s is None else f"{t_s:.2f}"
@@ -684,7 +540,7 @@ class Bench:
                 pass
 
     def _release_sim(self) -> None:
-        _say(self.sim, "end")
+        say(self.sim, "end")
 
     def _freeze(self, f: Any) -> None:
         """A planned freeze (realtime): SIGSTOP the robot's firmware at at_s for duration_s, then
@@ -708,7 +564,7 @@ class Bench:
         rid = c.robot
         assert rid is not None
         if rc == EXIT_FAULT:  # it ran its ticks to the end, in fault (a drive faulted or fell silent)
-            self.fates[rid] = self._in_fault(rid, why)
+            self.fates[rid] = self.in_fault(rid, why)
         else:
             prog = self.sim_progress()
             planned = rid in self.planned_kills and rc == -signal.SIGKILL
@@ -719,9 +575,9 @@ class Bench:
                 "why": None if planned else why,
             }
         if self.clock == "lockstep":
-            _say(self.sim, f"dead {rid}")  # if robot_sim is gone too, supervision sees to that
+            say(self.sim, f"dead {rid}")  # if robot_sim is gone too, supervision sees to that
 
-    def _in_fault(self, rid: int, why: str) -> dict[str, Any]:
+    def in_fault(self, rid: int, why: str) -> dict[str, Any]:
         """The fate of a firmware that ran to the end in fault: planned if the scenario faulted
         that robot's drives, froze it or made its bus lossy; t_s is then when that began, else
         when the firmware latched the fault (in sim time), with whose fault it looks like."""
@@ -735,19 +591,12 @@ class Bench:
         }
         if plan is None:
             fate["attribution"] = attribution.fault_cause(
-                why, seen.get("wall_s"), [w for w in self._sim_stats().get("watchdog", []) if w["robot"] == rid],
-                self._firmware_stalls.get(rid, []), self.host, self._sim_stats().get("stalls", []),
+                why, seen.get("wall_s"), [w for w in sim_stats(self.out).get("watchdog", []) if w["robot"] == rid],
+                self.firmware_stalls.get(rid, []), self.host, sim_stats(self.out).get("stalls", []),
             )  # fmt: skip
         return fate
 
-    def _sim_stats(self) -> dict[str, Any]:
-        """robot_sim's own figures (robot_sim.loop_health), as it last wrote them."""
-        try:
-            return json.loads((self.out / "robot_sim.json").read_text())
-        except (OSError, ValueError):
-            return {}
-
-    def _deaths(self) -> dict[int, dict[str, Any]]:
+    def deaths(self) -> dict[int, dict[str, Any]]:
         """The fates, a realtime kill's time taken from the firmware's last words (its wall clock
         mapped to sim time through robot_sim's progress)."""
         out = {}
@@ -756,7 +605,7 @@ class Bench:
             child = next(c for c in self.children if c.robot == rid)
             last = child.marks.get("kill")
             if last is not None and self.clock == "realtime":
-                f["t_s"] = self._sim_time(last["wall_s"])
+                f["t_s"] = self.sim_time(last["wall_s"])
             out[rid] = f
         return out
 
@@ -772,7 +621,7 @@ class Bench:
         """End every process this bench started, by pid: SIGTERM, then SIGKILL after 5 s."""
         self._stopping = True
         self.host.stop()
-        _terminate(self.children)
+        terminate(self.children)
         self._stop_listener()
         self._stop_hosts()
         self.finish_recording()  # every log is complete now
@@ -790,24 +639,12 @@ class Bench:
             lst.proc.stdin.flush()
             lst.proc.wait(timeout=130.0)
         except (OSError, subprocess.TimeoutExpired):
-            _terminate([lst])
-
-    def can_counters(self) -> tuple[dict[str, Any], str]:
-        """The listener's last counters per bus, and how it ended."""
-        lst = self.listener
-        if lst is None:
-            return {}, "not started"
-        last = lst.marks.get("final") or lst.marks.get("counts") or {}
-        counts = last.get("final", last.get("counts", {}))
-        rc = lst.proc.poll()
-        if "final" in last and rc == 0:
-            return counts, "ok"
-        return counts, f"died (exit {rc}): logs and counts end at its last flush"
+            terminate([lst])
 
     def _stop_hosts(self) -> None:
         """Gateways and routers after everything that used them, then the namespaces and
         bridges; each step also when an earlier one failed half-way (Ctrl-C during start-up)."""
-        _terminate(self.infra)
+        terminate(self.infra)
         if self.relay is not None:
             self.relay.close()
             self.relay = None
@@ -815,167 +652,9 @@ class Bench:
             self.net.remove()
 
     # -- report ------------------------------------------------------------------------------
-    def security(self) -> dict[str, Any]:
-        """What protected this run's links (the live view and report.json say it)."""
-        return {
-            "zenoh": "insecure (plain tcp, no authentication, no access control)" if self.insecure
-            else "mutual TLS (per-run CA, a certificate per robot) + access control",
-            "mavlink": "signed (a key per robot, from the fleet secret)" if self.passphrases else "unsigned",
-            "keys": None if self.keys is None else str(self.keys.dir),
-        }  # fmt: skip
-
-    def resources(self, ticks: int) -> dict[str, Any]:
-        """Start-up, CPU of the world's loop over every process, and peak memory (hil.run.resources).
-        ``cpu_per_robot_tick_ms`` is the fleet's (firmwares, robot_sim, the CAN listener, gateways
-        and routers, the bench): what the fleet costs whether recorded or not; the recorder's own
-        share is in ``cpu_share_pct`` and in ``cpu_per_robot_tick_ms_with_recorder``."""
-        robot_ticks = len(self.ids) * ticks
-        fw = [v for k, v in self.rss_peak_mib.items() if k.startswith("firmware")]
-        fleet = self.cpu.total_without(("recorder",))
-        return {
-            "startup_s": self.startup_s,
-            "cpu_loop_s": fleet,
-            "cpu_per_robot_tick_ms": 1e3 * fleet / robot_ticks if robot_ticks else None,
-            "cpu_per_robot_tick_ms_with_recorder": 1e3 * self.cpu.total_s / robot_ticks if robot_ticks else None,
-            "cpu_share_pct": self.cpu.shares(),  # of one core, per process, over the world's loop
-            "rss_peak_mib": dict(sorted(self.rss_peak_mib.items())),
-            "firmware_rss_peak_mib_max": max(fw, default=None),
-        }
-
     def collect(self) -> dict[str, Any]:
-        try:
-            rec, faults, wall_s, partial = run_files.truth(self.out, self.ids, self.sc.dt_s, self.failure)
-        except run_files.NoTruth as e:
-            raise RuntimeError(str(e)) from None
-        seconds = rec.t[-1] if rec.t else 0.0
-        loop, zen, gcs, net = run_files.firmware_stats(self.out, self.ids, rec)
-        self._firmware_stalls = {int(rid): lp.get("stalls", []) for rid, lp in loop.items()}
-        rep = report.write(self.sc, rec, "hil", self.out, recording=self.recording)
-        rep["loop"] = loop
-        rep["robot_sim"] = self._sim_stats()  # its own world loop's lateness, beside the firmwares'
-        rep["host"] = self.host.summary() | {"stall_causes": attribution.stall_causes(loop, self.host)}
-        if self.ended_early is not None:
-            rep["ended_early"] = self.ended_early
-        counts, listener = self.can_counters()
-        rep["can"] = {str(rid): monitor.summary(counts[b.label], seconds) | {"bus": b.label}
-                      for rid, b in zip(self.ids, self.buses) if b.label in counts}  # fmt: skip
-        rep["can_listener"] = listener
-        rep["zenoh"] = zen
-        if net:
-            rep["network"] = net  # the simulated radio, per receiver: dropped, of which partitioned, delayed
-        if gcs:
-            rep["gcs"] = gcs
-        for rid, lp in loop.items():  # a realtime firmware told to stop at the end exits in fault then
-            if lp["fault"] is not None and int(rid) not in self.fates:
-                self.fates[int(rid)] = self._in_fault(int(rid), lp["fault"])
-        if self.sc.faults or self.fates:
-            missing = {int(rid): lp.get("missing", []) for rid, lp in loop.items()}
-            to_sim = self._sim_time if self.clock == "realtime" else (lambda t: t)
-            rep["fates"] = fates.fates(self.sc, rec, self._deaths(), missing, to_sim)
-        if self.net is not None:
-            gw = [c.marks["stats"] for c in self.infra if c.name.startswith("CAN gateway") and "stats" in c.marks]
-            rep["hosts"] = {
-                "n": len(self.net.hosts),
-                "placement": {h.netns: list(h.robots) for h in self.net.hosts},
-                "radio": {h.netns: h.radio_addr for h in self.net.hosts},
-                "link_events": [e | {"sim_t_s": self._sim_time(e["wall_s"])} for e in self.link_events],
-                "gateways": [s for m in gw for s in m["stats"]],
-            }
-        if partial is not None:
-            rep["partial"] = partial
-        rep["security"] = self.security()
-        rep["transport"] = self.transport
-        rep["clock"] = self.clock
-        rep["failure"] = self.failure
-        rep["sim_faults"] = faults
-        rep["wall_s"] = wall_s  # the world's loop, start-up excluded
-        rep["resources"] = self.resources(len(rec.t) - 1)
-        rep["realtime_factor"] = seconds / wall_s if wall_s > 0 else None
-        if self.compare:
-            ref = reference.run(self.sc)
-            rep["fidelity"] = fidelity.compare(self.sc, rec, ref)
-            if ref.not_played:
-                rep["fidelity"]["faults_not_played_by_reference"] = ref.not_played
-            fidelity.plot(self.sc, rec, ref, rep["fidelity"], self.out / "fidelity.png")
-        (self.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
-        return rep
-
-
-def _say(c: Child | None, line: str) -> None:
-    """A line to a child's stdin, if it is still there to read it."""
-    if c is not None and c.proc.poll() is None and c.proc.stdin is not None:
-        try:
-            c.proc.stdin.write(line + "\n")
-            c.proc.stdin.flush()
-        except OSError:
-            pass  # it has just gone: supervision (or the report) says so
-
-
-def _terminate(children: list[Child], grace_s: float = 5.0) -> None:
-    """End these processes by pid: SIGTERM, then SIGKILL for any still there after grace_s."""
-    for c in children:
-        if c.proc.poll() is None:
-            c.proc.send_signal(signal.SIGCONT)  # a frozen one must run to hear SIGTERM
-            c.proc.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + grace_s
-    for c in children:
-        try:
-            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            c.proc.kill()
-            c.proc.wait()
-
-
-def _link_partitions(sc: Scenario, clock: str, hosts: int) -> list[tuple[int, Any]]:
-    """(index, partition) of the link-mode partitions, or BusError if this run cannot play them."""
-    out = [(k, p) for k, p in enumerate(sc.network.partitions) if p.mode == "link"]
-    if out and not hosts:
-        raise BusError(
-            f"network.partitions[{out[0][0]}].mode = 'link' takes a host's radio link down: it needs fleet run --hosts N"
-        )
-    if out and clock == "lockstep":
-        raise BusError(f"network.partitions[{out[0][0]}].mode = 'link' needs --clock realtime: a link really down is "
-                       "noticed on the wall clock (zenoh's 1 s lease), which lockstep makes elastic")  # fmt: skip
-    return out
-
-
-def _plan_links(parts: list[tuple[int, Any]], groups: list[tuple[int, ...]], ids: list[int]) -> list[tuple[Any, list[int]]]:
-    """Which hosts each link-mode partition takes off the radio. Pulling a host's cable cuts it
-    off from all the others, so every group but one must be exactly whole hosts' robots, one host
-    each; the one group spanning several hosts (or the robots in no group) keeps its links."""
-    plan = []
-    for k, p in parts:
-        listed = set().union(*p.groups)
-        rest = frozenset(set(ids) - listed)
-        sides = [g for g in (*p.groups, rest) if g]
-        host_sets = []
-        for g in sides:
-            hs = {h for h, members in enumerate(groups) if set(members) & g}
-            split = [h for h in hs if not set(groups[h]) <= g]
-            if split:
-                raise BusError(
-                    f"network.partitions[{k}].groups: host {split[0]} (robots {list(groups[split[0]])}) would be split; "
-                    f"a link partition cuts whole hosts off (--hosts places robots as {[list(g) for g in groups]})"
-                )
-            host_sets.append(sorted(hs))
-        multi = [hs for hs in host_sets if len(hs) > 1]
-        if len(multi) > 1:
-            raise BusError(f"network.partitions[{k}].groups: only one side may span several hosts (one cable per host)")
-        keep = multi[0] if multi else host_sets[0]
-        plan.append((p, sorted(h for hs in host_sets if hs is not keep for h in hs)))
-    return plan
-
-
-def sim_faults(sc: Scenario) -> list[tuple[int, int, int, str, int, float]]:
-    """The planned faults robot_sim plays, in its spec's terms (robot_sim.server.SimOptions.faults)."""
-    node = {"left": LEFT_NODE, "right": RIGHT_NODE}
-    out = []
-    for f in sc.faults:
-        if f.kind in ("drive_fault", "sensor_dropout", "can_loss"):
-            start = f.tick(sc.dt_s)
-            value = f.ratio if f.kind == "can_loss" else DRIVE_FAULT_EMCY
-            out.append((f.robot, start, start + round(f.duration_s / sc.dt_s), f.kind, node[f.drive], value))
-    return out
+        """report.json, once every process has ended (hil.run.collect)."""
+        return collect_report(self)
 
 
 def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:

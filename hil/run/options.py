@@ -1,0 +1,46 @@
+"""What a HIL run is asked for beyond its scenario, and what it gives back."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
+
+EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
+
+
+def parse_endpoint(text: str) -> tuple[str, int] | None:
+    """A ground-station endpoint HOST:PORT, or None for "none"; ValueError if it is neither."""
+    if text.lower() == "none":
+        return None
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--gcs wants HOST:PORT or none, got {text!r}")
+    return host, int(port)
+
+
+@dataclass(frozen=True)
+class GcsOptions:
+    """Every robot's ground-station link: endpoint HOST:PORT (or none), datum, signing (a file
+    holding the fleet secret: each robot signs with its own key derived from it)."""
+
+    endpoint: str = "127.0.0.1:14550"
+    datum: str = ",".join(str(x) for x in DEFAULT_DATUM)
+    signing_secret_file: str | None = None
+
+    def endpoint_tuple(self) -> tuple[str, int] | None:
+        return parse_endpoint(self.endpoint)
+
+    def datum_tuple(self) -> tuple[float, float, float]:
+        d = parse_datum(self.datum)
+        return d.lat_deg, d.lon_deg, d.alt_m
+
+
+@dataclass
+class RunResult:
+    report: dict[str, Any]
+    out: Path
+    failure: str | None
+    exit_code: int = 0  # fleet run's: 0 clean, 1 failed, EXIT_FAULT (3) every robot ended in fault early

@@ -1,0 +1,134 @@
+"""The processes of a HIL run, one by one: the real-time priority each is started at, what one has
+said (``Child``: its latest lines, the line of each kind that matters, its first fault), how the
+bench talks to one (``say``), waits for them (``await_ready``) and ends them, by pid (``terminate``)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from hil.engine import fates
+
+# Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
+# right they run at normal priority. Realtime: the firmwares above the simulated hardware. On a
+# robot the drives are hardware of their own and take none of the firmware's CPU; on this bench
+# they share two cores with it, and above the firmwares robot_sim's world tick (a few ms at four
+# robots) lands on their deadlines: period error p99 4.3-5.2 ms with robot_sim below, 5.4-10.8 ms
+# with it above, in interleaved runs here. robot_sim's own lateness is measured and reported beside
+# the firmwares' (robot_sim.loop_health), its drives judge the RPDO watchdog by arrival stamps (a
+# robot_sim running late faults nothing), and each robot has its slot in the period
+# (hil.scenario.build.phase_of). Lockstep: the processes are stages of one pipeline, one tick after
+# another, and robot_sim is the hub every stage waits on: it goes first, and its wake-ups set the
+# speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
+FIRMWARE_RT_PRIORITY = 20
+SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
+MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/canbus/monitor.py)
+# The recorder (hil/record/recorder.py): SCHED_FIFO 1, below every process of the fleet, so it never
+# takes a core from one; but above the machine's normal processes, or on two cores saturated by the
+# fleet it got only leftovers and a killed run's recording ended seconds before the kill.
+RECORDER_RT_PRIORITY = 1
+# The bench's planned acts in realtime (a freeze's SIGSTOP, a link partition's `ip link`): a thread
+# that sleeps to its instant and acts for a millisecond, above the fleet, because the act is what the
+# scenario times. At normal priority on two cores saturated by a --hosts fleet, CI saw a link come
+# back 0.25 s late (the thread's wake-up and the forked `ip` both queued behind SCHED_FIFO work).
+PLAN_RT_PRIORITY = 40
+READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
+
+
+LINES_KEPT = 200  # a child's latest stdout lines; the ones that matter are also kept by key (Child.marks)
+MARK_KEYS = ("ready", "tick", "kill", "done", "summary", "final", "counts", "stats")
+
+
+@dataclass
+class Child:
+    """A process the bench started, and what it has said. Bounded whatever the run's length:
+    the latest LINES_KEPT lines, the last line carrying each of MARK_KEYS, the first fault line
+    (a firmware's), and robot_sim's clock (wall time to sim time)."""
+
+    name: str
+    proc: subprocess.Popen[str]
+    lines: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=LINES_KEPT))
+    marks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    fault: dict[str, Any] | None = None  # the first line that reported a fault, as received
+    stderr_tail: list[str] = field(default_factory=list)
+    ready: threading.Event = field(default_factory=threading.Event)
+    expected_exit: bool = False
+    robot: int | None = None  # a firmware's robot id
+    clock: fates.SimClock | None = None  # robot_sim's: its progress lines map wall time to sim time
+    on_fault: Any = None  # called with (child, line) on the first fault line, from the reader thread
+
+    def start_readers(self) -> None:
+        threading.Thread(target=self._read_out, daemon=True).start()
+        threading.Thread(target=self._read_err, daemon=True).start()
+
+    def _read_out(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            try:
+                msg = json.loads(raw)
+            except json.JSONDecodeError:
+                continue
+            if not isinstance(msg, dict):
+                continue
+            if msg.get("ready"):
+                self.ready.set()
+            msg["_rx_wall_s"] = time.time()  # when the bench read it (maps robot_sim's sim time to the wall)
+            self.lines.append(msg)
+            for key in MARK_KEYS:
+                if key in msg:
+                    self.marks[key] = msg
+            if self.clock is not None:
+                self.clock.note(msg)
+            if msg.get("fault") and self.fault is None:
+                self.fault = msg
+                if self.on_fault is not None:
+                    self.on_fault(self, msg)
+
+    def _read_err(self) -> None:
+        assert self.proc.stderr is not None
+        for raw in self.proc.stderr:
+            self.stderr_tail.append(raw.rstrip())
+            del self.stderr_tail[:-20]
+
+
+def await_ready(children: list[Child]) -> None:
+    """Until each of these has said it is ready; RuntimeError naming the first that exits or is too slow."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    for c in children:
+        while not c.ready.wait(0.1):
+            if c.proc.poll() is not None:
+                raise RuntimeError(f"{c.name} exited during start-up ({c.proc.returncode}): {' | '.join(c.stderr_tail[-3:])}")
+            if time.monotonic() > deadline:
+                why = " | ".join(c.stderr_tail[-3:]) or "no message"
+                raise RuntimeError(f"{c.name} not ready within {READY_TIMEOUT_S} s: {why}")
+
+
+def say(c: Child | None, line: str) -> None:
+    """A line to a child's stdin, if it is still there to read it."""
+    if c is not None and c.proc.poll() is None and c.proc.stdin is not None:
+        try:
+            c.proc.stdin.write(line + "\n")
+            c.proc.stdin.flush()
+        except OSError:
+            pass  # it has just gone: supervision (or the report) says so
+
+
+def terminate(children: list[Child], grace_s: float = 5.0) -> None:
+    """End these processes by pid: SIGTERM, then SIGKILL for any still there after grace_s."""
+    for c in children:
+        if c.proc.poll() is None:
+            c.proc.send_signal(signal.SIGCONT)  # a frozen one must run to hear SIGTERM
+            c.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for c in children:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.proc.wait()
