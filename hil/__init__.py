@@ -1,5 +1,5 @@
 """hil: the bench around firmware and robot_sim, in layers that import one way
-(``tests/test_architecture.py`` checks it; docs/architecture.md §2.1):
+(``tests/project/test_architecture.py`` checks it; docs/architecture.md §2.1):
 
 - ``scenario`` — the scenario schema, built-ins, generated fleets, and the configs built from one;
 - ``engine`` — the in-process reference engine, metrics, fates, fidelity, reports and plots;

@@ -1,10 +1,12 @@
-"""Shared test configuration: the markers, and a guard that no process a test started outlives it."""
+"""Shared test configuration: the markers, a guard that no process a test started outlives it, and
+``fleet``: the command as a user runs it (tests/support/fleet_cli.py)."""
 
 import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from fleet_cli import fleet as run_fleet
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -57,3 +59,9 @@ def no_leftover_processes() -> Iterator[None]:
         if state != "Z":
             alive.append(pid)
     assert not alive, f"processes left running by the test: {alive}"
+
+
+@pytest.fixture
+def fleet():  # type: ignore[no-untyped-def]
+    """``fleet(*args, timeout=, input=, columns=)``: the ``fleet`` command in its own process, to its end."""
+    return run_fleet

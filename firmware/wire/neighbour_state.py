@@ -64,7 +64,9 @@ def fleet_tick(k: int, every: int, ticks: int) -> bool:
 
 # Wire layout of RobotState, little-endian: version u8, robot_id u16, seq u32, stamp f64, x, y,
 # heading, v, omega f64, role u8 (0 follower, 1 leader), ref_position 2 x f64, ref_velocity 2 x f64.
-_WIRE = struct.Struct("<BHIdddddd B dddd".replace(" ", ""))
+WIRE = struct.Struct(  # the wire layout, which a reader of the bytes (a fuzzer, a dissector) needs too
+    "<BHIdddddd B dddd".replace(" ", "")
+)
 _ROLES = ("follower", "leader")
 
 
@@ -73,7 +75,7 @@ class MessageError(ValueError):
 
 
 def encode(s: RobotState) -> bytes:
-    return _WIRE.pack(
+    return WIRE.pack(
         SCHEMA_VERSION,
         s.robot_id,
         s.seq,
@@ -91,9 +93,9 @@ def decode(data: bytes) -> RobotState:
     """Inverse of encode; a message of another schema version or size is refused, not guessed."""
     if len(data) < 1 or data[0] != SCHEMA_VERSION:
         raise MessageError(f"schema version {data[0] if data else None}, expected {SCHEMA_VERSION}")
-    if len(data) != _WIRE.size:
-        raise MessageError(f"{len(data)} bytes, expected {_WIRE.size}")
-    _, rid, seq, stamp, x, y, h, v, w, role, rpx, rpy, rvx, rvy = _WIRE.unpack(data)
+    if len(data) != WIRE.size:
+        raise MessageError(f"{len(data)} bytes, expected {WIRE.size}")
+    _, rid, seq, stamp, x, y, h, v, w, role, rpx, rpy, rvx, rvy = WIRE.unpack(data)
     if role >= len(_ROLES):
         raise MessageError(f"role code {role}")
     return RobotState(rid, seq, stamp, Pose(x, y, h), v, w, _ROLES[role], (rpx, rpy), (rvx, rvy))

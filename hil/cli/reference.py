@@ -6,7 +6,7 @@ comments beside each field), the drive's objects from its EDS (read by canopen).
 
 ``python -m hil.cli.reference docs`` writes them (``make reference``), and the site's home page
 from the README; ``--check`` (``make docs`` runs it before building the site) and
-``tests/test_docs.py`` fail when the committed pages differ from what the code gives now.
+``tests/project/test_docs.py`` fail when the committed pages differ from what the code gives now.
 """
 
 from __future__ import annotations

@@ -159,14 +159,15 @@ def leftovers(tag: str | None = None) -> dict[str, list[str]]:
     names = [("netns", line.split()[0]) for line in ns if line.strip()]
     names += [("link", line.split(":")[1].strip().split("@")[0]) for line in links]
     for kind, name in names:
-        if not name.startswith("cf") or (pid := _pid_of(name)) is None:
+        if not name.startswith("cf") or (pid := pid_of(name)) is None:
             continue
         if (f"cf{pid}" == tag) if tag is not None else not os.path.exists(f"/proc/{pid}"):
             out[kind].append(name)
     return out
 
 
-def _pid_of(name: str) -> int | None:
+def pid_of(name: str) -> int | None:
+    """The bench's pid in a name it made (cf<pid>...), or None if the name is not one of a bench's."""
     digits = ""
     for ch in name[2:]:
         if not ch.isdigit():

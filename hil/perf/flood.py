@@ -27,7 +27,8 @@ from collections.abc import Callable
 SEED = 10  # the same flood every time
 
 
-def _mavlink_junk(rng: random.Random) -> Callable[[], bytes]:
+def mavlink_junk(rng: random.Random) -> Callable[[], bytes]:
+    """A maker of well-formed MAVLink 2 frames with random fields, for the ground-station and sensor floods."""
     from pymavlink.dialects.v20 import common as m
 
     mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -53,7 +54,7 @@ def _mavlink_junk(rng: random.Random) -> Callable[[], bytes]:
 
 def flood_udp(target: tuple[str, int], count: int) -> int:
     rng = random.Random(SEED)
-    one = _mavlink_junk(rng)
+    one = mavlink_junk(rng)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for _ in range(count):
             try:
@@ -66,7 +67,7 @@ def flood_udp(target: tuple[str, int], count: int) -> int:
 def flood_gcs(listen: tuple[str, int], count: int, wait_s: float = 5.0) -> int:
     """A ground station's port: wait for the vehicles' heartbeats, then flood each one back."""
     rng = random.Random(SEED)
-    one = _mavlink_junk(rng)
+    one = mavlink_junk(rng)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(listen)
         s.settimeout(0.2)

@@ -9,14 +9,14 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import can
 import pytest
+from fleet_cli import fleet_popen
 from pymavlink import mavutil
+from scenario_files import builtin_file
 
 from hil import scenario
 from hil.record import mcap_read
@@ -26,10 +26,7 @@ pytestmark = pytest.mark.fleet
 
 
 def _square(tmp_path: Path, duration_s: float, extra: str = "") -> Path:
-    text = resources.files("hil.scenario.builtins").joinpath("square.toml").read_text()
-    path = tmp_path / "sq.toml"
-    path.write_text(text.replace("duration_s = 130.0", f"duration_s = {duration_s}") + extra)
-    return path
+    return builtin_file(tmp_path, "square", duration_s, extra, file="sq.toml")
 
 
 def _last_can_stamp(log: Path) -> float:
@@ -124,10 +121,7 @@ def test_sigkill_of_fleet_run_leaves_no_process_namespace_or_link(tmp_path: Path
     to within a second of the kill."""
     path = _square(tmp_path, 60.0)
     out = tmp_path / "run"
-    bench = subprocess.Popen(
-        [sys.executable, "-m", "hil.cli", "run", str(path), "--hosts", "2", "--gcs", "none", "--out", str(out)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    bench = fleet_popen("run", path, "--hosts", "2", "--gcs", "none", "--out", out, stdout=subprocess.DEVNULL)
     tag = f"cf{bench.pid}"
     last_t = 0.0
     try:

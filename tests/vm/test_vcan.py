@@ -15,6 +15,7 @@ import can
 import canopen
 import live_client
 import pytest
+from fleet_cli import fleet_popen
 
 from hil import scenario
 from hil.canbus.buses import kernel_has_socketcan
@@ -24,7 +25,7 @@ from hil.record import mcap_read
 from hil.run import fleet_run
 from hil.vm import qemu
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _assert_follows_as_the_reference(sc: scenario.Scenario, rep: dict) -> None:
@@ -94,7 +95,7 @@ def test_vcan_suite_in_vm() -> None:
     # user does (fleet run --vm), with the same checks; twice cost CI 2.5 min.
     rc, out = qemu.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "-k", "not test_fleet_lockstep_over_vcan",
-         "tests/test_vcan.py"],
+         "tests/vm/test_vcan.py"],
         cwd=REPO,
     )  # fmt: skip
     print(out[-3000:])
@@ -119,11 +120,8 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     out, port = tmp_path.joinpath("d" * 100, "d" * 100, "vm-run"), free_ports(1)[0]
     log = tmp_path / "stderr.log"
     with log.open("w") as err:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--vm", "--duration", "2", "--insecure", "--gcs", "none",
-             "--live", str(port), "--out", str(out)],
-            stdout=subprocess.DEVNULL, stderr=err, text=True, cwd=REPO,
-        )  # fmt: skip
+        proc = fleet_popen("run", "exp3-enhanced", "--vm", "--duration", "2", "--insecure", "--gcs", "none", "--live", port,
+                           "--out", out, stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
         try:
             seen = live_client.watch(port, proc, ("/tf", "/robot1/can"), timeout_s=qemu.BOOT_TIMEOUT_S, recv_s=120)
         except AssertionError as e:

@@ -9,10 +9,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fleet_cli import FleetRun
+
 from hil.cli.reference import main as reference_main
 from hil.cli.reference import pages
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_generated_pages_are_what_the_code_gives_now() -> None:
@@ -31,15 +33,15 @@ def test_a_stale_page_is_named_and_fails_the_check(tmp_path: Path, capsys) -> No
     assert "reference/cli.md" in capsys.readouterr().err
 
 
-def test_every_command_and_flag_is_on_the_cli_page() -> None:
+def test_every_command_and_flag_is_on_the_cli_page(fleet: FleetRun) -> None:
     """Against --help itself, not the generator: what a user types is what the page lists."""
     page = (ROOT / "docs" / "reference" / "cli.md").read_text()
-    top = subprocess.run([sys.executable, "-m", "hil.cli", "--help"], capture_output=True, text=True, timeout=60).stdout
+    top = fleet("--help", timeout=60).stdout
     commands = re.search(r"\{([a-z,-]+)\}", top)
     assert commands is not None
     for cmd in commands[1].split(","):
         assert f"## `fleet {cmd}`" in page
-    run = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--help"], capture_output=True, text=True, timeout=60).stdout
+    run = fleet("run", "--help", timeout=60).stdout
     for flag in set(re.findall(r"(--[a-z][a-z-]+)", run)) - {"--help"}:
         assert f"`{flag}`" in page, flag
 

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from scenario_files import builtin_file
 
 from firmware.io.neighbours import NeighbourLink, loopback_config
 from firmware.io.plausibility import StateGuard
@@ -90,18 +91,10 @@ def test_forged_states_on_a_real_zenoh_link_are_refused() -> None:
 
 
 def _short_square(tmp_path: Path) -> tuple[Any, Path]:
-    from importlib import resources
 
     from hil import scenario
 
-    text = (
-        resources.files("hil.scenario.builtins")
-        .joinpath("square.toml")
-        .read_text()
-        .replace("duration_s = 130.0", "duration_s = 8.0")
-    )
-    path = tmp_path / "sq.toml"
-    path.write_text(text)
+    path = builtin_file(tmp_path, "square", 8.0)
     return scenario.load(str(path)), path
 
 

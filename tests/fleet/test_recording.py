@@ -14,6 +14,7 @@ from pathlib import Path
 
 import live_client
 import pytest
+from fleet_cli import FLEET
 
 from hil import scenario
 from hil.canbus.decode import FrameDecoder
@@ -22,7 +23,6 @@ from hil.net.ports import free_ports
 from hil.record import mcap_read
 from hil.record.run_mcap import RUN_EPOCH_NS
 
-FLEET = [sys.executable, "-m", "hil.cli"]
 IDS = (1, 2, 3, 4)
 SCHEMAS = {
     "/tf": "foxglove.FrameTransforms",
@@ -248,7 +248,7 @@ def test_the_docs_layout_is_the_squares_and_a_runs_layout_frames_its_scene(tmp_p
     the template), and a run's own layout frames every robot's path and the obstacles."""
     from hil.engine import layout
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     sc = scenario.load("square")
     assert json.loads((root / "docs" / "foxglove-layout.json").read_text()) == layout.for_scenario(sc)
     rec = reference.run(scenario.with_duration(scenario.load("exp3-enhanced"), 3.0))

@@ -6,6 +6,7 @@ import threading
 from collections.abc import Iterator
 
 import pytest
+from fleet_cli import FleetRun
 from pymavlink.dialects.v20 import common as M
 
 from firmware.control.controllers.apf import ApfGains
@@ -249,13 +250,10 @@ def test_per_robot_keys_replays_refused_and_setup_signing_never_taken() -> None:
         gs.close()
 
 
-def test_fleet_gcs_interactive_prompt_reports_errors_and_quits() -> None:
-    import subprocess
-    import sys
+def test_fleet_gcs_interactive_prompt_reports_errors_and_quits(fleet: FleetRun) -> None:
 
     (port,) = free_ports(1)
-    cmd = [sys.executable, "-m", "hil.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "0.2"]
-    r = subprocess.run(cmd, input="arm 9\nmode x\nbogus\nquit\n", capture_output=True, text=True, timeout=60)
+    r = fleet("gcs", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "0.2", input="arm 9\nmode x\nbogus\nquit\n", timeout=60)
     assert r.returncode == 0
     assert "robot 9 not heard" in r.stderr and "usage: mode ROBOT" in r.stderr and "unknown action 'bogus'" in r.stderr
     assert r.stdout.count("sysid") == 4  # the (empty) vehicle table before each prompt

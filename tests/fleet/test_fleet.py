@@ -5,14 +5,15 @@ import json
 import os
 import re
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from artifacts import assert_a_plot, assert_csv_rows
+from fleet_cli import FleetRun, fleet_popen
+from scenario_files import builtin_file
 
 from hil import scenario
 from hil.engine import fates, metrics, reference
@@ -37,14 +38,9 @@ def _truth(out: Path) -> dict[str, np.ndarray]:
     return dict(np.load(out / "truth.npz"))
 
 
-def test_cli_lockstep_two_robots_exact_and_faithful(tmp_path: Path) -> None:
+def test_cli_lockstep_two_robots_exact_and_faithful(fleet: FleetRun, tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
-    r = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--clock", "lockstep", "--out", str(a)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    r = fleet("run", "exp3-enhanced", "--clock", "lockstep", "--out", a, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     rep = json.loads((a / "report.json").read_text())
     rep_b = _run("exp3-enhanced", b, "lockstep")
@@ -69,7 +65,8 @@ def test_cli_lockstep_two_robots_exact_and_faithful(tmp_path: Path) -> None:
         # The candump log is readable by python-can (and so by can-utils and cantools).
         frames = list(can.LogReader(str(a / "can" / f"robot{rid}.log")))
         assert sum(f.arbitration_id == 0x080 for f in frames) == 1000
-    assert (a / "trajectories.png").stat().st_size > 0 and (a / "trajectories.csv").exists()
+    assert_a_plot(a / "trajectories.png")
+    assert_csv_rows(a / "trajectories.csv", 2 * 1000, {"t_s", "robot_id", "x_m", "y_m"})
 
 
 def test_lockstep_square_matches_reference(tmp_path: Path) -> None:
@@ -143,14 +140,12 @@ def test_a_silent_drive_faults_the_robot(tmp_path: Path) -> None:
         assert "silent" in st["loop"]["fault"]
 
 
-def test_vcan_command_reports_a_kernel_without_can() -> None:
+def test_vcan_command_reports_a_kernel_without_can(fleet: FleetRun) -> None:
     from hil.canbus.buses import kernel_has_socketcan
 
     if kernel_has_socketcan():
         pytest.skip("this kernel has SocketCAN; the vcan tests cover it")  # not CI here: no CAN in CI's kernel
-    r = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--transport", "socketcan"], capture_output=True, text=True
-    )
+    r = fleet("run", "exp3-enhanced", "--transport", "socketcan")
     assert r.returncode == 2 and "SocketCAN" in r.stderr
 
 
@@ -169,12 +164,7 @@ def _bench_processes(tag: str) -> list[int]:
 
 def test_ctrl_c_stops_everything_and_reports(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hil.cli", "run", "square", "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = fleet_popen("run", "square", "--out", out)
     try:
         deadline = time.monotonic() + 60
         while not (out / "sim-spec.json").exists() and time.monotonic() < deadline:
@@ -232,16 +222,8 @@ drive = "right"
 
 
 def test_planned_faults_in_lockstep_equal_the_reference_and_the_run_goes_on(tmp_path: Path) -> None:
-    from importlib import resources
 
-    text = (
-        resources.files("hil.scenario.builtins")
-        .joinpath("square.toml")
-        .read_text()
-        .replace("duration_s = 130.0", "duration_s = 12.0")
-    )
-    path = tmp_path / "square-faults.toml"
-    path.write_text(text + FAULTS)
+    path = builtin_file(tmp_path, "square", 12.0, FAULTS, file="square-faults.toml")
     sc = scenario.load(str(path))
     res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "auto")
     assert res.failure is None, res.failure  # only planned faults: a clean run
@@ -366,9 +348,7 @@ def test_a_fleet_whose_robots_all_fault_ends_at_once_with_exit_3(tmp_path: Path)
     as it happens with the robot and the sim time, the report gives each its t_s, and once every
     robot is in fault the run ends at once (not 30 s later) with exit 3."""
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--duration", "30", "--out", str(out),
-           "--gcs", "none", "--insecure", "--no-record"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = fleet_popen("run", "exp3-enhanced", "--duration", "30", "--out", out, "--gcs", "none", "--insecure", "--no-record")
     try:
         deadline = time.monotonic() + 120
         # the firmwares' first statistics checkpoint: their loops are running

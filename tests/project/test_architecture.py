@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 IO_AND_CLOCKS = {"can", "canopen", "zenoh", "pymavlink", "socket", "select", "threading", "time", "subprocess", "signal"}
 
 # package -> first-party prefixes it may import (anything else first-party is a violation)
@@ -79,7 +79,9 @@ def test_hil_layers_import_one_way(module: str, path: Path) -> None:
     assert not up, f"{module} ({HIL_LAYERS[mine]}) imports from layers above it: {sorted(up)}"
 
 
-@pytest.mark.parametrize("module, path", _modules("firmware") + _modules("robot_sim") + _modules("hil"), ids=lambda x: str(x))
+@pytest.mark.parametrize(
+    "module, path", _modules("firmware") + _modules("robot_sim") + _modules("hil") + _modules("tests"), ids=lambda x: str(x)
+)
 def test_no_module_imports_anothers_private_names(module: str, path: Path) -> None:
     taken = []
     for node in ast.walk(ast.parse(path.read_text())):

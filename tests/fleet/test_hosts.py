@@ -7,19 +7,19 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from fleet_cli import fleet_popen
+from scenario_files import builtin_file
 
 from hil import scenario
 from hil.canbus.buses import BusError
 from hil.canbus.gateway import FrameError, decode, encode
-from hil.net.hosts import _pid_of, placement
+from hil.net.hosts import pid_of, placement
 from hil.run import fleet_run
 from hil.run.fault_plan import link_partitions, plan_links
 from hil.run.options import GcsOptions
@@ -74,11 +74,13 @@ def test_cannelloni_refuses_malformed_datagrams(raw: bytes) -> None:
         decode(raw)
 
 
-def test_placement_and_link_partition_plans() -> None:
+def test_placement_and_link_partition_plans(tmp_path: Path) -> None:
     assert placement([1, 2, 3, 4], 3) == [(1,), (2,), (3, 4)]
     with pytest.raises(BusError, match="--hosts 5"):
         placement([1, 2, 3, 4], 5)
-    doc = _square_doc(16.0, '[[network.partitions]]\nstart_s = 7.0\nend_s = 10.0\ngroups = [[1, 2], [3, 4]]\nmode = "link"\n')
+    doc = _square_doc(
+        tmp_path, 16.0, '[[network.partitions]]\nstart_s = 7.0\nend_s = 10.0\ngroups = [[1, 2], [3, 4]]\nmode = "link"\n'
+    )
     sc = scenario.parse(doc, "x")
     with pytest.raises(BusError, match=r"partitions\[0\].*--hosts"):
         link_partitions(sc, "realtime", 0)
@@ -88,14 +90,13 @@ def test_placement_and_link_partition_plans() -> None:
     assert [cut for _, cut in plan_links(parts, placement([1, 2, 3, 4], 2), [1, 2, 3, 4])] == [[1]]
     with pytest.raises(BusError, match=r"groups: host 0 \(robots \[1, 2, 3\]\) would be split"):
         plan_links(parts, [(1, 2, 3), (4,)], [1, 2, 3, 4])
-    assert _pid_of("cf123r0") == 123 and _pid_of("cf123-h1") == 123 and _pid_of("cfloop") is None
+    assert pid_of("cf123r0") == 123 and pid_of("cf123-h1") == 123 and pid_of("cfloop") is None
 
 
-def _square_doc(duration: float, extra: str = "") -> dict:
+def _square_doc(tmp_path: Path, duration: float, extra: str = "") -> dict:
     import tomllib
 
-    text = resources.files("hil.scenario.builtins").joinpath("square.toml").read_text()
-    return tomllib.loads(text.replace("duration_s = 130.0", f"duration_s = {duration}") + extra)
+    return tomllib.loads(builtin_file(tmp_path, "square", duration, extra).read_text())
 
 
 def _needs_root() -> None:
@@ -112,10 +113,7 @@ def _ours(tag: str) -> list[str]:
 
 
 def _write(tmp_path: Path, name: str, duration: float, extra: str = "") -> Path:
-    text = resources.files("hil.scenario.builtins").joinpath("square.toml").read_text()
-    path = tmp_path / name
-    path.write_text(text.replace("duration_s = 130.0", f"duration_s = {duration}") + extra)
-    return path
+    return builtin_file(tmp_path, "square", duration, extra, file=name)
 
 
 @pytest.mark.fleet
@@ -216,8 +214,7 @@ def test_a_link_partition_takes_a_host_off_the_radio_and_heals(tmp_path: Path) -
 def test_ctrl_c_with_hosts_removes_every_namespace_and_link(tmp_path: Path) -> None:
     _needs_root()
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "hil.cli", "run", "square", "--hosts", "2", "--gcs", "none", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = fleet_popen("run", "square", "--hosts", "2", "--gcs", "none", "--out", out)
     tag = f"cf{proc.pid}"
     try:
         deadline = time.monotonic() + 60

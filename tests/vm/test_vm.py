@@ -3,15 +3,15 @@ cannot carry are refused up front, and a guest kernel that panics ends the run a
 console instead of hanging until the timeout (the VM does not exit on an early panic)."""
 
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from fleet_cli import FleetRun
 
 from hil.vm import qemu
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_paths_too_long_for_the_kernel_command_line_are_refused_before_booting(tmp_path: Path) -> None:
@@ -20,12 +20,9 @@ def test_paths_too_long_for_the_kernel_command_line_are_refused_before_booting(t
         qemu.run(["true"], cwd=tmp_path, rw_dirs=(deep,))
 
 
-def test_fleet_run_vm_with_an_out_path_the_guest_cannot_take_exits_2_and_says_so(tmp_path: Path) -> None:
+def test_fleet_run_vm_with_an_out_path_the_guest_cannot_take_exits_2_and_says_so(fleet: FleetRun, tmp_path: Path) -> None:
     deep = tmp_path.joinpath(*["d" * 200] * 5)
-    r = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "run", "exp3-enhanced", "--vm", "--duration", "1", "--out", str(deep)],
-        capture_output=True, text=True, cwd=REPO, timeout=120,
-    )  # fmt: skip
+    r = fleet("run", "exp3-enhanced", "--vm", "--duration", "1", "--out", deep, timeout=120)
     assert r.returncode == 2, r.stderr
     assert "shorter --out" in " ".join(r.stderr.split()) and "Traceback" not in r.stderr
 

@@ -1,10 +1,9 @@
 """Scenario schema: every built-in loads; bad files name the field and exit 2 with nothing run."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from fleet_cli import FleetRun
 
 from hil import scenario
 from hil.scenario.schema import ScenarioError, parse
@@ -98,18 +97,18 @@ def test_graph_without_spanning_tree_rejected() -> None:
         parse(doc, "x")
 
 
-def test_cli_bad_file_exits_2_and_writes_nothing(tmp_path: Path) -> None:
+def test_cli_bad_file_exits_2_and_writes_nothing(fleet: FleetRun, tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('dt_s = 0.01\nduration_s = 1.0\n[[robots]]\nid = 0\nrole = "leader"\ncontroller = "warp"\npose = [0, 0, 0]\n')
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "sim", str(bad), "--out", str(out)], capture_output=True, text=True)
+    r = fleet("sim", bad, "--out", out)
     assert r.returncode == 2
     assert "robots[0].controller" in r.stderr and "warp" in r.stderr
     assert not out.exists()
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "sim", "no-such-scenario"], capture_output=True, text=True)
+    r = fleet("sim", "no-such-scenario")
     assert r.returncode == 2 and "no such built-in scenario" in r.stderr
     bad.write_text("dt_s = = 1")
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "sim", str(bad)], capture_output=True, text=True)
+    r = fleet("sim", bad)
     assert r.returncode == 2 and "not valid TOML" in r.stderr
 
 

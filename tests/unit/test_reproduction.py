@@ -1,11 +1,11 @@
 """The paper's experiments, run through the reference engine: the issue's acceptance figures."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from artifacts import assert_a_plot, assert_csv_rows, assert_mcap_messages
+from fleet_cli import FleetRun
 
 from hil import scenario
 from hil.engine import metrics, reference
@@ -66,10 +66,8 @@ def test_sim_is_deterministic() -> None:
     assert a.pose == b.pose
 
 
-def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "sim", "exp3-enhanced", "--out", str(tmp_path)], capture_output=True, text=True
-    )
+def test_fleet_sim_writes_report_contract(fleet: FleetRun, tmp_path: Path) -> None:
+    r = fleet("sim", "exp3-enhanced", "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "report.json").read_text())
     assert tuple(rep) == (*REPORT_KEYS, "safety", "recording") and rep["engine"] == "sim" and rep["ticks"] == 1000
@@ -86,8 +84,11 @@ def test_fleet_sim_writes_report_contract(tmp_path: Path) -> None:
     }  # fmt: skip
     assert rep["metrics"]["E_m"] < 0.17
     assert [x["role"] for x in rep["robots"]] == ["leader", "follower"]
-    for f in ("trajectories.csv", "trajectories.png", "deviation.png", "run.mcap"):
-        assert (tmp_path / f).stat().st_size > 0
+    assert_a_plot(tmp_path / "trajectories.png")
+    assert_a_plot(tmp_path / "deviation.png")
+    rows = assert_csv_rows(tmp_path / "trajectories.csv", 2 * 100, {"t_s", "robot_id", "x_m", "y_m", "heading_rad"})
+    assert {r["robot_id"] for r in rows} == {"0", "1"}
+    assert_mcap_messages(tmp_path / "run.mcap", 1000)
 
 
 @pytest.mark.parametrize("dy", [0.3, 0.6, 0.9])

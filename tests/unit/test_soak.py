@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
+
+from fleet_cli import FleetRun
 
 from hil.perf import soak
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _sample(minute: float, anon: float, rss: float, ckpt_s: float) -> dict:
@@ -38,8 +38,8 @@ def test_a_checkpoint_that_grows_with_uptime_is_not_flat() -> None:
     assert soak.verdicts([_sample(m, 60.0, 91.0, 0.0006) for m in range(1, 61)])["checkpoint_flat"]
 
 
-def test_fleet_soak_refuses_bad_input_before_anything_runs() -> None:
+def test_fleet_soak_refuses_bad_input_before_anything_runs(fleet: FleetRun) -> None:
     for args in (["--runs", "0"], ["--sample-every", "0"], ["--duration", "-5"], ["no-such-scenario"]):
-        p = subprocess.run([sys.executable, "-m", "hil.cli", "soak", *args], capture_output=True, text=True, cwd=REPO)
+        p = fleet("soak", *args)
         assert p.returncode == 2, (args, p.stdout, p.stderr)
         assert "error" in p.stderr.lower()

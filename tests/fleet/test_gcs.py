@@ -6,6 +6,7 @@ import socket
 from pathlib import Path
 
 import pytest
+from fleet_cli import FleetRun
 from pymavlink.dialects.v20 import common as mavlink
 
 from firmware.control.controllers.enhanced import EnhancedGains
@@ -138,17 +139,15 @@ def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follow
     assert st["gcs"]["refused_unsigned"] >= 1 and st["gcs"]["commands"] == 0
 
 
-def test_fleet_gcs_command_drives_the_fleet_from_a_terminal(tmp_path: Path) -> None:
+def test_fleet_gcs_command_drives_the_fleet_from_a_terminal(fleet: FleetRun, tmp_path: Path) -> None:
     import subprocess
-    import sys
 
     (port,) = free_ports(1)
     sc = scenario.load("mission")
     bench = fleet_run.Bench(sc, "mission", tmp_path, "realtime", "auto", gcs=GcsOptions(f"127.0.0.1:{port}"))
 
     def fleet_gcs(*words: str) -> subprocess.CompletedProcess[str]:
-        cmd = [sys.executable, "-m", "hil.cli", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "1.5", *words]
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=60, env={**__import__("os").environ, "COLUMNS": "200"})
+        return fleet("gcs", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "1.5", *words, timeout=60, columns=200)
 
     try:
         bench.start()

@@ -6,11 +6,11 @@ loop's deadlines is measured by `fleet flood`, not asserted here."""
 from __future__ import annotations
 
 import time
-from importlib import resources
 from pathlib import Path
 
 import pytest
 import zenoh
+from scenario_files import builtin_file
 
 from firmware.io.neighbours import HISTORY, PUMP_MAX, QUEUE, NeighbourLink, loopback_config
 from firmware.laws.geometry import Pose
@@ -65,14 +65,7 @@ def test_a_zenoh_flood_is_bounded_per_drain_and_in_memory() -> None:
 
 @pytest.mark.fleet
 def test_the_fleet_runs_through_every_flood_at_once(tmp_path: Path) -> None:
-    text = (
-        resources.files("hil.scenario.builtins")
-        .joinpath("square.toml")
-        .read_text()
-        .replace("duration_s = 130.0", "duration_s = 14.0")
-    )
-    path = tmp_path / "sq.toml"
-    path.write_text(text)
+    path = builtin_file(tmp_path, "square", 14.0)
     sc = scenario.load(str(path))
     res = flood_bench.run(sc, str(path), tmp_path / "run", flood_bench.KINDS, COUNT, 3.0, insecure=True)
     floods = {f["kind"]: f for f in res["floods"]}
@@ -122,9 +115,9 @@ def test_mavlink_floods_leave_no_memory_behind() -> None:
     from firmware.control.controllers.consensus import ConsensusGains
     from firmware.gcs.link import GroundStationLink
     from firmware.io.sensors import SensorLink
-    from hil.perf.flood import _mavlink_junk
+    from hil.perf.flood import mavlink_junk
 
-    one = _mavlink_junk(random.Random(3))
+    one = mavlink_junk(random.Random(3))
     junk = [one() for _ in range(2000)]
     gcs = GroundStationLink(1, "127.0.0.1", free_ports(1)[0], ConsensusGains())
     sensors = SensorLink("127.0.0.1", 0)

@@ -12,7 +12,7 @@ import random
 import tracemalloc
 from pathlib import Path
 
-from test_firmware_tick import _firmware, _leader
+from fake_links import follower_firmware, leader_state
 
 from firmware.io.sensors import PoseFix
 from firmware.laws.geometry import Pose
@@ -25,11 +25,11 @@ from robot_sim.journal import Journal
 from robot_sim.loop_health import PHASES, LoopHealth
 
 
-def _tick_firmware(fw, links, k0: int, k1: int) -> None:  # type: ignore[no-untyped-def]
+def _run_ticks(fw, links, k0: int, k1: int) -> None:  # type: ignore[no-untyped-def]
     rng = random.Random(k0)
     for k in range(k0, k1):
         t = k * 0.01
-        links.neighbours.states = [_leader(k - 1, (k - 1) * 0.01)]
+        links.neighbours.states = [leader_state(k - 1, (k - 1) * 0.01)]
         links.sensors.pose = PoseFix(t, Pose(4.0, 4.0 * t, math.pi / 2))
         fw.run_tick(k, t, 0.01)
         # the fakes keep what they were given, for other tests' asserts: not here
@@ -49,17 +49,17 @@ def _tick_firmware(fw, links, k0: int, k1: int) -> None:  # type: ignore[no-unty
 
 
 def test_a_firmwares_statistics_are_the_same_size_after_1000_and_100000_ticks() -> None:
-    fw, links, _ = _firmware("realtime")
-    _tick_firmware(fw, links, 1, 1_000)
+    fw, links, _ = follower_firmware("realtime")
+    _run_ticks(fw, links, 1, 1_000)
     size_1k, text_1k = fw.stats.footprint, fw._stats_json()
-    _tick_firmware(fw, links, 1_000, 85_000)
+    _run_ticks(fw, links, 1_000, 85_000)
     # Memory over the last 10 000 ticks, traced (tracing all of them would triple the time) after
     # 5 000 traced ones (so what a ring replaces was traced when it was made): what grows by a
     # few bytes a tick shows here as tens of kB.
     tracemalloc.start()
-    _tick_firmware(fw, links, 85_000, 90_000)
+    _run_ticks(fw, links, 85_000, 90_000)
     before = tracemalloc.take_snapshot()
-    _tick_firmware(fw, links, 90_000, 100_000)
+    _run_ticks(fw, links, 90_000, 100_000)
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
     grown = sum(s.size_diff for s in after.compare_to(before, "filename") if "/firmware/" in str(s.traceback))

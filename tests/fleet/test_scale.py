@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fleet_cli import FleetRun
 
 from firmware.wire.neighbour_state import fleet_tick
 from hil import scenario
@@ -52,14 +53,14 @@ def test_scale_8_in_lockstep_is_exact_equals_the_reference_and_hears_only_what_i
         np.testing.assert_array_equal(ta[f"pose_{r.id}"], tb[f"pose_{r.id}"])
         np.testing.assert_allclose(ta[f"pose_{r.id}"][:, :2], np.asarray(ref.pose[r.id])[:, :2], atol=1e-4)
     rep, T = a.report, sc.ticks
-    fleet = _fleet_ticks(T, 10)  # range_rate_hz 10 at 100 Hz: every 10th tick
+    to_fleet = _fleet_ticks(T, 10)  # range_rate_hz 10 at 100 Hz: every 10th tick
     for r in sc.robots:
         z, loop, can_rep = rep["zenoh"][str(r.id)], rep["loop"][str(r.id)], rep["can"][str(r.id)]
         assert loop["ticks"] == T and loop["fault"] is None
         assert loop["lockstep_timeouts"] == {"pose": 0, "scan": 0, "neighbours": 0}
         # Every state of each in-neighbour, the fleet-rate states of everyone else: not N^2 per tick.
         ins = set(sc.in_neighbours(r.id))
-        assert z["received"] == len(ins) * T + (len(sc.robots) - 1 - len(ins)) * fleet, (r.id, z)
+        assert z["received"] == len(ins) * T + (len(sc.robots) - 1 - len(ins)) * to_fleet, (r.id, z)
         assert z["published"] == T and sum(z["refused"].values()) == 0
         # The CAN traffic of a tick is unchanged, and the heartbeats are on the simulator's
         # clock: both drives' boot-up, then one each per 100 ms of sim time, no more, no less.
@@ -108,13 +109,8 @@ def test_a_loaded_machine_cannot_fault_a_lockstep_run_of_32_robots(tmp_path: Pat
         np.testing.assert_allclose(truth[f"pose_{r.id}"][:, :2], np.asarray(ref.pose[r.id])[:, :2], atol=1e-4)
 
 
-def test_the_command_line_names_the_generated_fleet_and_refuses_what_does_not_fit(tmp_path: Path) -> None:
+def test_the_command_line_names_the_generated_fleet_and_refuses_what_does_not_fit(fleet: FleetRun, tmp_path: Path) -> None:
     import json
-    import subprocess
-    import sys
-
-    def fleet(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=120)
 
     ok = fleet("sim", "scale", "--robots", "3", "--duration", "0.5", "--out", str(tmp_path / "s3"))
     assert ok.returncode == 0, ok.stderr

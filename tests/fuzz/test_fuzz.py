@@ -9,6 +9,7 @@ import os
 import string
 import struct
 
+import can
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -16,8 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware.io.plausibility import StateGuard
 from firmware.io.sensors import SensorLink
-from firmware.wire.neighbour_state import _WIRE, SCHEMA_VERSION, MessageError, RobotState, decode
-from hil.canbus.gateway import FrameError
+from firmware.wire.neighbour_state import SCHEMA_VERSION, WIRE, MessageError, RobotState, decode
+from hil.canbus.gateway import FrameError, encode
 from hil.canbus.gateway import decode as can_decode
 from hil.scenario.schema import ScenarioError, parse
 
@@ -46,7 +47,7 @@ def test_neighbour_message_random_fields(rid: int, seq: int, vals: list[float], 
     """Well-formed frames with any field values: decoded or refused, and the plausibility check
     lets nothing non-finite through."""
     stamp, x, y, h, v, w, rpx, rpy, rvx, rvy = vals[:10]
-    raw = _WIRE.pack(SCHEMA_VERSION, rid, seq, stamp, x, y, h, v, w, role, rpx, rpy, rvx, rvy)
+    raw = WIRE.pack(SCHEMA_VERSION, rid, seq, stamp, x, y, h, v, w, role, rpx, rpy, rvx, rvy)
     try:
         s = decode(raw)
     except MessageError:
@@ -135,11 +136,27 @@ def test_can_gateway_datagrams(raw: bytes) -> None:
     st.integers(0, 255), st.lists(st.tuples(st.integers(0, 2**32 - 1), st.integers(0, 255), st.binary(max_size=70)), max_size=4)
 )
 def test_can_gateway_structured_datagrams(count: int, frames: list[tuple[int, int, bytes]]) -> None:
+    """A DATA packet whose header says ``count`` frames, with any ids, lengths and data: either
+    refused, or exactly ``count`` frames, each within its kind's length and id range."""
     raw = struct.pack(">BBBH", 2, 0, 0, count) + b"".join(struct.pack(">IB", i, n) + d for i, n, d in frames)
     try:
-        can_decode(raw)
+        out = can_decode(raw)
     except FrameError:
-        pass
+        return
+    assert len(out) == count
+    for m in out:
+        assert len(m.data) <= (64 if m.is_fd else 8) and (m.is_remote_frame or len(m.data) == m.dlc)
+        assert 0 <= m.arbitration_id < (2**29 if m.is_extended_id else 2**11)
+
+
+@CASES
+@given(st.lists(st.tuples(st.integers(0, 2**29 - 1), st.booleans(), st.binary(max_size=8)), max_size=6), st.integers(0, 255))
+def test_can_gateway_frames_come_back_as_they_were_sent(frames: list[tuple[int, bool, bytes]], seq: int) -> None:
+    """Every classic frame the gateway encodes decodes to itself: id, kind and data."""
+    msgs = [can.Message(arbitration_id=i if ext else i & 0x7FF, is_extended_id=ext, data=d) for i, ext, d in frames]
+    for m in msgs:
+        (back,) = can_decode(encode(m, seq))
+        assert (back.arbitration_id, back.is_extended_id, bytes(back.data)) == (m.arbitration_id, m.is_extended_id, bytes(m.data))
 
 
 # Scenario files: random TOML-shaped documents, with the schema's own keys often enough to get deep.

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from fleet_cli import FleetRun
 
 from firmware.runtime.config import ConfigError, load, parse
 from hil import scenario
@@ -91,34 +92,32 @@ def test_cli_checks_a_config_and_refuses_a_bad_one(tmp_path: Path) -> None:
     assert r.returncode == 2 and "not valid JSON" in r.stderr
 
 
-def test_fleet_firmware_writes_the_config_the_bench_would(tmp_path: Path) -> None:
+def test_fleet_firmware_writes_the_config_the_bench_would(fleet: FleetRun, tmp_path: Path) -> None:
     out = tmp_path / "r2.json"
     keys = tmp_path / "keys"
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "keys", str(keys), "--robots", "1-4", "--fleet", "lab"],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = fleet("keys", keys, "--robots", "1-4", "--fleet", "lab", timeout=60)
     assert r.returncode == 0, r.stderr
-    cmd = [sys.executable, "-m", "hil.cli", "firmware", "--scenario", "square", "--robot-id", "2", "--clock", "lockstep",
-           "--gcs", "none", "--config-out", str(out), "--write-only", "--keys", str(keys)]  # fmt: skip
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    args = ["firmware", "--scenario", "square", "--robot-id", "2", "--clock", "lockstep", "--gcs", "none", "--config-out", out,
+            "--write-only", "--keys", keys]  # fmt: skip
+    r = fleet(*args, timeout=60)
     assert r.returncode == 0, r.stderr
     written = load(out)
     assert written.zenoh.tls is not None and written.zenoh.tls.cert.endswith("robot2.pem") and not written.zenoh.insecure
     assert all(ep.startswith("tls/") for ep in written.zenoh.listen)
     # neither keys nor --insecure; another robot's certificate; a key others can read: exit 2, by name
-    bad = subprocess.run(cmd[:-2], capture_output=True, text=True, timeout=60)
+    bad = fleet(*args[:-2], timeout=60)
     assert bad.returncode == 2 and "--insecure" in bad.stderr
     (keys / "robot2.pem").write_bytes((keys / "robot3.pem").read_bytes())
-    bad = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    bad = fleet(*args, timeout=60)
     assert bad.returncode == 2 and "zenoh.tls.cert" in bad.stderr and "robot3" in bad.stderr
     (keys / "robot4.key").chmod(0o644)
-    bad = subprocess.run([*cmd[:7], "4", *cmd[8:]], capture_output=True, text=True, timeout=60)
+    bad = fleet(*args[:4], "4", *args[5:], timeout=60)
     assert bad.returncode == 2 and "chmod 600" in bad.stderr
     assert (keys / "ca.key").stat().st_mode & 0o777 == 0o600 and (keys / "robot1.mavlink").stat().st_mode & 0o777 == 0o600
-    cmd = [*cmd[:-2], "--insecure"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    r = fleet(*args[:-2], "--insecure", timeout=60)
     assert r.returncode == 0, r.stderr
     written = load(out)
     assert written.robot_config() == robot_config(scenario.load("square"), scenario.load("square").robot(2))
     assert written.gcs is None and written.drives.can_channel == "can0" and written.drives.eds.endswith(".eds")
-    r = subprocess.run([*cmd[:7], "9", *cmd[8:]], capture_output=True, text=True, timeout=60)
+    r = fleet(*args[:4], "9", *args[5:-2], "--insecure", timeout=60)
     assert r.returncode == 2 and "--robot-id 9" in r.stderr
