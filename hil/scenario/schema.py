@@ -17,16 +17,22 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as _mavlink
 
-from firmware.control.params import bound_of, bounded, bounded_int, check, validate
+from firmware.control.params import bounded, bounded_int, validate
 from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
 from firmware.control.safety import SafetyParams
-from firmware.io.radio import LinkQuality, NetworkModel, Partition, RadioRange
+from firmware.io.radio import LinkQuality, NetworkModel
 from firmware.laws.consensus import adjacency, has_spanning_tree
 from hil.scenario import generated
+from hil.scenario.checks import ScenarioError, array, dataclass_from, fail, integer, num, table, vec
+from hil.scenario.faults import DRIVE_FAULT_EMCY, FAULT_KINDS, REALTIME_ONLY_FAULTS, FaultSpec, faults
+from hil.scenario.network import PARTITION_MODES, network
 
-
-class ScenarioError(ValueError):
-    """An invalid scenario; the message starts with the offending field's path."""
+# Re-exported: the scenario's contract, read through this module (its parts live beside it).
+__all__ = [
+    "DRIVE_FAULT_EMCY", "FAULT_KINDS", "PARTITION_MODES", "REALTIME_ONLY_FAULTS", "FaultSpec", "MetricsSpec", "ObstacleSpec",
+    "Physical", "RobotSpec", "Scenario", "ScenarioError", "Sensors", "builtin_names", "load", "parse", "source",
+    "with_duration", "with_network", "without_safety",
+]  # fmt: skip
 
 
 # The MAVLink sensor link carries at most this many range sectors (OBSTACLE_DISTANCE.distances).
@@ -89,32 +95,6 @@ class ObstacleSpec:
     radius: float
 
 
-FAULT_KINDS = ("kill", "freeze", "drive_fault", "sensor_dropout", "can_loss")
-REALTIME_ONLY_FAULTS = ("freeze", "can_loss")  # the HIL fleet in realtime plays them; docs/faults.md
-DRIVE_FAULT_EMCY = 0x2310  # CiA 301/402: continuous over-current, device output side
-_TIMED_FAULTS = ("freeze", "sensor_dropout", "can_loss")  # these need duration_s
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """A planned fault: at at_s, robot's firmware is killed (SIGKILL) or frozen (SIGSTOP, for
-    duration_s, then SIGCONT), or one of its drives faults (EMCY), or its pose fix and range scan
-    stop for duration_s, or its CAN bus loses ``ratio`` of its frames for duration_s."""
-
-    robot: int
-    at_s: float
-    kind: str
-    duration_s: float = 0.0
-    drive: str = "left"  # drive_fault: which wheel
-    ratio: float = 0.0  # can_loss: fraction of the bus's frames lost
-
-    def tick(self, dt: float) -> int:
-        return round(self.at_s / dt)
-
-    def active(self, t: float) -> bool:
-        return self.at_s - 1e-9 <= t < self.at_s + self.duration_s - 1e-9
-
-
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -151,71 +131,8 @@ class Scenario:
         return {j: w for i, j, w in self.edges if i == rid}
 
 
-# -- parsing helpers -------------------------------------------------------------------------
-def _fail(path: str, why: str) -> ScenarioError:
-    return ScenarioError(f"{path}: {why}")
-
-
-def _table(d: Any, path: str, allowed: set[str], required: set[str] = frozenset()) -> dict[str, Any]:
-    if not isinstance(d, dict):
-        raise _fail(path, f"must be a table, got {type(d).__name__}")
-    for k in d:
-        if k not in allowed:
-            raise _fail(f"{path}.{k}" if path else k, f"unknown field (allowed: {', '.join(sorted(allowed))})")
-    for k in required:
-        if k not in d:
-            raise _fail(f"{path}.{k}" if path else k, "missing (required)")
-    return d
-
-
-def _num(v: Any, path: str, low: float = -math.inf, high: float = math.inf, *, strict_low: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _fail(path, f"must be a number, got {v!r}")
-    v = float(v)
-    if math.isnan(v):
-        raise _fail(path, "must not be NaN")
-    if (v <= low if strict_low else v < low) or v > high:
-        lo = f"> {low}" if strict_low else f">= {low}"
-        raise _fail(path, f"must be {lo} and <= {high}, got {v}")
-    return v
-
-
-def _int(v: Any, path: str, low: int = 0) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise _fail(path, f"must be an integer, got {v!r}")
-    if v < low:
-        raise _fail(path, f"must be >= {low}, got {v}")
-    return v
-
-
-def _vec(v: Any, path: str, n: int) -> tuple[float, ...]:
-    if not isinstance(v, list) or len(v) != n:
-        raise _fail(path, f"must be a list of {n} numbers, got {v!r}")
-    out = tuple(_num(x, f"{path}[{k}]") for k, x in enumerate(v))
-    if not all(math.isfinite(x) for x in out):
-        raise _fail(path, "must be finite")
-    return out
-
-
-def _dataclass_from(cls: type, d: Any, path: str, base: Any = None) -> Any:
-    """A settings dataclass from a TOML table: unknown fields refused, each value checked
-    against the bounds its field declares (firmware.control.params), the first problem named."""
-    names = {f.name for f in fields(cls)}
-    d = _table(d, path, names)
-    values = {} if base is None else {f.name: getattr(base, f.name) for f in fields(cls)}
-    for f in fields(cls):
-        if f.name not in d:
-            continue
-        raw, b = d[f.name], bound_of(cls, f.name)
-        why = check(b, raw) if b is not None else None
-        if why is not None:
-            raise _fail(f"{path}.{f.name}", why)
-        values[f.name] = int(raw) if b is not None and b.integer else float(raw)
-    return cls(**values)
-
-
 def _physical(d: Any, path: str, base: Physical) -> Physical:
-    return _dataclass_from(Physical, d, path, base)
+    return dataclass_from(Physical, d, path, base)
 
 
 _ROBOT_KEYS = {"id", "role", "controller", "gains", "pose", "physical", "leader", "follow_offset", "formation_offset", "dwa"}
@@ -226,32 +143,32 @@ _TOP_KEYS = {
 
 
 def _robot(d: Any, path: str, phys: Physical) -> RobotSpec:
-    d = _table(d, path, _ROBOT_KEYS, {"id", "role", "controller", "pose"})
-    rid = _int(d["id"], f"{path}.id")
+    d = table(d, path, _ROBOT_KEYS, {"id", "role", "controller", "pose"})
+    rid = integer(d["id"], f"{path}.id")
     role = d["role"]
     if role not in ("leader", "follower"):
-        raise _fail(f"{path}.role", f"must be 'leader' or 'follower', got {role!r}")
+        raise fail(f"{path}.role", f"must be 'leader' or 'follower', got {role!r}")
     ctrl = d["controller"]
     known = laws()
     if ctrl not in known:
-        raise _fail(f"{path}.controller", f"unknown controller {ctrl!r} (known: {', '.join(known)})")
+        raise fail(f"{path}.controller", f"unknown controller {ctrl!r} (known: {', '.join(known)})")
     spec = known[ctrl]
     if spec.role != role:
-        raise _fail(f"{path}.controller", f"{ctrl!r} is a law for a {spec.role}, but role is {role!r}")
-    gains = _dataclass_from(spec.gains, d.get("gains", {}), f"{path}.gains")
+        raise fail(f"{path}.controller", f"{ctrl!r} is a law for a {spec.role}, but role is {role!r}")
+    gains = dataclass_from(spec.gains, d.get("gains", {}), f"{path}.gains")
     problems = validate(gains)
     if problems:
         field_name, why = problems[0]
-        raise _fail(f"{path}.gains.{field_name}", why)
-    x, y, hdg = _vec(d["pose"], f"{path}.pose", 3)
+        raise fail(f"{path}.gains.{field_name}", why)
+    x, y, hdg = vec(d["pose"], f"{path}.pose", 3)
     leader = d.get("leader")
     if leader is not None:
-        leader = _int(leader, f"{path}.leader")
+        leader = integer(leader, f"{path}.leader")
     if NEEDS_LEADER in spec.needs and leader is None:
-        raise _fail(f"{path}.leader", f"controller {ctrl!r} follows a leader: give its id")
+        raise fail(f"{path}.leader", f"controller {ctrl!r} follows a leader: give its id")
     dwa = d.get("dwa", False)
     if not isinstance(dwa, bool):
-        raise _fail(f"{path}.dwa", f"must be true or false, got {dwa!r}")
+        raise fail(f"{path}.dwa", f"must be true or false, got {dwa!r}")
     return RobotSpec(
         id=rid,
         role=role,
@@ -260,57 +177,57 @@ def _robot(d: Any, path: str, phys: Physical) -> RobotSpec:
         pose=(x, y, math.radians(hdg)),
         physical=_physical(d.get("physical", {}), f"{path}.physical", phys),
         leader=leader,
-        follow_offset=_vec(d.get("follow_offset", [0.0, 0.0]), f"{path}.follow_offset", 2),  # type: ignore[arg-type]
-        formation_offset=_vec(d.get("formation_offset", [0.0, 0.0]), f"{path}.formation_offset", 2),  # type: ignore[arg-type]
+        follow_offset=vec(d.get("follow_offset", [0.0, 0.0]), f"{path}.follow_offset", 2),  # type: ignore[arg-type]
+        formation_offset=vec(d.get("formation_offset", [0.0, 0.0]), f"{path}.formation_offset", 2),  # type: ignore[arg-type]
         dwa=dwa,
     )
 
 
 def parse(doc: dict[str, Any], name: str) -> Scenario:
     """Validate a parsed TOML document into a Scenario."""
-    doc = _table(doc, "", _TOP_KEYS, {"dt_s", "duration_s", "robots"})
-    dt = _num(doc["dt_s"], "dt_s", 0.0, 1.0, strict_low=True)
-    duration = _num(doc["duration_s"], "duration_s", 0.0, 1e6, strict_low=True)
+    doc = table(doc, "", _TOP_KEYS, {"dt_s", "duration_s", "robots"})
+    dt = num(doc["dt_s"], "dt_s", 0.0, 1.0, strict_low=True)
+    duration = num(doc["duration_s"], "duration_s", 0.0, 1e6, strict_low=True)
     if duration < dt:
-        raise _fail("duration_s", f"shorter than one tick (dt_s = {dt})")
+        raise fail("duration_s", f"shorter than one tick (dt_s = {dt})")
     phys = _physical(doc.get("physical", {}), "physical", Physical())
     raw_robots = doc["robots"]
     if not isinstance(raw_robots, list) or not raw_robots:
-        raise _fail("robots", "must be a non-empty array of tables ([[robots]])")
+        raise fail("robots", "must be a non-empty array of tables ([[robots]])")
     robots = tuple(_robot(r, f"robots[{k}]", phys) for k, r in enumerate(raw_robots))
     ids = [r.id for r in robots]
     for k, rid in enumerate(ids):
         if ids.index(rid) != k:
-            raise _fail(f"robots[{k}].id", f"duplicate id {rid}")
+            raise fail(f"robots[{k}].id", f"duplicate id {rid}")
     if sum(r.role == "leader" for r in robots) > 1:
-        raise _fail("robots", "at most one robot may have role 'leader'")
+        raise fail("robots", "at most one robot may have role 'leader'")
     edges = _edges(doc.get("graph", {}), set(ids))
     for k, r in enumerate(robots):
         if r.leader is not None:
             if r.leader not in ids or r.leader == r.id:
-                raise _fail(f"robots[{k}].leader", f"no other robot with id {r.leader}")
+                raise fail(f"robots[{k}].leader", f"no other robot with id {r.leader}")
             if not any(i == r.id and j == r.leader for i, j, _ in edges):
                 edges.append((r.id, r.leader, 1.0))  # following a robot means hearing it
         if NEEDS_IN_NEIGHBOUR in laws()[r.controller].needs and not any(i == r.id for i, _, _ in edges):
-            raise _fail(f"robots[{k}]", f"{r.controller} follower {r.id} has no in-neighbour in graph.edges")
+            raise fail(f"robots[{k}]", f"{r.controller} follower {r.id} has no in-neighbour in graph.edges")
     if any(NEEDS_IN_NEIGHBOUR in laws()[r.controller].needs for r in robots):
         index = {rid: k for k, rid in enumerate(ids)}
         a = adjacency(len(ids), [(index[i], index[j], w) for i, j, w in edges])
         if not has_spanning_tree(a):
-            raise _fail("graph.edges", "the digraph has no directed spanning tree: consensus cannot converge")
-    obstacles = tuple(_obstacle(o, f"obstacles[{k}]") for k, o in enumerate(_list(doc.get("obstacles", []), "obstacles")))
-    waypoints = tuple(tuple(_vec(w, f"waypoints[{k}]", 2)) for k, w in enumerate(_list(doc.get("waypoints", []), "waypoints")))
+            raise fail("graph.edges", "the digraph has no directed spanning tree: consensus cannot converge")
+    obstacles = tuple(_obstacle(o, f"obstacles[{k}]") for k, o in enumerate(array(doc.get("obstacles", []), "obstacles")))
+    waypoints = tuple(tuple(vec(w, f"waypoints[{k}]", 2)) for k, w in enumerate(array(doc.get("waypoints", []), "waypoints")))
     if "goal" in doc:
-        waypoints = waypoints + (tuple(_vec(doc["goal"], "goal", 2)),)
+        waypoints = waypoints + (tuple(vec(doc["goal"], "goal", 2)),)
     for k, r in enumerate(robots):
         if NEEDS_ROUTE in laws()[r.controller].needs and not waypoints:
-            raise _fail(f"robots[{k}].controller", f"an {r.controller!r} leader needs a goal or waypoints")
+            raise fail(f"robots[{k}].controller", f"an {r.controller!r} leader needs a goal or waypoints")
     desc = doc.get("description", "")
     if not isinstance(desc, str):
-        raise _fail("description", "must be a string")
+        raise fail("description", "must be a string")
     nm = doc.get("name", name)
     if not isinstance(nm, str) or not nm:
-        raise _fail("name", "must be a non-empty string")
+        raise fail("name", "must be a non-empty string")
     return Scenario(
         name=nm,
         description=desc,
@@ -320,149 +237,54 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
         edges=tuple(edges),
         obstacles=obstacles,
         waypoints=waypoints,  # type: ignore[arg-type]
-        goal_tolerance_m=_num(doc.get("goal_tolerance_m", 0.5), "goal_tolerance_m", 0.0, strict_low=True),
+        goal_tolerance_m=num(doc.get("goal_tolerance_m", 0.5), "goal_tolerance_m", 0.0, strict_low=True),
         sensors=_sensors(doc.get("sensors", {})),
-        metrics=_dataclass_from(MetricsSpec, doc.get("metrics", {}), "metrics"),
-        network=_network(doc.get("network", {}), set(ids)),
-        faults=_faults(doc.get("faults", []), set(ids), duration),
+        metrics=dataclass_from(MetricsSpec, doc.get("metrics", {}), "metrics"),
+        network=network(doc.get("network", {}), set(ids)),
+        faults=faults(doc.get("faults", []), set(ids), duration),
         safety=_safety(doc.get("safety", {}), phys),
     )
 
 
-def _list(v: Any, path: str) -> list[Any]:
-    if not isinstance(v, list):
-        raise _fail(path, f"must be an array, got {type(v).__name__}")
-    return v
-
-
 def _edges(d: Any, ids: set[int]) -> list[tuple[int, int, float]]:
-    d = _table(d, "graph", {"edges"})
+    d = table(d, "graph", {"edges"})
     out = []
-    for k, e in enumerate(_list(d.get("edges", []), "graph.edges")):
+    for k, e in enumerate(array(d.get("edges", []), "graph.edges")):
         p = f"graph.edges[{k}]"
         if not isinstance(e, list) or len(e) not in (2, 3):
-            raise _fail(p, f"must be [receiver, sender] or [receiver, sender, weight], got {e!r}")
-        i, j = _int(e[0], f"{p}[0]"), _int(e[1], f"{p}[1]")
-        w = _num(e[2], f"{p}[2]", 0.0, strict_low=True) if len(e) == 3 else 1.0
+            raise fail(p, f"must be [receiver, sender] or [receiver, sender, weight], got {e!r}")
+        i, j = integer(e[0], f"{p}[0]"), integer(e[1], f"{p}[1]")
+        w = num(e[2], f"{p}[2]", 0.0, strict_low=True) if len(e) == 3 else 1.0
         for idx, node in ((0, i), (1, j)):
             if node not in ids:
-                raise _fail(f"{p}[{idx}]", f"no robot with id {node}")
+                raise fail(f"{p}[{idx}]", f"no robot with id {node}")
         if i == j:
-            raise _fail(p, "a robot cannot receive from itself")
+            raise fail(p, "a robot cannot receive from itself")
         if any(a == i and b == j for a, b, _ in out):
-            raise _fail(p, f"duplicate edge {i} <- {j}")
+            raise fail(p, f"duplicate edge {i} <- {j}")
         out.append((i, j, w))
     return out
 
 
 def _obstacle(d: Any, path: str) -> ObstacleSpec:
-    d = _table(d, path, {"center", "radius"}, {"center", "radius"})
-    return ObstacleSpec(tuple(_vec(d["center"], f"{path}.center", 2)), _num(d["radius"], f"{path}.radius", 0.0, strict_low=True))  # type: ignore[arg-type]
+    d = table(d, path, {"center", "radius"}, {"center", "radius"})
+    return ObstacleSpec(tuple(vec(d["center"], f"{path}.center", 2)), num(d["radius"], f"{path}.radius", 0.0, strict_low=True))  # type: ignore[arg-type]
 
 
 def _sensors(d: Any) -> Sensors:
-    return _dataclass_from(Sensors, d, "sensors")
-
-
-_LINK_KEYS = {"loss", "delay_ms", "jitter_ms"}
-
-
-def _quality(d: dict[str, Any], path: str, base: LinkQuality) -> LinkQuality:
-    loss = _num(d["loss"], f"{path}.loss", 0.0, 1.0) if "loss" in d else base.loss
-    delay = _num(d["delay_ms"], f"{path}.delay_ms", 0.0, 1e6) / 1e3 if "delay_ms" in d else base.delay_s
-    jitter = _num(d["jitter_ms"], f"{path}.jitter_ms", 0.0, 1e6) / 1e3 if "jitter_ms" in d else base.jitter_s
-    return LinkQuality(loss, delay, jitter)
-
-
-PARTITION_MODES = ("radio", "link")  # link: a host's radio veth taken down (fleet run --hosts)
-
-
-def _network(d: Any, ids: set[int]) -> NetworkModel:
-    """[network]: the simulated radio between the firmwares (firmware.io.radio)."""
-    d = _table(d, "network", _LINK_KEYS | {"seed", "links", "radio", "partitions"})
-    seed = _int(d.get("seed", 0), "network.seed")
-    default = _quality(d, "network", LinkQuality())
-    links: dict[tuple[int, int], LinkQuality] = {}
-    for k, raw in enumerate(_list(d.get("links", []), "network.links")):
-        p = f"network.links[{k}]"
-        e = _table(raw, p, _LINK_KEYS | {"from", "to"}, {"from", "to"})
-        a, b = _int(e["from"], f"{p}.from"), _int(e["to"], f"{p}.to")
-        for key, node in (("from", a), ("to", b)):
-            if node not in ids:
-                raise _fail(f"{p}.{key}", f"no robot with id {node}")
-        if a == b or (a, b) in links:
-            raise _fail(p, f"a link {a} -> {b} between two robots, once")
-        links[(a, b)] = _quality(e, p, default)
-    radio = None
-    if "radio" in d:
-        r = _table(d["radio"], "network.radio", {"range_m", "near_m"}, {"range_m"})
-        rng = _num(r["range_m"], "network.radio.range_m", 0.0, 1e6, strict_low=True)
-        near = _num(r.get("near_m", 0.0), "network.radio.near_m", 0.0, rng)
-        if near >= rng:
-            raise _fail("network.radio.near_m", f"must be below range_m ({rng})")
-        radio = RadioRange(rng, near)
-    parts = []
-    for k, raw in enumerate(_list(d.get("partitions", []), "network.partitions")):
-        p = f"network.partitions[{k}]"
-        e = _table(raw, p, {"start_s", "end_s", "groups", "mode"}, {"start_s", "end_s", "groups"})
-        mode = e.get("mode", "radio")
-        if mode not in PARTITION_MODES:
-            raise _fail(f"{p}.mode", f"one of {', '.join(PARTITION_MODES)}, got {mode!r}")
-        start, end = _num(e["start_s"], f"{p}.start_s", 0.0), _num(e["end_s"], f"{p}.end_s", 0.0)
-        if end <= start:
-            raise _fail(f"{p}.end_s", f"must be after start_s ({start})")
-        groups, seen = [], set()
-        for g_k, g in enumerate(_list(e["groups"], f"{p}.groups")):
-            members = [_int(x, f"{p}.groups[{g_k}]") for x in _list(g, f"{p}.groups[{g_k}]")]
-            for rid in members:
-                if rid not in ids:
-                    raise _fail(f"{p}.groups[{g_k}]", f"no robot with id {rid}")
-                if rid in seen:
-                    raise _fail(f"{p}.groups[{g_k}]", f"robot {rid} is in two groups")
-                seen.add(rid)
-            groups.append(frozenset(members))
-        parts.append(Partition(start, end, tuple(groups), mode))
-    return NetworkModel(seed, default, links, radio, tuple(parts))
-
-
-def _faults(d: Any, ids: set[int], duration: float) -> tuple[FaultSpec, ...]:
-    out = []
-    for k, raw in enumerate(_list(d, "faults")):
-        p = f"faults[{k}]"
-        e = _table(raw, p, {"robot", "at_s", "kind", "duration_s", "drive", "ratio"}, {"robot", "at_s", "kind"})
-        rid = _int(e["robot"], f"{p}.robot")
-        if rid not in ids:
-            raise _fail(f"{p}.robot", f"no robot with id {rid}")
-        kind = e["kind"]
-        if kind not in FAULT_KINDS:
-            raise _fail(f"{p}.kind", f"one of {', '.join(FAULT_KINDS)}, got {kind!r}")
-        at = _num(e["at_s"], f"{p}.at_s", 0.0, duration, strict_low=True)
-        dur = _num(e["duration_s"], f"{p}.duration_s", 0.0, 1e6, strict_low=True) if "duration_s" in e else 0.0
-        if kind in _TIMED_FAULTS and dur <= 0:
-            raise _fail(f"{p}.duration_s", f"a {kind} needs a duration")
-        drive = e.get("drive", "left")
-        if drive not in ("left", "right"):
-            raise _fail(f"{p}.drive", f"'left' or 'right', got {drive!r}")
-        ratio = _num(e["ratio"], f"{p}.ratio", 0.0, 1.0) if "ratio" in e else 0.0
-        if kind == "can_loss" and ratio <= 0:
-            raise _fail(f"{p}.ratio", "a can_loss needs the fraction of frames lost, in (0, 1]")
-        out.append(FaultSpec(rid, at, kind, dur, drive, ratio))
-    killed = [f.robot for f in out if f.kind == "kill"]
-    if len(killed) != len(set(killed)):
-        raise _fail("faults", "a robot can be killed once")
-    return tuple(out)
+    return dataclass_from(Sensors, d, "sensors")
 
 
 def _safety(d: Any, phys: Physical) -> SafetyParams | None:
     """[safety]: on unless ``enabled = false``; its speed limits default to the wheels' own."""
     names = {f.name for f in fields(SafetyParams)}
-    d = dict(_table(d, "safety", names | {"enabled"}))
+    d = dict(table(d, "safety", names | {"enabled"}))
     enabled = d.pop("enabled", True)
     if not isinstance(enabled, bool):
-        raise _fail("safety.enabled", f"must be true or false, got {enabled!r}")
+        raise fail("safety.enabled", f"must be true or false, got {enabled!r}")
     vmax = phys.max_wheel_speed_mps if math.isfinite(phys.max_wheel_speed_mps) else SafetyParams.max_speed_mps
     base = SafetyParams(max_speed_mps=vmax, max_omega_rps=min(2.0 * vmax / phys.wheel_base_m, SafetyParams.max_omega_rps))
-    p = _dataclass_from(SafetyParams, d, "safety", base)
+    p = dataclass_from(SafetyParams, d, "safety", base)
     return p if enabled else None
 
 
@@ -475,9 +297,9 @@ def with_duration(sc: Scenario, duration_s: float | None) -> Scenario:
     """The command line's --duration over the scenario's duration_s (faults after it never come)."""
     if duration_s is None:
         return sc
-    d = _num(duration_s, "--duration", 0.0, 1e6, strict_low=True)
+    d = num(duration_s, "--duration", 0.0, 1e6, strict_low=True)
     if d < sc.dt_s:
-        raise _fail("--duration", f"shorter than one tick (dt_s = {sc.dt_s})")
+        raise fail("--duration", f"shorter than one tick (dt_s = {sc.dt_s})")
     return replace(sc, duration_s=d)
 
 
@@ -486,9 +308,9 @@ def with_network(sc: Scenario, loss: float | None, delay_ms: float | None, jitte
     defaults (per-link settings stay); ScenarioError names the option."""
     n, q = sc.network, sc.network.default
     q = LinkQuality(
-        q.loss if loss is None else _num(loss, "--loss", 0.0, 1.0),
-        q.delay_s if delay_ms is None else _num(delay_ms, "--delay-ms", 0.0, 1e6) / 1e3,
-        q.jitter_s if jitter_ms is None else _num(jitter_ms, "--jitter-ms", 0.0, 1e6) / 1e3,
+        q.loss if loss is None else num(loss, "--loss", 0.0, 1.0),
+        q.delay_s if delay_ms is None else num(delay_ms, "--delay-ms", 0.0, 1e6) / 1e3,
+        q.jitter_s if jitter_ms is None else num(jitter_ms, "--jitter-ms", 0.0, 1e6) / 1e3,
     )
     return replace(sc, network=replace(n, default=q, seed=n.seed if seed is None else seed))
 
