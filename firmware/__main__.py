@@ -8,8 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-EXIT_STARTUP = 1
-EXIT_BAD_INPUT = 2
+from firmware.runtime.exits import EXIT_BAD_INPUT, EXIT_STARTUP
 
 
 def parser() -> argparse.ArgumentParser:

@@ -30,6 +30,8 @@ from firmware.laws.kinematics import WheelGeometry
 
 SCHEMA = 1
 CLOCKS = ("realtime", "lockstep")
+GCS_PORT = 14550  # where a ground station listens by default (QGroundControl, MAVProxy)
+SENSOR_PORT = 14600  # where the firmware hears its sensor link by default
 
 
 class ConfigError(ValueError):
@@ -81,7 +83,7 @@ class DrivesSection:
 @dataclass(frozen=True)
 class SensorSection:
     host: str = "127.0.0.1"  # where the MAVLink sensor link (ODOMETRY, OBSTACLE_DISTANCE) arrives
-    port: int = 14600  # UDP port of the sensor link
+    port: int = SENSOR_PORT  # UDP port of the sensor link
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ class ZenohSection:
 @dataclass(frozen=True)
 class GcsSection:
     host: str = "127.0.0.1"  # the ground station's address (MAVLink 2 over UDP)
-    port: int = 14550  # its UDP port (QGroundControl and MAVProxy listen on 14550)
+    port: int = GCS_PORT  # its UDP port (QGroundControl and MAVProxy listen on 14550)
     datum: tuple[float, float, float] = DEFAULT_DATUM  # lat [deg], lon [deg], alt [m] of the local origin
     signing_key_file: str | None = None  # a file holding the passphrase; None: unsigned
     tlog: str | None = None  # record the ground-station traffic here

@@ -38,6 +38,7 @@ from firmware.io.zenoh_security import TlsFiles
 from firmware.laws.geometry import Pose
 from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
+from firmware.runtime.exits import EXIT_FAULT
 from firmware.runtime.realtime import set_all_threads_realtime
 from firmware.runtime.stats import LoopStats, PhaseTimer
 from firmware.runtime.stats_file import StatsWriter, write_atomic
@@ -46,7 +47,6 @@ from firmware.wire.neighbour_state import RobotState, fleet_tick
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
 CHECKPOINT_S = 1.0  # the statistics file is rewritten this often: a kill -9 loses at most this much
 HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
-EXIT_FAULT = 3
 KILL_FLUSH_S = 0.05
 
 

@@ -11,6 +11,7 @@ from typing import Any
 
 from rich.table import Table
 
+from firmware.runtime.config import GCS_PORT
 from hil import scenario
 from hil.cli.common import UsageError, endpoint_arg, err, id_list_arg, load_scenario, out, scenario_name
 from hil.run.options import GcsOptions
@@ -48,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--sample-every", type=float, default=60.0, metavar="S", help="seconds between samples (default 60)")
     s.add_argument("--out", help="output directory (default runs/soak-<name>)")
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto", help="the CAN buses (as fleet run)")
-    s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT, or none")
+    s.add_argument("--gcs", default=f"127.0.0.1:{GCS_PORT}", help="ground station HOST:PORT, or none")
     s.add_argument("--insecure", action="store_true", help="plain zenoh (no mutual TLS)")
     s.add_argument("--no-record", action="store_true", help="no run.mcap")
     s.set_defaults(func=cmd_soak)

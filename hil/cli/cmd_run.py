@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from firmware.runtime.config import CLOCKS, GCS_PORT, SENSOR_PORT
 from hil import scenario
 from hil.cli import terminal
 from hil.cli.common import (
@@ -46,14 +47,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("run", help="run a scenario on the HIL fleet: real processes, CAN, zenoh, MAVLink")
     s.add_argument("scenario", help="built-in name or path to a .toml file")
     s.add_argument("--out", help="output directory (default runs/<name>-hil)")
-    s.add_argument("--clock", choices=("realtime", "lockstep"), help="default realtime (with --vm: lockstep)")
+    s.add_argument("--clock", choices=CLOCKS, help="default realtime (with --vm: lockstep)")
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto",
                    help="the CAN buses: SocketCAN vcan if the kernel has it, else the cfloop loopback (auto)")  # fmt: skip
     s.add_argument(
         "--hosts", type=int, default=0, metavar="N",
         help="robots on N hosts: network namespaces, a zenoh router each, joined by bridges (root; docs: hosts.md)",
     )  # fmt: skip
-    s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT for every robot's MAVLink, or none")
+    s.add_argument("--gcs", default=f"127.0.0.1:{GCS_PORT}", help="ground station HOST:PORT for every robot's MAVLink, or none")
     s.add_argument(
         "--on-robot-failure", choices=("continue", "stop"), default="continue",
         help="a robot whose firmware dies leaves the fleet and the run goes on (continue, default), or the run ends (stop)",
@@ -81,8 +82,8 @@ def _register_firmware(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--scenario", required=True, help="gives the robot's controller, gains, neighbours")
     s.add_argument("--can-interface", default="socketcan", help="python-can interface (socketcan, cfloop)")
     s.add_argument("--can-channel", default="can0", help="the SocketCAN interface of its drives")
-    s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime", help="who owns time (architecture §5)")
-    s.add_argument("--sensor-port", type=int, default=14600, help="UDP port of the MAVLink sensor link on 127.0.0.1")
+    s.add_argument("--clock", choices=CLOCKS, default="realtime", help="who owns time (architecture §5)")
+    s.add_argument("--sensor-port", type=int, default=SENSOR_PORT, help="UDP port of the MAVLink sensor link on 127.0.0.1")
     s.add_argument("--fleet", default="default", help="zenoh key prefix fleet/<fleet>/...")
     s.add_argument("--zenoh-listen", action="append", help="zenoh endpoint to listen on (default tls/127.0.0.1:7447)")
     s.add_argument("--zenoh-connect", action="append", help="zenoh endpoint of a peer or router (repeatable)")
@@ -96,7 +97,9 @@ def _register_firmware(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--eds", help="the drives' EDS file (default: the bundled cf-wheel-drive.eds)")
     s.add_argument("--stats", help="write loop and zenoh statistics here at exit (JSON)")
     s.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority 1-99 (needs root); 0 = normal")
-    s.add_argument("--gcs", default="127.0.0.1:14550", help="ground station HOST:PORT the vehicle's MAVLink goes to, or none")
+    s.add_argument(
+        "--gcs", default=f"127.0.0.1:{GCS_PORT}", help="ground station HOST:PORT the vehicle's MAVLink goes to, or none"
+    )
     s.add_argument("--tlog", help="record the ground-station MAVLink traffic to this .tlog file")
     s.add_argument("--config-out", help="where to write the firmware config (default robot<ID>.json here)")
     s.add_argument(

@@ -11,6 +11,7 @@ from pathlib import Path
 from rich.table import Table
 
 from firmware.gcs.signing import sysid_of
+from firmware.runtime.config import GCS_PORT
 from hil.cli.common import UsageError, err, fleet_secret_arg, id_list_arg, out, signing_key_arg
 
 
@@ -24,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "positions in metres, x east, y north.",
     )
     s.add_argument("action", nargs="*", help="the action and its arguments (none: interactive)")
-    s.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink connection string (default %(default)s)")
+    s.add_argument("--connect", default=f"udpin:127.0.0.1:{GCS_PORT}", help="pymavlink connection string (default %(default)s)")
     s.add_argument("--signing-key-file", help="file holding one MAVLink 2 signing passphrase for every vehicle")
     s.add_argument("--signing-secret-file", help="file holding the fleet secret: each vehicle's own key is derived from it")
     s.add_argument("--wait", type=float, default=2.0, help="seconds to listen for vehicles before acting (default %(default)s)")

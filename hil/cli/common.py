@@ -14,10 +14,11 @@ from rich.console import Console
 
 from firmware.gcs.datum import DEFAULT_DATUM, Datum, parse_datum
 from firmware.gcs.signing import robot_passphrase
+from firmware.runtime import exits
 from hil import scenario
 from hil.record import run_mcap
 
-EXIT_BAD_INPUT = 2
+EXIT_BAD_INPUT = exits.EXIT_BAD_INPUT  # the firmware's convention: bad input is 2
 
 err = Console(stderr=True)
 out = Console()

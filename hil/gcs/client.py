@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import common as M
 from firmware.gcs import signing
 from firmware.gcs.datum import Datum
 from firmware.gcs.modes import MODE_NUMBERS, MODES
+from firmware.runtime.config import GCS_PORT
 
 GCS_SYSID, GCS_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER
 MODE_NAMES = MODES  # this firmware's custom modes, by number
@@ -62,7 +63,7 @@ class Vehicle:
 
 class GroundStation:
     def __init__(
-        self, connect: str = "udpin:127.0.0.1:14550", signing_key: bytes | None = None, fleet_secret: str | None = None
+        self, connect: str = f"udpin:127.0.0.1:{GCS_PORT}", signing_key: bytes | None = None, fleet_secret: str | None = None
     ) -> None:
         """signing_key: one key for every vehicle (MAVProxy's way); fleet_secret: each vehicle's
         own key, derived from it (firmware.gcs.signing.robot_passphrase)."""

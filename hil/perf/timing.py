@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from firmware.runtime.config import CLOCKS
 from hil import scenario
 from hil.perf import jitter
 from hil.run import fleet_run
@@ -40,7 +41,7 @@ def loop_figures(rep: dict[str, Any]) -> dict[str, Any]:
 def run(out: Path, name: str = "square", progress: Any = None) -> dict[str, Any]:
     sc = scenario.load(name)
     result: dict[str, Any] = {"scenario": name, "machine": {"cpus": cpus(), "python": platform.python_version()}}
-    for clock in ("realtime", "lockstep"):
+    for clock in CLOCKS:
         if progress:
             progress(f"{name} on the HIL fleet, {clock}")
         probe = start_probe(out / "jitter.json", sc.duration_s + 60.0) if clock == "realtime" else None

@@ -24,6 +24,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from firmware.runtime.config import CLOCKS
 from hil import scenario
 from hil.record import run_mcap
 from hil.record.follower import HilRecorder
@@ -34,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--scenario", required=True)
     p.add_argument("--duration", type=float, required=True)
-    p.add_argument("--clock", choices=("realtime", "lockstep"), required=True)
+    p.add_argument("--clock", choices=CLOCKS, required=True)
     p.add_argument("--transport", default="")
     p.add_argument("--seed", type=int)
     p.add_argument("--live", type=int)

@@ -22,6 +22,7 @@ from typing import Any
 
 from firmware.io.zenoh_security import router_name
 from firmware.runtime.config import ZenohTlsSection
+from firmware.runtime.exits import EXIT_FAULT
 from firmware.runtime.realtime import set_realtime_priority
 from hil.canbus.buses import BusError, resolve
 from hil.engine import fates, metrics
@@ -35,7 +36,7 @@ from hil.run import attribution, host_load, reaper, resources
 from hil.run.collect import collect as collect_report
 from hil.run.collect import sim_stats
 from hil.run.fault_plan import link_partitions, plan_links, sim_faults
-from hil.run.options import EXIT_FAULT, GcsOptions, RunResult
+from hil.run.options import GcsOptions, RunResult
 from hil.run.processes import (
     FIRMWARE_RT_PRIORITY,
     MONITOR_RT_PRIORITY,

@@ -7,8 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware.gcs.datum import DEFAULT_DATUM, parse_datum
-
-EXIT_FAULT = 3  # the firmware ran to the end in fault (firmware.runtime.process.EXIT_FAULT)
+from firmware.runtime.config import GCS_PORT
 
 
 def parse_endpoint(text: str) -> tuple[str, int] | None:
@@ -26,7 +25,7 @@ class GcsOptions:
     """Every robot's ground-station link: endpoint HOST:PORT (or none), datum, signing (a file
     holding the fleet secret: each robot signs with its own key derived from it)."""
 
-    endpoint: str = "127.0.0.1:14550"
+    endpoint: str = f"127.0.0.1:{GCS_PORT}"
     datum: str = ",".join(str(x) for x in DEFAULT_DATUM)
     signing_secret_file: str | None = None
 
@@ -43,4 +42,4 @@ class RunResult:
     report: dict[str, Any]
     out: Path
     failure: str | None
-    exit_code: int = 0  # fleet run's: 0 clean, 1 failed, EXIT_FAULT (3) every robot ended in fault early
+    exit_code: int = 0  # fleet run's: 0 clean, 1 failed, firmware.runtime.exits.EXIT_FAULT (3): every robot ended in fault early

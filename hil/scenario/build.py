@@ -102,7 +102,7 @@ class Wiring:
     can_interface: str = "socketcan"
     can_channel: str = "can0"
     eds: Path = EDS_PATH
-    sensor_port: int = 14600
+    sensor_port: int = fwcfg.SENSOR_PORT
     fleet: str = "default"
     zenoh_listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     zenoh_connect: tuple[str, ...] = ()
@@ -111,7 +111,7 @@ class Wiring:
     zenoh_insecure: bool = False  # without zenoh_tls, the firmware refuses to start unless this says so
     zenoh_routers: tuple[str, ...] = ()  # client mode with TLS: the router certificates' names
     sensor_host: str = "127.0.0.1"  # the address the sensor link arrives at (the robot host's, with --hosts)
-    gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
+    gcs: tuple[str, int] | None = ("127.0.0.1", fwcfg.GCS_PORT)
     datum: tuple[float, float, float] = DEFAULT_DATUM
     signing_key_file: str | None = None
     tlog: str | None = None
