@@ -32,7 +32,8 @@ from firmware.gcs.signing import sysid_of
 from hil.canbus.decode import FrameDecoder
 from hil.engine.recording import Recording
 from hil.record import run_files
-from hil.record.run_mcap import RunMcap, mavlink_fields
+from hil.record.content import mavlink_fields
+from hil.record.run_mcap import RunMcap
 from hil.scenario.build import LEFT_NODE, RIGHT_NODE
 
 POLL_S = 0.1

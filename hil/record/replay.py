@@ -28,7 +28,7 @@ from hil import scenario  # noqa: E402
 from hil.engine import metrics
 from hil.engine.recording import Recording  # noqa: E402
 from hil.record import mcap_read
-from hil.record.run_mcap import live_edges  # noqa: E402
+from hil.record.content import live_edges  # noqa: E402
 
 
 class ReplayError(ValueError):

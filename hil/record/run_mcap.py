@@ -21,12 +21,9 @@ killed mid-way leaves a recording readable up to its last second (``mcap``'s Str
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
 import time
 from dataclasses import dataclass, field
-from importlib import metadata as pkg_metadata
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +41,6 @@ from foxglove.messages import (
     LinePrimitive,
     LinePrimitiveLineType,
     Log,
-    LogLevel,
     Point3,
     Pose,
     PoseInFrame,
@@ -52,12 +48,13 @@ from foxglove.messages import (
     SceneEntity,
     SceneUpdate,
     TextPrimitive,
-    Timestamp,
     Vector3,
 )
 
 from hil.engine import metrics
 from hil.engine.recording import Recording
+from hil.record.content import PALETTE, live_edges, plan_events, run_metadata
+from hil.record.schemas import CAN_SCHEMA, FORMATION_SCHEMA, LOG_LEVEL, MAVLINK_SCHEMA, ORIGIN, UP, json_channel, stamp, yaw
 from hil.scenario.schema import Scenario, source
 
 LABEL_PX = 18.0  # a robot's number, in screen pixels (scale invariant)
@@ -73,59 +70,6 @@ FLUSH_EVERY_S = 0.5
 OBSTACLES_EVERY_S = 1.0  # static, but a late live viewer must see them too
 LIVE_HOST = "127.0.0.1"  # the live view's interface unless --live-host names another
 WORLD = "world"
-
-
-def _json_channel(topic: str, name: str, schema: dict[str, Any], ctx: Context) -> Channel:
-    """A JSON channel with a named schema (the SDK would name a bare dict schema-<hash>)."""
-    sch = foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema, sort_keys=True).encode())
-    return Channel(topic, message_encoding="json", schema=sch, context=ctx)
-
-
-_FORMATION_SCHEMA = {
-    "type": "object",
-    "properties": {
-        "max_m": {"type": "number"},
-        "rms_m": {"type": "number"},
-        "deviation_m": {"type": "object", "additionalProperties": {"type": "number"}},
-    },
-}
-_CAN_SCHEMA = {
-    "type": "object",
-    "properties": {"id": {"type": "integer"}, "data": {"type": "string"}, "service": {"type": "string"}},
-}
-_MAVLINK_SCHEMA = {"type": "object", "properties": {"direction": {"type": "string"}, "msg": {"type": "string"}}}
-_LEVEL = {"info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error}
-
-
-def _ts(ns: int) -> Timestamp:
-    return Timestamp(ns // 10**9, ns % 10**9)
-
-
-def _yaw(h: float) -> Quaternion:  # about z: the fleet's world is flat
-    return Quaternion(x=0.0, y=0.0, z=math.sin(h / 2), w=math.cos(h / 2))
-
-
-_UP = _yaw(0.0)
-_ORIGIN = Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_UP)
-
-
-def commit() -> str:
-    """The source's git commit, "unknown" outside a checkout."""
-    try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent)
-        return r.stdout.strip() if r.returncode == 0 else "unknown"
-    except (OSError, subprocess.TimeoutExpired):
-        return "unknown"
-
-
-def run_metadata(sc: Scenario, engine: str, **extra: str) -> dict[str, str]:
-    try:
-        version = pkg_metadata.version("consensus-fleet")
-    except pkg_metadata.PackageNotFoundError:
-        version = "unknown"
-    return {"scenario": sc.name, "seed": str(sc.network.seed), "engine": engine, "version": version, "commit": commit(),
-            "dt_s": repr(sc.dt_s), "duration_s": repr(sc.duration_s), "robots": ",".join(str(r.id) for r in sc.robots),
-            **extra}  # fmt: skip
 
 
 def open_run(sc: Scenario, scenario_arg: str, out: Path, *, engine: str, epoch_ns: int = RUN_EPOCH_NS,
@@ -199,7 +143,7 @@ class RunMcap:
         self._obstacles = SceneUpdateChannel("/world/obstacles", context=self._ctx)
         self._robots = SceneUpdateChannel("/world/robots", context=self._ctx)
         self._graph = SceneUpdateChannel("/world/graph", context=self._ctx)
-        self._formation = _json_channel("/formation/error", "consensus_fleet.FormationError", _FORMATION_SCHEMA, self._ctx)
+        self._formation = json_channel("/formation/error", "consensus_fleet.FormationError", FORMATION_SCHEMA, self._ctx)
         self._can: dict[int, Channel] = {}
         self._mav: dict[int, Channel] = {}
         self._events = LogChannel("/events", context=self._ctx)
@@ -273,7 +217,7 @@ class RunMcap:
             per_second = round(OBSTACLES_EVERY_S / self.sc.dt_s)
             for j, t in enumerate(sl.t):
                 k, ns = k0 + j, self.ns(t)
-                ts = _ts(ns)
+                ts = stamp(ns)
                 tfs = []
                 for rid in ids:
                     (x, y), q = xy[rid][j], Quaternion(x=0.0, y=0.0, z=half[rid][0][j], w=half[rid][1][j])
@@ -311,7 +255,7 @@ class RunMcap:
         ns = self.ns(t)
         self._scan[rid].log(
             foxglove.messages.LaserScan(
-                timestamp=_ts(ns), frame_id=f"robot{rid}", pose=Pose(position=Vector3(x=0, y=0, z=0), orientation=_yaw(0.0)),
+                timestamp=stamp(ns), frame_id=f"robot{rid}", pose=Pose(position=Vector3(x=0, y=0, z=0), orientation=yaw(0.0)),
                 start_angle=0.0, end_angle=2 * math.pi * (n - 1) / n, ranges=[float(r) for r in ranges],
             ), log_time=ns,
         )  # fmt: skip
@@ -319,9 +263,9 @@ class RunMcap:
 
     def _log_obstacles(self, ns: int) -> None:
         ents = [
-            SceneEntity(timestamp=_ts(ns), frame_id=WORLD, id=f"obstacle{k}",
+            SceneEntity(timestamp=stamp(ns), frame_id=WORLD, id=f"obstacle{k}",
                         cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=o.center[0], y=o.center[1], z=0.25),
-                                                               orientation=_yaw(0.0)),
+                                                               orientation=yaw(0.0)),
                                                      size=Vector3(x=2 * o.radius, y=2 * o.radius, z=0.5),
                                                      bottom_scale=1.0, top_scale=1.0, color=Color(r=0.5, g=0.5, b=0.5, a=0.8))])
             for k, o in enumerate(self.sc.obstacles)
@@ -330,30 +274,30 @@ class RunMcap:
         self.counts.add("/world/obstacles")
 
     def _log_robots(self, ns: int, t: float, poses: dict[int, tuple[float, float, float]], desired: dict[int, Any]) -> None:
-        ts = _ts(ns)
+        ts = stamp(ns)
         ents = []
         for rid in poses:
             r = self._radius[rid]
             gone = rid in self.gone and t >= self.gone[rid]
-            rgb = (0.4, 0.4, 0.4) if gone else _PALETTE[rid % len(_PALETTE)]
+            rgb = (0.4, 0.4, 0.4) if gone else PALETTE[rid % len(PALETTE)]
             col = Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.6 if gone else 1.0)
             # In the robot's own frame, frame-locked: a viewer moves it with /tf at the tick rate,
             # though this entity itself is sent at the scan rate.
             ents.append(SceneEntity(
                 timestamp=ts, frame_id=f"robot{rid}", id=f"robot{rid}", frame_locked=True,
-                cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.05), orientation=_UP),
+                cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.05), orientation=UP),
                                              size=Vector3(x=2 * r, y=2 * r, z=0.1), bottom_scale=1.0, top_scale=1.0, color=col)],
-                arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.12), orientation=_UP), shaft_length=r,
+                arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.12), orientation=UP), shaft_length=r,
                                        shaft_diameter=0.04, head_length=0.12, head_diameter=0.1, color=col)],
                 # the robot's number in screen pixels, on top: a 0.8 m robot in a 100 m scene is a speck
-                texts=[TextPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.5), orientation=_UP), billboard=True,
+                texts=[TextPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.5), orientation=UP), billboard=True,
                                      font_size=LABEL_PX, scale_invariant=True, color=col, text=str(rid))],
             ))  # fmt: skip
             if rid in desired:
                 dx, dy = desired[rid]
                 ents.append(SceneEntity(
                     timestamp=ts, frame_id=WORLD, id=f"desired{rid}",
-                    cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=float(dx), y=float(dy), z=0.01), orientation=_UP),
+                    cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=float(dx), y=float(dy), z=0.01), orientation=UP),
                                                  size=Vector3(x=2 * r, y=2 * r, z=0.02), bottom_scale=1.0, top_scale=1.0,
                                                  color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.25))],
                 ))  # fmt: skip
@@ -363,7 +307,7 @@ class RunMcap:
         for receiver, sender in live_edges(self.sc, poses, t, self.gone):
             (xs, ys, _), (xr, yr, _) = poses[sender], poses[receiver]
             pts += [Point3(x=xs, y=ys, z=0.2), Point3(x=xr, y=yr, z=0.2)]
-        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_ORIGIN, thickness=EDGE_PX, scale_invariant=True,
+        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=ORIGIN, thickness=EDGE_PX, scale_invariant=True,
                              points=pts, color=Color(r=0.1, g=0.6, b=0.9, a=0.8))  # fmt: skip
         self._graph.log(SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=WORLD, id="edges", lines=[line])]), log_time=ns)
         self.counts.add("/world/graph")
@@ -374,7 +318,7 @@ class RunMcap:
         self._begin()
         ch = self._can.get(rid)
         if ch is None:
-            ch = self._can[rid] = _json_channel(f"/robot{rid}/can", "consensus_fleet.CanFrame", _CAN_SCHEMA, self._ctx)
+            ch = self._can[rid] = json_channel(f"/robot{rid}/can", "consensus_fleet.CanFrame", CAN_SCHEMA, self._ctx)
         ch.log(message, log_time=self.ns(t))
         self.counts.add(f"/robot{rid}/can")
 
@@ -382,8 +326,8 @@ class RunMcap:
         self._begin()
         ch = self._mav.get(rid)
         if ch is None:
-            ch = self._mav[rid] = _json_channel(
-                f"/robot{rid}/mavlink", "consensus_fleet.MavlinkMessage", _MAVLINK_SCHEMA, self._ctx
+            ch = self._mav[rid] = json_channel(
+                f"/robot{rid}/mavlink", "consensus_fleet.MavlinkMessage", MAVLINK_SCHEMA, self._ctx
             )
         ch.log({"direction": direction, **msg}, log_time=self.ns(t))
         self.counts.add(f"/robot{rid}/mavlink")
@@ -391,7 +335,7 @@ class RunMcap:
     def event(self, t: float, text: str, source: str = "bench", level: str = "info") -> None:
         self._begin()
         ns = self.ns(t)
-        self._events.log(Log(timestamp=_ts(ns), level=_LEVEL[level], message=text, name=source), log_time=ns)
+        self._events.log(Log(timestamp=stamp(ns), level=LOG_LEVEL[level], message=text, name=source), log_time=ns)
         self.counts.add("/events")
 
     def planned_events(self, t_end: float) -> None:
@@ -448,57 +392,3 @@ class RunMcap:
             "cpu_per_tick_us": 1e6 * per_tick,
             "share_of_period_pct": 100.0 * per_tick / self.sc.dt_s,
         }
-
-
-def live_edges(
-    sc: Scenario, poses: dict[int, tuple[float, float, float]], t: float, gone: dict[int, float]
-) -> list[tuple[int, int]]:
-    """(receiver, sender) of the digraph's edges that can carry a state at t: both robots there,
-    no partition between them, and (with a radio range) within reach."""
-    out = []
-    radio = sc.network.radio
-    for receiver, sender, _w in sc.edges:
-        if any(r in gone and t >= gone[r] for r in (receiver, sender)):
-            continue
-        if sc.network.partitioned(sender, receiver, t):
-            continue
-        if radio is not None:
-            (xs, ys, _), (xr, yr, _) = poses[sender], poses[receiver]
-            if math.hypot(xs - xr, ys - yr) >= radio.range_m:
-                continue
-        out.append((receiver, sender))
-    return out
-
-
-def plan_events(sc: Scenario) -> list[tuple[float, str, str, str]]:
-    """(t, text, source, level) of what the scenario plans: faults, partitions (start and end)."""
-    out: list[tuple[float, str, str, str]] = []
-    for f in sc.faults:
-        what = f.kind.replace("_", " ") + (f" ({f.drive} drive)" if f.kind == "drive_fault" else "")
-        out.append((f.at_s, f"planned fault: {what} of robot {f.robot}", f"robot{f.robot}", "warning"))
-        if f.duration_s > 0:
-            out.append((f.at_s + f.duration_s, f"planned fault over: {what} of robot {f.robot}", f"robot{f.robot}", "info"))
-    for k, p in enumerate(sc.network.partitions):
-        groups = " | ".join(",".join(str(r) for r in sorted(g)) for g in p.groups)
-        out.append((p.start_s, f"partition {k} begins ({p.mode}): {groups}", "network", "warning"))
-        out.append((p.end_s, f"partition {k} heals", "network", "info"))
-    return sorted(out, key=lambda e: e[0])
-
-
-_PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
-            (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81)]  # fmt: skip
-
-
-def mavlink_fields(msg: Any) -> dict[str, Any]:
-    """A pymavlink message as JSON-able fields (bytes as hex, NaN as null), its name as "msg"."""
-    d = msg.to_dict()
-    out: dict[str, Any] = {"msg": d.pop("mavpackettype", msg.get_type()), "sysid": msg.get_srcSystem()}
-    for k, v in d.items():
-        if isinstance(v, bytes | bytearray):
-            v = v.hex()
-        elif isinstance(v, float) and not math.isfinite(v):
-            v = None
-        elif isinstance(v, list):
-            v = [None if isinstance(x, float) and not math.isfinite(x) else x for x in v]
-        out[k] = v
-    return out
