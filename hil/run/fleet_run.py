@@ -48,6 +48,7 @@ from hil.run.processes import (
     say,
     terminate,
 )
+from hil.run.reaper_link import ReaperLink
 from hil.scenario.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config, phase_of
 from hil.scenario.build import sim_spec as build_sim_spec
 from hil.scenario.schema import REALTIME_ONLY_FAULTS, Scenario
@@ -130,7 +131,7 @@ class Bench:
         self.host = host_load.HostMonitor()
         self.firmware_stalls: dict[int, list[dict[str, Any]]] = {}
         self.listener: Child | None = None  # the CAN listener process (hil.canbus.listener): its death ends no run
-        self.reaper: subprocess.Popen[str] | None = None  # cleans up after a SIGKILLed bench (hil.run.reaper)
+        self.reaper = ReaperLink()  # cleans up after a SIGKILLed bench (hil.run.reaper)
         self.failure: str | None = None
         self._stopping = False
         self.started_s = time.monotonic()
@@ -156,7 +157,7 @@ class Bench:
         # Set from outside, as chrt does, before the child's interpreter has started a thread:
         # every thread it starts inherits the policy.
         set_realtime_priority(rt_priority, proc.pid)
-        self._tell_reaper(f"pid {proc.pid} {reaper.start_time(proc.pid)}")
+        self.reaper.tell(f"pid {proc.pid} {reaper.start_time(proc.pid)}")
         child = Child(name, proc, robot=robot, clock=clock, on_fault=self._on_fault if robot is not None else None)
         child.start_readers()
         if listed:
@@ -169,40 +170,33 @@ class Bench:
 
     def _start_reaper(self) -> None:
         """First of all: the process that cleans up if this one is killed (hil.run.reaper)."""
-        arg = self._scenario_for_children()
-        log = (self.out / "reaper.log").open("w")
-        self.reaper = subprocess.Popen(
-            [sys.executable, "-m", "hil.run.reaper", f"--out={self.out}", f"--tag={self.tag}", f"--scenario={arg}",
-             f"--duration={self.sc.duration_s}", f"--bench-pid={os.getpid()}"],
-            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True,
-        )  # fmt: skip
-        log.close()
-
-    def _tell_reaper(self, line: str) -> None:
-        if self.reaper is not None and self.reaper.stdin is not None:
-            try:
-                self.reaper.stdin.write(line + "\n")
-                self.reaper.stdin.flush()
-            except OSError:
-                pass  # it died: then nobody cleans up after a kill -9, but this run goes on
-
-    def _release_reaper(self) -> None:
-        """Everything is stopped and removed: the reaper has nothing left to do."""
-        if self.reaper is None:
-            return
-        self._tell_reaper("done")
-        try:
-            self.reaper.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            self.reaper.kill()
-            self.reaper.wait()
-        self.reaper = None
+        self.reaper.start(self.out, self.tag, self._scenario_for_children(), self.sc.duration_s)
 
     def start(self) -> None:
+        """Every process of the run, in order (the reaper, the CAN listener, hosts and keys, the
+        recorder, robot_sim, the firmwares), each ready before the next; then the world's clock."""
         self.out.mkdir(parents=True, exist_ok=True)
         self._start_reaper()
-        (self.out / "can").mkdir(exist_ok=True)
         (self.out / "mavlink").mkdir(exist_ok=True)
+        self._start_listener()
+        ports = free_ports(2 * len(self.ids))
+        hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
+        zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
+        if self.groups:
+            self._start_hosts(zenoh_ports)
+        else:
+            self._make_keys()
+        if self.record:
+            # Before robot_sim starts: in lockstep the world runs as soon as the firmwares do (it
+            # waits for no "go"), and a short run can be over before the bench gets that far.
+            self._open_recording()
+        self._start_sim(hil_ports)
+        self._start_firmwares(hil_ports, zenoh_ports)
+        self._go()
+
+    def _start_listener(self) -> None:
+        """The CAN listener (hil.canbus.listener): every bus logged in candump format, counted."""
+        (self.out / "can").mkdir(exist_ok=True)
         logs = {rid: str(self.out / "can" / f"robot{rid}.log") for rid in self.ids}
         buses = [{"label": b.label, "interface": b.interface, "channel": b.channel, "log": logs[rid]}
                  for rid, b in zip(self.ids, self.buses)]  # fmt: skip
@@ -212,72 +206,66 @@ class Bench:
         self.listener = self._spawn("CAN listener", ["-m", "hil.canbus.listener", "--spec", spec, f"--rt-priority={prio}"], prio,
                                     listed=False)  # fmt: skip
         await_ready([self.listener])
-        ports = free_ports(2 * len(self.ids))
-        hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
-        zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
-        if self.groups:
-            self._start_hosts(zenoh_ports)
-        else:
-            self._make_keys()
+
+    def _start_sim(self, hil_ports: dict[int, int]) -> None:
+        """robot_sim, on its spec (robot_sim.spec): the world and every robot's wiring."""
         wiring = [RobotWiring(rid, b.interface, b.channel, self._rig_addr(rid), hil_ports[rid], LEFT_NODE, RIGHT_NODE)
                   for rid, b in zip(self.ids, self.buses)]  # fmt: skip
-        dump_sim_spec(build_sim_spec(self.sc, self.clock, wiring, self.out / "truth.npz", sim_faults(self.sc)),
-                      self.out / "sim-spec.json")  # fmt: skip
-        if self.record:
-            # Before robot_sim starts: in lockstep the world runs as soon as the firmwares do (it
-            # waits for no "go"), and a short run can be over before the bench gets that far.
-            self._open_recording()
-        sim = self._spawn(
-            "robot_sim", ["-m", "robot_sim", "--spec", str(self.out / "sim-spec.json")], SIM_RT_PRIORITY[self.clock],
-            clock=fates.SimClock(),
-        )  # fmt: skip
-        self.sim = sim
-        await_ready([sim])
-        fws = []
+        spec = self.out / "sim-spec.json"
+        dump_sim_spec(build_sim_spec(self.sc, self.clock, wiring, self.out / "truth.npz", sim_faults(self.sc)), spec)
+        self.sim = self._spawn("robot_sim", ["-m", "robot_sim", "--spec", str(spec)], SIM_RT_PRIORITY[self.clock],
+                               clock=fates.SimClock())  # fmt: skip
+        await_ready([self.sim])
+
+    def _start_firmwares(self, hil_ports: dict[int, int], zenoh_ports: dict[int, int]) -> None:
+        """One firmware per robot, each from the config file written for it (RUN/config/robot<id>.json)."""
         (self.out / "config").mkdir(exist_ok=True)
         for rid, b in zip(self.ids, self.buses):
             host = None if self.net is None else self.net.host_of(rid)
-            proto = "tcp" if self.insecure else "tls"
-            if host is None:  # one host: peers, each listening on loopback and connecting to all
-                listen, connect, mode, routers = (
-                    (f"{proto}/127.0.0.1:{zenoh_ports[rid]}",),
-                    tuple(f"{proto}/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid),
-                    "peer",
-                    (),
-                )
-            else:  # a client of its host's router only
-                listen, connect, mode = (), (f"{proto}/127.0.0.1:{self.router_port}",), "client"
-                routers = () if self.insecure else (router_name(host.index),)
-            wiring = Wiring(
-                can_interface=b.interface,
-                can_channel=b.channel,
-                sensor_port=hil_ports[rid],
-                sensor_host=self._rig_addr(rid),
-                fleet=self.fleet,
-                zenoh_listen=listen,
-                zenoh_connect=connect,
-                zenoh_mode=mode,
-                zenoh_tls=self._tls(rid),
-                zenoh_insecure=self.insecure,
-                zenoh_routers=routers,
-                gcs=self._gcs_endpoint(),
-                datum=self.gcs.datum_tuple(),
-                signing_key_file=None if rid not in self.passphrases else str(self.passphrases[rid]),
-                tlog=str(self.out / "mavlink" / f"robot{rid}.tlog") if self.gcs.endpoint != "none" else None,
-                tlog_epoch_s=run_mcap.RUN_EPOCH_NS / 1e9 if self.clock == "lockstep" else None,
-                stats=str(self.out / f"firmware{rid}.json"),
-            )
+            wiring = self._firmware_wiring(rid, b, host, hil_ports[rid], zenoh_ports)
             cfg = firmware_config(
                 self.fw_sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY, phase_s=phase_of(self.sc, rid)
             )
             path = self.out / "config" / f"robot{rid}.json"
             path.write_text(cfg.to_json())
-            fws.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
-        self.firmwares = fws
-        await_ready(fws)
-        # Realtime: the world's clock starts now. If robot_sim is gone (a lockstep world already
-        # over, or a death), supervision says which.
-        say(sim, "go")
+            self.firmwares.append(self._spawn(f"firmware {rid}", ["-m", "firmware", "--config", str(path)], robot=rid, host=host))
+        await_ready(self.firmwares)
+
+    def _firmware_wiring(self, rid: int, bus: Any, host: Host | None, sensor_port: int, zenoh_ports: dict[int, int]) -> Wiring:
+        """Where robot rid's links go in this run: its bus, its sensor link, its zenoh peers (one
+        host) or its host's router (several), the ground station, its files."""
+        proto = "tcp" if self.insecure else "tls"
+        if host is None:  # one host: peers, each listening on loopback and connecting to all
+            listen = (f"{proto}/127.0.0.1:{zenoh_ports[rid]}",)
+            connect = tuple(f"{proto}/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid)
+            mode, routers = "peer", ()
+        else:  # a client of its host's router only
+            listen, connect, mode = (), (f"{proto}/127.0.0.1:{self.router_port}",), "client"
+            routers = () if self.insecure else (router_name(host.index),)
+        return Wiring(
+            can_interface=bus.interface,
+            can_channel=bus.channel,
+            sensor_port=sensor_port,
+            sensor_host=self._rig_addr(rid),
+            fleet=self.fleet,
+            zenoh_listen=listen,
+            zenoh_connect=connect,
+            zenoh_mode=mode,
+            zenoh_tls=self._tls(rid),
+            zenoh_insecure=self.insecure,
+            zenoh_routers=routers,
+            gcs=self._gcs_endpoint(),
+            datum=self.gcs.datum_tuple(),
+            signing_key_file=None if rid not in self.passphrases else str(self.passphrases[rid]),
+            tlog=str(self.out / "mavlink" / f"robot{rid}.tlog") if self.gcs.endpoint != "none" else None,
+            tlog_epoch_s=run_mcap.RUN_EPOCH_NS / 1e9 if self.clock == "lockstep" else None,
+            stats=str(self.out / f"firmware{rid}.json"),
+        )
+
+    def _go(self) -> None:
+        """Realtime: the world's clock starts now (if robot_sim is gone — a lockstep world already
+        over, or a death — supervision says which); the meters and the planned acts start with it."""
+        say(self.sim, "go")
         self.go_wall_s = time.time()
         self._tell_recorder(f"go {'-' if self.clock == 'lockstep' else repr(self.go_wall_s)}")
         self.startup_s = time.monotonic() - self.started_s
@@ -626,7 +614,7 @@ class Bench:
         self._stop_listener()
         self._stop_hosts()
         self.finish_recording()  # every log is complete now
-        self._release_reaper()
+        self.reaper.release()
 
     def _stop_listener(self) -> None:
         """Let the listener read what is still queued (a fast lockstep run outpaces it) and close
