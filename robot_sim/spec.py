@@ -22,6 +22,15 @@ from robot_sim.world import BodyParams, Obstacle, SimRobot, World
 SCHEMA = 1
 CLOCKS = ("realtime", "lockstep")
 FAULT_KINDS = ("drive_fault", "sensor_dropout", "can_loss")
+# Each section's fields, as the spec has them; the writer writes these and the reader takes no others.
+SENSOR_FIELDS = ("range_sectors", "range_max_m", "scan_every", "pose_noise_m", "heading_noise_rad")  # of SimOptions
+_FIELDS = {
+    "body": {f.name for f in fields(BodyParams)},
+    "motor": {f.name for f in fields(MotorParams)},
+    "wiring": {f.name for f in fields(RobotWiring)} - {"robot_id"},  # the robot's own, not repeated in its wiring
+    "sensors": set(SENSOR_FIELDS),
+}
+_TOP = {"schema", "clock", "dt_s", "ticks", "seed", "lockstep_timeout_s", "truth", "sensors", "robots", "obstacles", "faults"}
 
 
 class SpecError(ValueError):
@@ -69,7 +78,7 @@ def _limit(doc: dict[str, Any], key: str, where: str) -> float | None:
 
 def _section(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
     v = _get(doc, key, where, dict)
-    unknown = (set(v) - {f.name for f in fields(_SECTIONS[key])}) | (set(v) & _NOT_HERE.get(key, set()))
+    unknown = set(v) - _FIELDS[key]
     if unknown:
         raise SpecError(f"{where}{key}.{sorted(unknown)[0]}: unknown field")
     return v
@@ -210,13 +219,7 @@ def to_doc(spec: SimSpec) -> dict[str, Any]:
         "seed": o.seed,
         "lockstep_timeout_s": o.lockstep_timeout_s,
         "truth": str(spec.truth),
-        "sensors": {
-            "range_sectors": o.range_sectors,
-            "range_max_m": o.range_max_m,
-            "scan_every": o.scan_every,
-            "pose_noise_m": o.pose_noise_m,
-            "heading_noise_rad": o.heading_noise_rad,
-        },  # fmt: skip
+        "sensors": {k: getattr(o, k) for k in SENSOR_FIELDS},
         "robots": robots,
         "obstacles": [asdict(ob) for ob in spec.world.obstacles],
         "faults": [list(f) for f in o.faults],
@@ -225,17 +228,3 @@ def to_doc(spec: SimSpec) -> dict[str, Any]:
 
 def dump(spec: SimSpec, path: Path) -> None:
     path.write_text(json.dumps(to_doc(spec), indent=1) + "\n")
-
-
-@dataclass(frozen=True)
-class _Sensors:
-    range_sectors: int
-    range_max_m: float
-    scan_every: int
-    pose_noise_m: float
-    heading_noise_rad: float
-
-
-_SECTIONS: dict[str, type] = {"body": BodyParams, "motor": MotorParams, "wiring": RobotWiring, "sensors": _Sensors}
-_NOT_HERE = {"wiring": {"robot_id"}}  # the robot's own field, not repeated in its wiring
-_TOP = {"schema", "clock", "dt_s", "ticks", "seed", "lockstep_timeout_s", "truth", "sensors", "robots", "obstacles", "faults"}
