@@ -16,6 +16,7 @@ import dataclasses
 import html
 import inspect
 import io
+import json
 import math
 import os
 import re
@@ -225,8 +226,6 @@ def _section(cls: type, path: str, seen: set[type]) -> list[str]:
 
 
 def _default_json(v: Any) -> str:
-    import json
-
     if dataclasses.is_dataclass(v):
         return "{…}"
     try:
@@ -257,9 +256,12 @@ def config_page() -> str:
 # -- the drive's object dictionary -------------------------------------------------------------
 def eds_page() -> str:
     import canopen
+    from canopen.objectdictionary import datatypes
 
     from robot_sim.drive import EDS_PATH
 
+    # CiA 301's data type names, by code, as canopen defines them
+    type_names = {v: k for k, v in vars(datatypes).items() if k.isupper() and isinstance(v, int)}
     od = canopen.import_od(str(EDS_PATH))
     lines = [
         "# The drive's object dictionary",
@@ -278,17 +280,12 @@ def eds_page() -> str:
         members = list(obj.values()) if hasattr(obj, "values") else [obj]
         for var in members:
             sub = "" if not hasattr(obj, "values") else f"{var.subindex}"
-            dtype = _DATA_TYPES.get(var.data_type, f"0x{var.data_type:04X}")
+            dtype = type_names.get(var.data_type, f"0x{var.data_type:04X}")
             default = "" if var.default is None else _cell(var.default)
             mappable = "yes" if var.pdo_mappable else ""
             name = var.name if not sub else f"{obj.name}.{var.name}"
             lines.append(f"| 0x{obj.index:04X} | {sub} | {_cell(name)} | {dtype} | {var.access_type} | {default} | {mappable} |")
     return "\n".join(lines).rstrip() + "\n"
-
-
-_DATA_TYPES = {1: "BOOLEAN", 2: "INTEGER8", 3: "INTEGER16", 4: "INTEGER32", 5: "UNSIGNED8", 6: "UNSIGNED16",
-               7: "UNSIGNED32", 8: "REAL32", 9: "VISIBLE_STRING", 0x0A: "OCTET_STRING", 0x0F: "DOMAIN",
-               0x11: "REAL64", 0x15: "INTEGER64", 0x1B: "UNSIGNED64"}  # fmt: skip
 
 
 # -- writing -----------------------------------------------------------------------------------
