@@ -13,7 +13,7 @@ from rich.table import Table
 
 from firmware.runtime.config import GCS_PORT
 from hil import scenario
-from hil.cli.common import UsageError, endpoint_arg, err, id_list_arg, load_scenario, out, scenario_name
+from hil.cli.common import UsageError, endpoint_arg, err, id_list_arg, out, scenario_name
 from hil.run.options import GcsOptions
 
 
@@ -73,7 +73,7 @@ def cmd_network_table(a: argparse.Namespace) -> int:
 
     names = a.scenario or None
     for n in names or []:
-        load_scenario(n)  # bad names exit 2 now
+        scenario.load(n)  # bad names exit 2 now
     with err.status("running") as status:
         res = network_table.run(Path(a.out), a.loss, a.delay_ms, a.jitter_ms, a.seed, a.hil, names, progress=status.update)
     out.print(network_table.markdown(res), markup=False, highlight=False, soft_wrap=True)
@@ -186,15 +186,12 @@ def cmd_soak(a: argparse.Namespace) -> int:
     from hil.canbus.buses import BusError
 
     name = scenario_name(a)
-    sc = load_scenario(name)
+    sc = scenario.load(name)
     if a.runs is not None and a.runs < 1:
         raise UsageError("--runs: at least 1")
     if a.sample_every <= 0:
         raise UsageError("--sample-every: seconds > 0")
-    try:
-        sc = scenario.with_duration(sc, a.duration)
-    except scenario.ScenarioError as e:
-        raise UsageError(str(e)) from None
+    sc = scenario.with_duration(sc, a.duration)
     endpoint_arg(a.gcs)
     dest = Path(a.out or f"runs/soak-{sc.name}")
     opts = {"gcs": GcsOptions(a.gcs), "insecure": a.insecure, "record": not a.no_record, "transport": a.transport}
@@ -265,7 +262,7 @@ def cmd_flood(a: argparse.Namespace) -> int:
     """The same realtime run clean and flooded (hil.perf.flood_bench): the loop's deadlines and memory."""
     from hil.perf import flood_bench
 
-    sc = load_scenario(a.scenario)
+    sc = scenario.load(a.scenario)
     kinds = tuple(a.kind or flood_bench.KINDS)
     if bad := [k for k in kinds if k not in flood_bench.KINDS]:
         raise UsageError(f"--kind {bad[0]!r}: one of {', '.join(flood_bench.KINDS)}")

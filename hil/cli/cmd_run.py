@@ -23,7 +23,6 @@ from hil.cli.common import (
     gcs_options,
     impaired,
     live_option,
-    load_scenario,
     network_options,
     out,
     safety_line,
@@ -118,7 +117,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     from hil.run import fleet_run
 
     name = scenario_name(a)
-    sc = impaired(load_scenario(name), a)
+    sc = impaired(scenario.load(name), a)
     if a.no_record and a.live is not None:
         raise UsageError("--live serves the recording: it cannot go with --no-record")
     if a.vm:
@@ -219,7 +218,7 @@ def cmd_firmware(a: argparse.Namespace) -> int:
     from firmware.runtime import config as fwcfg
     from hil.scenario.build import firmware_config
 
-    sc = load_scenario(a.scenario)  # validated before touching any bus
+    sc = scenario.load(a.scenario)  # validated before touching any bus
     if a.robot_id not in [r.id for r in sc.robots]:
         raise UsageError(f"--robot-id {a.robot_id}: no such robot in {sc.name} (ids: {', '.join(str(r.id) for r in sc.robots)})")
     if a.signing_key_file:

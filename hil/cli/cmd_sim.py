@@ -20,7 +20,6 @@ from hil.cli.common import (
     fmt,
     impaired,
     live_option,
-    load_scenario,
     network_options,
     out,
     safety_line,
@@ -62,7 +61,7 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
-    sc = impaired(load_scenario(scenario_name(a)), a)
+    sc = impaired(scenario.load(scenario_name(a)), a)
     dest = Path(a.out or f"runs/{sc.name}-sim")
     live_port = check_live_port(a)
     t0 = time.perf_counter()

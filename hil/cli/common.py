@@ -25,14 +25,8 @@ out = Console()
 
 
 class UsageError(Exception):
-    """Input a command cannot take (a bad scenario, flag or file): its message says which and why."""
-
-
-def load_scenario(name: str) -> scenario.Scenario:
-    try:
-        return scenario.load(name)
-    except scenario.ScenarioError as e:
-        raise UsageError(str(e)) from None
+    """Input a command cannot take (a bad flag or file): its message says which and why. A bad
+    scenario raises the loader's own ScenarioError, which the entry point takes the same way."""
 
 
 def scenario_name(a: argparse.Namespace) -> str:
@@ -49,12 +43,9 @@ def scenario_name(a: argparse.Namespace) -> str:
 
 def impaired(sc: scenario.Scenario, a: argparse.Namespace) -> scenario.Scenario:
     """--duration; --loss/--delay-ms/--jitter-ms/--seed over the scenario's [network]; --no-safety."""
-    try:
-        sc = scenario.with_duration(sc, getattr(a, "duration", None))
-        sc = scenario.with_network(sc, a.loss, a.delay_ms, a.jitter_ms, a.seed)
-        return scenario.without_safety(sc) if a.no_safety else sc
-    except scenario.ScenarioError as e:
-        raise UsageError(str(e)) from None
+    sc = scenario.with_duration(sc, getattr(a, "duration", None))
+    sc = scenario.with_network(sc, a.loss, a.delay_ms, a.jitter_ms, a.seed)
+    return scenario.without_safety(sc) if a.no_safety else sc
 
 
 def network_options(s: argparse.ArgumentParser) -> None:

@@ -1,6 +1,7 @@
 """The ``fleet`` command: the parser made of each command group's own (``cmd_*`` modules, each
 with its parser beside its commands), and the entry point, which turns bad input
-(``common.UsageError``) into one line on stderr and exit code 2."""
+(``common.UsageError``, and the scenario loader's ScenarioError) into one line on stderr and exit
+code 2."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from rich.markup import escape
 
 from hil.cli import cmd_measure, cmd_run, cmd_setup, cmd_sim
 from hil.cli.common import EXIT_BAD_INPUT, UsageError, err
+from hil.scenario import ScenarioError
 
 GROUPS = (cmd_sim, cmd_run, cmd_setup, cmd_measure)
 
@@ -35,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
             path = Path(prof) / f"{a.command}-{os.getpid()}.prof"
             return int(cProfile.runctx("a.func(a)", globals(), {"a": a}, str(path)) or 0)
         return int(a.func(a))
-    except UsageError as e:
+    except (UsageError, ScenarioError) as e:  # bad input: one line, exit 2, before anything runs
         err.print(f"[bold red]error:[/] {escape(str(e))}")
         return EXIT_BAD_INPUT
 
