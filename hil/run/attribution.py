@@ -44,7 +44,7 @@ def fault_cause(
     if silent and wall_s is not None:
         span = float(silent.group(1))
         own = _overlap(sim_stalls or [], wall_s - span, wall_s)
-        stolen = None if host is None else host.stolen_share(wall_s - 0.5 * span)
+        stolen = None if host is None else host.stolen_share(host.at(wall_s - 0.5 * span))
         if stolen is not None and stolen >= HOST_STOLE:
             return {"cause": "host (its hypervisor took the vCPUs)", "why": why, "silent_s": span,
                     "robot_sim_stalled_s": round(own, 3), "host_stolen_share": round(stolen, 3)}  # fmt: skip
@@ -63,7 +63,7 @@ def fault_cause(
     late_ms = max((float(s["late_ms"]) for s in own), default=0.0)
     sample = None if host is None else host.at(start + 0.5 * (end - start))
     steal_ms = None if sample is None else round(1e3 * sample.steal_s, 1)
-    stolen = None if host is None else host.stolen_share(start + 0.5 * (end - start))
+    stolen = None if host is None else host.stolen_share(sample)
     out = {
         "gap_s": rec["gap_s"],
         "robot_sim_stalled_s": rec.get("robot_sim_stalled_s", 0.0),

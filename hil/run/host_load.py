@@ -86,10 +86,9 @@ class HostMonitor:
         else:
             self._ring.append(sample)
 
-    def stolen_share(self, wall_s: float) -> float | None:
-        """The share of the machine's CPU time the hypervisor took in the interval holding wall_s."""
-        s = self.at(wall_s)
-        return None if s is None or s.span_s <= 0 else s.steal_s / (s.span_s * self.cpus)
+    def stolen_share(self, sample: Sample | None) -> float | None:
+        """The share of the machine's CPU time the hypervisor took over a sample's interval."""
+        return None if sample is None or sample.span_s <= 0 else sample.steal_s / (sample.span_s * self.cpus)
 
     def stop(self) -> None:
         self._stop.set()
