@@ -658,25 +658,11 @@ def formation_error_now(sc: Scenario, progress: dict[str, Any]) -> float | None:
 
 
 def run(
-    sc: Scenario,
-    scenario_arg: str,
-    out: Path,
-    clock: str,
-    transport: str,
-    on_progress: Any = None,
-    gcs: GcsOptions = GcsOptions(),
-    on_robot_failure: str = "continue",
-    hosts: int = 0,
-    insecure: bool = False,
-    live_port: int | None = None,
-    compare: bool = False,
-    record: bool = True,
-    live_host: str = run_mcap.LIVE_HOST,
+    sc: Scenario, scenario_arg: str, out: Path, clock: str, transport: str, on_progress: Any = None, **options: Any
 ) -> RunResult:
-    bench = Bench(
-        sc, scenario_arg, out, clock, transport, gcs=gcs, on_robot_failure=on_robot_failure, hosts=hosts, insecure=insecure,
-        live_port=live_port, compare=compare, record=record, live_host=live_host,
-    )  # fmt: skip
+    """A whole HIL run: started, supervised (``on_progress(bench)`` as it goes), stopped, reported.
+    ``options`` are the Bench's own keyword arguments (gcs, hosts, insecure, live_port, ...)."""
+    bench = Bench(sc, scenario_arg, out, clock, transport, **options)
 
     def on_sigint(*_: object) -> None:
         bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure
