@@ -242,7 +242,6 @@ def sim_spec(
         range_sectors=sc.sensors.range_sectors,
         range_max_m=sc.sensors.range_max_m,
         scan_every=scan_every(sc),
-        wait_for_go=clock == "realtime",
         faults=tuple(faults),
     )
     return SimSpec(world(sc), wiring, opt, truth)
