@@ -84,22 +84,33 @@ class LoopHealth:
         self.first_stalls: list[dict[str, Any]] = []
         self.last_stalls: deque[dict[str, Any]] = deque(maxlen=LAST)
         self.stalls_total = 0
+        # The intervals (wall clock) in which the loop did not run at all, one per stall: the stall
+        # rings above also fill with the late ticks that catch up after it, 40 in a few ms.
+        self._unrun: deque[tuple[float, float]] = deque(maxlen=LAST)
         self.watchdog: list[dict[str, Any]] = []  # each RPDO-watchdog expiry, with what robot_sim was doing
         self.forgiven: deque[dict[str, Any]] = deque(maxlen=LAST)  # gaps the host's stolen time explains
         self.forgiven_total = 0
         self.frames_read = 0  # realtime: frames read off the buses by the world loop
         self._last_write = time.monotonic()
 
-    def tick(self, k: int, late_s: float, wall_s: float, stamps: list[float] | None = None) -> None:
+    def tick(self, k: int, late_s: float, wall_s: float, stamps: list[float] | None = None, unrun_s: float | None = None) -> None:
         """World tick k began late_s after its deadline (wall_s: the deadline on the wall clock);
-        ``stamps``: the tick before's start and the end of each of its PHASES (monotonic)."""
+        ``stamps``: the tick before's start and the end of each of its PHASES (monotonic);
+        ``unrun_s``: how long before this tick's start the loop had not run at all (from the later
+        of the deadline and the tick before's end; late_s if not given). After a stall the late
+        ticks run back to back: late, but running."""
         self.ticks += 1
         late = max(0.0, late_s)
         self._late.record_value(min(int(late * 1e6), 3_600_000_000))
         self.max_late_s = max(self.max_late_s, late)
         if late > STALL_S:
             self.stalls_total += 1
+            unrun = late if unrun_s is None else min(late, max(0.0, unrun_s))
             rec: dict[str, Any] = {"wall_s": wall_s, "tick": k, "late_ms": round(1e3 * late, 3)}
+            rec["unrun_ms"] = round(1e3 * unrun, 3)
+            if unrun > STALL_S:
+                began = wall_s + late
+                self._unrun.append((began - unrun, began))
             if stamps and stamps[0]:
                 rec["prev_tick_ms"] = {n: round(1e3 * (stamps[i + 1] - stamps[i]), 3) for i, n in enumerate(PHASES)}
             (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)
@@ -109,12 +120,8 @@ class LoopHealth:
             self.write()
 
     def stalled_during(self, start_wall_s: float, end_wall_s: float) -> float:
-        """How much of [start, end] robot_sim's loop spent stalled, by its kept stall records."""
-        out = 0.0
-        for s in [*self.first_stalls, *self.last_stalls]:
-            a, b = s["wall_s"], s["wall_s"] + s["late_ms"] / 1e3
-            out += max(0.0, min(b, end_wall_s) - max(a, start_wall_s))
-        return out
+        """How much of [start, end] robot_sim's loop did not run at all (its latest LAST stalls)."""
+        return sum(max(0.0, min(b, end_wall_s) - max(a, start_wall_s)) for a, b in self._unrun)
 
     def summary(self) -> dict[str, Any]:
         q = self._late.get_percentile_to_value_dict(_QUANTILES) if self.ticks else {}

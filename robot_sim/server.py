@@ -307,7 +307,9 @@ class SimServer:
                 if (left := deadline - clock()) > 0:
                     time.sleep(left)
                 now = clock()
-                self.health.tick(k, now - deadline, wall0 + (deadline - start), stamps)
+                # not run since the later of its deadline and the tick before's end (stamps[-1])
+                unrun = now - max(deadline, stamps[-1]) if stamps[0] else now - deadline
+                self.health.tick(k, now - deadline, wall0 + (deadline - start), stamps, unrun)
                 stamps[0] = now
                 read_at = self._serve_buses(now)
                 stamps[1] = clock()
@@ -370,11 +372,16 @@ class SimServer:
         by then (every RPDO that came is counted, however late robot_sim read it): an expiry is
         the master's silence, recorded with how much of that gap robot_sim itself was stalled for.
 
-        Time the host's hypervisor took from this machine during the gap is not charged to the
-        firmware: the drive faults when the gap less that stolen time passes its watchdog time.
-        On a robot the firmware has its own computer; on this bench it shares vCPUs that the
-        host sometimes takes for a quarter of a second (steal time), freezing a firmware that
-        did nothing wrong. Every gap forgiven so is counted and listed in robot_sim.json."""
+        Nor is a gap the firmware could not have filled: time the host's hypervisor took from
+        this machine during it, or time robot_sim's own loop did not run in it, whichever is
+        more. The drive faults when the gap less that time passes its watchdog time. On a robot
+        the firmware has its own computer; on this bench it shares vCPUs that the host sometimes
+        takes for most of a second, freezing a firmware that did nothing wrong, and the kernel's
+        steal counter lags the resume (a soak's two lost runs read 0 s of steal for gaps the
+        bench's monitor saw 0.89 s stolen in). When robot_sim itself did not run, the frames that
+        came meanwhile are still counted by arrival; a gap left in them then is the machine
+        stopping both, or a firmware that failed while robot_sim was stopped, which is judged
+        on the time since. Every gap forgiven so is counted and listed in robot_sim.json."""
         self.steal.sample(now)
         wall_now = now + self._mono_to_wall  # the records' wall time, as the stall records have it
         for rid, bus in self.buses.items():
@@ -383,20 +390,20 @@ class SimServer:
                 if gap is None:
                     continue
                 stolen = self.steal.stolen(now - gap, now)
-                if gap - stolen <= d.watchdog_s:
+                own = self.health.stalled_during(wall_now - gap, wall_now)
+                if gap - max(stolen, own) <= d.watchdog_s:
                     key = (rid, d.node_id, d.last_rpdo_s)
                     if key not in self._forgiven:  # once per gap
                         self._forgiven.add(key)
                         self.health.forgiven_total += 1
                         self.health.forgiven.append(
                             {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": wall_now,
-                             "gap_s": round(gap, 4), "host_stolen_s": round(stolen, 4)}
+                             "gap_s": round(gap, 4), "robot_sim_stalled_s": round(own, 4), "host_stolen_s": round(stolen, 4)}
                         )  # fmt: skip
                         if len(self._forgiven) > 64:
                             self._forgiven.clear()
                     continue
                 d.fault(EMCY_RPDO_TIMEOUT)
-                own = self.health.stalled_during(wall_now - gap, wall_now)
                 self.health.watchdog.append(
                     {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": wall_now,
                      "gap_s": round(gap, 4), "robot_sim_stalled_s": round(own, 4), "host_stolen_s": round(stolen, 4)}

@@ -151,6 +151,7 @@ class DriveMaster:
         self._heartbeat_seen: float | None = None  # lockstep: the last heartbeat's receive stamp
         self._heartbeat_t = float("-inf")  # and the control time of the tick that saw it
         self._heartbeat_mono = float("-inf")  # realtime: the latest heartbeat's arrival, monotonic clock
+        self._blind_mark: tuple[float | None, float] = (None, 0.0)  # (heartbeat stamp, loop's own stall total then)
         self.network = network
         self.pump: BusPump | None = None  # set once the loop reads the bus itself
 
@@ -282,6 +283,20 @@ class DriveMaster:
             self._heartbeat_seen = ts
             self._heartbeat_mono = now - min(max(time.time() - ts, 0.0), HEARTBEAT_SEEN_AGE_MAX_S)
         return now - self._heartbeat_mono
+
+    def silence_s(self, own_stall_s: float) -> float:
+        """Realtime: the part of the drive's silence (heartbeat_age_s) this loop was running to
+        see. ``own_stall_s`` is the loop's own stall total (LoopStats.own_stall_s); what it grew
+        by since the latest heartbeat was seen is taken off. A loop that did not run cannot tell
+        a drive that stopped beating from a machine that stopped both of them (a VM whose vCPUs
+        the host took: the drives' emulator resumes after us, below our priority). Frames the
+        drive sent meanwhile are still queued and are read first (Firmware._can_backlog); a drive
+        that died is judged on the time since we resumed, and its own RPDO watchdog has already
+        stopped its wheel."""
+        age = self.heartbeat_age_s
+        if self._blind_mark[0] != self._heartbeat_seen:
+            self._blind_mark = (self._heartbeat_seen, own_stall_s)
+        return age - (own_stall_s - self._blind_mark[1])
 
     @property
     def operation_enabled(self) -> bool:

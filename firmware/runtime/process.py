@@ -310,10 +310,12 @@ class Firmware:
     def _check_drives(self, t: float, k: int) -> None:
         if self.stats.fault is not None:
             return
+        # Lockstep: in the simulator's time (its drives beat on it), so a loaded machine stretching
+        # the wall clock cannot fault a run; realtime: on the monotonic clock, less the time this
+        # loop did not run (DriveMaster.silence_s), this tick's own stall included.
+        blind = 0.0 if self.lockstep else self.stats.own_stall_s + self._stalled_in_tick()
         for name, d in (("left", self.left), ("right", self.right)):
-            # Lockstep: in the simulator's time (its drives beat on it), so a loaded machine
-            # stretching the wall clock cannot fault a run; realtime: on the wall clock.
-            age = d.heartbeat_age_at(t) if self.lockstep else d.heartbeat_age_s
+            age = d.heartbeat_age_at(t) if self.lockstep else d.silence_s(blind)
             why = None
             if d.emcy_codes:
                 why = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
@@ -325,6 +327,12 @@ class Firmware:
                 self.stats.latch_fault(why, t, k)
                 self._say_fault(k)
                 return
+
+    def _stalled_in_tick(self) -> float:
+        """How far this tick has run past one period, if a stall hit it (a frozen machine that
+        stopped us mid-tick); the clock counts it into own_stall_s at the next tick's start."""
+        over = self.phases.elapsed(time.perf_counter()) - self.cfg.loop.dt_s
+        return over if over > clocks.STALL_S else 0.0
 
     def _can_backlog(self) -> bool:
         """Frames still queued on our side of the bus: after this process was itself stalled

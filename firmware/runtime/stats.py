@@ -83,6 +83,9 @@ class LoopStats:
     first_stalls: list[dict[str, object]] = field(default_factory=list)
     last_stalls: deque[dict[str, object]] = field(default_factory=lambda: deque(maxlen=LAST_STALLS))
     stalls_total: int = 0
+    # Realtime: seconds this loop itself did not run, summed (its ticks' starts more than a period
+    # and STALL_S apart). A drive's silence it was not awake to see is no evidence (_check_drives).
+    own_stall_s: float = 0.0
     window: Window = field(default_factory=Window)
     last_window: dict[str, Any] | None = None
 
@@ -158,6 +161,7 @@ class LoopStats:
             "missing_total": self.missing_total,
             "stalls": self.stalls,
             "stalls_total": self.stalls_total,
+            "own_stall_s": round(self.own_stall_s, 6),
             "window": self.last_window,
         }
 
@@ -189,6 +193,10 @@ class PhaseTimer:
         self._t0 = self._last = now
         self._now = {}
         self.ticks += 1
+
+    def elapsed(self, now: float) -> float:
+        """Since this tick's start."""
+        return now - self._t0
 
     def mark(self, name: str, now: float) -> None:
         d = now - self._last

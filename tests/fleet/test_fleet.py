@@ -278,6 +278,76 @@ def test_a_planned_kill_in_realtime_stops_the_wheels_within_the_watchdog(tmp_pat
     assert f["wheels_stopped_after_s"] is not None and f["wheels_stopped_after_s"] < 1.0
 
 
+def _descendants(pid: int) -> list[int]:
+    kids: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            kids += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids + [d for k in kids for d in _descendants(k)]
+
+
+def _argv(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _freeze(first: list[int], then: list[int], for_s: float = 0.6, lag_s: float = 0.05) -> None:
+    """Every process of ``first`` and ``then`` stopped at once for ``for_s``; ``first`` resumed
+    ``lag_s`` before ``then``."""
+    for d in [*first, *then]:
+        os.kill(d, signal.SIGSTOP)
+    time.sleep(for_s)
+    for d in first:
+        os.kill(d, signal.SIGCONT)
+    time.sleep(lag_s)
+    for d in then:
+        os.kill(d, signal.SIGCONT)
+
+
+def test_a_frozen_machine_faults_no_robot_in_realtime(tmp_path: Path) -> None:
+    """A hypervisor that takes both vCPUs for 0.6 s stops robot_sim and every firmware together
+    (as in a CI run, and in two soak runs of twenty: every robot faulted). Played here by SIGSTOP
+    of all of them at once, twice: at t = 2 s the firmwares resume 50 ms before robot_sim (their
+    first tick sees every drive silent for 0.65 s), at t = 4 s robot_sim resumes first (its
+    watchdog sees an RPDO gap of 0.65 s). Neither side counts a silence it did not run through:
+    no robot faults, and each side records what it forgave. The single frozen firmware of the
+    test below still faults."""
+    out = tmp_path / "run"
+    p = fleet_popen("run", "exp3-enhanced", "--duration", "6", "--gcs", "none", "--insecure", "--out", out)
+    assert p.stderr is not None
+    err: list[str] = []
+    try:
+        for mark in ("t = 2.00 /", "t = 4.00 /"):
+            for line in p.stderr:
+                err.append(line)
+                if mark in line:
+                    break
+            procs = [d for d in _descendants(p.pid) if "robot_sim" in _argv(d) or "firmware" in _argv(d)]
+            firmwares = [d for d in procs if "firmware" in _argv(d)]
+            sim = [d for d in procs if d not in firmwares]
+            assert len(firmwares) == 2 and len(sim) == 1, [_argv(d) for d in procs]
+            _freeze(firmwares, sim) if mark.startswith("t = 2") else _freeze(sim, firmwares)
+        err += p.stderr.readlines()
+    finally:
+        if p.poll() is None:
+            for d in _descendants(p.pid):
+                os.kill(d, signal.SIGCONT)  # never leave a stopped child behind
+        p.wait(timeout=120)
+    assert p.returncode == 0, "".join(err)[-3000:]
+    rep = json.loads((out / "report.json").read_text())
+    forgiven = rep["robot_sim"]["watchdog_forgiven"]
+    assert rep["robot_sim"]["watchdog"] == [], rep["robot_sim"]["watchdog"]
+    assert {(f["robot"], f["node"]) for f in forgiven} == {(0, 1), (0, 2), (1, 1), (1, 2)}, forgiven
+    assert all(f["gap_s"] > 0.6 and 0.55 < f["robot_sim_stalled_s"] <= f["gap_s"] for f in forgiven), forgiven
+    for rid in ("0", "1"):
+        lp = rep["loop"][rid]
+        assert lp["fault"] is None and 1.1 < lp["own_stall_s"] < 1.5, lp  # two freezes of 0.6 s (0.65 s for one)
+
+
 def test_realtime_faults_freeze_and_a_lossy_bus(tmp_path: Path) -> None:
     from importlib import resources
 

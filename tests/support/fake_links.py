@@ -35,6 +35,9 @@ class FakeDrive:
     def heartbeat_age_at(self, t: float) -> float:
         return t - self.heartbeat_t
 
+    def silence_s(self, own_stall_s: float) -> float:  # a heartbeat seen before every stall so far
+        return self.heartbeat_age_s - own_stall_s
+
     def __post_init__(self) -> None:
         self.feedback = Feedback(statusword=ENABLED, velocity_counts_per_s=self.velocity, tpdo_count=1)
 

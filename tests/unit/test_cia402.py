@@ -280,3 +280,17 @@ def test_the_masters_heartbeat_age_counts_on_the_monotonic_clock(bench) -> None:
     dm.node.nmt.timestamp = time.time()  # a new one
     first = dm.heartbeat_age_s
     assert 0.0 <= first < 0.05 and dm.heartbeat_age_s >= first  # the same heartbeat: only older
+
+
+def test_the_masters_silence_leaves_out_the_loops_own_stalls(bench) -> None:
+    """DriveMaster.silence_s: the heartbeat's age less what the loop's own stall total grew by since
+    that heartbeat was seen; a new heartbeat starts the count again."""
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    dm.node.nmt.timestamp = time.time() - 0.05
+    first = dm.silence_s(1.0)  # seen now, with the loop's stall total at 1.0 s
+    assert 0.04 <= first < 0.1
+    later = dm.silence_s(1.4)  # the loop has since slept 0.4 s that it did not plan to
+    assert later < first - 0.35 and later <= dm.heartbeat_age_s - 0.4 + 1e-6
+    dm.node.nmt.timestamp = time.time()  # a new heartbeat: nothing of the old stall is taken off it
+    assert 0.0 <= dm.silence_s(1.4) < 0.05

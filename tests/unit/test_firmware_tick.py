@@ -65,6 +65,46 @@ def test_a_silent_drive_and_a_missing_tpdo_are_seen() -> None:
     assert not links.right.operation_enabled
 
 
+def test_realtime_does_not_count_silence_the_loop_itself_was_stalled_through() -> None:
+    """A VM whose vCPUs the host took for 0.4 s: the drives' emulator resumes after the firmware,
+    so the first tick back sees 0.45 s without a heartbeat. The loop slept 0.4 s of it: no verdict;
+    0.36 s of silence it was awake for is one."""
+    fw, links, _ = follower_firmware("realtime")
+    fw.run_tick(0, 0.0, 0.01)
+    fw.stats.own_stall_s = 0.4
+    links.left.heartbeat_age_s = 0.45
+    fw.run_tick(1, 0.45, 0.01)
+    assert fw.stats.fault is None
+    links.left.heartbeat_age_s = 0.4 + 0.36
+    fw.run_tick(2, 0.76, 0.01)
+    assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent: no heartbeat for 0.36 s")
+
+
+def test_a_stall_inside_the_tick_is_not_counted_as_a_drives_silence(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A machine frozen while the tick waited for its TPDOs: the same tick's supervision, right
+    after, sees 0.65 s without a heartbeat, of which the loop was stopped for 0.6 s (the clock
+    only counts that at the next tick's start). No verdict then; the same silence in a tick that
+    ran on time is one."""
+    from firmware.runtime import process
+
+    now = [500.0]
+    monkeypatch.setattr(process.time, "perf_counter", lambda: now[0])
+    fw, links, _ = follower_firmware("realtime")
+    fw.run_tick(0, 0.0, 0.01)
+
+    def frozen(timeout_s: float) -> bool:
+        now[0] += 0.6
+        return True
+
+    links.left.wait_feedback = frozen  # type: ignore[method-assign]
+    links.left.heartbeat_age_s = 0.65
+    fw.run_tick(1, 0.01, 0.01)
+    assert fw.stats.fault is None
+    links.left.wait_feedback = lambda timeout_s: True  # type: ignore[method-assign]
+    fw.run_tick(2, 0.02, 0.01)  # own_stall_s still 0 here: this fake tick skips the clock
+    assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent: no heartbeat for 0.65 s")
+
+
 def test_lockstep_judges_a_drive_silent_in_control_time_not_wall_time() -> None:
     """Lockstep owns time (docs/architecture.md §5): a heartbeat seconds old on the wall clock (a
     loaded machine, a stopped process) is no fault; 0.35 s of control time without one is."""

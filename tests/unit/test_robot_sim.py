@@ -69,3 +69,24 @@ def test_range_scan_sees_obstacle_straight_ahead() -> None:
     ranges = w.range_scan(0, 72, 10.0)
     assert ranges[0] == pytest.approx(4.0)
     assert math.isinf(ranges[36])  # behind: nothing
+
+
+def test_robot_sims_own_stall_is_the_time_its_loop_did_not_run() -> None:
+    """A 0.5 s stall, then the late ticks run back to back to catch up, each recorded late from
+    its own deadline: the loop did not run for 0.5 s of the interval, not for the records' sum
+    (seconds) nor for the span of late ticks (the catch-up ran)."""
+    from robot_sim.loop_health import LoopHealth
+
+    h = LoopHealth(None)
+    t0 = 1_000.0  # the wall clock and the monotonic one alike, here
+    h.tick(0, 0.0, t0)
+    prev_end, now = t0 + 0.001, t0 + 0.51  # tick 1 (deadline t0 + 0.01) starts 0.5 s late
+    for k in range(1, 80):
+        deadline = t0 + 0.01 * k
+        now = max(now, deadline)
+        h.tick(k, now - deadline, deadline, [1.0] * 8, now - max(deadline, prev_end))
+        prev_end = now = now + 0.002  # each tick takes 2 ms
+    assert h.stalls_total > 50 and len(h.first_stalls) + len(h.last_stalls) == 50  # the stall's own record gone
+    assert abs(h.stalled_during(t0, t0 + 2.0) - 0.5) < 1e-6
+    assert abs(h.stalled_during(t0 + 0.26, t0 + 0.36) - 0.1) < 1e-6  # a window inside it
+    assert h.stalled_during(t0 + 0.52, t0 + 2.0) == 0.0  # catching up, it ran

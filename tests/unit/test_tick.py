@@ -119,6 +119,47 @@ def test_measured_dt_is_bounded() -> None:
     assert bounded_dt(0.0, DT) == (pytest.approx(DT_MIN_FACTOR * DT), True)
 
 
+class _FakeTime:
+    """The clock firmware.runtime.clocks reads, advanced by its own sleeps and by the ticks."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def time(self) -> float:
+        return 1.7e9 + self.now
+
+    def process_time(self) -> float:
+        return 0.0
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+
+
+def test_the_realtime_clock_sums_the_loops_own_stalls(monkeypatch: pytest.MonkeyPatch) -> None:
+    """LoopStats.own_stall_s, which the heartbeat verdict takes off a drive's silence: each time
+    two ticks start more than a period and STALL_S apart, what lies beyond the period."""
+    from firmware.runtime import clocks
+    from firmware.runtime.stats import LoopStats
+
+    fake = _FakeTime()
+    monkeypatch.setattr(clocks, "time", fake)
+    work = {3: 0.25, 6: 0.004}  # tick 3 is stalled 0.25 s (a frozen VM); tick 6 runs 4 ms long (no stall)
+    starts: list[float] = []
+
+    def tick(k: int, t: float, dt: float) -> None:
+        starts.append(fake.now)
+        fake.now += work.get(len(starts) - 1, 0.001)
+
+    stats = LoopStats()
+    clocks.run_realtime(tick, 60, DT, lambda: False, stats, lambda cpu: {})
+    gaps = [b - a - DT for a, b in zip(starts, starts[1:])]
+    assert stats.own_stall_s == pytest.approx(sum(g for g in gaps if g > clocks.STALL_S))
+    assert stats.own_stall_s == pytest.approx(0.25 - DT) and stats.overruns == 23  # the 4 ms tick is no stall
+
+
 def test_a_non_finite_state_or_command_is_a_fault_with_wheels_at_zero() -> None:
     """round(nan) in the wheel conversion used to raise and kill the process: now the tick faults,
     says why, commands zero and stays there."""
