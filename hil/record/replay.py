@@ -14,6 +14,7 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -137,98 +138,122 @@ def find_ffmpeg() -> bool:
     return animation.writers.is_available("ffmpeg")
 
 
+def _writer(out: Path, fps: int) -> animation.AbstractMovieWriter:
+    suffix = out.suffix.lower()
+    if suffix == ".gif":
+        return animation.PillowWriter(fps=fps)
+    if suffix == ".mp4":
+        if not find_ffmpeg():
+            raise ReplayError("an .mp4 needs ffmpeg, which is not installed here (pip install 'consensus-fleet[mp4]', "
+                              "or Debian: apt-get install ffmpeg); or write a .gif (Pillow)")  # fmt: skip
+        return animation.FFMpegWriter(fps=fps, bitrate=1800)
+    raise ReplayError(f"{out}: write a .gif or an .mp4")
+
+
 def render(run: Run, out: Path, speed: float = 1.0, fps: int = 15, progress: Callable[[int, int], None] | None = None) -> int:
     """Write the animation; returns its number of frames."""
     if speed <= 0 or fps <= 0:
         raise ReplayError("--speed and --fps must be positive")
-    suffix = out.suffix.lower()
-    if suffix == ".gif":
-        writer: animation.AbstractMovieWriter = animation.PillowWriter(fps=fps)
-    elif suffix == ".mp4":
-        if not find_ffmpeg():
-            raise ReplayError("an .mp4 needs ffmpeg, which is not installed here (pip install 'consensus-fleet[mp4]', "
-                              "or Debian: apt-get install ffmpeg); or write a .gif (Pillow)")  # fmt: skip
-        writer = animation.FFMpegWriter(fps=fps, bitrate=1800)
-    else:
-        raise ReplayError(f"{out}: write a .gif or an .mp4")
-    sc, rec = run.sc, run.rec
-    ids = rec.robot_ids
-    n = len(rec.t)
-    t_all = np.asarray(rec.t)
-    frame_idx = np.searchsorted(t_all, np.arange(0.0, t_all[-1] + 1e-9, speed / fps)).clip(0, n - 1)
-    xy = {rid: rec.xy(rid) for rid in ids}
-    heading = {rid: np.asarray(rec.pose[rid])[:, 2] for rid in ids}
-    desired = {r.id: metrics.desired_positions(sc, rec, r.id) for r in sc.robots if r.role == "follower"}
-    gone = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}
+    writer = _writer(out, fps)
+    scene = _Scene(run, speed, fps)
+    anim = animation.FuncAnimation(scene.fig, scene.draw, frames=len(scene.frame_idx), blit=False)
+    try:
+        anim.save(str(out), writer=writer, progress_callback=progress)
+    finally:
+        plt.close(scene.fig)
+    return len(scene.frame_idx)
 
-    fig, ax = plt.subplots(figsize=(5.6, 5.6), dpi=72)
-    allxy = np.concatenate(list(xy.values()))
-    lo, hi = allxy.min(axis=0) - 1.5, allxy.max(axis=0) + 1.5
-    for o in sc.obstacles:
-        ax.add_patch(plt.Circle(o.center, o.radius, color="0.55", alpha=0.8))
-        lo, hi = np.minimum(lo, np.asarray(o.center) - o.radius), np.maximum(hi, np.asarray(o.center) + o.radius)
-    for wp in sc.waypoints:
-        ax.plot(*wp, "*", color="gold", mec="k", ms=11)
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.25)
-    ax.set_xlabel("x (east) [m]")
-    ax.set_ylabel("y (north) [m]")
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    col = {rid: colours[k % len(colours)] for k, rid in enumerate(ids)}
-    # Drawn at least 1 % of the view wide: a 0.3 m robot in an 80 m square would be a dot.
-    span = float(max(hi - lo))
-    radius = {r.id: max(r.physical.radius_m, 0.01 * span) for r in sc.robots}
-    edges = LineCollection([], colors="tab:cyan", linewidths=1.0, alpha=0.7, zorder=1)
-    ax.add_collection(edges)
-    trail = {rid: ax.plot([], [], color=col[rid], lw=1.0, alpha=0.6)[0] for rid in ids}
-    body = {rid: plt.Circle((0, 0), radius[rid], color=col[rid], alpha=0.9, zorder=3) for rid in ids}
-    for c in body.values():
-        ax.add_patch(c)
-    nose = {rid: ax.plot([], [], color="k", lw=1.5, zorder=4)[0] for rid in ids}
-    place = {rid: plt.Circle((0, 0), 1.5 * radius[rid], fill=False, ls="--", color=col[rid], zorder=2) for rid in desired}
-    for c in place.values():
-        ax.add_patch(c)
-    hits = ax.scatter([], [], s=4, c="crimson", zorder=2)
-    stamp = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, family="monospace")
-    ax.set_title(f"{sc.name} ({run.source}), {speed:g}x", fontsize=10)
-    scan_t = {rid: np.asarray([s[0] for s in run.scans.get(rid, [])]) for rid in ids}
-    inc = 2 * math.pi / sc.sensors.range_sectors
 
-    def draw(f: int) -> list[object]:
-        k = int(frame_idx[f])
+class _Scene:
+    """The figure and its artists; ``draw(f)`` puts frame f's moment on them."""
+
+    def __init__(self, run: Run, speed: float, fps: int) -> None:
+        sc, rec = run.sc, run.rec
+        self.run, self.sc, self.rec = run, sc, rec
+        self.ids = ids = rec.robot_ids
+        t_all = np.asarray(rec.t)
+        self.frame_idx = np.searchsorted(t_all, np.arange(0.0, t_all[-1] + 1e-9, speed / fps)).clip(0, len(rec.t) - 1)
+        self.xy = {rid: rec.xy(rid) for rid in ids}
+        self.heading = {rid: np.asarray(rec.pose[rid])[:, 2] for rid in ids}
+        self.desired = {r.id: metrics.desired_positions(sc, rec, r.id) for r in sc.robots if r.role == "follower"}
+        self.gone = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}
+        self.scan_t = {rid: np.asarray([s[0] for s in run.scans.get(rid, [])]) for rid in ids}
+        self.inc = 2 * math.pi / sc.sensors.range_sectors
+        self.fig, ax, span = self._axes()
+        ax.set_title(f"{sc.name} ({run.source}), {speed:g}x", fontsize=10)
+        self._artists(ax, span)
+
+    def _axes(self) -> tuple[Any, Any, float]:
+        """The world's view: every path, obstacle and waypoint in it; returns its span [m]."""
+        sc = self.sc
+        fig, ax = plt.subplots(figsize=(5.6, 5.6), dpi=72)
+        allxy = np.concatenate(list(self.xy.values()))
+        lo, hi = allxy.min(axis=0) - 1.5, allxy.max(axis=0) + 1.5
+        for o in sc.obstacles:
+            ax.add_patch(plt.Circle(o.center, o.radius, color="0.55", alpha=0.8))
+            lo, hi = np.minimum(lo, np.asarray(o.center) - o.radius), np.maximum(hi, np.asarray(o.center) + o.radius)
+        for wp in sc.waypoints:
+            ax.plot(*wp, "*", color="gold", mec="k", ms=11)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.25)
+        ax.set_xlabel("x (east) [m]")
+        ax.set_ylabel("y (north) [m]")
+        return fig, ax, float(max(hi - lo))
+
+    def _artists(self, ax: Any, span: float) -> None:
+        ids = self.ids
+        colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        col = {rid: colours[k % len(colours)] for k, rid in enumerate(ids)}
+        # Drawn at least 1 % of the view wide: a 0.3 m robot in an 80 m square would be a dot.
+        self.radius = radius = {r.id: max(r.physical.radius_m, 0.01 * span) for r in self.sc.robots}
+        self.edges = LineCollection([], colors="tab:cyan", linewidths=1.0, alpha=0.7, zorder=1)
+        ax.add_collection(self.edges)
+        self.trail = {rid: ax.plot([], [], color=col[rid], lw=1.0, alpha=0.6)[0] for rid in ids}
+        self.body = {rid: plt.Circle((0, 0), radius[rid], color=col[rid], alpha=0.9, zorder=3) for rid in ids}
+        for c in self.body.values():
+            ax.add_patch(c)
+        self.nose = {rid: ax.plot([], [], color="k", lw=1.5, zorder=4)[0] for rid in ids}
+        self.place = {
+            rid: plt.Circle((0, 0), 1.5 * radius[rid], fill=False, ls="--", color=col[rid], zorder=2) for rid in self.desired
+        }
+        for c in self.place.values():
+            ax.add_patch(c)
+        self.hits = ax.scatter([], [], s=4, c="crimson", zorder=2)
+        self.stamp = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, family="monospace")
+
+    def draw(self, f: int) -> list[object]:
+        rec, xy, ids = self.rec, self.xy, self.ids
+        k = int(self.frame_idx[f])
         t = rec.t[k]
         poses = {rid: rec.pose[rid][k] for rid in ids}
         for rid in ids:
             x, y = xy[rid][k]
-            body[rid].center = (x, y)
-            body[rid].set_alpha(0.25 if rid in gone and t >= gone[rid] else 0.9)
-            h, r = heading[rid][k], radius[rid]
-            nose[rid].set_data([x, x + 2.5 * r * math.cos(h)], [y, y + 2.5 * r * math.sin(h)])
-            k0 = max(0, k - round(10.0 / sc.dt_s))
-            trail[rid].set_data(xy[rid][k0 : k + 1, 0], xy[rid][k0 : k + 1, 1])
-        for rid, c in place.items():
-            c.center = tuple(desired[rid][k])
-        edges.set_segments([[xy[s][k], xy[r][k]] for r, s in live_edges(sc, poses, t, gone)])
+            self.body[rid].center = (x, y)
+            self.body[rid].set_alpha(0.25 if rid in self.gone and t >= self.gone[rid] else 0.9)
+            h, r = self.heading[rid][k], self.radius[rid]
+            self.nose[rid].set_data([x, x + 2.5 * r * math.cos(h)], [y, y + 2.5 * r * math.sin(h)])
+            k0 = max(0, k - round(10.0 / self.sc.dt_s))
+            self.trail[rid].set_data(xy[rid][k0 : k + 1, 0], xy[rid][k0 : k + 1, 1])
+        for rid, c in self.place.items():
+            c.center = tuple(self.desired[rid][k])
+        self.edges.set_segments([[xy[s][k], xy[r][k]] for r, s in live_edges(self.sc, poses, t, self.gone)])
+        self.hits.set_offsets(self._scan_hits(k, t))
+        self.stamp.set_text(f"t = {t:6.2f} s")
+        return [self.edges, self.hits, self.stamp, *self.trail.values(), *self.body.values(), *self.nose.values(),
+                *self.place.values()]  # fmt: skip
+
+    def _scan_hits(self, k: int, t: float) -> np.ndarray:
+        """Every robot's latest scan by t, as points where its rays hit."""
         pts = []
-        for rid in ids:
-            st = scan_t[rid]
-            j = int(np.searchsorted(st, t + 1e-9)) - 1
+        for rid in self.ids:
+            j = int(np.searchsorted(self.scan_t[rid], t + 1e-9)) - 1
             if j < 0:
                 continue
-            ranges = run.scans[rid][j][1]
+            ranges = self.run.scans[rid][j][1]
             ok = np.isfinite(ranges)
-            ang = heading[rid][k] + inc * np.arange(len(ranges))
-            x, y = xy[rid][k]
+            ang = self.heading[rid][k] + self.inc * np.arange(len(ranges))
+            x, y = self.xy[rid][k]
             pts.append(np.stack([x + ranges[ok] * np.cos(ang[ok]), y + ranges[ok] * np.sin(ang[ok])], axis=1))
-        hits.set_offsets(np.concatenate(pts) if pts else np.empty((0, 2)))
-        stamp.set_text(f"t = {t:6.2f} s")
-        return [edges, hits, stamp, *trail.values(), *body.values(), *nose.values(), *place.values()]
-
-    anim = animation.FuncAnimation(fig, draw, frames=len(frame_idx), blit=False)
-    try:
-        anim.save(str(out), writer=writer, progress_callback=progress)
-    finally:
-        plt.close(fig)
-    return len(frame_idx)
+        return np.concatenate(pts) if pts else np.empty((0, 2))

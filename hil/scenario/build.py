@@ -132,9 +132,43 @@ def firmware_config(
     """The whole config file of one robot's firmware process."""
     spec = sc.robot(robot_id)
     rc = robot_config(sc, spec)
+    w = wiring
+    gcs = None
+    if w.gcs is not None:
+        gcs = fwcfg.GcsSection(w.gcs[0], w.gcs[1], w.datum, w.signing_key_file, w.tlog, w.tlog_epoch_s)
+    loop = fwcfg.LoopSection(
+        clock=clock,
+        dt_s=sc.dt_s,
+        # Realtime: run on until the bench stops it after the world's last tick (start-up skew
+        # must not leave the world's last ticks without RPDOs); lockstep: exactly the world's ticks.
+        ticks=sc.ticks if clock == "lockstep" else sc.ticks + round(REALTIME_EXTRA_S / sc.dt_s),
+        scan_every=scan_every(sc),
+        fleet_ids=tuple(r.id for r in sc.robots),
+        lockstep_timeout_s=lockstep_timeout_s,
+        rt_priority=rt_priority,
+        phase_s=phase_s,
+    )
+    cfg = fwcfg.FirmwareConfig(
+        schema=fwcfg.SCHEMA,
+        robot=_robot_section(sc, spec, rc, clock),
+        drives=_drives_section(spec, rc, w),
+        loop=loop,
+        sensors=fwcfg.SensorSection(w.sensor_host, w.sensor_port),
+        zenoh=fwcfg.ZenohSection(
+            w.fleet, w.zenoh_listen, w.zenoh_connect, w.zenoh_mode, w.zenoh_tls, w.zenoh_insecure, w.zenoh_routers
+        ),
+        gcs=gcs,
+        network=None if sc.network.ideal else fwcfg.NetworkSection.of(sc.network),
+        stats=w.stats,
+        kill_at_tick=next((f.tick(sc.dt_s) for f in sc.faults if f.kind == "kill" and f.robot == robot_id), None),
+    )
+    return fwcfg.parse(json.loads(cfg.to_json()))  # the file as the firmware will read it
+
+
+def _robot_section(sc: Scenario, spec: RobotSpec, rc: RobotConfig, clock: str) -> fwcfg.RobotSection:
     timeout = rc.neighbour_timeout_s if clock == "lockstep" else max(rc.neighbour_timeout_s, REALTIME_NEIGHBOUR_TIMEOUT_S)
     p = spec.physical
-    robot = fwcfg.RobotSection(
+    return fwcfg.RobotSection(
         id=spec.id,
         role=spec.role,
         controller=spec.controller,
@@ -156,46 +190,18 @@ def firmware_config(
         neighbour_timeout_s=timeout,
         fleet_leader=rc.fleet_leader,
     )
-    w = wiring
-    gcs = None
-    if w.gcs is not None:
-        gcs = fwcfg.GcsSection(w.gcs[0], w.gcs[1], w.datum, w.signing_key_file, w.tlog, w.tlog_epoch_s)
-    loop = fwcfg.LoopSection(
-        clock=clock,
-        dt_s=sc.dt_s,
-        # Realtime: run on until the bench stops it after the world's last tick (start-up skew
-        # must not leave the world's last ticks without RPDOs); lockstep: exactly the world's ticks.
-        ticks=sc.ticks if clock == "lockstep" else sc.ticks + round(REALTIME_EXTRA_S / sc.dt_s),
-        scan_every=scan_every(sc),
-        fleet_ids=tuple(r.id for r in sc.robots),
-        lockstep_timeout_s=lockstep_timeout_s,
-        rt_priority=rt_priority,
-        phase_s=phase_s,
-    )
-    drives = fwcfg.DrivesSection(
+
+
+def _drives_section(spec: RobotSpec, rc: RobotConfig, w: Wiring) -> fwcfg.DrivesSection:
+    return fwcfg.DrivesSection(
         eds=str(w.eds),
         can_interface=w.can_interface,
         can_channel=w.can_channel,
         left_node=LEFT_NODE,
         right_node=RIGHT_NODE,
-        accel_counts_s2=_accel_counts(p.max_wheel_accel_mps2, rc.geometry.beta),
+        accel_counts_s2=_accel_counts(spec.physical.max_wheel_accel_mps2, rc.geometry.beta),
         heartbeat_ms=HEARTBEAT_MS,
     )
-    cfg = fwcfg.FirmwareConfig(
-        schema=fwcfg.SCHEMA,
-        robot=robot,
-        drives=drives,
-        loop=loop,
-        sensors=fwcfg.SensorSection(w.sensor_host, w.sensor_port),
-        zenoh=fwcfg.ZenohSection(
-            w.fleet, w.zenoh_listen, w.zenoh_connect, w.zenoh_mode, w.zenoh_tls, w.zenoh_insecure, w.zenoh_routers
-        ),
-        gcs=gcs,
-        network=None if sc.network.ideal else fwcfg.NetworkSection.of(sc.network),
-        stats=w.stats,
-        kill_at_tick=next((f.tick(sc.dt_s) for f in sc.faults if f.kind == "kill" and f.robot == robot_id), None),
-    )
-    return fwcfg.parse(json.loads(cfg.to_json()))  # the file as the firmware will read it
 
 
 def phase_of(sc: Scenario, robot_id: int) -> float:
