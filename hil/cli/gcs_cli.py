@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import shlex
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from pymavlink.dialects.v20 import common as M
 from rich import box
@@ -107,65 +107,86 @@ def run_action(gs: GroundStation, words: Sequence[str]) -> int:
     if not words:
         raise UsageError("no action given")
     action, args = words[0], list(words[1:])
+    if action not in _ACTIONS:
+        raise UsageError(f"unknown action {action!r} ({', '.join(ACTIONS)})")
+    usage, need, act = _ACTIONS[action]
+    if len(args) < need:
+        raise UsageError(f"usage: {action} {usage}")
+    return act(gs, action, args)
 
-    def need(n: int, usage: str) -> None:
-        if len(args) < n:
-            raise UsageError(f"usage: {action} {usage}")
 
-    if action == "list":
-        out.print(table(gs))
-        return EXIT_OK if gs.vehicles else EXIT_REFUSED
-    if action in ("arm", "disarm"):
-        need(1, "ROBOT|all")
-        oks = [_report(s, action, gs.arm(s, action == "arm")) for s in _sysids(gs, args[0])]
-        return EXIT_OK if all(oks) else EXIT_REFUSED
-    if action == "mode":
-        need(2, "ROBOT|all " + "|".join(MODE_NUMBERS))
-        mode = args[1].lower()
-        if mode not in MODE_NUMBERS:
-            raise UsageError(f"mode is one of {', '.join(MODE_NUMBERS)}, not {args[1]!r}")
-        oks = [_report(s, f"mode {mode.upper()}", gs.set_mode(s, mode)) for s in _sysids(gs, args[0])]
-        return EXIT_OK if all(oks) else EXIT_REFUSED
-    if action == "goal":
-        need(3, "ROBOT EAST NORTH")
-        (sysid,) = _sysids(gs, args[0])
-        east, north = _num(args[1], "EAST"), _num(args[2], "NORTH")
-        gs.goal(sysid, east, north)
-        out.print(f"robot {sysid - 1}: GUIDED, driving to east {east:g} m, north {north:g} m")
-        return EXIT_OK
-    if action == "mission":
-        need(2, "ROBOT E,N [E,N ...]")
-        (sysid,) = _sysids(gs, args[0])
-        points = []
-        for k, p in enumerate(args[1:]):
-            e, sep, n = p.partition(",")
-            if not sep:
-                raise UsageError(f"waypoint {k} is EAST,NORTH, not {p!r}")
-            points.append((_num(e, f"waypoint {k} east"), _num(n, f"waypoint {k} north")))
-        datum = datum_of(gs, sysid)
-        items = [gs.waypoint_item(sysid, k, datum, e, n) for k, (e, n) in enumerate(points)]
-        result = gs.upload_mission(sysid, items)
-        ok = result == M.MAV_MISSION_ACCEPTED
-        name = M.enums["MAV_MISSION_RESULT"][result].name if result in M.enums["MAV_MISSION_RESULT"] else str(result)
-        (out if ok else err).print(f"robot {sysid - 1}: mission of {len(items)} waypoints: {name.removeprefix('MAV_MISSION_')}")
-        return EXIT_OK if ok else EXIT_REFUSED
-    if action == "params":
-        need(1, "ROBOT")
-        (sysid,) = _sysids(gs, args[0])
-        t = Table("parameter", "value")
-        for name, value in sorted(gs.params(sysid).items()):
-            t.add_row(name, f"{value:g}")
-        out.print(t)
-        return EXIT_OK
-    if action == "set":
-        need(3, "ROBOT NAME VALUE")
-        (sysid,) = _sysids(gs, args[0])
-        name, value = args[1].upper(), _num(args[2], "VALUE")
-        held = gs.set_param(sysid, name, value)
-        ok = held == value or abs(held - value) <= 1e-6 * max(1.0, abs(value))
-        (out if ok else err).print(f"robot {sysid - 1}: {name} = {held:g}" + ("" if ok else " (refused: out of bounds)"))
-        return EXIT_OK if ok else EXIT_REFUSED
-    raise UsageError(f"unknown action {action!r} ({', '.join(ACTIONS)})")
+def _list(gs: GroundStation, action: str, args: list[str]) -> int:
+    out.print(table(gs))
+    return EXIT_OK if gs.vehicles else EXIT_REFUSED
+
+
+def _arm(gs: GroundStation, action: str, args: list[str]) -> int:
+    oks = [_report(s, action, gs.arm(s, action == "arm")) for s in _sysids(gs, args[0])]
+    return EXIT_OK if all(oks) else EXIT_REFUSED
+
+
+def _mode(gs: GroundStation, action: str, args: list[str]) -> int:
+    mode = args[1].lower()
+    if mode not in MODE_NUMBERS:
+        raise UsageError(f"mode is one of {', '.join(MODE_NUMBERS)}, not {args[1]!r}")
+    oks = [_report(s, f"mode {mode.upper()}", gs.set_mode(s, mode)) for s in _sysids(gs, args[0])]
+    return EXIT_OK if all(oks) else EXIT_REFUSED
+
+
+def _goal(gs: GroundStation, action: str, args: list[str]) -> int:
+    (sysid,) = _sysids(gs, args[0])
+    east, north = _num(args[1], "EAST"), _num(args[2], "NORTH")
+    gs.goal(sysid, east, north)
+    out.print(f"robot {sysid - 1}: GUIDED, driving to east {east:g} m, north {north:g} m")
+    return EXIT_OK
+
+
+def _mission(gs: GroundStation, action: str, args: list[str]) -> int:
+    (sysid,) = _sysids(gs, args[0])
+    points = []
+    for k, p in enumerate(args[1:]):
+        e, sep, n = p.partition(",")
+        if not sep:
+            raise UsageError(f"waypoint {k} is EAST,NORTH, not {p!r}")
+        points.append((_num(e, f"waypoint {k} east"), _num(n, f"waypoint {k} north")))
+    datum = datum_of(gs, sysid)
+    items = [gs.waypoint_item(sysid, k, datum, e, n) for k, (e, n) in enumerate(points)]
+    result = gs.upload_mission(sysid, items)
+    ok = result == M.MAV_MISSION_ACCEPTED
+    name = M.enums["MAV_MISSION_RESULT"][result].name if result in M.enums["MAV_MISSION_RESULT"] else str(result)
+    (out if ok else err).print(f"robot {sysid - 1}: mission of {len(items)} waypoints: {name.removeprefix('MAV_MISSION_')}")
+    return EXIT_OK if ok else EXIT_REFUSED
+
+
+def _params(gs: GroundStation, action: str, args: list[str]) -> int:
+    (sysid,) = _sysids(gs, args[0])
+    t = Table("parameter", "value")
+    for name, value in sorted(gs.params(sysid).items()):
+        t.add_row(name, f"{value:g}")
+    out.print(t)
+    return EXIT_OK
+
+
+def _set(gs: GroundStation, action: str, args: list[str]) -> int:
+    (sysid,) = _sysids(gs, args[0])
+    name, value = args[1].upper(), _num(args[2], "VALUE")
+    held = gs.set_param(sysid, name, value)
+    ok = held == value or abs(held - value) <= 1e-6 * max(1.0, abs(value))
+    (out if ok else err).print(f"robot {sysid - 1}: {name} = {held:g}" + ("" if ok else " (refused: out of bounds)"))
+    return EXIT_OK if ok else EXIT_REFUSED
+
+
+# action -> (its arguments, how many it needs, what does it)
+_ACTIONS: dict[str, tuple[str, int, Callable[[GroundStation, str, list[str]], int]]] = {
+    "list": ("", 0, _list),
+    "arm": ("ROBOT|all", 1, _arm),
+    "disarm": ("ROBOT|all", 1, _arm),
+    "mode": ("ROBOT|all " + "|".join(MODE_NUMBERS), 2, _mode),
+    "goal": ("ROBOT EAST NORTH", 3, _goal),
+    "mission": ("ROBOT E,N [E,N ...]", 2, _mission),
+    "params": ("ROBOT", 1, _params),
+    "set": ("ROBOT NAME VALUE", 3, _set),
+}
 
 
 def interactive(gs: GroundStation) -> int:

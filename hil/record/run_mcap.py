@@ -121,19 +121,7 @@ class RunMcap:
         self._begun = False
         self._scenario_file = scenario_file
         self._begins = f"run begins: {sc.name} on {meta.get('engine', '?')}, {len(sc.robots)} robots, {sc.duration_s:g} s"
-        self.server = None
-        if live_port is not None:
-            # Loopback unless asked otherwise: the live view is for this machine's viewer
-            # (docs/recordings.md, the live view; `fleet run --vm` binds the guest's own NIC, forwarded to the
-            # host's loopback).
-            try:
-                self.server = foxglove.start_server(
-                    name=f"consensus-fleet {sc.name}", host=live_host, port=live_port, context=self._ctx,
-                    capabilities=[foxglove.Capability.Time],
-                )  # fmt: skip
-            except RuntimeError as e:
-                self._writer.close()
-                raise RuntimeError(f"live view on {live_host}:{live_port}: {e}") from None
+        self.server = None if live_port is None else self._serve(live_host, live_port)
         ids = [r.id for r in sc.robots]
         # Every robot's transform in one message a sample: a viewer that seeks is given the latest
         # message of each topic, and with one message per robot only the last robot had a frame.
@@ -158,6 +146,19 @@ class RunMcap:
         self._plan = plan_events(sc)
         self._plan_i = 0
         self._last_t = 0.0
+
+    def _serve(self, host: str, port: int) -> Any:
+        """The live view: foxglove-sdk's WebSocket server on this run's context. Loopback unless
+        asked otherwise: the live view is for this machine's viewer (docs/recordings.md; `fleet run
+        --vm` binds the guest's own NIC, forwarded to the host's loopback)."""
+        try:
+            return foxglove.start_server(
+                name=f"consensus-fleet {self.sc.name}", host=host, port=port, context=self._ctx,
+                capabilities=[foxglove.Capability.Time],
+            )  # fmt: skip
+        except RuntimeError as e:
+            self._writer.close()
+            raise RuntimeError(f"live view on {host}:{port}: {e}") from None
 
     def set_epoch(self, epoch_ns: int) -> None:
         """The run's epoch, when it is only known after the file was opened (realtime: "go")."""

@@ -183,25 +183,17 @@ def _robot(d: Any, path: str, phys: Physical) -> RobotSpec:
     )
 
 
-def parse(doc: dict[str, Any], name: str) -> Scenario:
-    """Validate a parsed TOML document into a Scenario."""
-    doc = table(doc, "", _TOP_KEYS, {"dt_s", "duration_s", "robots"})
-    dt = num(doc["dt_s"], "dt_s", 0.0, 1.0, strict_low=True)
-    duration = num(doc["duration_s"], "duration_s", 0.0, 1e6, strict_low=True)
-    if duration < dt:
-        raise fail("duration_s", f"shorter than one tick (dt_s = {dt})")
-    phys = _physical(doc.get("physical", {}), "physical", Physical())
-    raw_robots = doc["robots"]
-    if not isinstance(raw_robots, list) or not raw_robots:
-        raise fail("robots", "must be a non-empty array of tables ([[robots]])")
-    robots = tuple(_robot(r, f"robots[{k}]", phys) for k, r in enumerate(raw_robots))
+def _robots_and_graph(robots: tuple[RobotSpec, ...], graph: Any) -> list[tuple[int, int, float]]:
+    """The robots checked against each other and the communication digraph: unique ids, one
+    leader at most, every leader a robot, a spanning tree when a law needs in-neighbours. Returns
+    the graph's edges, with each follower's edge to its leader added (following means hearing)."""
     ids = [r.id for r in robots]
     for k, rid in enumerate(ids):
         if ids.index(rid) != k:
             raise fail(f"robots[{k}].id", f"duplicate id {rid}")
     if sum(r.role == "leader" for r in robots) > 1:
         raise fail("robots", "at most one robot may have role 'leader'")
-    edges = _edges(doc.get("graph", {}), set(ids))
+    edges = _edges(graph, set(ids))
     for k, r in enumerate(robots):
         if r.leader is not None:
             if r.leader not in ids or r.leader == r.id:
@@ -215,6 +207,29 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
         a = adjacency(len(ids), [(index[i], index[j], w) for i, j, w in edges])
         if not has_spanning_tree(a):
             raise fail("graph.edges", "the digraph has no directed spanning tree: consensus cannot converge")
+    return edges
+
+
+def _text(v: Any, where: str, empty: bool = True) -> str:
+    if not isinstance(v, str) or (not empty and not v):
+        raise fail(where, "must be a string" if empty else "must be a non-empty string")
+    return v
+
+
+def parse(doc: dict[str, Any], name: str) -> Scenario:
+    """Validate a parsed TOML document into a Scenario."""
+    doc = table(doc, "", _TOP_KEYS, {"dt_s", "duration_s", "robots"})
+    dt = num(doc["dt_s"], "dt_s", 0.0, 1.0, strict_low=True)
+    duration = num(doc["duration_s"], "duration_s", 0.0, 1e6, strict_low=True)
+    if duration < dt:
+        raise fail("duration_s", f"shorter than one tick (dt_s = {dt})")
+    phys = _physical(doc.get("physical", {}), "physical", Physical())
+    raw_robots = doc["robots"]
+    if not isinstance(raw_robots, list) or not raw_robots:
+        raise fail("robots", "must be a non-empty array of tables ([[robots]])")
+    robots = tuple(_robot(r, f"robots[{k}]", phys) for k, r in enumerate(raw_robots))
+    ids = [r.id for r in robots]
+    edges = _robots_and_graph(robots, doc.get("graph", {}))
     obstacles = tuple(_obstacle(o, f"obstacles[{k}]") for k, o in enumerate(array(doc.get("obstacles", []), "obstacles")))
     waypoints = tuple(tuple(vec(w, f"waypoints[{k}]", 2)) for k, w in enumerate(array(doc.get("waypoints", []), "waypoints")))
     if "goal" in doc:
@@ -222,15 +237,9 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
     for k, r in enumerate(robots):
         if NEEDS_ROUTE in laws()[r.controller].needs and not waypoints:
             raise fail(f"robots[{k}].controller", f"an {r.controller!r} leader needs a goal or waypoints")
-    desc = doc.get("description", "")
-    if not isinstance(desc, str):
-        raise fail("description", "must be a string")
-    nm = doc.get("name", name)
-    if not isinstance(nm, str) or not nm:
-        raise fail("name", "must be a non-empty string")
     return Scenario(
-        name=nm,
-        description=desc,
+        name=_text(doc.get("name", name), "name", empty=False),
+        description=_text(doc.get("description", ""), "description"),
         dt_s=dt,
         duration_s=duration,
         robots=robots,

@@ -121,15 +121,7 @@ def run(
         # The links come from `fleet vcan up`, so the VM exercises that command too.
         up = f"{_quote(sys.executable)} -m hil.cli vcan up {VCAN_LINKS}"
         mpl.mkdir(parents=True, exist_ok=True)
-        net, qemu = "", []
-        if forward_tcp is not None:
-            host, port = forward_tcp
-            # One argument with "=": argparse would take a value starting with "-" for an option.
-            qemu = [f"--qemu-opts=-netdev user,id=cflive,restrict=on,hostfwd=tcp:{host}:{port}-{GUEST_ADDR}:{port} "
-                    f"-device virtio-net-pci,netdev=cflive,mac={_GUEST_MAC}"]  # fmt: skip
-            # No DHCP in the guest: the NIC (found by its MAC) gets the address by hand.
-            net = (f"modprobe virtio_net; dev=$(grep -l {_GUEST_MAC} /sys/class/net/*/address | cut -d/ -f5) && "
-                   f"ip link set \"$dev\" up && ip addr add {GUEST_ADDR}/24 dev \"$dev\" && ")  # fmt: skip
+        qemu, net = _forwarding(forward_tcp)
         script = f"export MPLCONFIGDIR={_quote(str(mpl))} && modprobe vcan && {net}cd {_quote(str(cwd))} && {up} && {inner}"
         # virtme-ng's own exit status and console are not reliable: the guest writes both to a
         # shared folder instead. The script goes there too: on the kernel command line (where
@@ -155,6 +147,20 @@ def run(
         if not rc_file.exists():
             raise VmError("the VM ended without running the command (boot failed?)\n" + (out or _tail(console))[-2000:])
         return int(rc_file.read_text().strip() or 1), out
+
+
+def _forwarding(forward_tcp: tuple[str, int] | None) -> tuple[list[str], str]:
+    """(virtme-ng's QEMU options, the guest's shell prefix) for a TCP port forwarded into the guest."""
+    if forward_tcp is None:
+        return [], ""
+    host, port = forward_tcp
+    # One argument with "=": argparse would take a value starting with "-" for an option.
+    qemu = [f"--qemu-opts=-netdev user,id=cflive,restrict=on,hostfwd=tcp:{host}:{port}-{GUEST_ADDR}:{port} "
+            f"-device virtio-net-pci,netdev=cflive,mac={_GUEST_MAC}"]  # fmt: skip
+    # No DHCP in the guest: the NIC (found by its MAC) gets the address by hand.
+    net = (f"modprobe virtio_net; dev=$(grep -l {_GUEST_MAC} /sys/class/net/*/address | cut -d/ -f5) && "
+           f"ip link set \"$dev\" up && ip addr add {GUEST_ADDR}/24 dev \"$dev\" && ")  # fmt: skip
+    return qemu, net
 
 
 def _follow(

@@ -95,3 +95,23 @@ def test_the_layer_rules_catch_an_upward_import(tmp_path: Path) -> None:
     bad = tmp_path / "bad.py"
     bad.write_text("from hil.run.fleet_run import Bench\n")
     assert any(_hil_layer(n) > _hil_layer("hil.engine.reference") for n in _imports(bad) if n.startswith("hil."))
+
+
+MODULE_LINES_MAX, FUNCTION_LINES_MAX = 400, 60  # hil/: a module says one thing, a function does one
+
+
+def test_the_bench_keeps_modules_and_functions_small() -> None:
+    """No module in hil/ over 400 lines and no function over 60: the bench grew one 978-line CLI
+    module and a 620-line class before this was checked."""
+    too_long = []
+    for path in sorted((ROOT / "hil").rglob("*.py")):
+        text = path.read_text()
+        rel = path.relative_to(ROOT)
+        if (n := text.count("\n")) > MODULE_LINES_MAX:
+            too_long.append(f"{rel}: {n} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = (node.end_lineno or node.lineno) - node.lineno + 1
+                if n > FUNCTION_LINES_MAX:
+                    too_long.append(f"{rel}:{node.lineno} {node.name}: {n} lines")
+    assert not too_long, too_long
