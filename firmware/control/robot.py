@@ -27,13 +27,13 @@ _FLEET_MARGIN_M = 0.25  # a return this far outside a fleet member's footprint i
 
 @dataclass(frozen=True)
 class RobotConfig:
-    robot_id: int
+    id: int  # its zenoh key; MAVLink system id - 1
     role: str  # "leader" | "follower"
     controller: str  # a law's name in firmware.control.registry
     gains: Any  # that law's gains dataclass
     geometry: WheelGeometry
-    robot_radius_m: float = 0.3
-    leader_id: int | None = None  # leader-follower laws: whom to follow
+    radius_m: float = 0.3  # footprint [m]
+    leader: int | None = None  # leader-follower laws: whom to follow
     follow_offset: tuple[float, float] = (0.0, 0.0)  # [m] (forward, left) in the leader's frame
     formation_offset: tuple[float, float] = (0.0, 0.0)  # [m] h_i, world frame
     neighbours: Mapping[int, tuple[float, tuple[float, float]]] = field(default_factory=dict)  # j -> (a_ij, h_j)
@@ -74,7 +74,7 @@ class RobotController:
 
     def set_route(self, waypoints: Sequence[tuple[float, float]]) -> None:
         if not self.law.drives_route:
-            raise ValueError(f"robot {self.cfg.robot_id} ({self.cfg.controller}) has no planner to drive a route")
+            raise ValueError(f"robot {self.cfg.id} ({self.cfg.controller}) has no planner to drive a route")
         self.cfg = replace(self.cfg, waypoints=tuple((float(x), float(y)) for x, y in waypoints))
         self.law.set_route(self.cfg.waypoints)
 
@@ -88,7 +88,7 @@ class RobotController:
             return None
         nbrs = self.fresh_neighbours(t, heard)
         if reference == FOLLOW_POINT:
-            leader = nbrs.get(cfg.leader_id)  # type: ignore[arg-type]
+            leader = nbrs.get(cfg.leader)  # type: ignore[arg-type]
             if leader is None:
                 return None
             tx, ty = follow_point(leader.pose, cfg.follow_offset)
@@ -115,9 +115,9 @@ class RobotController:
         planner swerve or its own DWA brake on every tick.
         """
         others = [
-            (s.pose.x, s.pose.y, self.cfg.robot_radius_m + _FLEET_MARGIN_M)
+            (s.pose.x, s.pose.y, self.cfg.radius_m + _FLEET_MARGIN_M)
             for j, s in self.fresh_neighbours(t, fleet or {}).items()
-            if j != self.cfg.robot_id
+            if j != self.cfg.id
         ]
         self.obstacles = circles_from_scan(pose, scan, others)
 
@@ -153,7 +153,7 @@ class RobotController:
         p = self.cfg.safety
         if p is None:
             return cmd
-        near = hazards(t, pose, self.cfg.robot_id, self.cfg.robot_radius_m, fleet, self.obstacles, p)
+        near = hazards(t, pose, self.cfg.id, self.cfg.radius_m, fleet, self.obstacles, p)
         v, w, changed = barrier_filter(
             pose.x, pose.y, pose.heading, cmd.v, cmd.omega, near,
             gain=p.barrier_gain, projection_m=p.projection_m, max_speed_mps=p.max_speed_mps, max_omega_rps=p.max_omega_rps,
@@ -167,4 +167,4 @@ class RobotController:
             rp, rv = (pose.x, pose.y), (v * math.cos(pose.heading), v * math.sin(pose.heading))
         else:
             rp, rv = self.law.point.position, self.law.point.velocity
-        return RobotState(self.cfg.robot_id, seq, t, pose, v, w, self.cfg.role, rp, rv)
+        return RobotState(self.cfg.id, seq, t, pose, v, w, self.cfg.role, rp, rv)

@@ -27,7 +27,7 @@ class ApfParams:
     w_a: float = 1.0  # attraction weight [1/m^2]
     w_2: float = 60.0  # barrier height
     sigma_m: float = 1.5  # barrier width [m]
-    robot_radius_m: float = 0.3  # R [m]
+    radius_m: float = 0.3  # R [m]
     influence_m: float = 6.0  # obstacles farther than this (from their surface) are ignored [m]
     attraction_range_m: float = 5.0  # quadratic -> conic switch [m]
     stall_steps: int = 150  # window over which progress is judged [steps]
@@ -47,9 +47,9 @@ def gradient(
     for ob in obstacles:
         dx, dy = p[0] - ob.x, p[1] - ob.y
         d2 = dx * dx + dy * dy
-        if math.sqrt(d2) - ob.radius - prm.robot_radius_m > prm.influence_m:
+        if math.sqrt(d2) - ob.radius - prm.radius_m > prm.influence_m:
             continue
-        reach = prm.robot_radius_m + ob.radius
+        reach = prm.radius_m + ob.radius
         e = prm.w_2 * math.exp(-(d2 - reach * reach) / prm.sigma_m**2)
         rx += e * (-2.0 * dx / prm.sigma_m**2)
         ry += e * (-2.0 * dy / prm.sigma_m**2)

@@ -23,7 +23,7 @@ class DwaParams:
     max_alpha_rps2: float = 12.0  # ... angular acceleration [rad/s^2]
     window_s: float = 0.5  # how far ahead the dynamic window reaches [s]
     horizon_s: float = 2.0  # arc prediction length [s]
-    robot_radius_m: float = 0.3  # footprint [m]
+    radius_m: float = 0.3  # footprint [m]
     safety_margin_m: float = 0.2  # wanted clearance along the predicted arc [m]
     hard_margin_m: float = 0.1  # never plan an arc closer than this [m] (the wheels lag the plan)
     v_samples: int = 9  # speeds sampled across the window
@@ -123,11 +123,11 @@ def dwa_command(
     # arc): when every obstacle is farther than that plus the margin, the arc keeps the margin
     # and the answer is known without sampling it. The slack keeps the bound clear of rounding,
     # so what passes here would have passed the sampled check too.
-    reach = v_des * prm.horizon_s + prm.robot_radius_m + prm.safety_margin_m + _BOUND_SLACK_M
+    reach = v_des * prm.horizon_s + prm.radius_m + prm.safety_margin_m + _BOUND_SLACK_M
     if all(math.hypot(o.x - pose.x, o.y - pose.y) - o.radius >= reach for o in obstacles):
         return desired[0], desired[1], False
     own = _arcs(pose, np.array([v_des]), np.array([w_des]), prm.horizon_s)
-    if _clearance(own, obstacles, prm.robot_radius_m)[0] >= prm.safety_margin_m:
+    if _clearance(own, obstacles, prm.radius_m)[0] >= prm.safety_margin_m:
         return desired[0], desired[1], False
     v0, w0 = current
     vs = np.linspace(
@@ -142,7 +142,7 @@ def dwa_command(
     )
     vv, ww = (a.ravel() for a in np.meshgrid(vs, ws, indexing="ij"))
     arcs = _arcs(pose, vv, ww, prm.horizon_s)
-    clear = _clearance(arcs, obstacles, prm.robot_radius_m)
+    clear = _clearance(arcs, obstacles, prm.radius_m)
     # Arcs keeping the safety margin; if there are none (the robot is already inside it, e.g.
     # skirting an obstacle), arcs keeping the hard floor, the clearance term then steering it
     # back out. Demanding "no closer than now" instead freezes a robot that must first curve
@@ -152,7 +152,7 @@ def dwa_command(
         ok = clear >= prm.hard_margin_m
     if not ok.any():
         return 0.0, 0.0, True  # boxed in: stop rather than pick the least bad collision
-    gx, gy = detour_goal(pose, target, obstacles, prm.robot_radius_m + prm.safety_margin_m)
+    gx, gy = detour_goal(pose, target, obstacles, prm.radius_m + prm.safety_margin_m)
     # The law's own command points into the obstacle; while avoiding, the command to stay close
     # to is pursuit of the sub-goal instead (else the command term pulls back into the block).
     err = math.atan2(gy - pose.y, gx - pose.x) - pose.heading

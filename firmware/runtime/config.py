@@ -18,6 +18,7 @@ from dataclasses import MISSING, asdict, dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
+from firmware.control.body import Physical
 from firmware.control.params import validate
 from firmware.control.registry import laws
 from firmware.control.robot import RobotConfig
@@ -29,6 +30,7 @@ from firmware.laws.geometry import Pose
 from firmware.laws.kinematics import WheelGeometry
 
 SCHEMA = 1
+_BODY = Physical()  # the body's declared defaults
 CLOCKS = ("realtime", "lockstep")
 GCS_PORT = 14550  # where a ground station listens by default (QGroundControl, MAVProxy)
 SENSOR_PORT = 14600  # where the firmware hears its sensor link by default
@@ -52,11 +54,13 @@ class RobotSection:
     controller: str  # a law of firmware.control.registry
     pose: tuple[float, float, float]  # initial x [m], y [m], heading [rad] (CCW from east)
     gains: dict[str, float]  # the law's gains; missing ones take their defaults
-    wheel_base_m: float = 0.5  # distance between the wheels [m]
-    wheel_radius_m: float = 0.1  # [m]
-    counts_per_rev: int = 4096  # encoder counts per wheel revolution (v = βN)
-    max_wheel_counts_per_s: int | None = None  # the drive's limit on |target velocity|
-    radius_m: float = 0.3  # footprint
+    # The body's fields the firmware needs, as firmware.control.body.Physical declares them
+    # (name, unit, bounds, default: checked against it on load).
+    wheel_base_m: float = _BODY.wheel_base_m
+    wheel_radius_m: float = _BODY.wheel_radius_m
+    counts_per_rev: int = _BODY.counts_per_rev
+    max_wheel_counts_per_s: int | None = None  # the drive's limit on |target velocity| (from the wheel speed limit)
+    radius_m: float = _BODY.radius_m
     leader: int | None = None  # whom a basic/pid/enhanced follower follows
     follow_offset: tuple[float, float] = (0.0, 0.0)  # [m] (forward, left) in the leader's frame
     formation_offset: tuple[float, float] = (0.0, 0.0)  # h_i [m]
@@ -67,6 +71,27 @@ class RobotSection:
     fleet_leader: int | None = None  # the fleet's leader: a formation follower holds when it loses it
     safety: SafetyParams | None = None  # the barrier filter after the law and DWA; None = off
     neighbour_max_speed_mps: float = 100.0  # a neighbour state farther than this speed allows is refused
+
+    def robot_config(self) -> RobotConfig:
+        """What the tick takes (firmware.control.robot): the one way from a robot's settings to its
+        control, for the firmware and the bench's reference engine alike."""
+        return RobotConfig(
+            id=self.id,
+            role=self.role,
+            controller=self.controller,
+            gains=laws()[self.controller].gains(**self.gains),
+            geometry=WheelGeometry(self.wheel_base_m, self.wheel_radius_m, self.counts_per_rev, self.max_wheel_counts_per_s),
+            radius_m=self.radius_m,
+            leader=self.leader,
+            follow_offset=self.follow_offset,
+            formation_offset=self.formation_offset,
+            neighbours={n.id: (n.weight, n.formation_offset) for n in self.neighbours},
+            waypoints=self.waypoints,
+            dwa=self.dwa,
+            neighbour_timeout_s=self.neighbour_timeout_s,
+            fleet_leader=self.fleet_leader,
+            safety=self.safety,
+        )
 
 
 @dataclass(frozen=True)
@@ -202,25 +227,7 @@ class FirmwareConfig:
 
     # -- what the firmware's pieces take ---------------------------------------------------
     def robot_config(self) -> RobotConfig:
-        r = self.robot
-        spec = laws()[r.controller]
-        return RobotConfig(
-            robot_id=r.id,
-            role=r.role,
-            controller=r.controller,
-            gains=spec.gains(**r.gains),
-            geometry=WheelGeometry(r.wheel_base_m, r.wheel_radius_m, r.counts_per_rev, r.max_wheel_counts_per_s),
-            robot_radius_m=r.radius_m,
-            leader_id=r.leader,
-            follow_offset=r.follow_offset,
-            formation_offset=r.formation_offset,
-            neighbours={n.id: (n.weight, n.formation_offset) for n in r.neighbours},
-            waypoints=r.waypoints,
-            dwa=r.dwa,
-            neighbour_timeout_s=r.neighbour_timeout_s,
-            fleet_leader=r.fleet_leader,
-            safety=r.safety,
-        )
+        return self.robot.robot_config()
 
     @property
     def initial_pose(self) -> Pose:
@@ -337,11 +344,15 @@ def _check(cfg: FirmwareConfig) -> None:
     if r.safety is not None:
         for name, why in validate(r.safety):
             raise _fail(f"robot.safety.{name}", why)
-    for name in ("wheel_base_m", "wheel_radius_m", "radius_m", "neighbour_timeout_s", "neighbour_max_speed_mps"):
+    body = Physical(wheel_base_m=r.wheel_base_m, wheel_radius_m=r.wheel_radius_m, counts_per_rev=r.counts_per_rev,
+                    radius_m=r.radius_m)  # fmt: skip
+    for name, why in validate(body):
+        raise _fail(f"robot.{name}", why)
+    for name in ("neighbour_timeout_s", "neighbour_max_speed_mps"):
         if getattr(r, name) <= 0:
             raise _fail(f"robot.{name}", f"must be > 0, got {getattr(r, name)}")
-    if r.counts_per_rev < 1 or (r.max_wheel_counts_per_s is not None and r.max_wheel_counts_per_s < 1):
-        raise _fail("robot.counts_per_rev", "counts per revolution and the wheel limit must be >= 1")
+    if r.max_wheel_counts_per_s is not None and r.max_wheel_counts_per_s < 1:
+        raise _fail("robot.max_wheel_counts_per_s", "the wheel limit must be >= 1")
     for k, n in enumerate(r.neighbours):
         if n.weight <= 0 or n.id == r.id:
             raise _fail(f"robot.neighbours[{k}]", "needs a weight > 0 and another robot's id")

@@ -85,7 +85,7 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
         key = key_from_passphrase(Path(g.signing_key_file).read_text().strip()) if g.signing_key_file else None
         tlog = Path(g.tlog) if g.tlog else None
         gcs = GroundStationLink(
-            robot.robot_id,
+            robot.id,
             g.host,
             g.port,
             robot.gains,
@@ -102,7 +102,7 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
         prefer_one_runtime()
     neighbours = NeighbourLink(
         z.fleet,
-        robot.robot_id,
+        robot.id,
         z.listen,
         z.connect,
         reliable=lockstep,

@@ -10,12 +10,11 @@ import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from firmware.control.body import dwa_params, wheel_geometry
 from firmware.control.robot import RobotConfig
 from firmware.gcs.datum import DEFAULT_DATUM
-from firmware.laws.dwa import DwaParams
-from firmware.laws.kinematics import WheelGeometry
 from firmware.runtime import config as fwcfg
-from hil.scenario.schema import Physical, RobotSpec, Scenario
+from hil.scenario.schema import RobotSpec, Scenario
 from robot_sim.drive import EDS_PATH
 from robot_sim.motor import MotorParams
 from robot_sim.server import RobotWiring, SimOptions
@@ -33,27 +32,6 @@ REALTIME_EXTRA_S = 30.0  # realtime firmwares run on until the bench stops them 
 
 def _finite_or_none(x: float) -> float | None:
     return x if math.isfinite(x) else None
-
-
-def wheel_geometry(p: Physical) -> WheelGeometry:
-    geom = WheelGeometry(p.wheel_base_m, p.wheel_radius_m, p.counts_per_rev)
-    if not math.isfinite(p.max_wheel_speed_mps):
-        return geom
-    return WheelGeometry(p.wheel_base_m, p.wheel_radius_m, p.counts_per_rev, int(p.max_wheel_speed_mps / geom.beta))
-
-
-def dwa_params(p: Physical) -> DwaParams:
-    """DWA limits from the robot's own wheel limits (a DWA that plans arcs the wheels cannot
-    drive is worse than none)."""
-    vmax = p.max_wheel_speed_mps if math.isfinite(p.max_wheel_speed_mps) else 2.0
-    amax = p.max_wheel_accel_mps2 if math.isfinite(p.max_wheel_accel_mps2) else 4.0
-    return DwaParams(
-        max_speed_mps=vmax,
-        max_omega_rps=min(2.0 * vmax / p.wheel_base_m, 4.0),
-        max_accel_mps2=amax,
-        max_alpha_rps2=2.0 * amax / p.wheel_base_m,
-        robot_radius_m=p.radius_m,
-    )
 
 
 def fleet_max_speed_mps(sc: Scenario) -> float:
@@ -75,24 +53,9 @@ def neighbour_timeout_s(sc: Scenario) -> float:
 
 
 def robot_config(sc: Scenario, spec: RobotSpec) -> RobotConfig:
-    nbrs = {j: (w, sc.robot(j).formation_offset) for j, w in sc.in_neighbours(spec.id).items()}
-    return RobotConfig(
-        robot_id=spec.id,
-        role=spec.role,
-        controller=spec.controller,
-        gains=spec.gains,
-        geometry=wheel_geometry(spec.physical),
-        robot_radius_m=spec.physical.radius_m,
-        leader_id=spec.leader,
-        follow_offset=spec.follow_offset,
-        formation_offset=spec.formation_offset,
-        neighbours=nbrs,
-        waypoints=sc.waypoints if spec.role == "leader" else (),
-        dwa=dwa_params(spec.physical) if spec.dwa else None,
-        neighbour_timeout_s=neighbour_timeout_s(sc),
-        fleet_leader=sc.leader.id if sc.leader is not None and spec.role == "follower" else None,
-        safety=sc.safety,
-    )
+    """What the reference engine's tick takes: the firmware config's robot section, read as the
+    firmware reads it (lockstep's neighbour timeout), so both engines build it one way."""
+    return robot_section(sc, spec, "lockstep").robot_config()
 
 
 @dataclass(frozen=True)
@@ -131,7 +94,6 @@ def firmware_config(
 ) -> fwcfg.FirmwareConfig:
     """The whole config file of one robot's firmware process."""
     spec = sc.robot(robot_id)
-    rc = robot_config(sc, spec)
     w = wiring
     gcs = None
     if w.gcs is not None:
@@ -150,8 +112,8 @@ def firmware_config(
     )
     cfg = fwcfg.FirmwareConfig(
         schema=fwcfg.SCHEMA,
-        robot=_robot_section(sc, spec, rc, clock),
-        drives=_drives_section(spec, rc, w),
+        robot=robot_section(sc, spec, clock),
+        drives=_drives_section(spec, w),
         loop=loop,
         sensors=fwcfg.SensorSection(w.sensor_host, w.sensor_port),
         zenoh=fwcfg.ZenohSection(
@@ -165,8 +127,11 @@ def firmware_config(
     return fwcfg.parse(json.loads(cfg.to_json()))  # the file as the firmware will read it
 
 
-def _robot_section(sc: Scenario, spec: RobotSpec, rc: RobotConfig, clock: str) -> fwcfg.RobotSection:
-    timeout = rc.neighbour_timeout_s if clock == "lockstep" else max(rc.neighbour_timeout_s, REALTIME_NEIGHBOUR_TIMEOUT_S)
+def robot_section(sc: Scenario, spec: RobotSpec, clock: str) -> fwcfg.RobotSection:
+    """A scenario robot as the firmware config's ``robot`` section, one name per field."""
+    timeout = neighbour_timeout_s(sc)
+    if clock != "lockstep":
+        timeout = max(timeout, REALTIME_NEIGHBOUR_TIMEOUT_S)
     p = spec.physical
     return fwcfg.RobotSection(
         id=spec.id,
@@ -177,29 +142,29 @@ def _robot_section(sc: Scenario, spec: RobotSpec, rc: RobotConfig, clock: str) -
         wheel_base_m=p.wheel_base_m,
         wheel_radius_m=p.wheel_radius_m,
         counts_per_rev=p.counts_per_rev,
-        max_wheel_counts_per_s=rc.geometry.max_wheel_counts_per_s,
+        max_wheel_counts_per_s=wheel_geometry(p).max_wheel_counts_per_s,
         radius_m=p.radius_m,
         leader=spec.leader,
         follow_offset=spec.follow_offset,
         formation_offset=spec.formation_offset,
-        neighbours=tuple(fwcfg.Neighbour(j, w, h) for j, (w, h) in rc.neighbours.items()),
-        waypoints=tuple(rc.waypoints),
-        dwa=rc.dwa,
-        safety=rc.safety,
+        neighbours=tuple(fwcfg.Neighbour(j, w, sc.robot(j).formation_offset) for j, w in sc.in_neighbours(spec.id).items()),
+        waypoints=tuple(sc.waypoints) if spec.role == "leader" else (),
+        dwa=dwa_params(p) if spec.dwa else None,
+        safety=sc.safety,
         neighbour_max_speed_mps=fleet_max_speed_mps(sc),
         neighbour_timeout_s=timeout,
-        fleet_leader=rc.fleet_leader,
+        fleet_leader=sc.leader.id if sc.leader is not None and spec.role == "follower" else None,
     )
 
 
-def _drives_section(spec: RobotSpec, rc: RobotConfig, w: Wiring) -> fwcfg.DrivesSection:
+def _drives_section(spec: RobotSpec, w: Wiring) -> fwcfg.DrivesSection:
     return fwcfg.DrivesSection(
         eds=str(w.eds),
         can_interface=w.can_interface,
         can_channel=w.can_channel,
         left_node=LEFT_NODE,
         right_node=RIGHT_NODE,
-        accel_counts_s2=_accel_counts(spec.physical.max_wheel_accel_mps2, rc.geometry.beta),
+        accel_counts_s2=_accel_counts(spec.physical.max_wheel_accel_mps2, wheel_geometry(spec.physical).beta),
         heartbeat_ms=HEARTBEAT_MS,
     )
 

@@ -17,6 +17,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as _mavlink
 
+from firmware.control.body import Physical
 from firmware.control.params import bounded, bounded_int, validate
 from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
 from firmware.control.safety import SafetyParams
@@ -39,21 +40,6 @@ __all__ = [
 MAX_SECTORS = dict(
     zip(_mavlink.MAVLink_obstacle_distance_message.ordered_fieldnames, _mavlink.MAVLink_obstacle_distance_message.array_lengths)
 )["distances"]
-
-
-@dataclass(frozen=True)
-class Physical:
-    wheel_base_m: float = bounded(0.5, 0.0, 100.0, "m", "distance between the wheels", low_open=True)
-    wheel_radius_m: float = bounded(0.1, 0.0, 10.0, "m", "wheel radius", low_open=True)
-    counts_per_rev: int = bounded_int(4096, 1, 2**31 - 1, "counts", "encoder counts per wheel revolution")
-    radius_m: float = bounded(0.3, 0.0, 100.0, "m", "footprint radius (collisions, range sensor)", low_open=True)
-    motor_time_constant_s: float = bounded(0.0, 0.0, 100.0, "s", "first-order lag of the wheel speed; 0 = ideal")
-    max_wheel_speed_mps: float = bounded(
-        math.inf, 0.0, 1000.0, "m/s", "wheel speed limit; inf = none", low_open=True, allow_inf=True
-    )
-    max_wheel_accel_mps2: float = bounded(
-        math.inf, 0.0, 1e4, "m/s^2", "wheel acceleration limit; inf = none", low_open=True, allow_inf=True
-    )
 
 
 @dataclass(frozen=True)

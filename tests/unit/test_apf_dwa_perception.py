@@ -14,7 +14,7 @@ from robot_sim.world import BodyParams, Obstacle, SimRobot, World
 
 
 def test_barrier_gradient_by_hand() -> None:
-    prm = ApfParams(step_m=0.1, w_a=1.0, w_2=10.0, sigma_m=1.0, robot_radius_m=0.0)
+    prm = ApfParams(step_m=0.1, w_a=1.0, w_2=10.0, sigma_m=1.0, radius_m=0.0)
     # At P = (2, 0) with the goal at the origin: attraction gradient 2 w_a (P - P_g) = (4, 0).
     att, rep = gradient((2.0, 0.0), (0.0, 0.0), [], prm)
     assert att == pytest.approx((4.0, 0.0)) and rep == (0.0, 0.0)
@@ -36,15 +36,15 @@ def test_apf_escapes_the_local_minimum_of_an_obstacle_dead_ahead() -> None:
     """An obstacle exactly on the line to the goal: the gradient has no sideways part, so pure
     steepest descent stalls in front of it. The planner must still arrive, without touching it."""
     obstacle = Circle(10.0, 0.0, 1.5)
-    prm = ApfParams(step_m=0.05, robot_radius_m=0.3)
+    prm = ApfParams(step_m=0.05, radius_m=0.3)
     path = _plan(ApfPlanner(prm, (0.0, 0.0)), (20.0, 0.0), [obstacle], 4000)
     assert path[-1] == (20.0, 0.0)
-    assert min(math.hypot(x - 10.0, y) for x, y in path) > obstacle.radius + prm.robot_radius_m
+    assert min(math.hypot(x - 10.0, y) for x, y in path) > obstacle.radius + prm.radius_m
 
 
 def test_pure_gradient_descent_does_stall_there() -> None:
     """The same field without the escape gets stuck: shows the test above tests the escape."""
-    prm = ApfParams(step_m=0.05, robot_radius_m=0.3, stall_steps=10**9)  # never detects a stall
+    prm = ApfParams(step_m=0.05, radius_m=0.3, stall_steps=10**9)  # never detects a stall
     path = _plan(ApfPlanner(prm, (0.0, 0.0)), (20.0, 0.0), [Circle(10.0, 0.0, 1.5)], 4000)
     assert math.hypot(path[-1][0] - 20.0, path[-1][1]) > 5.0
 
@@ -81,7 +81,7 @@ def test_dwa_steers_round_an_obstacle_ahead() -> None:
         v, w, _ = dwa_command(pose, cur, (1.0, -1.0 * pose.y), (6.0, 0.0), [obstacle], prm)
         pose = integrate_unicycle(pose, v, w, 0.01)
         cur = (v, w)
-        assert math.hypot(pose.x - 2.0, pose.y) > obstacle.radius + prm.robot_radius_m
+        assert math.hypot(pose.x - 2.0, pose.y) > obstacle.radius + prm.radius_m
     assert pose.x > 3.0
 
 

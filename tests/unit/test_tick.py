@@ -23,8 +23,8 @@ DT = 0.01
 
 def _follower(controller: str = "enhanced", gains: object = EnhancedGains()) -> RobotTick:
     cfg = RobotConfig(
-        robot_id=1, role="follower", controller=controller, gains=gains, geometry=GEOM,
-        leader_id=0, follow_offset=(0.0, -2.0), neighbours={0: (1.0, (0.0, 0.0))},
+        id=1, role="follower", controller=controller, gains=gains, geometry=GEOM,
+        leader=0, follow_offset=(0.0, -2.0), neighbours={0: (1.0, (0.0, 0.0))},
     )  # fmt: skip
     return RobotTick(cfg, Pose(2.0, -2.0, math.pi / 2))
 

@@ -62,7 +62,7 @@ class Law:
     def leader_target(self, x: LawInput) -> tuple[RobotState, tuple[float, float]] | None:
         """Leader-follower laws: the leader's fresh state and the follow point (its pose +
         follow_offset in its frame), or None when the leader is not heard: then the law stops."""
-        leader = x.neighbours.get(self.cfg.leader_id)  # type: ignore[arg-type]
+        leader = x.neighbours.get(self.cfg.leader)  # type: ignore[arg-type]
         if leader is None:
             return None
         return leader, follow_point(leader.pose, self.cfg.follow_offset)

@@ -49,7 +49,7 @@ class ApfLeader(Law):
             w_a=g.w_a,
             w_2=g.w_2,
             sigma_m=g.sigma_m,
-            robot_radius_m=self.cfg.robot_radius_m,
+            radius_m=self.cfg.radius_m,
             influence_m=g.influence_m,
             goal_tolerance_m=g.goal_tolerance_m,
         )
