@@ -240,32 +240,21 @@ def cmd_firmware(a: argparse.Namespace) -> int:
 
 
 def _wiring(a: argparse.Namespace) -> Wiring:
-    """Where this robot's links go, from the command line (the bench's runs build theirs from the run)."""
-    from firmware.runtime import config as fwcfg
-    from hil.scenario.build import Wiring
+    """Where this robot's links go, from the command line (hil.net.wiring, as the bench's runs)."""
+    from hil.net.wiring import ZENOH_PORT, ZenohPlan, peer_plan, robot_wiring
 
-    proto = "tcp" if a.insecure else "tls"
-    tls = None
-    if a.keys:
-        kd = Path(a.keys).resolve()
-        tls = fwcfg.ZenohTlsSection(str(kd / "ca.pem"), str(kd / f"robot{a.robot_id}.pem"), str(kd / f"robot{a.robot_id}.key"))
+    default_listen = () if a.zenoh_mode == "client" else peer_plan(a.insecure, ZENOH_PORT).listen
+    plan = ZenohPlan(a.zenoh_mode, tuple(a.zenoh_listen or default_listen), tuple(a.zenoh_connect or ()),
+                     tuple(a.zenoh_router or ()))  # fmt: skip
     datum = datum_arg(a.datum)
-    return Wiring(
-        can_interface=a.can_interface,
-        can_channel=a.can_channel,
-        sensor_port=a.sensor_port,
-        fleet=a.fleet,
-        zenoh_listen=tuple(a.zenoh_listen or ([] if a.zenoh_mode == "client" else [f"{proto}/127.0.0.1:7447"])),
-        zenoh_connect=tuple(a.zenoh_connect or []),
-        zenoh_mode=a.zenoh_mode,
-        zenoh_tls=tls,
-        zenoh_insecure=a.insecure,
-        zenoh_routers=tuple(a.zenoh_router or []),
-        sensor_host=a.sensor_host,
+    return robot_wiring(
+        a.robot_id, (a.can_interface, a.can_channel), plan, fleet=a.fleet, insecure=a.insecure,
+        keys_dir=Path(a.keys).resolve() if a.keys else None,
+        sensor=(a.sensor_host, a.sensor_port),
         gcs=endpoint_arg(a.gcs),
         datum=(datum.lat_deg, datum.lon_deg, datum.alt_m),
         signing_key_file=str(Path(a.signing_key_file).resolve()) if a.signing_key_file else None,
         tlog=str(Path(a.tlog).resolve()) if a.tlog else None,
         stats=str(Path(a.stats).resolve()) if a.stats else None,
-        **({"eds": Path(a.eds).resolve()} if a.eds else {}),
-    )
+        eds=Path(a.eds).resolve() if a.eds else None,
+    )  # fmt: skip

@@ -36,6 +36,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from firmware.gcs.signing import robot_passphrase
 from firmware.io.zenoh_security import robot_name, router_name
+from firmware.runtime.config import ZenohTlsSection
 
 VALIDITY_DAYS = {"run": 2, "fleet": 825}  # a run's keys die with it; a fleet's last about two years
 
@@ -175,3 +176,9 @@ def make(
     robots = {rid: ca.issue(robot_name(rid), robot_addresses.get(rid, ["127.0.0.1"])) for rid in ids}
     routers = {k: ca.issue(router_name(k), addrs) for k, addrs in (router_addresses or {}).items()}
     return FleetKeys(directory, ca.ca_pem, robots, routers)
+
+
+def robot_tls(directory: Path, rid: int) -> ZenohTlsSection:
+    """Robot rid's TLS files in a keys folder (the layout above), as its firmware config names them."""
+    name = robot_name(rid)
+    return ZenohTlsSection(str(directory / "ca.pem"), str(directory / f"{name}.pem"), str(directory / f"{name}.key"))

@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from firmware.io.zenoh_security import router_name
-from firmware.runtime.config import ZenohTlsSection
 from hil.net import keys
 from hil.net.hosts import Host, HostNetwork
+from hil.net.wiring import zenoh_proto
 
 
 class RunCredentials:
@@ -33,13 +33,7 @@ class RunCredentials:
     @property
     def proto(self) -> str:
         """zenoh's transport for every link of the run."""
-        return "tcp" if self.insecure else "tls"
-
-    def tls(self, rid: int) -> ZenohTlsSection | None:
-        if self.keys is None:
-            return None
-        mine = self.keys.robots[rid]
-        return ZenohTlsSection(str(self.keys.ca), str(mine.cert), str(mine.key))
+        return zenoh_proto(self.insecure)
 
     def router_names(self, host: Host) -> tuple[str, ...]:
         """The router certificate names a client on ``host`` accepts (none without TLS)."""

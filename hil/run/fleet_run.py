@@ -26,6 +26,7 @@ from hil.engine import fates, metrics
 from hil.engine.recording import Recording
 from hil.net.hosts import Host
 from hil.net.ports import free_ports
+from hil.net.wiring import client_plan, peer_plan, robot_wiring
 from hil.record import run_mcap
 from hil.run import host_load, reaper, resources
 from hil.run.collect import collect as collect_report
@@ -217,33 +218,23 @@ class Bench(Supervisor):
     def _firmware_wiring(self, rid: int, bus: Any, host: Host | None, sensor_port: int, zenoh_ports: dict[int, int]) -> Wiring:
         """Where robot rid's links go in this run: its bus, its sensor link, its zenoh peers (one
         host) or its host's router (several), the ground station, its files."""
-        proto = self.creds.proto
+        insecure = self.creds.insecure
         if host is None:  # one host: peers, each listening on loopback and connecting to all
-            listen = (f"{proto}/127.0.0.1:{zenoh_ports[rid]}",)
-            connect = tuple(f"{proto}/127.0.0.1:{zenoh_ports[j]}" for j in self.ids if j != rid)
-            mode, routers = "peer", ()
+            plan = peer_plan(insecure, zenoh_ports[rid], [zenoh_ports[j] for j in self.ids if j != rid])
         else:  # a client of its host's router only
-            listen, connect, mode = (), (f"{proto}/127.0.0.1:{self.rig.router_port}",), "client"
-            routers = self.creds.router_names(host)
-        return Wiring(
-            can_interface=bus.interface,
-            can_channel=bus.channel,
-            sensor_port=sensor_port,
-            sensor_host=self.rig.rig_addr(rid),
-            fleet=self.fleet,
-            zenoh_listen=listen,
-            zenoh_connect=connect,
-            zenoh_mode=mode,
-            zenoh_tls=self.creds.tls(rid),
-            zenoh_insecure=self.creds.insecure,
-            zenoh_routers=routers,
+            plan = client_plan(insecure, self.rig.router_port, self.creds.router_names(host))
+        keys_dir = None if self.creds.keys is None else self.creds.keys.dir
+        passphrase = self.creds.passphrases.get(rid)
+        return robot_wiring(
+            rid, (bus.interface, bus.channel), plan, fleet=self.fleet, insecure=insecure, keys_dir=keys_dir,
+            sensor=(self.rig.rig_addr(rid), sensor_port),
             gcs=self.rig.relay_addr or self.gcs.endpoint_tuple(),  # on other hosts: through the relay
             datum=self.gcs.datum_tuple(),
-            signing_key_file=None if rid not in self.creds.passphrases else str(self.creds.passphrases[rid]),
+            signing_key_file=None if passphrase is None else str(passphrase),
             tlog=str(self.out / "mavlink" / f"robot{rid}.tlog") if self.gcs.endpoint != "none" else None,
             tlog_epoch_s=run_mcap.RUN_EPOCH_NS / 1e9 if self.clock == "lockstep" else None,
             stats=str(self.out / f"firmware{rid}.json"),
-        )
+        )  # fmt: skip
 
     def _go(self) -> None:
         """Realtime: the world's clock starts now (if robot_sim is gone — a lockstep world already
