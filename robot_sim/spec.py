@@ -30,6 +30,8 @@ _FIELDS = {
     "wiring": {f.name for f in fields(RobotWiring)} - {"robot_id"},  # the robot's own, not repeated in its wiring
     "sensors": set(SENSOR_FIELDS),
 }
+_ROBOT = {"robot_id", "body", "pose", "wiring"}
+_OBSTACLE = {"x", "y", "radius"}
 _TOP = {"schema", "clock", "dt_s", "ticks", "seed", "lockstep_timeout_s", "truth", "sensors", "robots", "obstacles", "faults"}
 
 
@@ -76,6 +78,12 @@ def _limit(doc: dict[str, Any], key: str, where: str) -> float | None:
     return None if v is None else float(v)
 
 
+def _known(doc: dict[str, Any], allowed: set[str], where: str) -> None:
+    unknown = set(doc) - allowed
+    if unknown:
+        raise SpecError(f"{where}{sorted(unknown)[0]}: unknown field")
+
+
 def _section(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
     v = _get(doc, key, where, dict)
     unknown = set(v) - _FIELDS[key]
@@ -96,6 +104,7 @@ def _motor(doc: dict[str, Any], where: str) -> MotorParams:
 
 
 def _robot(doc: dict[str, Any], where: str) -> tuple[SimRobot, RobotWiring]:
+    _known(doc, _ROBOT, where)
     rid = _get(doc, "robot_id", where, int)
     body = _section(doc, "body", where)
     bw = f"{where}body."
@@ -139,9 +148,7 @@ def _fault(f: Any, where: str) -> tuple[int, int, int, str, int, float]:
 def parse(doc: Any) -> SimSpec:
     if not isinstance(doc, dict):
         raise SpecError("the spec: expected a JSON object")
-    unknown = set(doc) - _TOP
-    if unknown:
-        raise SpecError(f"{sorted(unknown)[0]}: unknown field")
+    _known(doc, _TOP, "")
     if _get(doc, "schema", "", int) != SCHEMA:
         raise SpecError(f"schema: this robot_sim reads schema {SCHEMA}, got {doc['schema']}")
     clock = _get(doc, "clock", "", str)
@@ -164,6 +171,7 @@ def parse(doc: Any) -> SimSpec:
         if not isinstance(o, dict):
             raise SpecError(f"obstacles[{k}]: expected an object")
         w = f"obstacles[{k}]."
+        _known(o, _OBSTACLE, w)
         obstacles.append(Obstacle(_get(o, "x", w, float), _get(o, "y", w, float), _positive(o, "radius", w)))
     faults = tuple(_fault(f, f"faults[{k}]") for k, f in enumerate(_get(doc, "faults", "", list, [])))
     for k, f in enumerate(faults):

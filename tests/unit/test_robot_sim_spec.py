@@ -71,6 +71,8 @@ def test_the_benchs_spec_is_the_scenarios_world() -> None:
         (lambda d: d["robots"][0]["wiring"].update(right_node=1), "robots[0].wiring.right_node"),
         (lambda d: d["robots"][0]["wiring"].update(robot_id=9), "robots[0].wiring.robot_id: unknown field"),
         (lambda d: d["robots"][3].update(pose=[0, 0]), "robots[3].pose"),
+        (lambda d: d["robots"][3].update(heading=1.0), "robots[3].heading: unknown field"),
+        (lambda d: d.update(obstacles=[{"x": 1.0, "y": 2.0, "radius": 0.5, "h": 1.0}]), "obstacles[0].h: unknown field"),
         (lambda d: d["robots"][3].update(robot_id=1), "robots[3].robot_id: 1 twice"),
         (lambda d: d.update(robots=[]), "robots: at least one"),
         (lambda d: d.update(faults=[[1, 0, 10, "explode", 1, 0]]), "faults[0]"),
