@@ -65,14 +65,23 @@ class BusMonitor:
         self.by_service[svc] = self.by_service.get(svc, 0) + 1
 
     def read_queued(self) -> int:
-        """Every frame queued on this bus now (at most BATCH_MAX), then the batch to the log."""
-        n = 0
-        while n < BATCH_MAX and (msg := self.bus.recv(0.0)) is not None:
+        """Every frame queued on this bus now (at most BATCH_MAX), logged in the order of their
+        arrival stamps, then the batch to the log.
+
+        The socket's queue is not always in that order: on loopback a frame is queued on the
+        sending CPU, and a drive's answer sent from the other CPU has been seen queued here
+        before the request it answers (its stamp 160 us later), which made two lockstep runs'
+        recordings differ in the start-up SDO exchange. A stable sort of the batch by stamp puts
+        every request before its answer (frames of one batch only: 50 ms apart)."""
+        batch = []
+        while len(batch) < BATCH_MAX and (msg := self.bus.recv(0.0)) is not None:
+            batch.append(msg)
+        batch.sort(key=lambda m: m.timestamp)
+        for msg in batch:
             self.on_message(msg)
-            n += 1
-        if n:
+        if batch:
             self.flush()
-        return n
+        return len(batch)
 
     def flush(self) -> None:
         """The batch's lines to the kernel, in one write."""

@@ -162,3 +162,35 @@ def test_filters_act_in_the_kernel_and_frames_keep_their_arrival_time() -> None:
     finally:
         for bus in (tx, sync_only, tpdos, everything):
             bus.shutdown()
+
+
+class _QueuedBus(can.BusABC):
+    """A bus whose socket queue holds given frames in a given order (python-can's own base)."""
+
+    def __init__(self, frames: list[can.Message]) -> None:
+        self._frames = list(frames)
+        super().__init__(channel="queued")
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return (self._frames.pop(0) if self._frames else None), False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise NotImplementedError
+
+
+def test_the_listener_logs_a_batch_in_arrival_order_not_queue_order(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A drive's SDO answer queued before the request it answers (seen on loopback, the answer
+    stamped 160 us later): the log has the request first, as the stamps say; equal stamps keep
+    the queue's order."""
+    from hil.canbus.monitor import BusMonitor
+
+    req = can.Message(arbitration_id=0x602, data=bytes.fromhex("4041600000000000"), timestamp=100.000299, is_extended_id=False)
+    ans = can.Message(arbitration_id=0x582, data=bytes.fromhex("4b41600040020000"), timestamp=100.000459, is_extended_id=False)
+    nmt = can.Message(arbitration_id=0x000, data=bytes.fromhex("0102"), timestamp=100.000225, is_extended_id=False)
+    hb1 = can.Message(arbitration_id=0x701, data=b"\x05", timestamp=100.0005, is_extended_id=False)
+    hb2 = can.Message(arbitration_id=0x702, data=b"\x05", timestamp=100.0005, is_extended_id=False)
+    mon = BusMonitor("robot0", _QueuedBus([nmt, ans, req, hb2, hb1]), tmp_path / "robot0.log")
+    assert mon.read_queued() == 5
+    mon.close()
+    ids = [line.split()[2].split("#")[0] for line in (tmp_path / "robot0.log").read_text().splitlines()]
+    assert ids == ["000", "602", "582", "702", "701"]
