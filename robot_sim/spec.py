@@ -86,9 +86,7 @@ def _known(doc: dict[str, Any], allowed: set[str], where: str) -> None:
 
 def _section(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
     v = _get(doc, key, where, dict)
-    unknown = set(v) - _FIELDS[key]
-    if unknown:
-        raise SpecError(f"{where}{key}.{sorted(unknown)[0]}: unknown field")
+    _known(v, _FIELDS[key], f"{where}{key}.")
     return v
 
 

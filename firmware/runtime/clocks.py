@@ -74,9 +74,12 @@ def run_realtime(
                 # stall seen by both then has the same time
                 {"wall_s": wall0 + (deadline - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": prev_phases}
             )
-        if prev_start is not None and now - prev_start - dt > STALL_S:
-            stats.own_stall_s += now - prev_start - dt  # a stall before the tick or inside the last one
-        step, clamped = (dt, False) if prev_start is None else bounded_dt(now - prev_start, dt)
+        step, clamped = dt, False
+        if prev_start is not None:
+            since = now - prev_start
+            if since - dt > STALL_S:
+                stats.own_stall_s += since - dt  # a stall before the tick or inside the last one
+            step, clamped = bounded_dt(since, dt)
         stats.dt_clamped += clamped
         prev_start = now
         tick(k, wall0 + (now - t0), step)

@@ -35,10 +35,6 @@ class RunCredentials:
         """zenoh's transport for every link of the run."""
         return zenoh_proto(self.insecure)
 
-    def router_names(self, host: Host) -> tuple[str, ...]:
-        """The router certificate names a client on ``host`` accepts (none without TLS)."""
-        return () if self.insecure else (router_name(host.index),)
-
     def router_args(self, h: Host, net: HostNetwork) -> list[str]:
         """hil.net.zenoh_router's TLS and access-control arguments for host h's router."""
         if self.keys is None:

@@ -19,6 +19,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+from firmware.io.zenoh_security import router_name
 from firmware.runtime.exits import EXIT_FAULT
 from firmware.runtime.realtime import set_realtime_priority
 from hil.canbus.buses import BusError, resolve
@@ -165,10 +166,10 @@ class Bench(Supervisor):
         hil_ports = dict(zip(self.ids, ports[: len(self.ids)]))
         zenoh_ports = dict(zip(self.ids, ports[len(self.ids) :]))
         if self.rig.groups:
-            self.rig.start(self.out, self.buses, zenoh_ports, self.creds, self.gcs.endpoint_tuple(),
-                           self.gcs.signing_secret_file, self._spawn)  # fmt: skip
-        else:
-            self.creds.make(self.gcs.signing_secret_file, None)
+            self.rig.create()  # first: each router's certificate names its host's addresses
+        self.creds.make(self.gcs.signing_secret_file, self.rig.net)
+        if self.rig.groups:
+            self.rig.start(self.out, self.buses, zenoh_ports, self.creds, self.gcs.endpoint_tuple(), self._spawn)
         if self.record:
             # Before robot_sim starts: in lockstep the world runs as soon as the firmwares do (it
             # waits for no "go"), and a short run can be over before the bench gets that far.
@@ -222,7 +223,7 @@ class Bench(Supervisor):
         if host is None:  # one host: peers, each listening on loopback and connecting to all
             plan = peer_plan(insecure, zenoh_ports[rid], [zenoh_ports[j] for j in self.ids if j != rid])
         else:  # a client of its host's router only
-            plan = client_plan(insecure, self.rig.router_port, self.creds.router_names(host))
+            plan = client_plan(insecure, self.rig.router_port, (router_name(host.index),))
         keys_dir = None if self.creds.keys is None else self.creds.keys.dir
         passphrase = self.creds.passphrases.get(rid)
         return robot_wiring(

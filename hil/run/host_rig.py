@@ -63,13 +63,16 @@ class HostRig:
         """Where robot_sim reaches a robot's computer: loopback, or its host's rig address."""
         return "127.0.0.1" if self.net is None else self.net.host_of(rid).rig_addr
 
+    def create(self) -> None:
+        """The namespaces and both bridges (their addresses are then known)."""
+        self.net = HostNetwork(self.tag, self.groups)
+        self.net.create()
+
     def start(self, out: Path, buses: list[BusSpec], zenoh_ports: dict[int, int], creds: RunCredentials,
-              gcs: tuple[str, int] | None, signing_secret_file: str | None, spawn: Spawn) -> None:  # fmt: skip
-        """The namespaces and bridges, the gateways, a router per host, the GCS relay; the
-        credentials made once the hosts' addresses are known."""
-        self.net = net = HostNetwork(self.tag, self.groups)
-        net.create()
-        creds.make(signing_secret_file, net)
+              gcs: tuple[str, int] | None, spawn: Spawn) -> None:  # fmt: skip
+        """After create() and the credentials: the gateways, a router per host, the GCS relay."""
+        net = self.net
+        assert net is not None, "create() first"
         gw_ports = dict(zip(self.ids, free_ports(len(self.ids))))
         self.router_port = zenoh_ports[self.ids[0]]  # each host's own namespace: one number serves all
         bus_of = dict(zip(self.ids, buses))

@@ -219,9 +219,10 @@ class Supervisor:
             "why": None if plan else why,
         }
         if plan is None:
+            sim = sim_stats(self.out)  # robot_sim.json, read once
             fate["attribution"] = attribution.fault_cause(
-                why, seen.get("wall_s"), [w for w in sim_stats(self.out).get("watchdog", []) if w["robot"] == rid],
-                self.firmware_stalls.get(rid, []), self.host, sim_stats(self.out).get("stalls", []),
+                why, seen.get("wall_s"), [w for w in sim.get("watchdog", []) if w["robot"] == rid],
+                self.firmware_stalls.get(rid, []), self.host, sim.get("stalls", []),
             )  # fmt: skip
         return fate
 
