@@ -403,6 +403,7 @@ class Firmware:
         loop["can_frames_read"] = 0 if self.pump is None else self.pump.frames
         # tlog bytes the writer thread dropped rather than make the loop wait on the disk
         loop["tlog_dropped_bytes"] = 0 if self._writer is None else self._writer.dropped_bytes
+        loop["stats_write_lag_max_ms"] = 0.0 if self._writer is None else round(self._writer.lag_max_s * 1e3, 3)
         st: dict[str, object] = {"loop": loop, "zenoh": asdict(self.link.stats)}
         if self.cfg.robot.safety is not None:
             st["safety"] = self.safety.summary(self.cfg.loop.dt_s)

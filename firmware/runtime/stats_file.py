@@ -1,12 +1,12 @@
 """The statistics file, replaced whole every checkpoint (a reader, or a kill, sees the old file or
 the new one, never half of one), and the ground-station tlog's records of the last second, both
-written by a thread of its own at normal priority: the loop thread never waits on a file.
+written by a thread of its own below the loop's priority: the loop thread never waits on a file.
 
 The loop only hands over the text it made (a few kB, firmware.runtime.stats): the file system's
 part (open, write, rename) cost 0.4-0.6 ms of the loop's time on this project's machines, most of
 it in rename(2), and it releases the interpreter lock throughout, so on another thread it costs
 the loop nothing. The writer holds one pending text at most: if it falls behind (a saturated
-machine starves a normal-priority thread), the newest text replaces the unwritten one. Appends
+machine starves a low-priority thread), the newest text replaces the unwritten one. Appends
 (the tlog) are written in order; beyond APPEND_BACKLOG_MAX bytes unwritten, a batch is dropped
 and counted (``dropped_bytes``) rather than the loop made to wait for the disk. A write can wait on
 the file system for over a second on this project's machines (robot_sim.disk says when).
@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from collections import deque
 from pathlib import Path
 from typing import BinaryIO
 
 APPEND_BACKLOG_MAX = 1 << 20
+WRITER_RT_PRIORITY = 1
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -43,6 +45,9 @@ class StatsWriter:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._pending: str | None = None
+        self._pending_since = 0.0
+        # the longest a text waited, handed over to on disk: what a kill loses beyond a checkpoint period
+        self.lag_max_s = 0.0
         self._cv = threading.Condition()
         self._closed = False
         self._appends: deque[tuple[BinaryIO, bytes]] = deque()
@@ -56,6 +61,8 @@ class StatsWriter:
     def submit(self, text: str) -> None:
         with self._cv:
             self.replaced += self._pending is not None
+            if self._pending is None:
+                self._pending_since = time.monotonic()
             self._pending = text
             self._cv.notify()
 
@@ -72,10 +79,15 @@ class StatsWriter:
             self._cv.notify()
 
     def _run(self) -> None:
-        # Normal scheduling, whatever the loop's: a thread inherits its creator's policy, and the
-        # file system must never take a real-time core (firmware.runtime.realtime sets the rest).
+        # A thread inherits its creator's policy: under a real-time loop, the lowest real-time
+        # priority (as PX4's log writer), below every loop and above every normal process. At
+        # normal priority the bench's own processes starved it for over 0.1 s on a 2-core CI
+        # machine, and a kill in that time lost a second checkpoint; it sleeps in the file
+        # system, so it takes no core from a loop while the disk is slow.
         try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_OTHER, os.sched_param(0))
+            tid = threading.get_native_id()
+            if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(WRITER_RT_PRIORITY))
         except (OSError, AttributeError):
             pass
         while True:
@@ -84,6 +96,7 @@ class StatsWriter:
                     self._cv.wait()
                 appends, self._appends = self._appends, deque()
                 text, self._pending = self._pending, None
+                since = self._pending_since
                 if text is None and not appends:
                     return
             for f, data in appends:
@@ -93,6 +106,7 @@ class StatsWriter:
             if text is not None:
                 write_atomic(self.path, text)
                 self.written += 1
+                self.lag_max_s = max(self.lag_max_s, time.monotonic() - since)
 
     def close(self, final: str | None = None) -> None:
         """Stop the thread (the appends handed over written first); the final text (or the one

@@ -24,6 +24,10 @@ from hil.run import fleet_run
 
 pytestmark = pytest.mark.fleet
 
+# A checkpoint handed to the firmware's writer thread is on disk within this (it runs at the
+# lowest real-time priority: only the loops come before it)
+WRITE_S = 0.2
+
 
 def _square(tmp_path: Path, duration_s: float, extra: str = "") -> Path:
     return builtin_file(tmp_path, "square", duration_s, extra, file="sq.toml")
@@ -88,13 +92,16 @@ def test_sigkill_of_a_firmware_the_can_listener_and_robot_sim(tmp_path: Path) ->
     assert rep["can_listener"].startswith("died")
     for rid in (1, 2, 3, 4):
         assert kills["listener"] - 1.0 <= _last_can_stamp(tmp_path / "can" / f"robot{rid}.log") <= kills["listener"] + 0.5
-    # the killed firmware: its tlog to within a checkpoint (1 s) of its death, plus the 0.1 s
-    # between two of its fastest stream's records and the few ms its writer's thread takes to
-    # write a checkpoint's batch (a kill inside them loses that batch too); its last statistics
+    # the killed firmware: its tlog and statistics to within a checkpoint (1 s) of its death, plus
+    # the time its writer's thread takes to put a checkpoint on disk (a kill before that loses the
+    # checkpoint: the last one may have been handed over a tick before the kill), WRITE_S at most
+    # at the lowest real-time priority; the tlog also loses up to the 0.1 s between two records of
+    # its fastest stream
     died = next(c.marks["kill"] for c in bench.children if c.robot == 2)
-    assert died["wall_s"] - 1.15 <= _last_tlog_stamp(tmp_path / "mavlink" / "robot2.tlog") <= died["wall_s"] + 0.1
+    assert died["wall_s"] - 1.1 - WRITE_S <= _last_tlog_stamp(tmp_path / "mavlink" / "robot2.tlog") <= died["wall_s"] + 0.1
     st = json.loads((tmp_path / "firmware2.json").read_text())
-    assert 200 <= st["loop"]["ticks"] <= 300  # checkpointed about 1 s before the kill at tick 300
+    assert 300 - 100 * (1.0 + WRITE_S) <= st["loop"]["ticks"] <= 300  # the kill is at tick 300
+    assert st["loop"]["stats_write_lag_max_ms"] < 1e3 * WRITE_S  # of the checkpoints it did write
     assert rep["fates"]["robots"]["2"]["fate"] == "killed (planned)"
     # the others went on after both deaths and their records reach robot_sim's
     for rid in (1, 3, 4):
