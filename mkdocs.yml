@@ -39,6 +39,7 @@ nav:
       - Output files: output-files.md
       - Scenarios: scenarios.md
       - Networks: networks.md
+      - Experiments (sweep, tune): experiments.md
       - Faults and robot loss: faults.md
       - Several hosts: hosts.md
       - Security: security.md

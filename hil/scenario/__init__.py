@@ -9,6 +9,7 @@ from hil.scenario.schema import (
     Scenario,
     ScenarioError,
     builtin_names,
+    document,
     load,
     parse,
     with_duration,
@@ -16,4 +17,14 @@ from hil.scenario.schema import (
     without_safety,
 )
 
-__all__ = ["Scenario", "ScenarioError", "builtin_names", "load", "parse", "with_duration", "with_network", "without_safety"]
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "builtin_names",
+    "document",
+    "load",
+    "parse",
+    "with_duration",
+    "with_network",
+    "without_safety",
+]

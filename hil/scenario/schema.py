@@ -328,12 +328,12 @@ def source(name_or_path: str) -> tuple[str, bytes]:
     return Path(name_or_path).name, Path(name_or_path).read_bytes()
 
 
-def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, a generated one (``scale-N``, hil/scenario/generated.py), or a TOML
-    file by path."""
+def document(name_or_path: str) -> tuple[dict[str, Any], str]:
+    """(the parsed document, its name) of a built-in scenario, a generated one (``scale-N``,
+    hil/scenario/generated.py) or a TOML file: what ``load`` validates, and what a sweep edits."""
     if (m := generated.NAME.match(name_or_path)) and not Path(name_or_path).exists():
         try:
-            return parse(generated.scale_doc(int(m.group(1))), name_or_path)
+            return generated.scale_doc(int(m.group(1))), name_or_path
         except ValueError as e:
             raise ScenarioError(str(e)) from None
     if name_or_path in builtin_names():
@@ -345,7 +345,11 @@ def load(name_or_path: str) -> Scenario:
             raise ScenarioError(f"{name_or_path}: no such built-in scenario or file (built-ins: {', '.join(builtin_names())})")
         text, name = path.read_text(), path.stem
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text), name
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{name_or_path}: not valid TOML: {e}") from e
-    return parse(doc, name)
+
+
+def load(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, a generated one (``scale-N``), or a TOML file by path."""
+    return parse(*document(name_or_path))

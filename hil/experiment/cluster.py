@@ -1,0 +1,39 @@
+"""The Dask cluster a sweep or a study runs on: a LocalCluster of worker processes on this
+machine (one thread each: the engine is pure Python, the GIL would serialise threads), on
+loopback only and without its dashboard; or an existing cluster's scheduler (``--scheduler
+tcp://HOST:PORT``, started as Dask's docs say: docs/experiments.md)."""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from distributed import Client, LocalCluster
+
+LOOPBACK = "127.0.0.1"
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+@contextmanager
+def client(workers: int, scheduler: str | None) -> Iterator[Client]:
+    if scheduler is not None:
+        with Client(scheduler, timeout="15s") as c:
+            yield c
+        return
+    with (
+        LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK, scheduler_port=0,
+            dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0,
+        ) as cl,
+        Client(cl) as c,
+    ):  # fmt: skip
+        yield c
+
+
+def worker_count(c: Client) -> int:
+    return len(c.scheduler_info().get("workers", {}))

@@ -1,0 +1,164 @@
+"""``fleet sweep`` and ``fleet tune`` as a user runs them, on a small LocalCluster: the same table
+from one worker and from two, a worker SIGKILLed mid-sweep, Ctrl-C then --resume, a run whose
+scenario is invalid, a bad file; a study that resumes and a tuned scenario that loads."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+import tomllib
+from pathlib import Path
+
+import psutil
+import pyarrow.parquet as pq
+import pytest
+from fleet_cli import fleet, fleet_popen
+
+from hil import scenario
+
+SWEEP = """
+base = "square"
+seeds = 3
+metrics = ["formation_error_rms_m", "min_interrobot_distance_m"]
+[set]
+duration_s = 6.0
+[[axes]]
+path = "network.loss"
+values = [0.0, 0.3, 1.5]          # 1.5: not a probability, so those runs are rows with their error
+[[axes]]
+path = "network.delay_ms"
+values = [0, 100]
+"""
+RUNS = 3 * 2 * 3
+TABLES = ("runs.csv", "summary.csv")
+
+
+def _write(tmp: Path, text: str = SWEEP) -> Path:
+    p = tmp / "s.sweep.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("one")
+    r = fleet("sweep", _write(tmp), "--out", tmp / "out", "--workers", 1, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return tmp / "out"
+
+
+def _rows(out: Path) -> int:
+    try:
+        return len((out / "runs.jsonl").read_text().splitlines()) - 1
+    except OSError:
+        return 0
+
+
+def _wait_rows(out: Path, n: int, proc: object) -> int:
+    end = time.monotonic() + 120
+    while (k := _rows(out)) < n:
+        assert time.monotonic() < end and proc.poll() is None, "the sweep ended or stalled before it had rows"  # type: ignore[attr-defined]
+        time.sleep(0.02)
+    return k
+
+
+def test_one_and_two_workers_give_the_same_tables_and_the_hil_confirms_the_best(one_worker: Path, tmp_path: Path) -> None:
+    r = fleet("sweep", _write(tmp_path), "--out", tmp_path / "out", "--workers", 2, "--confirm-hil", 1, timeout=300, columns=200)
+    assert r.returncode == 0, r.stderr
+    two = tmp_path / "out"
+    for name in TABLES:
+        assert (two / name).read_bytes() == (one_worker / name).read_bytes(), name
+    a, b = pq.read_table(one_worker / "sweep.parquet"), pq.read_table(two / "sweep.parquet")
+    assert a.num_rows == b.num_rows == RUNS
+    assert a.drop_columns(["wall_s", "cpu_s", "worker"]).equals(b.drop_columns(["wall_s", "cpu_s", "worker"]))
+    assert set(b.column("worker").to_pylist()) == {"0", "1"}  # both workers ran runs
+    errors = [e for e in b.column("error").to_pylist() if e]
+    assert len(errors) == 6 and all(e.startswith("network.loss:") for e in errors)
+    rep = json.loads((two / "report.json").read_text())
+    assert rep["done"] == RUNS and rep["errors"] == 6 and rep["bench"]["workers"] == 2 and rep["bench"]["runs_per_min"] > 0
+    for f in rep["files"]:
+        assert (two / f).stat().st_size > 0, f
+    # the best point (the lowest formation error: no loss, no delay) again as a HIL lockstep fleet
+    (c,) = rep["confirm_hil"]
+    assert c["point"] == {"network.loss": "0.0", "network.delay_ms": "0"} and c["failure"] is None
+    assert c["relative_difference"] < 0.05 and abs(c["formation_error_ratio"] - 1.0) < 0.05
+    assert "formation_error_rms_m" in r.stdout  # the terminal's table
+
+
+def test_a_worker_killed_mid_sweep_has_its_runs_rerun(one_worker: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = fleet_popen("sweep", _write(tmp_path), "--out", out, "--workers", 2)
+    try:
+        _wait_rows(out, 1, proc)
+        workers = [p for p in psutil.Process(proc.pid).children(recursive=True) if "spawn_main" in " ".join(p.cmdline())]
+        assert len(workers) == 2
+        workers[0].send_signal(signal.SIGKILL)
+        at_kill = _rows(out)
+        assert proc.wait(timeout=300) == 0, proc.stderr.read() if proc.stderr else ""
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert at_kill < RUNS  # it was killed mid-sweep
+    for name in TABLES:
+        assert (out / name).read_bytes() == (one_worker / name).read_bytes(), name
+
+
+def test_ctrl_c_keeps_the_finished_runs_and_resume_runs_only_the_rest(one_worker: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    sweep = _write(tmp_path)
+    proc = fleet_popen("sweep", sweep, "--out", out, "--workers", 1)
+    try:
+        _wait_rows(out, 2, proc)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=120) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    kept = _rows(out)
+    assert 2 <= kept < RUNS
+    assert len((out / "runs.csv").read_text().splitlines()) == kept + 1  # the tables of what it had
+    r = fleet("sweep", sweep, "--out", out, "--workers", 1, "--resume", timeout=300)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((out / "report.json").read_text())
+    assert (rep["resumed"], rep["ran_now"], rep["done"]) == (kept, RUNS - kept, RUNS)
+    for name in TABLES:
+        assert (out / name).read_bytes() == (one_worker / name).read_bytes(), name
+    # another sweep's --resume into the same directory is refused, naming why
+    r = fleet("sweep", _write(tmp_path, SWEEP.replace("seeds = 3", "seeds = 4")), "--out", out, "--resume")
+    assert r.returncode == 2 and "another sweep's journal" in r.stderr
+
+
+def test_a_bad_sweep_file_is_exit_2_naming_the_field(tmp_path: Path) -> None:
+    for text, field in ((SWEEP.replace('path = "network.delay_ms"', 'path = "robots.9.gains.alpha"'), "axes[1].path"),
+                        (SWEEP.replace("seeds = 3", "seeds = -1"), "seeds"), ("base = [", "not valid TOML")):  # fmt: skip
+        r = fleet("sweep", _write(tmp_path, text), "--out", tmp_path / "out", columns=300)
+        assert r.returncode == 2 and field in r.stderr, r.stderr
+    r = fleet("sweep", _write(tmp_path), "--workers", 0, columns=300)
+    assert r.returncode == 2 and "--workers" in r.stderr
+
+
+SPACE = '[[params]]\npath = "robots.*.gains.alpha"\nlow = 0.3\nhigh = 3.0\nlog = true\n[[params]]\npath = "robots.*.gains.gamma"\nlow = 0.5\nhigh = 6.0\n'
+
+
+def test_tune_resumes_its_study_and_writes_a_scenario_with_the_best_values(tmp_path: Path) -> None:
+    space = tmp_path / "space.toml"
+    space.write_text(SPACE)
+    args = ("tune", "square", "--space", space, "--objective", "formation_error_rms_m", "--objective", "min_interrobot_distance_m",
+            "--under", "duration_s=3", "--under", "network.loss=0.2", "--seeds", 2, "--check-seeds", 2, "--workers", 2,
+            "--out", tmp_path / "t")  # fmt: skip
+    r = fleet(*args, "--trials", 4, timeout=300)
+    assert r.returncode == 0, r.stderr
+    r = fleet(*args, "--trials", 6, timeout=300)  # the same study, two more trials
+    assert r.returncode == 0, r.stderr
+    trials = (tmp_path / "t" / "trials.csv").read_text().splitlines()
+    assert len(trials) == 1 + 6 and all(",COMPLETE," in t for t in trials[1:])
+    rep = json.loads((tmp_path / "t" / "report.json").read_text())
+    best = tomllib.loads((tmp_path / "t" / "best.toml").read_text())
+    sc = scenario.parse(best, "best")
+    alpha = rep["best"]["robots.*.gains.alpha"]
+    assert all(r.gains.alpha == alpha for r in sc.robots if r.role == "follower") and sc.network.default.loss == 0.2
+    assert set(rep["check"]["objectives"]) == {"formation_error_rms_m", "min_interrobot_distance_m"}
+    assert rep["front"] and (tmp_path / "t" / "pareto.png").stat().st_size > 0
