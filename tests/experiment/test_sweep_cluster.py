@@ -140,13 +140,24 @@ def test_a_bad_sweep_file_is_exit_2_naming_the_field(tmp_path: Path) -> None:
     assert r.returncode == 2 and "--workers" in r.stderr
 
 
-SPACE = '[[params]]\npath = "robots.*.gains.alpha"\nlow = 0.3\nhigh = 3.0\nlog = true\n[[params]]\npath = "robots.*.gains.gamma"\nlow = 0.5\nhigh = 6.0\n'
+SPACE = """
+[[params]]
+path = "robots.*.gains.alpha"
+low = 0.3
+high = 3.0
+log = true
+[[params]]
+path = "robots.*.gains.gamma"
+low = 0.5
+high = 6.0
+"""
 
 
 def test_tune_resumes_its_study_and_writes_a_scenario_with_the_best_values(tmp_path: Path) -> None:
     space = tmp_path / "space.toml"
     space.write_text(SPACE)
-    args = ("tune", "square", "--space", space, "--objective", "formation_error_rms_m", "--objective", "min_interrobot_distance_m",
+    two = ("--objective", "formation_error_rms_m", "--objective", "min_interrobot_distance_m")
+    args = ("tune", "square", "--space", space, *two,
             "--under", "duration_s=3", "--under", "network.loss=0.2", "--seeds", 2, "--check-seeds", 2, "--workers", 2,
             "--out", tmp_path / "t")  # fmt: skip
     r = fleet(*args, "--trials", 4, timeout=300)
