@@ -14,6 +14,7 @@ from rich.markup import escape
 
 from hil.cli import cmd_experiment, cmd_measure, cmd_run, cmd_setup, cmd_sim
 from hil.cli.common import EXIT_BAD_INPUT, UsageError, err
+from hil.experiment.cluster import ClusterError
 from hil.experiment.sweep_file import SweepError
 from hil.scenario import ScenarioError
 
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
             path = Path(prof) / f"{a.command}-{os.getpid()}.prof"
             return int(cProfile.runctx("a.func(a)", globals(), {"a": a}, str(path)) or 0)
         return int(a.func(a))
-    except (UsageError, ScenarioError, SweepError) as e:  # bad input: one line, exit 2, before anything runs
+    except (UsageError, ScenarioError, SweepError, ClusterError) as e:  # bad input: one line, exit 2, before anything runs
         err.print(f"[bold red]error:[/] {escape(str(e))}")
         return EXIT_BAD_INPUT
 

@@ -13,6 +13,11 @@ from contextlib import contextmanager
 from distributed import Client, LocalCluster
 
 LOOPBACK = "127.0.0.1"
+CONNECT_S = 20.0  # an existing cluster: to reach its scheduler, and for a first worker to join it
+
+
+class ClusterError(Exception):
+    """The cluster named cannot be used: the command's bad input (exit 2)."""
 
 
 def default_workers() -> int:
@@ -22,7 +27,15 @@ def default_workers() -> int:
 @contextmanager
 def client(workers: int, scheduler: str | None) -> Iterator[Client]:
     if scheduler is not None:
-        with Client(scheduler, timeout="15s") as c:
+        try:
+            c = Client(scheduler, timeout=f"{CONNECT_S}s")
+        except OSError as e:
+            raise ClusterError(f"--scheduler {scheduler}: cannot reach it ({e})") from None
+        with c:
+            try:
+                c.wait_for_workers(1, timeout=CONNECT_S)
+            except TimeoutError:
+                raise ClusterError(f"--scheduler {scheduler}: no worker joined it in {CONNECT_S:g} s") from None
             yield c
         return
     with (

@@ -173,3 +173,49 @@ def test_tune_resumes_its_study_and_writes_a_scenario_with_the_best_values(tmp_p
     assert all(r.gains.alpha == alpha for r in sc.robots if r.role == "follower") and sc.network.default.loss == 0.2
     assert set(rep["check"]["objectives"]) == {"formation_error_rms_m", "min_interrobot_distance_m"}
     assert rep["front"] and (tmp_path / "t" / "pareto.png").stat().st_size > 0
+
+
+def test_an_existing_cluster_started_with_dasks_own_commands_gives_the_same_tables(one_worker: Path, tmp_path: Path) -> None:
+    """``--scheduler``: a scheduler and a worker started as Dask's docs say (its ``dask`` command),
+    on loopback; the sweep's runs go there and its tables are the LocalCluster's."""
+    import subprocess
+    import sys
+
+    from hil.net.ports import free_ports
+
+    (port,) = free_ports(1)
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    sched = subprocess.Popen(
+        [*dask, "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], stderr=subprocess.PIPE, text=True
+    )
+    worker = None
+    try:
+        address = f"tcp://127.0.0.1:{port}"
+        argv = [
+            "-m",
+            "distributed.cli.dask_worker",
+            address,
+            "--nworkers",
+            "1",
+            "--nthreads",
+            "1",
+            "--host",
+            "127.0.0.1",
+            "--no-dashboard",
+        ]
+        worker = subprocess.Popen([sys.executable, *argv], stderr=subprocess.DEVNULL)
+        r = fleet("sweep", _write(tmp_path), "--out", tmp_path / "out", "--scheduler", address, timeout=300)
+        assert r.returncode == 0, r.stderr
+        rep = json.loads((tmp_path / "out" / "report.json").read_text())
+        assert rep["scheduler"] == address and rep["bench"]["workers"] == 1
+        for name in TABLES:
+            assert (tmp_path / "out" / name).read_bytes() == (one_worker / name).read_bytes(), name
+    finally:
+        for p in (worker, sched):
+            if p is not None:
+                p.terminate()
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
