@@ -1,22 +1,33 @@
 """The sweep's journal (``runs.jsonl``): a line per finished run, appended and flushed as it comes,
 so Ctrl-C (or a kill) keeps every finished row and ``--resume`` runs only what is missing. Its
-first line is the sweep's identity (axes, values, seeds, metrics, base, settings): a resumed
+first line is the sweep's identity (axes, values, seeds, metrics, settings, the base and its content): a resumed
 sweep must be the same sweep."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import IO, Any
 
+from hil import scenario
 from hil.experiment.sweep_file import Sweep, SweepError
 
 NAME = "runs.jsonl"
 
 
+def _base_digest(base: str) -> str:
+    """The base scenario's content, not only its name: a file edited between two calls is another sweep."""
+    try:
+        doc, _ = scenario.document(base)
+    except scenario.ScenarioError:
+        return ""  # scale_n sweeps a generated base: its name is its content
+    return hashlib.blake2b(json.dumps(doc, sort_keys=True).encode(), digest_size=8).hexdigest()
+
+
 def identity(sw: Sweep) -> dict[str, Any]:
     return {
-        "sweep": 1, "base": sw.base, "set": {k: repr(v) for k, v in sw.settings.items()},
+        "sweep": 1, "base": sw.base, "base_digest": _base_digest(sw.base), "set": {k: repr(v) for k, v in sw.settings.items()},
         "axes": [{"path": a.path, "values": [repr(v) for v in a.values]} for a in sw.axes],
         "seeds": list(sw.seeds), "metrics": list(sw.metrics),
     }  # fmt: skip
