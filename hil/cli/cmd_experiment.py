@@ -13,7 +13,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from hil.cli.common import UsageError, err, out
-from hil.experiment import cluster
 
 EXIT_INTERRUPTED = 130  # as a shell reports a Ctrl-C
 TABLE_ROWS = 40
@@ -42,6 +41,8 @@ def workers_arg(a: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be 1..256, got {a.workers}")
     if a.scheduler is not None and not a.scheduler.startswith(("tcp://", "tls://", "inproc://")):
         raise UsageError(f"--scheduler must be a Dask address (tcp://HOST:PORT), got {a.scheduler!r}")
+    from hil.experiment import cluster  # Dask: imported by the commands that use it, not by every `fleet`
+
     return a.workers or cluster.default_workers()
 
 
@@ -178,7 +179,7 @@ def _tune_spec(a: argparse.Namespace) -> Any:
 
 def cmd_tune(a: argparse.Namespace) -> int:
     from hil import scenario
-    from hil.experiment import confirm, tune, tune_report
+    from hil.experiment import cluster, confirm, tune, tune_report
     from hil.experiment.points import check_paths
     from hil.experiment.sweep_file import Sweep
 

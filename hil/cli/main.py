@@ -14,8 +14,7 @@ from rich.markup import escape
 
 from hil.cli import cmd_experiment, cmd_measure, cmd_run, cmd_setup, cmd_sim
 from hil.cli.common import EXIT_BAD_INPUT, UsageError, err
-from hil.experiment.cluster import ClusterError
-from hil.experiment.sweep_file import SweepError
+from hil.experiment.errors import ClusterError, SweepError
 from hil.scenario import ScenarioError
 
 GROUPS = (cmd_sim, cmd_experiment, cmd_run, cmd_setup, cmd_measure)

@@ -12,12 +12,10 @@ from contextlib import contextmanager
 
 from distributed import Client, LocalCluster
 
+from hil.experiment.errors import ClusterError
+
 LOOPBACK = "127.0.0.1"
 CONNECT_S = 20.0  # an existing cluster: to reach its scheduler, and for a first worker to join it
-
-
-class ClusterError(Exception):
-    """The cluster named cannot be used: the command's bad input (exit 2)."""
 
 
 def default_workers() -> int:

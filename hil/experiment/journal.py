@@ -50,6 +50,8 @@ class Journal:
                 self.done[row["index"]] = row
             self._f: IO[str] = self.path.open("a")
         else:
+            if self.path.exists():  # a long sweep's results are not overwritten by a repeated command
+                raise SweepError(f"{out} holds a sweep already ({NAME}): --resume to go on with it, or another --out")
             out.mkdir(parents=True, exist_ok=True)
             self._f = self.path.open("w")
             self._f.write(json.dumps(ident) + "\n")

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.experiment.errors import SweepError
 from hil.experiment.metric_names import METRICS
 
 SCALE_AXIS = "scale_n"  # the size of a generated scale-N base (hil.scenario.generated)
@@ -34,10 +35,6 @@ DISTRIBUTIONS = {
     "integers": ("low", "high"),
 }
 MAX_RUNS = 1_000_000
-
-
-class SweepError(ValueError):
-    """A bad sweep file; the message names the field first."""
 
 
 def _fail(path: str, why: str) -> SweepError:

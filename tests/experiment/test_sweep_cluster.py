@@ -4,6 +4,7 @@ scenario is invalid, a bad file; a study that resumes and a tuned scenario that 
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import time
@@ -16,13 +17,18 @@ import pytest
 from fleet_cli import fleet, fleet_popen
 
 from hil import scenario
+from hil.cli.cmd_experiment import workers_arg
+from hil.cli.common import UsageError
+from hil.experiment import sweep_file
+from hil.experiment.errors import SweepError
+from hil.experiment.journal import Journal
 
 SWEEP = """
 base = "square"
 seeds = 3
 metrics = ["formation_error_rms_m", "min_interrobot_distance_m"]
 [set]
-duration_s = 6.0
+duration_s = 4.0
 [[axes]]
 path = "network.loss"
 values = [0.0, 0.3, 1.5]          # 1.5: not a probability, so those runs are rows with their error
@@ -126,18 +132,25 @@ def test_ctrl_c_keeps_the_finished_runs_and_resume_runs_only_the_rest(one_worker
     assert (rep["resumed"], rep["ran_now"], rep["done"]) == (kept, RUNS - kept, RUNS)
     for name in TABLES:
         assert (out / name).read_bytes() == (one_worker / name).read_bytes(), name
-    # another sweep's --resume into the same directory is refused, naming why
-    r = fleet("sweep", _write(tmp_path, SWEEP.replace("seeds = 3", "seeds = 4")), "--out", out, "--resume")
-    assert r.returncode == 2 and "another sweep's journal" in r.stderr
+    # the same command again without --resume does not overwrite what it ran; another sweep's
+    # --resume into the same directory is refused (the command's exit 2 is the test below's)
+    with pytest.raises(SweepError, match="--resume to go on with it"):
+        Journal(out, sweep_file.load(str(sweep)), resume=False)
+    with pytest.raises(SweepError, match="another sweep's journal"):
+        Journal(out, sweep_file.load(str(_write(tmp_path, SWEEP.replace("seeds = 3", "seeds = 4")))), resume=True)
+    assert _rows(out) == RUNS
 
 
 def test_a_bad_sweep_file_is_exit_2_naming_the_field(tmp_path: Path) -> None:
-    for text, field in ((SWEEP.replace('path = "network.delay_ms"', 'path = "robots.9.gains.alpha"'), "axes[1].path"),
-                        (SWEEP.replace("seeds = 3", "seeds = -1"), "seeds"), ("base = [", "not valid TOML")):  # fmt: skip
-        r = fleet("sweep", _write(tmp_path, text), "--out", tmp_path / "out", columns=300)
-        assert r.returncode == 2 and field in r.stderr, r.stderr
-    r = fleet("sweep", _write(tmp_path), "--workers", 0, columns=300)
-    assert r.returncode == 2 and "--workers" in r.stderr
+    """The command's side of bad input (the fields themselves: test_sweep_file.py)."""
+    bad = SWEEP.replace('path = "network.delay_ms"', 'path = "robots.9.gains.alpha"')
+    r = fleet("sweep", _write(tmp_path, bad), "--out", tmp_path / "out", columns=300)
+    assert r.returncode == 2 and "axes[1].path: 'robots.9.gains.alpha': no robot with id 9" in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()  # nothing ran, nothing was written
+    with pytest.raises(UsageError, match="--workers"):
+        workers_arg(argparse.Namespace(workers=0, scheduler=None))
+    with pytest.raises(UsageError, match="--scheduler"):
+        workers_arg(argparse.Namespace(workers=None, scheduler="127.0.0.1:8786"))
 
 
 SPACE = """

@@ -4,6 +4,7 @@ refuse (naming the field), and the runs a sweep expands to."""
 from __future__ import annotations
 
 import pytest
+import tomli_w
 
 from hil import scenario
 from hil.experiment import points, space_file, sweep_file
@@ -92,3 +93,27 @@ def test_the_search_space_takes_ranges_and_choices_and_names_a_bad_field(tmp_pat
     p.write_text('[[params]]\npath = "a"\nlow = 0.0\nhigh = 2\nlog = true\n')
     with pytest.raises(SweepError, match=r"^params\[0\]\.high: .*log needs low > 0"):
         space_file.load(str(p))
+
+
+def test_a_sweep_can_size_a_generated_fleet_and_move_a_fault(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """``scale_n`` regenerates a scale-N base at each size; ``faults.0.at_s`` moves the base's fault."""
+    sw = sweep_file.parse({"base": "scale-4", "axes": [{"path": "scale_n", "values": [3, 6]}]})
+    points.check_paths(sw)
+    sizes = [len(scenario.parse(*points.document(sw, p)).robots) for p in points.expand(sw)]
+    assert sizes == [3, 6]
+    with pytest.raises(SweepError, match=r"^axes\[0\]\.path: scale_n needs a generated base"):
+        points.check_paths(sweep_file.parse({"base": "square", "axes": [{"path": "scale_n", "values": [3]}]}))
+    base = tmp_path / "k.toml"
+    base.write_text(scenario_text_with_a_kill())
+    sweep = tmp_path / "k.sweep.toml"
+    sweep.write_text('base = "k.toml"\n[[axes]]\npath = "faults.0.at_s"\nvalues = [2.0, 5.0]\n')
+    sw = sweep_file.load(str(sweep))  # the base is found beside the sweep file
+    points.check_paths(sw)
+    at = [scenario.parse(*points.document(sw, p)).faults[0].at_s for p in points.expand(sw)]
+    assert at == [2.0, 5.0]
+
+
+def scenario_text_with_a_kill() -> str:
+    doc, _ = scenario.document("square")
+    doc["faults"] = [{"robot": 2, "at_s": 3.0, "kind": "kill"}]
+    return tomli_w.dumps(doc)
