@@ -179,13 +179,13 @@ def _tune_spec(a: argparse.Namespace) -> Any:
 
 def cmd_tune(a: argparse.Namespace) -> int:
     from hil import scenario
-    from hil.experiment import cluster, confirm, tune, tune_report
-    from hil.experiment.points import check_paths
+    from hil.experiment import cluster, confirm, tune
+    from hil.experiment.points import check_paths, edited
     from hil.experiment.sweep_file import Sweep
 
     spec = _tune_spec(a)
     check_paths(Sweep(spec.base, spec.under | {p: _probe(d) for p, d in spec.space.items()}, (), (0,), spec.objectives, 0))
-    scenario.parse(tune_report.best_doc(spec.base, spec.under), spec.base)  # the --under settings must make a valid scenario
+    scenario.parse(*edited(spec.base, spec.under.items()))  # the --under settings must make a valid scenario
     workers = workers_arg(a)
     dest = Path(a.out or f"runs/{Path(a.scenario).stem}-tune")
     dest.mkdir(parents=True, exist_ok=True)
@@ -258,14 +258,12 @@ def _confirm_tuned(spec: Any, best: dict[str, Any], dest: Path, k: int) -> list[
     """The scenario's own and the tuned values at K fresh seeds, each as a HIL lockstep fleet,
     against its reference run on the first objective."""
     from hil.experiment import confirm, points, tune
-    from hil.experiment.sweep_file import Sweep
     from hil.experiment.task import run_point
 
     rows = []
     for label, settings in (("scenario", {}), ("tuned", best)):
-        sw = Sweep(spec.base, spec.under | settings, (), (), spec.objectives, 0)
         for seed in range(tune.CHECK_SEED0, tune.CHECK_SEED0 + k):
-            doc, name = points.document(sw, points.Point(seed, (), (), seed))
+            doc, name = points.edited(spec.base, [*spec.under.items(), *settings.items(), ("network.seed", seed)])
             ref = run_point(seed, "", doc, name, "", spec.objectives)
             hil = confirm.hil_run(doc, name, dest / "confirm" / f"{label}-seed{seed}")
             rows.append(

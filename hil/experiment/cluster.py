@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -48,3 +50,15 @@ def client(workers: int, scheduler: str | None) -> Iterator[Client]:
 
 def worker_count(c: Client) -> int:
     return len(c.scheduler_info().get("workers", {}))
+
+
+@contextmanager
+def ctrl_c_flag() -> Iterator[threading.Event]:
+    """While the block runs, Ctrl-C sets the flag instead of raising: a sweep or a study polls it
+    between two results (a KeyboardInterrupt could land inside the journal's or the study's write)."""
+    stop = threading.Event()
+    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, old)

@@ -4,8 +4,9 @@
 from __future__ import annotations
 
 import copy
+import functools
 import itertools
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,7 +23,8 @@ class Point:
     seed: int
 
     def key(self) -> str:
-        """What identifies the run in a journal, whatever its index (a resumed sweep checks both)."""
+        """The run's axes and seed as text, kept with its row in the journal for whoever reads it
+        (a resumed sweep matches rows by index, after checking the journal is the same sweep)."""
         return "|".join(self.labels) + f"|seed={self.seed}"
 
 
@@ -34,23 +36,35 @@ def expand(sw: Sweep) -> Iterator[Point]:
         )
 
 
-def document(sw: Sweep, p: Point) -> tuple[dict[str, Any], str]:
-    """The scenario document of run ``p``: the base (a scale-N of the axis's size), then [set],
-    then the axes' values, then ``network.seed``. ScenarioError (a row's error) if a path or the
-    base cannot take it."""
-    base = sw.base
-    for a, v in zip(sw.axes, p.values):
-        if a.path == SCALE_AXIS:
-            base = f"scale-{v}"
-    doc, name = scenario.document(base)
+@functools.lru_cache(maxsize=16)
+def _base_document(base: str) -> tuple[dict[str, Any], str]:
+    """A base scenario's document, read and parsed once per process: every run of a sweep (and
+    every seed of every trial) starts from a copy of it."""
+    return scenario.document(base)
+
+
+def edited(base: str, assignments: Iterable[tuple[str, Any]]) -> tuple[dict[str, Any], str]:
+    """A copy of ``base``'s document with each (dotted path, value) set in order. ScenarioError
+    (a row's error) if a path cannot be set."""
+    doc, name = _base_document(base)
     doc = copy.deepcopy(doc)
-    assignments = list(sw.settings.items()) + [(a.path, v) for a, v in zip(sw.axes, p.values) if a.path != SCALE_AXIS]
-    for path, value in assignments + [("network.seed", p.seed)]:
+    for path, value in assignments:
         try:
             assign(doc, path, value)
         except PathError as e:
             raise scenario.ScenarioError(f"{path}: {e}") from None
     return doc, name
+
+
+def document(sw: Sweep, p: Point) -> tuple[dict[str, Any], str]:
+    """The scenario document of run ``p``: the base (a scale-N of the axis's size), then [set],
+    then the axes' values, then ``network.seed``."""
+    base = sw.base
+    for a, v in zip(sw.axes, p.values):
+        if a.path == SCALE_AXIS:
+            base = f"scale-{v}"
+    axes = [(a.path, v) for a, v in zip(sw.axes, p.values) if a.path != SCALE_AXIS]
+    return edited(base, [*sw.settings.items(), *axes, ("network.seed", p.seed)])
 
 
 def check_paths(sw: Sweep) -> None:
@@ -63,7 +77,7 @@ def check_paths(sw: Sweep) -> None:
                 raise SweepError(f'{where}: {SCALE_AXIS} needs a generated base (base = "scale-4")')
             continue
         try:
-            doc, _ = scenario.document(sw.base)
+            doc, _ = _base_document(sw.base)
             assign(copy.deepcopy(doc), path, value)
         except PathError as e:
             raise SweepError(f"{where}: {path!r}: {e}") from None

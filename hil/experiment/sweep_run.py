@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
-import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -76,12 +74,9 @@ def _failed(p: Point, sw: Sweep, why: str) -> dict[str, Any]:
 def _gather(
     futs: dict[Any, Point], sw: Sweep, journal: Journal, progress: ProgressFn | None, total: int
 ) -> tuple[list[dict[str, Any]], bool]:
-    """Rows as they finish, until all have or Ctrl-C: polled, so that the SIGINT handler's flag
-    stops it between two rows (a KeyboardInterrupt could land inside the journal's write)."""
-    stop = threading.Event()
-    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    """Rows as they finish, until all have or Ctrl-C (cluster.ctrl_c_flag: between two rows)."""
     ran: list[dict[str, Any]] = []
-    try:
+    with cluster.ctrl_c_flag() as stop:
         ac = as_completed(list(futs))
         while not ac.is_empty() and not stop.is_set():
             batch = ac.next_batch(block=False)
@@ -97,8 +92,6 @@ def _gather(
                     progress(len(journal.done), total)
             if not batch:
                 stop.wait(POLL_S)
-    finally:
-        signal.signal(signal.SIGINT, old)
     return ran, stop.is_set()
 
 

@@ -9,8 +9,6 @@ do not all land on the same guess) and told as their runs come back."""
 from __future__ import annotations
 
 import math
-import signal
-import threading
 import uuid
 import warnings
 from collections.abc import Callable
@@ -23,8 +21,7 @@ from distributed import Client
 
 from hil.experiment import cluster
 from hil.experiment.metric_names import LOWER, METRICS
-from hil.experiment.points import Point, document
-from hil.experiment.sweep_file import Sweep
+from hil.experiment.points import edited
 from hil.experiment.tables import interval_stats
 from hil.experiment.task import run_point
 
@@ -47,15 +44,14 @@ class TuneSpec:
 
 
 def _runs(c: Client, spec: TuneSpec, settings: dict[str, Any], seeds: range, tag: str) -> list[Any]:
-    sw = Sweep(spec.base, spec.under | settings, (), tuple(seeds), spec.objectives, 0)
     futs = []
     for s in seeds:
-        p = Point(s, (), (), s)
+        key = f"seed={s}"
         try:
-            doc, name = document(sw, p)
-            args = (s, p.key(), doc, name, "", spec.objectives)
+            doc, name = edited(spec.base, [*spec.under.items(), *settings.items(), ("network.seed", s)])
+            args = (s, key, doc, name, "", spec.objectives)
         except Exception as e:  # noqa: BLE001 - a value the scenario cannot take: the trial fails, the study goes on
-            args = (s, p.key(), None, "", str(e), spec.objectives)
+            args = (s, key, None, "", str(e), spec.objectives)
         futs.append(c.submit(run_point, *args, key=f"tune-{tag}-{uuid.uuid4().hex[:8]}", retries=RETRIES, pure=False))
     return futs
 
@@ -89,10 +85,8 @@ def _finished(study: optuna.Study) -> int:
 
 def optimise(spec: TuneSpec, study: optuna.Study, c: Client, progress: ProgressFn | None) -> bool:
     """Trials until the study has ``spec.trials`` finished ones; False if Ctrl-C stopped it."""
-    stop = threading.Event()
-    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
     batch_size = max(1, cluster.worker_count(c))
-    try:
+    with cluster.ctrl_c_flag() as stop:
         while (done := _finished(study)) < spec.trials and not stop.is_set():
             if progress is not None:
                 progress(done, spec.trials)
@@ -109,8 +103,6 @@ def optimise(spec: TuneSpec, study: optuna.Study, c: Client, progress: ProgressF
                 study.tell(t, vals, state=optuna.trial.TrialState.COMPLETE if vals is not None else optuna.trial.TrialState.FAIL)
         if progress is not None:
             progress(_finished(study), spec.trials)
-    finally:
-        signal.signal(signal.SIGINT, old)
     return not stop.is_set()
 
 

@@ -4,7 +4,6 @@ Optuna's own history and parameter-importance plots, and with two objectives the
 
 from __future__ import annotations
 
-import copy
 import csv
 import warnings
 from pathlib import Path
@@ -18,20 +17,11 @@ import optuna  # noqa: E402
 import tomli_w  # noqa: E402
 from optuna.visualization import matplotlib as ovm  # noqa: E402
 
-from hil import scenario  # noqa: E402
-from hil.experiment.doc_paths import assign  # noqa: E402
-
-
-def best_doc(base: str, settings: dict[str, Any]) -> dict[str, Any]:
-    doc, _ = scenario.document(base)
-    doc = copy.deepcopy(doc)
-    for path, value in settings.items():
-        assign(doc, path, value)
-    return doc
+from hil.experiment.points import edited  # noqa: E402
 
 
 def write_best(base: str, settings: dict[str, Any], path: Path) -> None:
-    doc = best_doc(base, settings)
+    doc, _ = edited(base, settings.items())
     head = "".join(f"# {k} = {v!r}\n" for k, v in settings.items())
     path.write_text(f"# fleet tune's best values over {base} (and the --under settings):\n{head}" + tomli_w.dumps(doc))
 
