@@ -110,6 +110,9 @@ class SimServer:
         self._stop = threading.Event()
         self._rng = random.Random(opt.seed)  # lossy-bus draws
         self.wall_s = 0.0
+        # Lockstep: when every firmware had its first tick answered. The world waits at tick 0
+        # for the slowest firmware's start-up (seconds; tens at 32 robots), which is not its loop.
+        self._first_tick_at: float | None = None
         for w in wiring:
             # Each network on its bus without canopen's notifier thread: one reader serves them all.
             net = canopen.Network(can.Bus(interface=w.can_interface, channel=w.can_channel))
@@ -185,6 +188,8 @@ class SimServer:
                 d.send_tpdos()
             bus.answered += 1
             bus.answered_at = time.monotonic()
+            if self._first_tick_at is None and all(b.answered or b.dead for b in self.buses.values()):
+                self._first_tick_at = bus.answered_at
 
     # -- sensors -----------------------------------------------------------------------------
     def _send_sensors(self, rid: int, k: int) -> None:
@@ -224,8 +229,9 @@ class SimServer:
     # -- loops -------------------------------------------------------------------------------
     def run(self) -> None:
         if self.opt.clock == "lockstep":
-            t0 = time.monotonic()
+            started = time.monotonic()
             self._run_lockstep()
+            t0 = started if self._first_tick_at is None else self._first_tick_at
         else:
             t0 = self._run_realtime()
         self.wall_s = time.monotonic() - t0  # the world's loop only: start-up (and the wait for "go") not counted
