@@ -222,9 +222,13 @@ def _soak_runs(sc: scenario.Scenario, name: str, dest: Path, n: int, opts: dict[
 
     doc = soak.runs(sc, name, dest, n, progress=row, **opts)
     out.print(t)
-    err.print(f"{doc['passed']} of {doc['of']} runs passed, {doc['within_targets']} within the loop targets "
+    done = len(doc["runs"])
+    stopped = f" (interrupted after {done} of {n})" if doc["interrupted"] else ""
+    err.print(f"{doc['passed']} of {done} runs passed{stopped}, {doc['within_targets']} within the loop targets "
               f"(overruns <= {soak.OVERRUN_PCT_MAX} %, p99 <= {1e3 * soak.PERIOD_P99_MAX_S:g} ms) -> {dest}/runs.json",
               highlight=False)  # fmt: skip
+    if doc["interrupted"]:
+        return 130  # as a shell reports a command ended by Ctrl-C
     return 0 if doc["passed"] == doc["of"] else 1
 
 

@@ -46,7 +46,9 @@ class SimClock:
     """robot_sim's sim time at a wall-clock instant, from its progress lines: the wall clock it
     stamped them with (realtime), else when the bench read them. Bounded: the first line and the
     latest MAX_POINTS (about 17 minutes of a realtime run); an instant outside them is carried
-    from the nearest kept point at real time's rate (a realtime world keeps to the wall clock)."""
+    from the nearest kept point at real time's rate (a realtime world keeps to the wall clock), and
+    an instant before the world's first line is its start, 0 (so a fault seen at tick 0, when the
+    world has printed one line, still has its time: at 16 robots a whole fleet's had none)."""
 
     MAX_POINTS = 2000
 
@@ -67,7 +69,7 @@ class SimClock:
         pts = ([self._first] if self._first is not None and (not self._pts or self._pts[0] != self._first) else []) + list(
             self._pts
         )
-        if len(pts) < 2:
+        if not pts:
             return None
         walls, ts = zip(*pts)
         if walls[0] <= wall_s <= walls[-1]:

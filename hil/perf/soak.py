@@ -288,9 +288,11 @@ def judge(rep: dict[str, Any]) -> dict[str, Any]:
 def runs(
     sc: Scenario, scenario_arg: str, out: Path, n: int, progress: Callable[[int, dict[str, Any]], None] | None = None, **run: Any
 ) -> dict[str, Any]:
-    """The run n times back to back (module doc); each in out/run<k>."""
+    """The run n times back to back (module doc); each in out/run<k>. Ctrl-C ends the run it
+    stops and the series with it (``interrupted`` in the result): the runs so far are judged."""
     out.mkdir(parents=True, exist_ok=True)
     rows = []
+    interrupted = False
     for k in range(1, n + 1):
         res = fleet_run.run(sc, scenario_arg, out / f"run{k}", "realtime", run.get("transport", "auto"),
                             **{key: v for key, v in run.items() if key != "transport"})  # fmt: skip
@@ -299,8 +301,12 @@ def runs(
         if progress is not None:
             progress(k, row)
         (out / "runs.json").write_text(json.dumps({"scenario": sc.name, "runs": rows}, indent=1))
+        if res.failure == fleet_run.INTERRUPTED:
+            interrupted = True
+            break
     passed = sum(r["exit_code"] == 0 for r in rows)
     within = sum(r["within_targets"] for r in rows)
-    doc = {"scenario": sc.name, "runs": rows, "passed": passed, "within_targets": within, "of": n}
+    doc = {"scenario": sc.name, "runs": rows, "passed": passed, "within_targets": within, "of": n,
+           "interrupted": interrupted}  # fmt: skip
     (out / "runs.json").write_text(json.dumps(doc, indent=1))
     return doc

@@ -53,6 +53,8 @@ from hil.scenario.schema import REALTIME_ONLY_FAULTS, Scenario
 from robot_sim.server import RobotWiring
 from robot_sim.spec import dump as dump_sim_spec
 
+INTERRUPTED = "interrupted (Ctrl-C)"  # a run's failure when Ctrl-C stopped it
+
 
 class Bench(Supervisor):
     """One HIL run's processes, started in order and stopped by pid (supervision and the robots'
@@ -302,7 +304,7 @@ def run(
     bench = Bench(sc, scenario_arg, out, clock, transport, **options)
 
     def on_sigint(*_: object) -> None:
-        bench.failure = bench.failure or "interrupted (Ctrl-C)"  # supervise() returns on a failure
+        bench.failure = bench.failure or INTERRUPTED  # supervise() returns on a failure
 
     old = signal.signal(signal.SIGINT, on_sigint)
     try:

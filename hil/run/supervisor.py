@@ -129,7 +129,11 @@ class Supervisor:
 
     # -- faults, as they happen ----------------------------------------------------------------
     def sim_time(self, wall_s: float) -> float | None:
-        return None if self.sim is None or self.sim.clock is None else self.sim.clock.sim_time_at(wall_s)
+        t = None if self.sim is None or self.sim.clock is None else self.sim.clock.sim_time_at(wall_s)
+        if t is None and self.clock == "realtime":
+            # No line from the world yet: its clock starts at "go"; before that it is start-up, t = 0.
+            t = 0.0 if self.go_wall_s is None else max(0.0, wall_s - self.go_wall_s)
+        return t
 
     def _on_fault(self, child: Child, line: dict[str, Any]) -> None:
         """A firmware's first fault line (its reader thread): when, in sim time, and why."""

@@ -81,3 +81,18 @@ def test_a_drive_fault_stops_the_robot_for_good() -> None:
     sc = _with_faults("exp3-enhanced", [{"robot": 1, "at_s": 4.0, "kind": "drive_fault", "drive": "right"}])
     rec = reference.run(sc)
     assert all(abs(v) < 1e-9 for v in rec.v[1][round(4.0 / sc.dt_s) + 1 :])
+
+
+def test_a_fault_gets_its_sim_time_from_the_worlds_first_progress_line_on() -> None:
+    """robot_sim's clock (hil.engine.fates.SimClock) maps a realtime firmware's wall-clock fault
+    to sim time; with one line of the world's so far (tick 0) it is carried at real time's rate,
+    and an instant before the world's start is its start, 0."""
+    from hil.engine import fates
+
+    clock = fates.SimClock()
+    assert clock.sim_time_at(1000.0) is None  # the world has said nothing yet
+    clock.note({"tick": 0, "t": 0.0, "wall_s": 1000.0})
+    assert clock.sim_time_at(1000.25) == pytest.approx(0.25)
+    assert clock.sim_time_at(999.0) == 0.0
+    clock.note({"tick": 50, "t": 0.5, "wall_s": 1000.6})  # a world running late: interpolated
+    assert clock.sim_time_at(1000.3) == pytest.approx(0.25)

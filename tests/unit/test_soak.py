@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from fleet_cli import FleetRun
 
 from hil.perf import soak
@@ -43,3 +44,25 @@ def test_fleet_soak_refuses_bad_input_before_anything_runs(fleet: FleetRun) -> N
         p = fleet("soak", *args)
         assert p.returncode == 2, (args, p.stdout, p.stderr)
         assert "error" in p.stderr.lower()
+
+
+def test_ctrl_c_ends_the_series_of_runs_not_only_the_run(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """`fleet soak --runs N`: a Ctrl-C during run 2 stops there (run 3 never starts); the runs so
+    far are judged and written."""
+    from hil.run import fleet_run
+    from hil.run.options import RunResult
+    from hil.scenario import load
+
+    started: list[Path] = []
+    loop = {"1": {"ticks": 13000, "overruns": 0, "period_error_p99_s": 2e-4, "fault": None}}
+
+    def fake_run(sc: object, arg: str, out: Path, clock: str, transport: str, **_kw: object) -> RunResult:
+        started.append(out)
+        failure = fleet_run.INTERRUPTED if len(started) == 2 else None
+        return RunResult({"loop": loop, "failure": failure}, out, failure, 0 if failure is None else 1)
+
+    monkeypatch.setattr(fleet_run, "run", fake_run)
+    doc = soak.runs(load("square"), "square", tmp_path, 5)
+    assert [p.name for p in started] == ["run1", "run2"]
+    assert doc["interrupted"] and doc["passed"] == 1 and len(doc["runs"]) == 2
+    assert [r["within_targets"] for r in doc["runs"]] == [True, False]
