@@ -192,15 +192,31 @@ def plot(result: dict[str, Any], path: Path) -> None:
     def ys(key: str) -> list[float]:
         return [float("nan") if r[key] is None else r[key] for r in rows]
 
+    # A realtime run that failed (faults, a start-up that timed out) ran partly or not at all:
+    # its figures are drawn hollow, and the size is named in the panel.
+    failed = [r["robots"] for r in rows if r["rt_failure"]]
+
+    def hollow(a: Any, key: str, marker: str) -> None:
+        pts = [(r["robots"], r[key]) for r in rows if r["rt_failure"] and r[key] is not None]
+        if pts:
+            a.plot(*zip(*pts), marker, mfc="white", mec="C3", mew=1.5, ls="none", label="realtime run failed")
+
     fig, ax = plt.subplots(2, 2, figsize=(11, 8))
     a = ax[0][0]
     a.plot(n, ys("ls_speed"), "o-", label="lockstep")
     a.plot(n, ys("rt_world_speed"), "s-", label="realtime (world)")
+    for x, y in zip(n, ys("ls_speed")):
+        if y == y:  # not NaN
+            a.annotate(f"{y:.2f}x", (x, y), textcoords="offset points", xytext=(6, 4), fontsize=8)
+    goals = [(4, GOALS["lockstep_speed_4"]), (32, GOALS["lockstep_speed_32"])]
+    a.plot(*zip(*goals), "v", color="0.4", ls="none", label="goal (lockstep at 4 and 32)")
     a.axhline(1.0, color="0.5", lw=0.8, ls="--")
     a.set(xscale="log", yscale="log", xlabel="robots", ylabel="sim s per wall s", title="speed")
+    a.set_yticks([0.1, 0.2, 0.5, 1, 2, 5, 10], ["0.1", "0.2", "0.5", "1", "2", "5", "10"])
     a.legend()
     a = ax[0][1]
     a.plot(n, ys("rt_cpu_per_robot_tick_ms"), "s-", label="CPU, realtime")
+    hollow(a, "rt_cpu_per_robot_tick_ms", "s")
     a.plot(n, ys("ls_cpu_per_robot_tick_ms"), "o-", label="CPU, lockstep")
     a.plot(n, ys("ls_wall_per_robot_tick_ms"), "^-", label="wall, lockstep")
     a.axhline(GOALS["cpu_per_robot_tick_ms_4"], color="0.5", lw=0.8, ls="--", label="goal (CPU at 4)")
@@ -209,8 +225,10 @@ def plot(result: dict[str, Any], path: Path) -> None:
     a = ax[1][0]
     a.plot(n, ys("rt_period_error_p99_ms"), "s-", label="period error p99, worst robot")
     a.plot(n, ys("rt_compute_p99_ms"), "o-", label="compute p99, worst robot")
+    hollow(a, "rt_period_error_p99_ms", "s")
     a.axhline(GOALS["period_error_p99_ms"], color="0.5", lw=0.8, ls="--", label="goal (period error)")
-    a.set(xscale="log", yscale="log", xlabel="robots", ylabel="ms", title="realtime loop at 100 Hz")
+    title = "realtime loop at 100 Hz" + (f" (failed at {', '.join(map(str, failed))} robots)" if failed else "")
+    a.set(xscale="log", yscale="log", xlabel="robots", ylabel="ms", title=title)
     a.legend()
     a = ax[1][1]
     a.plot(n, ys("startup_s"), "o-", label="start-up to first tick [s]")
