@@ -202,18 +202,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
             a.plot(*zip(*pts), marker, mfc="white", mec="C3", mew=1.5, ls="none", label="realtime run failed")
 
     fig, ax = plt.subplots(2, 2, figsize=(11, 8))
-    a = ax[0][0]
-    a.plot(n, ys("ls_speed"), "o-", label="lockstep")
-    a.plot(n, ys("rt_world_speed"), "s-", label="realtime (world)")
-    for x, y in zip(n, ys("ls_speed")):
-        if y == y:  # not NaN
-            a.annotate(f"{y:.2f}x", (x, y), textcoords="offset points", xytext=(6, 4), fontsize=8)
-    goals = [(4, GOALS["lockstep_speed_4"]), (32, GOALS["lockstep_speed_32"])]
-    a.plot(*zip(*goals), "v", color="0.4", ls="none", label="goal (lockstep at 4 and 32)")
-    a.axhline(1.0, color="0.5", lw=0.8, ls="--")
-    a.set(xscale="log", yscale="log", xlabel="robots", ylabel="sim s per wall s", title="speed")
-    a.set_yticks([0.1, 0.2, 0.5, 1, 2, 5, 10], ["0.1", "0.2", "0.5", "1", "2", "5", "10"])
-    a.legend()
+    _speed_panel(ax[0][0], n, ys("ls_speed"), ys("rt_world_speed"))
     a = ax[0][1]
     a.plot(n, ys("rt_cpu_per_robot_tick_ms"), "s-", label="CPU, realtime")
     hollow(a, "rt_cpu_per_robot_tick_ms", "s")
@@ -243,3 +232,18 @@ def plot(result: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _speed_panel(a: Any, n: list[int], lockstep: list[float], realtime: list[float]) -> None:
+    """Sim seconds per wall second, each lockstep speed labelled, the lockstep goals marked."""
+    a.plot(n, lockstep, "o-", label="lockstep")
+    a.plot(n, realtime, "s-", label="realtime (world)")
+    for x, y in zip(n, lockstep):
+        if y == y:  # not NaN
+            a.annotate(f"{y:.2f}x", (x, y), textcoords="offset points", xytext=(6, 4), fontsize=8)
+    goals = [(4, GOALS["lockstep_speed_4"]), (32, GOALS["lockstep_speed_32"])]
+    a.plot(*zip(*goals), "v", color="0.4", ls="none", label="goal (lockstep at 4 and 32)")
+    a.axhline(1.0, color="0.5", lw=0.8, ls="--")
+    a.set(xscale="log", yscale="log", xlabel="robots", ylabel="sim s per wall s", title="speed")
+    a.set_yticks([0.1, 0.2, 0.5, 1, 2, 5, 10], ["0.1", "0.2", "0.5", "1", "2", "5", "10"])
+    a.legend()
