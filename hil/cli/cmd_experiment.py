@@ -12,9 +12,8 @@ from typing import Any
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from hil.cli.common import UsageError, err, out
+from hil.cli.common import EXIT_INTERRUPTED, UsageError, err, out
 
-EXIT_INTERRUPTED = 130  # as a shell reports a Ctrl-C
 TABLE_ROWS = 40
 
 

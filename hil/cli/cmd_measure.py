@@ -13,7 +13,7 @@ from rich.table import Table
 
 from firmware.runtime.config import GCS_PORT
 from hil import scenario
-from hil.cli.common import UsageError, endpoint_arg, err, id_list_arg, out, scenario_name
+from hil.cli.common import EXIT_INTERRUPTED, UsageError, endpoint_arg, err, id_list_arg, out, scenario_name
 from hil.run.options import GcsOptions
 
 
@@ -228,7 +228,7 @@ def _soak_runs(sc: scenario.Scenario, name: str, dest: Path, n: int, opts: dict[
               f"(overruns <= {soak.OVERRUN_PCT_MAX} %, p99 <= {1e3 * soak.PERIOD_P99_MAX_S:g} ms) -> {dest}/runs.json",
               highlight=False)  # fmt: skip
     if doc["interrupted"]:
-        return 130  # as a shell reports a command ended by Ctrl-C
+        return EXIT_INTERRUPTED
     return 0 if doc["passed"] == doc["of"] else 1
 
 

@@ -19,6 +19,7 @@ from hil import scenario
 from hil.record import run_mcap
 
 EXIT_BAD_INPUT = exits.EXIT_BAD_INPUT  # the firmware's convention: bad input is 2
+EXIT_INTERRUPTED = 130  # as a shell reports a command ended by Ctrl-C
 
 err = Console(stderr=True)
 out = Console()
