@@ -81,6 +81,9 @@ class EmulatedDrive:
         # The RPDO watchdog starts with the first RPDO in operation enabled (as drives do): the
         # master may enable the drive over SDO some time before its cyclic traffic begins.
         self._watchdog_armed = False
+        # The wheel stopped while robot_sim.watchdog_judge waits to know whether an expiry was the
+        # machine's (then it drives on) or the master's (then it faults).
+        self.hold = False
         self._maps: dict[int, list[_Mapped]] = {}
         self._structs: dict[int, struct.Struct] = {}
         self._cobs: dict[int, tuple[int, int]] = {}
@@ -287,7 +290,7 @@ class EmulatedDrive:
                 for number, was_running, was_target in self._by_number:
                     if number == rpdo_number:
                         running, target = was_running, was_target
-            self.motor.target_counts_per_s = target if running else 0
+            self.motor.target_counts_per_s = target if running and not self.hold else 0
 
     def watchdog_gap(self, now_s: float | None = None) -> float | None:
         """The gap [s] since the last RPDO arrived, if it is past the watchdog time (0x2000, ms)

@@ -13,6 +13,7 @@ import math
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,25 +40,28 @@ def steal_s() -> float | None:
 
 class StealClock:
     """The host's steal counter over the last seconds, to ask how much of an interval the
-    hypervisor took (robot_sim.server: an RPDO gap the host explains is not the firmware's)."""
+    hypervisor took (robot_sim.watchdog_judge: an RPDO gap the host explains is not the
+    firmware's). Times are the caller's clock (robot_sim: monotonic); ``read`` is the counter."""
 
-    def __init__(self) -> None:
+    def __init__(self, read: Callable[[], float | None] = steal_s) -> None:
         self._pts: deque[tuple[float, float]] = deque(maxlen=STEAL_KEPT)
         self._next = 0.0
+        self._read = read
 
-    def sample(self, wall_s: float) -> None:
-        if wall_s < self._next:
+    def sample(self, t_s: float, force: bool = False) -> None:
+        """Read the counter, at most every STEAL_EVERY_S unless ``force`` (a verdict waits on it)."""
+        if (t_s < self._next and not force) or (self._pts and self._pts[-1][0] == t_s):
             return
-        self._next = wall_s + STEAL_EVERY_S
-        s = steal_s()
+        self._next = t_s + STEAL_EVERY_S
+        s = self._read()
         if s is not None:
-            self._pts.append((wall_s, s))
+            self._pts.append((t_s, s))
 
-    def stolen(self, start_wall_s: float, end_wall_s: float) -> float:
+    def stolen(self, start_s: float, end_s: float) -> float:
         """Steal [s] from the last sample at or before start to the last at or before end (0 if
         the samples do not reach back that far)."""
-        before = [v for w, v in self._pts if w <= start_wall_s]
-        upto = [v for w, v in self._pts if w <= end_wall_s]
+        before = [v for w, v in self._pts if w <= start_s]
+        upto = [v for w, v in self._pts if w <= end_s]
         if not before or not upto:
             return 0.0
         return max(0.0, upto[-1] - before[-1])

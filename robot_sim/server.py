@@ -41,7 +41,8 @@ from robot_sim.disk import DiskThread
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.journal import Journal
-from robot_sim.loop_health import PHASES, LoopHealth, StealClock
+from robot_sim.loop_health import PHASES, LoopHealth
+from robot_sim.watchdog_judge import WatchdogJudge
 from robot_sim.world import World
 
 END_HOLD_S = 30.0  # realtime: how long the drives stay up after the world's end, waiting for the bench
@@ -104,9 +105,8 @@ class SimServer:
         self.disk = DiskThread() if journal is not None else None
         self.journal = Journal(journal, sorted(world.robots), opt.range_sectors, self.disk) if self.disk else None
         self.health = LoopHealth(None if journal is None else journal.with_name("robot_sim.json"), self.disk)
-        self.steal = StealClock()
+        self.watchdogs = WatchdogJudge(self.health, EMCY_RPDO_TIMEOUT)
         self._mono_to_wall = time.time() - time.monotonic()
-        self._forgiven: set[tuple[int, int, float]] = set()  # watchdog gaps already forgiven (once each)
         self._stop = threading.Event()
         self._rng = random.Random(opt.seed)  # lossy-bus draws
         self.wall_s = 0.0
@@ -375,49 +375,11 @@ class SimServer:
 
     def _judge_watchdogs(self, k: int, now: float) -> None:
         """Each drive's RPDO watchdog at monotonic time ``now``, by the arrival times of what was read
-        by then (every RPDO that came is counted, however late robot_sim read it): an expiry is
-        the master's silence, recorded with how much of that gap robot_sim itself was stalled for.
-
-        Nor is a gap the firmware could not have filled: time the host's hypervisor took from
-        this machine during it, or time robot_sim's own loop did not run in it, whichever is
-        more. The drive faults when the gap less that time passes its watchdog time. On a robot
-        the firmware has its own computer; on this bench it shares vCPUs that the host sometimes
-        takes for most of a second, freezing a firmware that did nothing wrong, and the kernel's
-        steal counter lags the resume (a soak's two lost runs read 0 s of steal for gaps the
-        bench's monitor saw 0.89 s stolen in). When robot_sim itself did not run, the frames that
-        came meanwhile are still counted by arrival; a gap left in them then is the machine
-        stopping both, or a firmware that failed while robot_sim was stopped, which is judged
-        on the time since. Every gap forgiven so is counted and listed in robot_sim.json."""
-        self.steal.sample(now)
-        wall_now = now + self._mono_to_wall  # the records' wall time, as the stall records have it
-        for rid, bus in self.buses.items():
-            for d in bus.drives:
-                gap = d.watchdog_gap(now)
-                if gap is None:
-                    continue
-                stolen = self.steal.stolen(now - gap, now)
-                own = self.health.stalled_during(wall_now - gap, wall_now)
-                if gap - max(stolen, own) <= d.watchdog_s:
-                    key = (rid, d.node_id, d.last_rpdo_s)
-                    if key not in self._forgiven:  # once per gap
-                        self._forgiven.add(key)
-                        self.health.forgiven_total += 1
-                        self.health.forgiven.append(
-                            {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": wall_now,
-                             "gap_s": round(gap, 4), "robot_sim_stalled_s": round(own, 4), "host_stolen_s": round(stolen, 4)}
-                        )  # fmt: skip
-                        if len(self._forgiven) > 64:
-                            self._forgiven.clear()
-                    continue
-                d.fault(EMCY_RPDO_TIMEOUT)
-                self.health.watchdog.append(
-                    {"robot": rid, "node": d.node_id, "t_s": round(k * self.opt.dt_s, 6), "wall_s": wall_now,
-                     "gap_s": round(gap, 4), "robot_sim_stalled_s": round(own, 4), "host_stolen_s": round(stolen, 4)}
-                )  # fmt: skip
-                if rid not in self.faults:
-                    self.faults[rid] = (
-                        f"RPDO watchdog on node {d.node_id} at t = {k * self.opt.dt_s:.2f} s (no RPDO for {gap:.3f} s)"
-                    )
+        by then (every RPDO that came is counted, however late robot_sim read it): an expiry the
+        machine did not make faults the drive (robot_sim.watchdog_judge)."""
+        drives = ((rid, d) for rid, bus in self.buses.items() for d in bus.drives)
+        for rid, why in self.watchdogs.judge(k * self.opt.dt_s, now, self._mono_to_wall, drives).items():
+            self.faults.setdefault(rid, why)
 
     def stop(self) -> None:
         self._stop.set()
