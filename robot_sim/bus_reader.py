@@ -21,19 +21,30 @@ import canopen
 
 log = logging.getLogger(__name__)
 POLL_S = 0.1  # how often a stop request is noticed while every bus is quiet
+LATE_S = 0.005  # a wake-up this late is a stall of the reader (robot_sim.loop_health.STALL_S)
 
 
 class BusReader:
     """``on_idle()`` (optional) is called after every wake-up and at least every POLL_S; it
     returns the monotonic time it wants to be called again by (robot_sim's realtime heartbeats
-    before the world's clock starts and after it ends)."""
+    before the world's clock starts and after it ends). ``on_late(due, late_s)`` (optional) is
+    told each time that call came more than LATE_S after the time it asked for: the thread was
+    not run (a starved machine at start-up), and every drive's heartbeat waited with it."""
 
-    def __init__(self, networks: list[canopen.Network], on_idle: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self,
+        networks: list[canopen.Network],
+        on_idle: Callable[[], float] | None = None,
+        on_late: Callable[[float, float], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self._by_fd: dict[int, tuple[can.BusABC, canopen.Network]] = {}
         for net in networks:
             assert net.bus is not None, "each network needs its bus (canopen.Network(bus))"
             self._by_fd[net.bus.fileno()] = (net.bus, net)
         self._on_idle = on_idle
+        self._on_late = on_late
+        self._clock = clock
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="CAN reader (all buses)", daemon=True)
 
@@ -42,7 +53,8 @@ class BusReader:
 
     def _run(self) -> None:
         fds = list(self._by_fd)
-        wait = POLL_S
+        wait = 0.0 if self._on_idle is not None else POLL_S  # on_idle at once: a heartbeat may be due
+        due = self._clock() + wait
         while not self._stop.is_set():
             try:
                 ready, _, _ = select.select(fds, [], [], wait)
@@ -51,8 +63,15 @@ class BusReader:
             for fd in ready:
                 bus, net = self._by_fd[fd]
                 self.read_all(bus, net)
-            if self._on_idle is not None:
-                wait = min(POLL_S, max(0.0, self._on_idle() - time.monotonic()))
+            if self._on_idle is None:
+                continue
+            now = self._clock()
+            if self._on_late is not None and now - due > LATE_S:
+                self._on_late(due, now - due)
+            want = self._on_idle()
+            now = self._clock()  # after the heartbeats it sent: the wait starts here
+            wait = min(POLL_S, max(0.0, want - now))
+            due = now + wait
 
     @staticmethod
     def read_all(bus: can.BusABC, net: canopen.Network, limit: int | None = None) -> int:

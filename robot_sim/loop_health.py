@@ -123,6 +123,21 @@ class LoopHealth:
             self._last_write = now
             self.write()
 
+    def reader_late(self, due_wall_s: float, late_s: float) -> None:
+        """The bus reader thread, which sends every drive's heartbeat before the world's clock
+        starts, woke ``late_s`` after ``due_wall_s``: a stall like a world tick's, in the same
+        records (the attribution of a drive's silence at start-up looks here). Called from that
+        thread, which is stopped before the world loop starts."""
+        self.stalls_total += 1
+        ms = round(1e3 * late_s, 3)
+        rec: dict[str, Any] = {"wall_s": due_wall_s, "tick": None, "late_ms": ms, "unrun_ms": ms, "in": "bus reader"}
+        (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)
+        self._unrun.append((due_wall_s, due_wall_s + late_s))
+        now = time.monotonic()
+        if self.path is not None and now - self._last_write >= WRITE_EVERY_S:
+            self._last_write = now
+            self.write()
+
     def stalled_during(self, start_wall_s: float, end_wall_s: float) -> float:
         """How much of [start, end] robot_sim's loop did not run at all (its latest LAST stalls)."""
         return sum(max(0.0, min(b, end_wall_s) - max(a, start_wall_s)) for a, b in self._unrun)

@@ -132,7 +132,7 @@ class SimServer:
                 w.robot_id, w.hil_host, w.hil_port, opt.pose_noise_m, opt.heading_noise_rad, opt.seed
             )
         beats = self._beat_realtime if opt.clock == "realtime" else None  # lockstep: on the sim clock (_answer)
-        self.reader = BusReader([b.network for b in self.buses.values()], on_idle=beats)
+        self.reader = BusReader([b.network for b in self.buses.values()], beats, self._reader_late if beats else None)
         self.reader.start()
 
     # -- lockstep hooks (the CAN reader thread, robot_sim.bus_reader) ------------------------
@@ -367,6 +367,9 @@ class SimServer:
             self.health.frames_read += n
         self._beat_realtime(now)
         return now
+
+    def _reader_late(self, due: float, late_s: float) -> None:
+        self.health.reader_late(due + self._mono_to_wall, late_s)
 
     def _beat_realtime(self, now: float | None = None) -> float:
         """Realtime heartbeats on the wall clock; returns when the next one is due."""

@@ -30,6 +30,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from robot_sim import cia402
 from robot_sim.loop_health import LoopHealth, StealClock
 
 SETTLE_S = 0.1  # RPDOs back this long: the frozen vCPU has run (and booked its steal) for ten ticks
@@ -43,6 +44,7 @@ class Watched(Protocol):
     node_id: int
     last_rpdo_s: float
     hold: bool
+    state: int  # robot_sim.cia402's
 
     def watchdog_gap(self, now_s: float | None = None) -> float | None: ...
 
@@ -98,6 +100,8 @@ class WatchdogJudge:
             return None
         del self._held[(rid, d.node_id)]
         d.hold = False
+        if d.state == cia402.FAULT:
+            return None  # faulted meanwhile for another reason (a planned fault, its firmware gone)
         end = now if held.resumed_at is None else held.resumed_at
         self.steal.sample(now, force=True)
         if self._explained(rid, d, held.gap_start, end, waited):

@@ -17,6 +17,19 @@ def test_a_drive_silent_while_robot_sims_loop_was_stalled_is_the_emulators() -> 
     assert 0.25 < got["robot_sim_stalled_s"] <= 0.36
 
 
+def test_a_drive_silent_at_start_up_while_robot_sims_bus_reader_was_not_run_is_the_emulators() -> None:
+    """Before the world's clock starts the heartbeats come from robot_sim's bus reader thread;
+    its late wake-ups are stall records of robot_sim's (robot_sim.loop_health.reader_late), as
+    robot_sim.json keeps them, built here by LoopHealth itself."""
+    from robot_sim.loop_health import LoopHealth
+
+    h = LoopHealth(None)
+    h.reader_late(200.0, 0.42)  # 16 firmwares above it took both cores for 0.42 s
+    why = "right drive silent: no heartbeat for 0.38 s"
+    got = fault_cause(why, 200.41, [], [], None, h.summary()["stalls"])
+    assert got["cause"].startswith("emulator") and 0.3 < got["robot_sim_stalled_s"] <= 0.38
+
+
 def test_a_drive_silent_while_robot_sim_ran_is_the_drives() -> None:
     why = "left drive silent: no heartbeat for 0.36 s"
     got = fault_cause(why, 500.0, [], [], None, SIM_STALLS)  # robot_sim's stall was a minute later

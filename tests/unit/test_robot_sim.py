@@ -90,3 +90,33 @@ def test_robot_sims_own_stall_is_the_time_its_loop_did_not_run() -> None:
     assert abs(h.stalled_during(t0, t0 + 2.0) - 0.5) < 1e-6
     assert abs(h.stalled_during(t0 + 0.26, t0 + 0.36) - 0.1) < 1e-6  # a window inside it
     assert h.stalled_during(t0 + 0.52, t0 + 2.0) == 0.0  # catching up, it ran
+
+
+def test_a_late_wake_of_the_bus_reader_is_a_stall_the_drives_silence_is_judged_by() -> None:
+    """Before the world's clock starts, robot_sim's bus reader thread sends every drive's
+    heartbeat. A machine that does not run it (16 firmwares starving robot_sim at start-up) is
+    a stall of robot_sim's, in the same records the attribution of a drive's silence reads: not
+    the drives' own silence. The reader's clock is scripted here; nothing sleeps."""
+    from robot_sim.bus_reader import BusReader
+    from robot_sim.loop_health import LoopHealth
+
+    # clock reads: start; then per wake-up, the check and the wait's start after on_idle
+    script = iter([100.0, 100.001, 100.001, 100.302, 100.302, 100.303, 100.303])
+    late: list[tuple[float, float]] = []
+    calls = 0
+
+    def on_idle() -> float:
+        nonlocal calls
+        calls += 1
+        if calls == 3:
+            reader._stop.set()
+        return 0.0  # a heartbeat due at once: no real wait
+
+    reader = BusReader([], on_idle, lambda due, s: late.append((due, s)), clock=lambda: next(script))
+    reader._run()  # in this thread: three wake-ups
+    assert len(late) == 1 and late[0][0] == 100.001 and abs(late[0][1] - 0.301) < 1e-9, late
+    h = LoopHealth(None)
+    h.reader_late(1_000.0, 0.301)
+    rec = h.summary()["stalls"][-1]
+    assert rec["in"] == "bus reader" and rec["late_ms"] == 301.0 and h.summary()["stalls_total"] == 1
+    assert abs(h.stalled_during(999.0, 1_001.0) - 0.301) < 1e-9

@@ -26,6 +26,7 @@ class _Drive:
         self.node_id = node_id
         self.last_rpdo_s = 0.0
         self.hold = False
+        self.state = cia402.OPERATION_ENABLED
         self.faulted: list[int] = []
 
     def watchdog_gap(self, now_s: float | None = None) -> float | None:
@@ -39,6 +40,7 @@ class _Drive:
 
     def fault(self, code: int) -> None:
         self.faulted.append(code)
+        self.state = cia402.FAULT
 
 
 class _Steal:
@@ -107,6 +109,17 @@ def test_a_master_that_never_comes_back_faults_its_drive_after_the_verdicts_limi
     assert d.faulted == [EMCY_RPDO_TIMEOUT] and len(when) == 1
     assert abs(when[0] - (1.0 + WATCHDOG_S + VERDICT_MAX_S)) <= 2 * DT
     assert health.watchdog[0]["gap_s"] > VERDICT_MAX_S
+
+
+def test_a_drive_that_faulted_for_another_reason_while_held_gets_no_second_emcy() -> None:
+    judge, _, health = _judge()
+    d = _Drive(1)
+    _run(judge, d, 0.0, 1.0, rpdo_from=0.0)
+    _run(judge, d, 1.0, 1.2)
+    assert d.hold
+    d.fault(0x2310)  # the bench's planned drive fault, or its firmware gone
+    _run(judge, d, 1.2, 1.2 + VERDICT_MAX_S)
+    assert d.faulted == [0x2310] and not d.hold and health.watchdog == []
 
 
 def test_steal_already_booked_forgives_at_once_without_holding() -> None:
