@@ -139,7 +139,7 @@ def soak(
         "failure": res.failure,
         "exit_code": res.exit_code,
         "samples": sampler.samples,
-        "verdicts": verdicts(sampler.samples),
+        "verdicts": verdicts(sampler.samples, sc.duration_s),
         "report": {k: res.report.get(k) for k in ("resources", "host", "robot_sim") if k in res.report},
     }
     (out / "soak.json").write_text(json.dumps(doc, indent=1))
@@ -149,15 +149,20 @@ def soak(
     return doc
 
 
-def verdicts(samples: list[dict[str, Any]]) -> dict[str, Any]:
+def verdicts(samples: list[dict[str, Any]], duration_s: float | None = None) -> dict[str, Any]:
     """Flat lines: each process's RSS at the end against its value at REFERENCE_S (or the first
-    sample of a shorter soak); each firmware's checkpoint cost in its last window against its first."""
+    sample of a shorter soak); each firmware's checkpoint cost in its last window against its first.
+    The end for memory is the last sample taken while the world ran (sim time short of
+    ``duration_s``): a sample at the world's last tick meets robot_sim turning its hour of journal
+    into truth.npz (15 MiB of arrays, freed with it), the run's wrap-up, not its uptime."""
     if not samples:
         return {}
     ref = next((s for s in samples if s["uptime_s"] >= REFERENCE_S), samples[0])
     end = samples[-1]
+    running = [s for s in samples if duration_s is not None and s.get("sim_t_s") is not None and s["sim_t_s"] < duration_s - 1e-6]
+    mem_end = running[-1] if running and running[-1]["uptime_s"] > ref["uptime_s"] else end
     rss: dict[str, Any] = {}
-    for name, p in end["processes"].items():
+    for name, p in mem_end["processes"].items():
         key = "anon_mib" if p.get("anon_mib") is not None else "rss_mib"  # older soak.json: VmRSS only
         a, b = (ref["processes"].get(name) or {}).get(key), p.get(key)
         if a is not None and b is not None:
@@ -189,6 +194,7 @@ def verdicts(samples: list[dict[str, Any]]) -> dict[str, Any]:
         }
     return {
         "reference_uptime_s": ref["uptime_s"],
+        "end_uptime_s": mem_end["uptime_s"],
         "rss": rss,
         "checkpoint": ckpt,
         "loops": loops,

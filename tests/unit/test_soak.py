@@ -16,6 +16,7 @@ def _sample(minute: float, anon: float, rss: float, ckpt_s: float) -> dict:
     win = {"ticks": 6000, "overruns": 0, "checkpoint_p99_s": ckpt_s, "period_error_p99_s": 1e-4}
     return {
         "uptime_s": 60.0 * minute,
+        "sim_t_s": 60.0 * minute,
         "processes": {"robot_sim": {"rss_mib": rss, "anon_mib": anon, "cpu_pct": 12.0}},
         "loops": {"1": {"ticks": int(6000 * minute), "overruns": 1, "fault": None, "window": win}},
         "robot_sim": {},
@@ -30,6 +31,19 @@ def test_memory_is_judged_by_what_a_leak_grows_against_the_fifth_minute() -> Non
     assert v["loops"]["1"] == {"ticks": 360000, "overruns": 1, "overrun_pct": 0.0003, "fault": None}
     leaking = samples[:-1] + [_sample(60, 66.0, 97.0, 0.0006)]
     assert not soak.verdicts(leaking)["rss_flat"]
+
+
+def test_memory_at_the_worlds_last_tick_is_the_wrap_up_not_the_uptime() -> None:
+    """The hour's last sample falls on the world's last tick, while robot_sim turns its journal
+    into truth.npz (RssAnon 30.1 -> 45.6 MiB in a soak of d6df2d7): judged by the last sample of
+    the running world. A leak that was there before the end still shows."""
+    samples = [_sample(m, 30.1, 56.5, 0.0006) for m in range(1, 60)] + [_sample(60, 45.6, 154.4, 0.0006)]
+    v = soak.verdicts(samples, 3600.0)
+    assert v["rss_flat"] and v["end_uptime_s"] == 59 * 60.0 and v["rss"]["robot_sim"]["end_mib"] == 30.1
+    assert v["loops"]["1"]["ticks"] == 360000  # the loops' figures are still the last sample's
+    assert not soak.verdicts(samples)["rss_flat"]  # without the duration: the very last sample
+    leaking = [_sample(m, 30.1 + 0.2 * m, 56.5, 0.0006) for m in range(1, 60)] + [_sample(60, 45.6, 154.4, 0.0006)]
+    assert not soak.verdicts(leaking, 3600.0)["rss_flat"]
 
 
 def test_a_checkpoint_that_grows_with_uptime_is_not_flat() -> None:
