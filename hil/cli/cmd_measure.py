@@ -253,7 +253,8 @@ def _soak_long(sc: scenario.Scenario, name: str, dest: Path, every_s: float, opt
     out.print(t)
     for rid, c in (v.get("checkpoint") or {}).items():
         out.print(
-            f"robot {rid}: checkpoint p99 {c['first_p99_ms']:.2f} ms in the first window, {c['last_p99_ms']:.2f} ms in the last"
+            f"robot {rid}: checkpoint p99 {c['reference_p99_ms']:.2f} ms at minute {v['reference_uptime_s'] / 60:.0f}, "
+            f"{c['last_p99_ms']:.2f} ms in the last window ({'flat' if c['flat'] else 'NOT flat'})"
         )
     if doc["failure"]:
         err.print(f"[bold red]run failed:[/] {doc['failure']}")

@@ -27,7 +27,7 @@ from hil.scenario.schema import Scenario
 
 RSS_FLAT_MIB = 5.0  # the end may differ from the reference sample by at most this
 REFERENCE_S = 300.0  # the reference sample: at five minutes (start-up and first allocations over)
-CHECKPOINT_FLAT = 2.0  # the last window's checkpoint p99 at most this many times the first's
+CHECKPOINT_FLAT = 2.0  # the last window's checkpoint p99 at most this many times the reference's
 OVERRUN_PCT_MAX = 0.1
 PERIOD_P99_MAX_S = 0.001
 
@@ -151,7 +151,8 @@ def soak(
 
 def verdicts(samples: list[dict[str, Any]], duration_s: float | None = None) -> dict[str, Any]:
     """Flat lines: each process's RSS at the end against its value at REFERENCE_S (or the first
-    sample of a shorter soak); each firmware's checkpoint cost in its last window against its first.
+    sample of a shorter soak); each firmware's checkpoint cost in its last window against its
+    window at that same reference.
     The end for memory is the last sample taken while the world ran (sim time short of
     ``duration_s``): a sample at the world's last tick meets robot_sim turning its hour of journal
     into truth.npz (15 MiB of arrays, freed with it), the run's wrap-up, not its uptime."""
@@ -174,12 +175,16 @@ def verdicts(samples: list[dict[str, Any]], duration_s: float | None = None) -> 
             }
     ckpt: dict[str, Any] = {}
     for rid in end["loops"]:
-        wins = [s["loops"][rid]["window"] for s in samples if (s["loops"].get(rid) or {}).get("window")]
+        # (uptime, window) of each sample; the reference is the window at the memory's reference
+        # sample, past the first minutes' start-up (the first window is listed, not judged by)
+        wins = [(s["uptime_s"], s["loops"][rid]["window"]) for s in samples if (s["loops"].get(rid) or {}).get("window")]
         if len(wins) >= 2:
-            a, b = wins[0].get("checkpoint_p99_s"), wins[-1].get("checkpoint_p99_s")
+            ref_win = next((w for t, w in wins if t >= ref["uptime_s"]), wins[0][1])
+            first, a, b = (w.get("checkpoint_p99_s") for w in (wins[0][1], ref_win, wins[-1][1]))
             if a and b:
                 ckpt[rid] = {
-                    "first_p99_ms": round(1e3 * a, 3),
+                    "first_p99_ms": None if not first else round(1e3 * first, 3),
+                    "reference_p99_ms": round(1e3 * a, 3),
                     "last_p99_ms": round(1e3 * b, 3),
                     "flat": b <= CHECKPOINT_FLAT * a,
                 }

@@ -49,8 +49,20 @@ def test_memory_at_the_worlds_last_tick_is_the_wrap_up_not_the_uptime() -> None:
 def test_a_checkpoint_that_grows_with_uptime_is_not_flat() -> None:
     samples = [_sample(m, 60.0, 91.0, 0.0006 * (1 + m / 10)) for m in range(1, 61)]
     v = soak.verdicts(samples)
-    assert v["checkpoint"]["1"]["first_p99_ms"] == 0.66 and not v["checkpoint_flat"]
+    assert v["checkpoint"]["1"]["reference_p99_ms"] == 0.9 and not v["checkpoint_flat"]  # at minute 5
     assert soak.verdicts([_sample(m, 60.0, 91.0, 0.0006) for m in range(1, 61)])["checkpoint_flat"]
+
+
+def test_the_checkpoint_is_judged_against_minute_five_not_the_first_minutes_start_up() -> None:
+    """As today's hour drew it: the first window's checkpoint cheaper than any after (0.71 ms,
+    then ~1.0-1.5 ms for the rest of the hour). A checkpoint that grows with uptime still fails."""
+    samples = [_sample(m, 30.1, 56.5, 0.00071 if m == 1 else 0.00100) for m in range(1, 60)]
+    samples.append(_sample(60, 30.1, 56.5, 0.00146))
+    v = soak.verdicts(samples, 3600.0)
+    c = v["checkpoint"]["1"]
+    assert c["first_p99_ms"] == 0.71 and c["reference_p99_ms"] == 1.0 and c["last_p99_ms"] == 1.46 and v["checkpoint_flat"]
+    growing = [_sample(m, 30.1, 56.5, 0.0005 * (1 + m / 5)) for m in range(1, 61)]
+    assert not soak.verdicts(growing, 3600.0)["checkpoint_flat"]
 
 
 def test_fleet_soak_refuses_bad_input_before_anything_runs(fleet: FleetRun) -> None:
