@@ -42,6 +42,10 @@ def router_config(listen: list[str], connect: list[str]) -> zenoh.Config:
     c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     c.insert_json5("transport/link/tx/keep_alive", "4")
     c.insert_json5("adminspace/enabled", "false")
+    # zenoh's shared-memory transport is on by default: each session then makes a segment in
+    # /dev/shm that outlives its process until the next zenoh session on the machine sweeps it.
+    # A state is 88 bytes, far below its 3 kB threshold; nothing here would travel by it.
+    c.insert_json5("transport/shared_memory/enabled", "false")
     return c
 
 
