@@ -117,7 +117,13 @@ class LoopHealth:
                 self._unrun.append((began - unrun, began))
             if stamps and stamps[0]:
                 rec["prev_tick_ms"] = {n: round(1e3 * (stamps[i + 1] - stamps[i]), 3) for i, n in enumerate(PHASES)}
-            (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)
+            self._keep_stall(rec)
+        self._write_if_due()
+
+    def _keep_stall(self, rec: dict[str, Any]) -> None:
+        (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)
+
+    def _write_if_due(self) -> None:
         now = time.monotonic()
         if self.path is not None and now - self._last_write >= WRITE_EVERY_S:
             self._last_write = now
@@ -130,13 +136,9 @@ class LoopHealth:
         thread, which is stopped before the world loop starts."""
         self.stalls_total += 1
         ms = round(1e3 * late_s, 3)
-        rec: dict[str, Any] = {"wall_s": due_wall_s, "tick": None, "late_ms": ms, "unrun_ms": ms, "in": "bus reader"}
-        (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)
+        self._keep_stall({"wall_s": due_wall_s, "tick": None, "late_ms": ms, "unrun_ms": ms, "in": "bus reader"})
         self._unrun.append((due_wall_s, due_wall_s + late_s))
-        now = time.monotonic()
-        if self.path is not None and now - self._last_write >= WRITE_EVERY_S:
-            self._last_write = now
-            self.write()
+        self._write_if_due()
 
     def stalled_during(self, start_wall_s: float, end_wall_s: float) -> float:
         """How much of [start, end] robot_sim's loop did not run at all (its latest LAST stalls)."""

@@ -61,26 +61,33 @@ def prefer_one_runtime() -> None:
     os.environ.setdefault("ZENOH_RUNTIME", ONE_RUNTIME)
 
 
+def base_config(mode: str, listen: Sequence[str], connect: Sequence[str], lease_ms: int) -> zenoh.Config:
+    """What every session and router of the project overrides in zenoh's defaults: its endpoints
+    only (no multicast scouting, no listening on every interface), its lease, no admin space, and
+    no shared-memory transport (on by default, each session then leaves a segment in /dev/shm
+    until the next zenoh process on the machine sweeps it; a state is 88 bytes, far below its
+    3 kB threshold, so nothing here would travel by it)."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("transport/link/tx/lease", str(lease_ms))
+    c.insert_json5("transport/link/tx/keep_alive", "4")
+    c.insert_json5("adminspace/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", "false")
+    return c
+
+
 def loopback_config(listen: Sequence[str], connect: Sequence[str], mode: str = "peer", lease_ms: int = LEASE_MS) -> zenoh.Config:
     """A zenoh config that never leaves the given endpoints: no multicast scouting, no default
     listen on all interfaces. ``client``: talk only to the router(s) in ``connect`` (a host of
     several robots, or a real fleet with a router per robot computer)."""
     if mode not in MODES:
         raise ValueError(f"zenoh mode {mode!r}: one of {', '.join(MODES)}")
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
+    c = base_config(mode, listen, connect, lease_ms)
     if mode == "peer":
         c.insert_json5("scouting/gossip/enabled", "true")
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("transport/link/tx/lease", str(lease_ms))
-    c.insert_json5("transport/link/tx/keep_alive", "4")
-    c.insert_json5("adminspace/enabled", "false")
-    # zenoh's shared-memory transport is on by default: each session then makes a segment in
-    # /dev/shm that outlives its process until the next zenoh session on the machine sweeps it.
-    # A state is 88 bytes, far below its 3 kB threshold; nothing here would travel by it.
-    c.insert_json5("transport/shared_memory/enabled", "false")
     return c
 
 

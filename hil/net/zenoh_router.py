@@ -22,6 +22,7 @@ import threading
 
 import zenoh
 
+from firmware.io.neighbours import base_config
 from firmware.io.zenoh_security import TlsFiles, access_control, apply_access_control, apply_tls, robot_name
 
 LEASE_MS = 1000  # as the firmware's sessions: a router cut off is declared gone after this
@@ -29,23 +30,12 @@ RETRY_MS = 250  # how often a router retries a lost connection to another
 
 
 def router_config(listen: list[str], connect: list[str]) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"router"')
-    c.insert_json5("scouting/multicast/enabled", "false")  # never look beyond the given endpoints
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    c.insert_json5("connect/endpoints", json.dumps(connect))
+    c = base_config("router", listen, connect, LEASE_MS)  # never looks beyond the given endpoints
     c.insert_json5("connect/timeout_ms", "-1")  # the other routers may start later: keep trying
     c.insert_json5("connect/exit_on_failure", "false")
     c.insert_json5(
         "connect/retry", json.dumps({"period_init_ms": RETRY_MS, "period_max_ms": RETRY_MS, "period_increase_factor": 1})
     )
-    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
-    c.insert_json5("transport/link/tx/keep_alive", "4")
-    c.insert_json5("adminspace/enabled", "false")
-    # zenoh's shared-memory transport is on by default: each session then makes a segment in
-    # /dev/shm that outlives its process until the next zenoh session on the machine sweeps it.
-    # A state is 88 bytes, far below its 3 kB threshold; nothing here would travel by it.
-    c.insert_json5("transport/shared_memory/enabled", "false")
     return c
 
 
