@@ -97,12 +97,15 @@ class LoopHealth:
         self.frames_read = 0  # realtime: frames read off the buses by the world loop
         self._last_write = time.monotonic()
 
-    def tick(self, k: int, late_s: float, wall_s: float, stamps: list[float] | None = None, unrun_s: float | None = None) -> None:
+    def tick(
+        self, k: int, late_s: float, wall_s: float, stamps: list[float] | None = None,
+        unrun_s: float | None = None, to_wall: float | None = None,
+    ) -> None:  # fmt: skip
         """World tick k began late_s after its deadline (wall_s: the deadline on the wall clock);
-        ``stamps``: the tick before's start and the end of each of its PHASES (monotonic);
-        ``unrun_s``: how long before this tick's start the loop had not run at all (from the later
-        of the deadline and the tick before's end; late_s if not given). After a stall the late
-        ticks run back to back: late, but running."""
+        ``stamps``: the tick before's start and the end of each of its PHASES (monotonic; plus
+        ``to_wall`` on the wall clock); ``unrun_s``: how long before this tick's start the loop
+        had not run at all (from the later of the deadline and the tick before's end; late_s if
+        not given). After a stall the late ticks run back to back: late, but running."""
         self.ticks += 1
         late = max(0.0, late_s)
         self._late.record_value(min(int(late * 1e6), 3_600_000_000))
@@ -111,14 +114,30 @@ class LoopHealth:
             self.stalls_total += 1
             unrun = late if unrun_s is None else min(late, max(0.0, unrun_s))
             rec: dict[str, Any] = {"wall_s": wall_s, "tick": k, "late_ms": round(1e3 * late, 3)}
-            rec["unrun_ms"] = round(1e3 * unrun, 3)
             if unrun > STALL_S:
                 began = wall_s + late
                 self._unrun.append((began - unrun, began))
             if stamps and stamps[0]:
                 rec["prev_tick_ms"] = {n: round(1e3 * (stamps[i + 1] - stamps[i]), 3) for i, n in enumerate(PHASES)}
+                unrun += self._long_phases(stamps, to_wall)
+            rec["unrun_ms"] = round(1e3 * unrun, 3)
             self._keep_stall(rec)
         self._write_if_due()
+
+    def _long_phases(self, stamps: list[float], to_wall: float | None) -> float:
+        """The tick before's phases longer than a stall, kept as time not run; their sum. A machine
+        frozen in the middle of a tick (SIGSTOP, a host that took both vCPUs) leaves no gap
+        before the next tick's start, only one phase that took the whole freeze: the phases are
+        a few hundred microseconds of work each, so one that took a stall's length is the loop
+        stopped inside it, not working."""
+        if to_wall is None:
+            return 0.0
+        total = 0.0
+        for a, b in zip(stamps, stamps[1:]):
+            if b - a > STALL_S:
+                self._unrun.append((a + to_wall, b + to_wall))
+                total += b - a
+        return total
 
     def _keep_stall(self, rec: dict[str, Any]) -> None:
         (self.first_stalls.append if len(self.first_stalls) < FIRST else self.last_stalls.append)(rec)

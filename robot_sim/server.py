@@ -315,7 +315,7 @@ class SimServer:
                 now = clock()
                 # not run since the later of its deadline and the tick before's end (stamps[-1])
                 unrun = now - max(deadline, stamps[-1]) if stamps[0] else now - deadline
-                self.health.tick(k, now - deadline, wall0 + (deadline - start), stamps, unrun)
+                self.health.tick(k, now - deadline, wall0 + (deadline - start), stamps, unrun, self._mono_to_wall)
                 stamps[0] = now
                 read_at = self._serve_buses(now)
                 stamps[1] = clock()

@@ -92,6 +92,31 @@ def test_robot_sims_own_stall_is_the_time_its_loop_did_not_run() -> None:
     assert h.stalled_during(t0 + 0.52, t0 + 2.0) == 0.0  # catching up, it ran
 
 
+def test_a_freeze_inside_a_tick_is_time_robot_sims_loop_did_not_run() -> None:
+    """The machine frozen in the middle of a world tick (its bus phase here, 0.6 s): the next tick
+    starts right after that tick's end, so no time before it went unrun, yet the loop did not run
+    for the 0.6 s its phase took. A CI run whose freeze fell there faulted two robots for a gap
+    robot_sim had not been running to see."""
+    from robot_sim.loop_health import PHASES, LoopHealth
+
+    h = LoopHealth(None)
+    to_wall = 995.0  # monotonic 5 is wall 1000 here
+    h.tick(0, 0.0, to_wall + 5.0)
+    start = 5.0  # tick 0's start (on time), then its phases: the first one frozen
+    stamps = [start, start + 0.6, *(start + 0.6 + 1e-4 * i for i in range(1, len(PHASES)))]
+    now = stamps[-1] + 1e-5  # tick 1, deadline 5.01, starts as soon as tick 0 ended
+    args = (1, now - 5.01, to_wall + 5.01, stamps, now - max(5.01, stamps[-1]))
+    h.tick(*args, to_wall)
+    assert abs(h.stalled_during(1_000.0, 1_001.0) - 0.6) < 1e-9
+    assert h.stalled_during(1_000.6001, 1_001.0) == 0.0  # the phases after it ran
+    rec = h.summary()["stalls"][-1]
+    assert rec["prev_tick_ms"]["serve_buses"] == 600.0 and abs(rec["unrun_ms"] - 600.0) < 0.01, rec
+    # without the clock's offset the phases cannot be placed, and nothing is counted twice
+    h2 = LoopHealth(None)
+    h2.tick(*args)
+    assert h2.stalled_during(1_000.0, 1_001.0) == 0.0
+
+
 def test_a_late_wake_of_the_bus_reader_is_a_stall_the_drives_silence_is_judged_by() -> None:
     """Before the world's clock starts, robot_sim's bus reader thread sends every drive's
     heartbeat. A machine that does not run it (16 firmwares starving robot_sim at start-up) is
