@@ -86,5 +86,7 @@ def recording_line(rec: dict[str, Any] | None) -> str:
         return "recording: none"
     n = sum(rec["messages"].values())
     err = f", [bold red]error: {rec['error']}[/]" if rec.get("error") else ""
-    return (f"recording: {rec['path']}, {n} messages, {rec['bytes'] / 1e6:.1f} MB, "
+    more = len(rec.get("parts", ())) - 1
+    path = rec["path"] + (f" and {more} part{'s' if more > 1 else ''} after it" if more > 0 else "")
+    return (f"recording: {path}, {n} messages, {rec['bytes'] / 1e6:.1f} MB, "
             f"{rec['cpu_per_tick_us']:.0f} us of CPU a tick ({rec['share_of_period_pct']:.2f} % of the period){err}")  # fmt: skip

@@ -1,10 +1,12 @@
 """Reading a run.mcap back (``fleet replay``, the tests): with the ``mcap`` reader, protobuf
 messages through mcap-protobuf-support and JSON ones through a decoder of our own (``mcap``
 has none). A finished file is read through its index; one cut short by a kill is read as a
-stream, up to the last whole chunk."""
+stream, up to the last whole chunk. A recording is named by its first file (run.mcap): what is
+read of it is read from every part (hil.record.parts)."""
 
 from __future__ import annotations
 
+import heapq
 import json
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -17,6 +19,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+
+from hil.record.parts import parts
 
 
 class _JsonDecoderFactory(McapDecoderFactory):
@@ -33,7 +37,12 @@ class Msg:
 
 
 def messages(path: Path, topics: set[str] | None = None) -> Iterator[Msg]:
-    """Every message of a finished recording in log-time order."""
+    """Every message of a finished recording (all its parts) in log-time order."""
+    files = parts(path) or [path]  # a missing file: open() says so
+    yield from heapq.merge(*(_messages(p, topics) for p in files), key=lambda m: m.log_time_ns)
+
+
+def _messages(path: Path, topics: set[str] | None) -> Iterator[Msg]:
     with path.open("rb") as f:
         r = make_reader(f, decoder_factories=[ProtobufDecoderFactory(), _JsonDecoderFactory()])
         for sch, ch, m, value in r.iter_decoded_messages(topics=list(topics) if topics else None, log_time_order=True):
@@ -47,13 +56,20 @@ def metadata(path: Path) -> dict[str, dict[str, str]]:
 
 def salvage(path: Path) -> tuple[dict[str, int], int | None]:
     """A recording that may have been cut off (its writer killed): (messages per topic, last
-    log time) of everything up to the last whole chunk, read as a stream."""
-    counts, _, last = salvage_span(path)
+    log time) of everything up to the last whole chunk of its last part, read as streams."""
+    counts: dict[str, int] = {}
+    last = None
+    for p in parts(path) or [path]:
+        c, _, end = salvage_span(p)
+        for topic, n in c.items():
+            counts[topic] = counts.get(topic, 0) + n
+        last = end if last is None else max(last, end or last)
     return counts, last
 
 
 def salvage_span(path: Path) -> tuple[dict[str, int], int | None, int | None]:
-    """salvage(), and the first sample's log time (the first /tf: the run's epoch + 0)."""
+    """One file's salvage(), and its first sample's log time (the first /tf: of run.mcap, the
+    run's epoch + 0)."""
     counts: dict[str, int] = {}
     topics: dict[int, str] = {}
     last = first = None

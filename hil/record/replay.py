@@ -30,6 +30,7 @@ from hil.engine import metrics
 from hil.engine.recording import Recording  # noqa: E402
 from hil.record import mcap_read
 from hil.record.content import live_edges  # noqa: E402
+from hil.record.parts import parts  # noqa: E402
 
 
 class ReplayError(ValueError):
@@ -105,7 +106,8 @@ def _from_mcap(path: Path) -> Run:
         rec.t.append((ns - epoch) / 1e9)
         for rid in ids:
             rec.pose[rid].append(row[rid])
-    return Run(sc, rec, scans, "run.mcap")
+    n = len(parts(path))
+    return Run(sc, rec, scans, "run.mcap" if n <= 1 else f"run.mcap and the {n - 1} part(s) after it")
 
 
 def _from_csv(run_dir: Path) -> Run:

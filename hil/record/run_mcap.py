@@ -17,7 +17,8 @@ channels are this recording's contract (docs/recordings.md, docs/architecture.md
 
 Every message is stamped with the run's epoch + sim time, on log_time and in its own timestamp:
 the same lockstep run gives the same bytes. The writer is flushed twice a sim second, so a run
-killed mid-way leaves a recording readable up to its last second (``mcap``'s StreamReader)."""
+killed mid-way leaves a recording readable up to its last second (``mcap``'s StreamReader). A run
+longer than SPLIT_EVERY_S is written in parts, each a whole file (hil.record.parts: why)."""
 
 from __future__ import annotations
 
@@ -33,32 +34,24 @@ from foxglove import Channel, Context
 from foxglove.channels import FrameTransformsChannel, LaserScanChannel, LogChannel, PoseInFrameChannel, SceneUpdateChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
-    ArrowPrimitive,
-    Color,
-    CylinderPrimitive,
     FrameTransform,
     FrameTransforms,
-    LinePrimitive,
-    LinePrimitiveLineType,
     Log,
-    Point3,
     Pose,
     PoseInFrame,
     Quaternion,
-    SceneEntity,
-    SceneUpdate,
-    TextPrimitive,
     Vector3,
 )
 
 from hil.engine import metrics
 from hil.engine.recording import Recording
-from hil.record.content import PALETTE, live_edges, plan_events, run_metadata
-from hil.record.schemas import CAN_SCHEMA, FORMATION_SCHEMA, LOG_LEVEL, MAVLINK_SCHEMA, ORIGIN, UP, json_channel, stamp, yaw
+from hil.record import scene
+from hil.record.content import live_edges, plan_events, run_metadata
+from hil.record.parts import SPLIT_EVERY_S, part_path
+from hil.record.scene import WORLD
+from hil.record.schemas import CAN_SCHEMA, FORMATION_SCHEMA, LOG_LEVEL, MAVLINK_SCHEMA, json_channel, stamp, yaw
 from hil.scenario.schema import Scenario, source
 
-LABEL_PX = 18.0  # a robot's number, in screen pixels (scale invariant)
-EDGE_PX = 2.0  # a live edge of the digraph, in screen pixels
 # 2026-01-01T00:00:00Z: the epoch of lockstep and reference-engine recordings (a clock starting at
 # 0 shows 1970 in every viewer; a wall-clock start would make two identical runs differ).
 # Realtime HIL runs use the wall clock at the world's start instead.
@@ -69,15 +62,15 @@ RUN_EPOCH_NS = 1_767_225_600 * 10**9
 FLUSH_EVERY_S = 0.5
 OBSTACLES_EVERY_S = 1.0  # static, but a late live viewer must see them too
 LIVE_HOST = "127.0.0.1"  # the live view's interface unless --live-host names another
-WORLD = "world"
 
 
 def open_run(sc: Scenario, scenario_arg: str, out: Path, *, engine: str, epoch_ns: int = RUN_EPOCH_NS,
              live_port: int | None = None, live_host: str = LIVE_HOST, name: str = "run.mcap",
-             **meta: str) -> RunMcap:  # fmt: skip
-    """DIR/run.mcap for this run, the scenario's source attached."""
+             split_every_s: float | None = SPLIT_EVERY_S, **meta: str) -> RunMcap:  # fmt: skip
+    """DIR/run.mcap for this run (and its parts after it), the scenario's source attached."""
     return RunMcap(out / name, sc, epoch_ns=epoch_ns, meta=run_metadata(sc, engine, **meta),
-                   scenario_file=source(scenario_arg), live_port=live_port, live_host=live_host)  # fmt: skip
+                   scenario_file=source(scenario_arg), live_port=live_port, live_host=live_host,
+                   split_every_s=split_every_s)  # fmt: skip
 
 
 @dataclass
@@ -107,15 +100,16 @@ class RunMcap:
         scenario_file: tuple[str, bytes] | None = None,
         live_port: int | None = None,
         live_host: str = LIVE_HOST,
+        split_every_s: float | None = SPLIT_EVERY_S,
     ) -> None:
         self.sc, self.path, self.epoch_ns = sc, path, epoch_ns
         self.counts = Counts()
         self._ctx = Context()  # this run's own: nothing else logged in the process reaches the file
-        self._writer = foxglove.open_mcap(
-            path, allow_overwrite=True, context=self._ctx,
-            writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_threads=0),
-        )  # fmt: skip
-        self._writer.write_metadata("run", meta)
+        self._meta = meta
+        self._split_every_s = split_every_s
+        self._next_split_s = math.inf if split_every_s is None else split_every_s
+        self.parts = [path]
+        self._writer = self._open(path)
         # What is stamped at the run's start waits for the run's epoch (a realtime recorder learns
         # it at "go", after the file is open): one run, one epoch, in every record of the file.
         self._begun = False
@@ -160,6 +154,33 @@ class RunMcap:
             self._writer.close()
             raise RuntimeError(f"live view on {host}:{port}: {e}") from None
 
+    def _open(self, path: Path) -> Any:
+        writer = foxglove.open_mcap(
+            path, allow_overwrite=True, context=self._ctx,
+            writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_threads=0),
+        )  # fmt: skip
+        writer.write_metadata("run", self._meta)
+        return writer
+
+    def _next_part(self, t: float) -> None:
+        """Close this part (its index written, its memory freed) and go on in the next one, at sim
+        time t: the run's metadata, the scenario and the obstacles again, so that each part opens
+        on its own (a viewer given only it draws the scene from its first message)."""
+        self._writer.close()
+        path = part_path(self.path, len(self.parts))
+        self.parts.append(path)
+        self._writer = self._open(path)
+        self._writer.write_metadata("part", {"index": str(len(self.parts) - 1), "begins_s": f"{t:.6f}"})
+        self._attach_scenario(self.ns(t))
+        self._log_obstacles(self.ns(t))
+        assert self._split_every_s is not None
+        self._next_split_s = (math.floor(t / self._split_every_s + 1e-9) + 1) * self._split_every_s
+
+    def _attach_scenario(self, ns: int) -> None:
+        if self._scenario_file is not None:
+            name, data = self._scenario_file
+            self._writer.attach(log_time=ns, create_time=ns, name=name, media_type="application/toml", data=data)
+
     def set_epoch(self, epoch_ns: int) -> None:
         """The run's epoch, when it is only known after the file was opened (realtime: "go")."""
         if self._begun:
@@ -171,10 +192,7 @@ class RunMcap:
         if self._begun:
             return
         self._begun = True
-        if self._scenario_file is not None:
-            name, data = self._scenario_file
-            ns = self.epoch_ns
-            self._writer.attach(log_time=ns, create_time=ns, name=name, media_type="application/toml", data=data)
+        self._attach_scenario(self.epoch_ns)
         self.event(0.0, self._begins)
 
     @property
@@ -263,54 +281,15 @@ class RunMcap:
         self.counts.add(f"/robot{rid}/scan")
 
     def _log_obstacles(self, ns: int) -> None:
-        ents = [
-            SceneEntity(timestamp=stamp(ns), frame_id=WORLD, id=f"obstacle{k}",
-                        cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=o.center[0], y=o.center[1], z=0.25),
-                                                               orientation=yaw(0.0)),
-                                                     size=Vector3(x=2 * o.radius, y=2 * o.radius, z=0.5),
-                                                     bottom_scale=1.0, top_scale=1.0, color=Color(r=0.5, g=0.5, b=0.5, a=0.8))])
-            for k, o in enumerate(self.sc.obstacles)
-        ]  # fmt: skip
-        self._obstacles.log(SceneUpdate(entities=ents), log_time=ns)
+        self._obstacles.log(scene.obstacles(self.sc, stamp(ns)), log_time=ns)
         self.counts.add("/world/obstacles")
 
     def _log_robots(self, ns: int, t: float, poses: dict[int, tuple[float, float, float]], desired: dict[int, Any]) -> None:
         ts = stamp(ns)
-        ents = []
-        for rid in poses:
-            r = self._radius[rid]
-            gone = rid in self.gone and t >= self.gone[rid]
-            rgb = (0.4, 0.4, 0.4) if gone else PALETTE[rid % len(PALETTE)]
-            col = Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.6 if gone else 1.0)
-            # In the robot's own frame, frame-locked: a viewer moves it with /tf at the tick rate,
-            # though this entity itself is sent at the scan rate.
-            ents.append(SceneEntity(
-                timestamp=ts, frame_id=f"robot{rid}", id=f"robot{rid}", frame_locked=True,
-                cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.05), orientation=UP),
-                                             size=Vector3(x=2 * r, y=2 * r, z=0.1), bottom_scale=1.0, top_scale=1.0, color=col)],
-                arrows=[ArrowPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.12), orientation=UP), shaft_length=r,
-                                       shaft_diameter=0.04, head_length=0.12, head_diameter=0.1, color=col)],
-                # the robot's number in screen pixels, on top: a 0.8 m robot in a 100 m scene is a speck
-                texts=[TextPrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.5), orientation=UP), billboard=True,
-                                     font_size=LABEL_PX, scale_invariant=True, color=col, text=str(rid))],
-            ))  # fmt: skip
-            if rid in desired:
-                dx, dy = desired[rid]
-                ents.append(SceneEntity(
-                    timestamp=ts, frame_id=WORLD, id=f"desired{rid}",
-                    cylinders=[CylinderPrimitive(pose=Pose(position=Vector3(x=float(dx), y=float(dy), z=0.01), orientation=UP),
-                                                 size=Vector3(x=2 * r, y=2 * r, z=0.02), bottom_scale=1.0, top_scale=1.0,
-                                                 color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.25))],
-                ))  # fmt: skip
-        self._robots.log(SceneUpdate(entities=ents), log_time=ns)
+        gone = {rid for rid, at in self.gone.items() if t >= at}
+        self._robots.log(scene.robots(ts, poses, desired, self._radius, gone), log_time=ns)
         self.counts.add("/world/robots")
-        pts = []
-        for receiver, sender in live_edges(self.sc, poses, t, self.gone):
-            (xs, ys, _), (xr, yr, _) = poses[sender], poses[receiver]
-            pts += [Point3(x=xs, y=ys, z=0.2), Point3(x=xr, y=yr, z=0.2)]
-        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=ORIGIN, thickness=EDGE_PX, scale_invariant=True,
-                             points=pts, color=Color(r=0.1, g=0.6, b=0.9, a=0.8))  # fmt: skip
-        self._graph.log(SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=WORLD, id="edges", lines=[line])]), log_time=ns)
+        self._graph.log(scene.graph(ts, poses, live_edges(self.sc, poses, t, self.gone)), log_time=ns)
         self.counts.add("/world/graph")
 
     # -- wires and events ----------------------------------------------------------------------
@@ -364,8 +343,11 @@ class RunMcap:
             self.event(float(f["t_s"]), f"robot {rid} {f['fate']}{why}", f"robot{rid}", "error")
 
     def end_batch(self, t: float) -> None:
-        """The batch up to sim time t is written: flush every FLUSH_EVERY_S, tell live viewers the time."""
-        if t >= self._next_flush_s:
+        """The batch up to sim time t is written: flush every FLUSH_EVERY_S, a new part every
+        split_every_s, tell live viewers the time."""
+        if t >= self._next_split_s - 1e-9:
+            self._next_part(t)
+        elif t >= self._next_flush_s:
             self._writer.flush()
             self._next_flush_s = (math.floor(t / FLUSH_EVERY_S + 1e-9) + 1) * FLUSH_EVERY_S
         if self.server is not None:
@@ -387,7 +369,8 @@ class RunMcap:
         per_tick = self.counts.cpu_s / ticks
         return {
             "path": self.path.name,
-            "bytes": self.path.stat().st_size if self.path.exists() else 0,
+            "parts": [p.name for p in self.parts],
+            "bytes": sum(p.stat().st_size for p in self.parts if p.exists()),
             "messages": dict(sorted(self.counts.messages.items())),
             "cpu_s": self.counts.cpu_s,
             "cpu_per_tick_us": 1e6 * per_tick,

@@ -95,6 +95,7 @@ def _finish_recording(out: Path, sc: Any, scenario_arg: str, why: str) -> dict[s
     so the cut file stays readable until then."""
     from hil.record import mcap_read, run_mcap
     from hil.record.follower import HilRecorder
+    from hil.record.parts import replace_parts
 
     path = out / "run.mcap"
     if not path.exists():
@@ -103,11 +104,14 @@ def _finish_recording(out: Path, sc: Any, scenario_arg: str, why: str) -> dict[s
     _, first_ns, _ = mcap_read.salvage_span(path)
     if not lockstep and first_ns is None:
         return None  # a realtime run killed before its first flush: no epoch to stamp with
-    mc = run_mcap.open_run(sc, scenario_arg, out, engine="hil", name="run.mcap.tmp", clock="lockstep" if lockstep else "realtime")
+    tmp = out / "recording.tmp"  # its parts too (hil.record.parts), then each moved over the cut one's
+    tmp.mkdir(exist_ok=True)
+    mc = run_mcap.open_run(sc, scenario_arg, tmp, engine="hil", clock="lockstep" if lockstep else "realtime")
     follower = HilRecorder(mc, out, [r.id for r in sc.robots], lockstep, sc.dt_s)
     follower.open_sources(None if lockstep else first_ns / 1e9)
     summary = follower.stop({}, ended=why)
-    os.replace(out / "run.mcap.tmp", path)
+    summary["parts"] = [p.name for p in replace_parts(tmp / "run.mcap", path)]
+    tmp.rmdir()
     summary["path"] = path.name
     summary["rewritten_by_reaper"] = True
     return summary
