@@ -4,8 +4,11 @@
   60) each process's resident memory (VmRSS) and CPU, and each firmware's loop figures over the
   last window (firmware.runtime.stats.Window: ticks, overruns, period error and compute quantiles,
   what a statistics checkpoint cost), and robot_sim's (robot_sim.loop_health). Written to
+  ``soak.jsonl`` as they are taken (a line each: the record an interrupted soak keeps), then
   ``soak.json`` (the samples and the verdicts) and ``soak.csv``, plotted in ``soak.png``. The lines
-  must be flat: the verdicts compare the end with the fifth minute.
+  must be flat: the verdicts compare the end with the fifth minute. The bench holds no sample
+  while the fleet runs (a sample is ~30 KiB as Python objects: a day's soak would be a leak of the
+  measuring instrument's own); they are read back once the run has ended.
 - ``fleet soak SCENARIO --runs N``: the run N times back to back, each judged against the loop
   targets (overruns, period-error p99), in ``runs.json`` and a table.
 """
@@ -54,7 +57,7 @@ class Sampler:
     on_sample: Callable[[dict[str, Any]], None] | None = None
 
     def __post_init__(self) -> None:
-        self.samples: list[dict[str, Any]] = []  # one a minute: the soak's record, not the fleet's
+        self.taken = 0  # samples written to soak.jsonl (none kept here: module doc)
         self._cpu: dict[int, float] = {}
         self._last_t = 0.0
 
@@ -69,9 +72,12 @@ class Sampler:
         if now < self.next_at:
             return
         self.next_at += self.every_s
-        self.samples.append(self.sample(bench, now))
+        smp = self.sample(bench, now)
+        with (self.out / "soak.jsonl").open("a") as f:
+            f.write(json.dumps(smp) + "\n")
+        self.taken += 1
         if self.on_sample is not None:
-            self.on_sample(self.samples[-1])
+            self.on_sample(smp)
 
     def sample(self, bench: fleet_run.Bench, now: float) -> dict[str, Any]:
         span = max(now - self._last_t, 1e-9)
@@ -127,26 +133,37 @@ def soak(
     out.mkdir(parents=True, exist_ok=True)
     head = {"scenario": sc.name, "duration_s": sc.duration_s, "sample_every_s": every_s}
 
-    def sampled(smp: dict[str, Any]) -> None:
-        # what is sampled so far, on disk as it comes: an interrupted soak keeps its record
-        (out / "soak.json").write_text(json.dumps(head | {"samples": sampler.samples, "running": True}, indent=1))
-        if progress is not None:
-            progress(smp)
-
-    sampler = Sampler(every_s, out, on_sample=sampled)
+    (out / "soak.jsonl").unlink(missing_ok=True)
+    sampler = Sampler(every_s, out, on_sample=progress)
     res = fleet_run.run(sc, scenario_arg, out, "realtime", run.pop("transport", "auto"), on_progress=sampler, **run)
+    samples = read_samples(out / "soak.jsonl")
     doc = head | {
         "failure": res.failure,
         "exit_code": res.exit_code,
-        "samples": sampler.samples,
-        "verdicts": verdicts(sampler.samples, sc.duration_s),
+        "samples": samples,
+        "verdicts": verdicts(samples, sc.duration_s),
         "report": {k: res.report.get(k) for k in ("resources", "host", "robot_sim") if k in res.report},
     }
     (out / "soak.json").write_text(json.dumps(doc, indent=1))
-    write_csv(sampler.samples, out / "soak.csv")
-    if sampler.samples:
+    write_csv(samples, out / "soak.csv")
+    if samples:
         plot(doc, out / "soak.png")
     return doc
+
+
+def read_samples(path: Path) -> list[dict[str, Any]]:
+    """soak.jsonl's samples, but for a last line a kill cut short."""
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return []
+    out = []
+    for line in lines:
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            pass
+    return out
 
 
 def verdicts(samples: list[dict[str, Any]], duration_s: float | None = None) -> dict[str, Any]:

@@ -4,7 +4,9 @@ bench. A firmware's stall that coincides with stolen time or with every runnable
 the platform's; one that does not is the fleet's own load (or the firmware's own code).
 
 Memory is bounded whatever the run's length: totals, plus the samples of the run's first
-FIRST_S seconds and a ring of the last RING_S seconds, kept to line stalls up against.
+FIRST_S seconds and a ring of the last RING_S seconds, kept to line stalls up against. The ring
+is one preallocated array, 32 bytes a sample: as Sample objects an hour of them grew the bench
+by 5 MiB over a soak's hour, which is a leak to anyone watching its memory.
 """
 
 from __future__ import annotations
@@ -13,9 +15,10 @@ import bisect
 import os
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from robot_sim.loop_health import steal_s  # the emulator reads the same counter
 
@@ -44,10 +47,32 @@ class Sample:
     pressure_s: float  # PSI "some" over the interval
 
 
+class _Ring:
+    """The latest ``size`` samples in one array (a row each: wall_s, span_s, steal_s, pressure_s)."""
+
+    def __init__(self, size: int) -> None:
+        self._a = np.zeros((size, 4))
+        self._n = 0  # samples ever added; the next goes to row _n % size
+
+    def append(self, s: Sample) -> None:
+        self._a[self._n % len(self._a)] = (s.wall_s, s.span_s, s.steal_s, s.pressure_s)
+        self._n += 1
+
+    def ordered(self) -> np.ndarray:
+        size = len(self._a)
+        if self._n <= size:
+            return self._a[: self._n]
+        i = self._n % size
+        return np.concatenate((self._a[i:], self._a[:i]))
+
+    def __len__(self) -> int:
+        return min(self._n, len(self._a))
+
+
 class HostMonitor:
     def __init__(self) -> None:
         self._first: list[Sample] = []
-        self._ring: deque[Sample] = deque(maxlen=int(RING_S / SAMPLE_S))
+        self._ring = _Ring(int(RING_S / SAMPLE_S))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="host load", daemon=True)
         self._t0 = self._wall0 = 0.0
@@ -97,11 +122,14 @@ class HostMonitor:
 
     def at(self, wall_s: float) -> Sample | None:
         """The sample whose interval holds this instant, if it is still kept."""
-        for kept in (self._first, list(self._ring)):
-            walls = [s.wall_s for s in kept]
-            i = bisect.bisect_left(walls, wall_s)
-            if i < len(kept) and kept[i].wall_s - kept[i].span_s <= wall_s:
-                return kept[i]
+        walls = [s.wall_s for s in self._first]
+        i = bisect.bisect_left(walls, wall_s)
+        if i < len(self._first) and self._first[i].wall_s - self._first[i].span_s <= wall_s:
+            return self._first[i]
+        ring = self._ring.ordered()
+        i = int(np.searchsorted(ring[:, 0], wall_s, side="left"))
+        if i < len(ring) and ring[i, 0] - ring[i, 1] <= wall_s:
+            return Sample(*(float(x) for x in ring[i]))
         return None
 
     def summary(self) -> dict[str, Any]:

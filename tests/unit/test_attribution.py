@@ -64,3 +64,26 @@ def test_a_fault_while_the_hypervisor_took_the_vcpus_is_the_hosts() -> None:
     # the usual steal (a few %) leaves the verdict to the processes' own records
     assert fault_cause("left drive EMCY 0x8250", 600.01, [rec], [], _host_that_stole(599.7, 0.1))["cause"].startswith("emulator")
     assert fault_cause(why, 593.6698, [], [], _host_that_stole(593.5, 0.1), SIM_STALLS)["cause"].startswith("emulator")
+
+
+def test_the_hosts_ring_keeps_the_latest_hour_in_one_array_whatever_the_runs_length() -> None:
+    """Two hours of samples past the first five minutes: the ring holds the last hour, finds each
+    of its samples by instant (across the ring's wrap), has forgotten the first hour, and is the
+    same array it was at its first sample (an hour of Sample objects grew the bench by 5 MiB)."""
+    from hil.run import host_load
+
+    host = HostMonitor()
+    size = int(host_load.RING_S / host_load.SAMPLE_S)
+    t0 = host_load.FIRST_S + 10.0
+    host.add(Sample(wall_s=t0, span_s=0.5, steal_s=0.0, pressure_s=0.0))
+    array = host._ring._a
+    for k in range(1, 2 * size):
+        host.add(Sample(wall_s=t0 + 0.5 * k, span_s=0.5, steal_s=k * 1e-6, pressure_s=0.0))
+    assert host._ring._a is array and len(host._ring) == size
+    newest, oldest_kept = t0 + 0.5 * (2 * size - 1), t0 + 0.5 * size
+    found = host.at(newest - 0.2)
+    assert found is not None and found.wall_s == newest and abs(found.steal_s - (2 * size - 1) * 1e-6) < 1e-12
+    got = host.at(oldest_kept - 0.1)
+    assert got is not None and got.wall_s == oldest_kept
+    assert host.at(oldest_kept - 0.6) is None  # an hour and more ago: forgotten
+    assert host.worst is not None and host.worst.wall_s == newest

@@ -92,3 +92,25 @@ def test_ctrl_c_ends_the_series_of_runs_not_only_the_run(monkeypatch: pytest.Mon
     assert [p.name for p in started] == ["run1", "run2"]
     assert doc["interrupted"] and doc["passed"] == 1 and len(doc["runs"]) == 2
     assert [r["within_targets"] for r in doc["runs"]] == [True, False]
+
+
+def test_the_sampler_writes_each_sample_as_it_comes_and_keeps_none(tmp_path: Path) -> None:
+    """A day's soak must not grow the bench by its own record: each sample goes to soak.jsonl as
+    it is taken, none is held, and they are read back at the end (a kill's cut last line
+    dropped). Sampled here is this process, as a fleet's only child."""
+    import os
+    from types import SimpleNamespace
+
+    me = SimpleNamespace(name="firmware 1", proc=SimpleNamespace(pid=os.getpid()))
+    bench = SimpleNamespace(children=[me], listener=None, recorder=None, infra=[], ids=[1], sim_progress=lambda: {"t": 1.0})
+    seen: list[dict] = []
+    sampler = soak.Sampler(0.0, tmp_path, on_sample=seen.append)
+    for _ in range(4):  # the first call starts its clock, each after it samples (every 0 s)
+        sampler(bench)  # type: ignore[arg-type]
+    assert sampler.taken == 3 and not any(isinstance(v, list) and v for v in vars(sampler).values())
+    path = tmp_path / "soak.jsonl"
+    with path.open("a") as f:
+        f.write('{"uptime_s": 9')  # a kill in the middle of a line
+    back = soak.read_samples(path)
+    assert back == seen and [set(s["processes"]) for s in back] == [{"firmware 1", "bench"}] * 3
+    assert all(s["processes"]["bench"]["anon_mib"] > 0 and s["sim_t_s"] == 1.0 for s in back)
