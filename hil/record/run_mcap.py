@@ -73,6 +73,11 @@ def open_run(sc: Scenario, scenario_arg: str, out: Path, *, engine: str, epoch_n
                    split_every_s=split_every_s)  # fmt: skip
 
 
+def _next_multiple(t: float, step: float) -> float:
+    """The first multiple of step after t (t itself on a multiple counts as passed)."""
+    return (math.floor(t / step + 1e-9) + 1) * step
+
+
 @dataclass
 class Counts:
     """Messages written per channel, and the CPU the recording took (thread time)."""
@@ -174,7 +179,7 @@ class RunMcap:
         self._attach_scenario(self.ns(t))
         self._log_obstacles(self.ns(t))
         assert self._split_every_s is not None
-        self._next_split_s = (math.floor(t / self._split_every_s + 1e-9) + 1) * self._split_every_s
+        self._next_split_s = _next_multiple(t, self._split_every_s)
 
     def _attach_scenario(self, ns: int) -> None:
         if self._scenario_file is not None:
@@ -349,7 +354,7 @@ class RunMcap:
             self._next_part(t)
         elif t >= self._next_flush_s:
             self._writer.flush()
-            self._next_flush_s = (math.floor(t / FLUSH_EVERY_S + 1e-9) + 1) * FLUSH_EVERY_S
+            self._next_flush_s = _next_multiple(t, FLUSH_EVERY_S)
         if self.server is not None:
             self.server.broadcast_time(self.ns(t))
         self._last_t = max(self._last_t, t)
