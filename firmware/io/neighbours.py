@@ -23,7 +23,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -116,6 +116,7 @@ class NeighbourLink:
     fleet_ids: Sequence[int] = ()  # peers: the robots whose certificates may bring in their own keys
     routers: Sequence[str] = ()  # clients: the routers trusted to bring in every robot's keys
     in_neighbours: Sequence[int] | None = None  # whose every state this robot needs; None: everyone's
+    starts: Mapping[int, tuple[float, float]] = field(default_factory=dict)  # where the others start (x, y) [m]
     stats: LinkStats = field(default_factory=LinkStats)
 
     def __post_init__(self) -> None:
@@ -128,6 +129,13 @@ class NeighbourLink:
         known = frozenset(self.fleet_ids) if self.fleet_ids else None
         self.guard = StateGuard(max_speed_mps=self.max_speed_mps, known=known)
         self.stats.refused = self.guard.rejected
+        # No robot has moved from its start before this instant: lockstep's clock is the fleet's
+        # control time, 0 at tick 0; realtime's the wall clock, and no robot ticks before every
+        # one, this one too, is on zenoh (firmware.runtime.process.Firmware.start).
+        since = 0.0 if self.reliable else time.time()
+        for rid, (x, y) in self.starts.items():
+            if rid != self.robot_id:
+                self.guard.anchor(rid, x, y, since)
         self.now_s: float | None = None  # lockstep: the firmware's control time; None: the wall clock
         self.inbox = None if self.radio is None or self.radio.ideal else Inbox(self.radio, self.robot_id)
         self.session = zenoh.open(self._config())

@@ -14,11 +14,18 @@ Reasons:
   their stamps, plus ``slack_m`` (a pose fix's own noise).
 
 Only accepted states are compared against, so a forgery that arrives before the real state it
-copies is refused as a jump, and the real one is then accepted. A robot whose liveliness goes may
-come back as a restarted firmware, from sequence 0: its sequence is then no longer checked
-against the old one, but its position still is (a robot does not move faster because it was
-restarted). Forgetting the position too would let whichever state came first after a flood or a
-lost lease become the reference, a forged one included.
+copies is refused as a jump, and the real one is then accepted. Before a robot's first accepted
+state the reference is where it starts (``anchor``: the fleet's start positions, which every
+robot of a bench run knows, at the instant the receiver began listening). Without one, whichever
+state came first would be the reference: a forgery that beat a robot's first state to a receiver
+would be taken, and the real states refused as replays of it or jumps from it. A receiver that
+starts long after its fleet (a restarted firmware) refuses a neighbour until the reach from its
+anchor, growing at ``max_speed_mps``, covers how far that robot has gone.
+
+A robot whose liveliness goes may come back as a restarted firmware, from sequence 0: its
+sequence is then no longer checked against the old one, but its position still is (a robot does
+not move faster because it was restarted). Forgetting the position too would let whichever state
+came first after a flood or a lost lease become the reference, a forged one included.
 """
 
 from __future__ import annotations
@@ -40,6 +47,12 @@ class StateGuard:
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
     _last: dict[int, RobotState] = field(default_factory=dict)
     _restarted: set[int] = field(default_factory=set)  # may start again from any sequence number
+    _anchors: dict[int, tuple[float, float, float]] = field(default_factory=dict)  # id -> (x, y, stamp)
+
+    def anchor(self, robot_id: int, x: float, y: float, stamp_s: float) -> None:
+        """Where ``robot_id`` was at ``stamp_s`` (it starts there): the reference for its first
+        state, whose sequence number it does not know."""
+        self._anchors[robot_id] = (x, y, stamp_s)
 
     def check(self, s: RobotState, key_id: int | None, now: float) -> str | None:
         """Why ``s`` is refused (and counted), or None: accepted, and the new reference."""
@@ -62,16 +75,18 @@ class StateGuard:
             return "future"
         last = self._last.get(s.robot_id)
         if last is None:
-            return None
+            ref = self._anchors.get(s.robot_id)
+            return None if ref is None else self._jump(s, *ref)
         if s.robot_id not in self._restarted:
             if s.seq < last.seq:
                 return "seq_back"
             if s.seq == last.seq:
                 return "duplicate"
-        reach = self.max_speed_mps * max(s.stamp_s - last.stamp_s, 0.0) + self.slack_m
-        if math.hypot(s.pose.x - last.pose.x, s.pose.y - last.pose.y) > reach:
-            return "jump"
-        return None
+        return self._jump(s, last.pose.x, last.pose.y, last.stamp_s)
+
+    def _jump(self, s: RobotState, x: float, y: float, stamp_s: float) -> str | None:
+        reach = self.max_speed_mps * max(s.stamp_s - stamp_s, 0.0) + self.slack_m
+        return "jump" if math.hypot(s.pose.x - x, s.pose.y - y) > reach else None
 
     def forget(self, robot_id: int) -> None:
         """Its liveliness went: a firmware that comes back may count from 0 again."""

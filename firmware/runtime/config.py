@@ -48,6 +48,13 @@ class Neighbour:
 
 
 @dataclass(frozen=True)
+class StartPosition:
+    id: int  # another robot of the fleet
+    x: float  # where it starts: x [m]
+    y: float  # and y [m]
+
+
+@dataclass(frozen=True)
 class RobotSection:
     id: int  # this robot's id (its zenoh key, its MAVLink system id - 1)
     role: str  # "leader" | "follower"
@@ -71,6 +78,7 @@ class RobotSection:
     fleet_leader: int | None = None  # the fleet's leader: a formation follower holds when it loses it
     safety: SafetyParams | None = None  # the barrier filter after the law and DWA; None = off
     neighbour_max_speed_mps: float = 100.0  # a neighbour state farther than this speed allows is refused
+    fleet_start: tuple[StartPosition, ...] = ()  # the others' starts: their first states' reference (empty: none)
 
     def robot_config(self) -> RobotConfig:
         """What the tick takes (firmware.control.robot): the one way from a robot's settings to its
@@ -353,6 +361,10 @@ def _check(cfg: FirmwareConfig) -> None:
             raise _fail(f"robot.{name}", f"must be > 0, got {getattr(r, name)}")
     if r.max_wheel_counts_per_s is not None and r.max_wheel_counts_per_s < 1:
         raise _fail("robot.max_wheel_counts_per_s", "the wheel limit must be >= 1")
+    starts = [p.id for p in r.fleet_start]
+    for k, sp in enumerate(r.fleet_start):
+        if sp.id == r.id or sp.id in starts[:k]:
+            raise _fail(f"robot.fleet_start[{k}]", f"robot {sp.id}: another robot's id, once each")
     for k, n in enumerate(r.neighbours):
         if n.weight <= 0 or n.id == r.id:
             raise _fail(f"robot.neighbours[{k}]", "needs a weight > 0 and another robot's id")

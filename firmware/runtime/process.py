@@ -114,6 +114,7 @@ def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> L
         fleet_ids=_known_robots(cfg),
         routers=z.routers,
         in_neighbours=tuple(n.id for n in cfg.robot.neighbours),
+        starts={p.id: (p.x, p.y) for p in cfg.robot.fleet_start},
     )
     return Links(network, left, right, sensors, neighbours, gcs)
 

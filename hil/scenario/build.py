@@ -152,6 +152,7 @@ def robot_section(sc: Scenario, spec: RobotSpec, clock: str) -> fwcfg.RobotSecti
         dwa=dwa_params(p) if spec.dwa else None,
         safety=sc.safety,
         neighbour_max_speed_mps=fleet_max_speed_mps(sc),
+        fleet_start=tuple(fwcfg.StartPosition(r.id, r.pose[0], r.pose[1]) for r in sc.robots if r.id != spec.id),
         neighbour_timeout_s=timeout,
         fleet_leader=sc.leader.id if sc.leader is not None and spec.role == "follower" else None,
     )

@@ -63,6 +63,36 @@ def test_a_robot_cannot_speak_for_another_and_a_restart_is_forgiven() -> None:
     assert g.check(_s(0, 0, 1.3, 0.0), 0, 1.3) == "duplicate"  # and from then on its sequence counts again
 
 
+def test_a_forgery_that_beats_a_robots_first_state_is_refused_by_where_it_starts() -> None:
+    """The race CI lost once: the forged leader (moved 42 m, numbered far ahead) reached robot 1
+    before the leader's first real state. With nothing accepted yet it was taken, and every real
+    state after it refused as a replay (seq_back): robot 1 lost its leader for the whole run."""
+    forged = _s(4, 1_000_000, 0.0, 42.0)
+    real = [_s(4, k, 0.01 * k, 0.001 * k) for k in range(50)]
+    blind = StateGuard(max_speed_mps=3.0)
+    assert blind.check(forged, 4, 0.0) is None  # no reference: taken
+    assert [blind.check(s, 4, s.stamp_s) for s in real] == ["seq_back"] * 50
+    g = StateGuard(max_speed_mps=3.0)
+    g.anchor(4, 0.0, 0.0, 0.0)  # robot 4 starts at the origin; the receiver listens from t = 0
+    assert g.check(forged, 4, 0.0) == "jump"
+    assert all(g.check(s, 4, s.stamp_s) is None for s in real)
+    assert g.rejected["jump"] == 1 and g.rejected["seq_back"] == 0
+
+
+def test_a_late_receiver_takes_a_neighbour_once_the_reach_from_its_start_covers_it() -> None:
+    """A receiver started long after its fleet (a restarted firmware): the neighbour is 20 m from
+    its start, so it is refused until 3 m/s x the time since the receiver began listening, plus
+    the slack, reaches that far; from then on it is heard as ever."""
+    g = StateGuard(max_speed_mps=3.0)
+    g.anchor(2, 0.0, 0.0, 100.0)
+    at = [_s(2, 9000 + k, 100.0 + 0.5 * k, 20.0 + 0.5 * k) for k in range(40)]  # 1 m/s on, away
+    verdicts = [g.check(s, 2, s.stamp_s) for s in at]
+    first = verdicts.index(None)
+    assert set(verdicts[:first]) == {"jump"} and all(v is None for v in verdicts[first:])
+    reach = [3.0 * (s.stamp_s - 100.0) + 0.5 for s in at]
+    assert first > 0 and at[first - 1].pose.x > reach[first - 1] and at[first].pose.x <= reach[first]
+
+
 def test_forged_states_on_a_real_zenoh_link_are_refused() -> None:
     import socket
 
@@ -109,13 +139,15 @@ class Forger:
     of the real one, so no replay check can refuse it, however the race between the forgery and
     the state it copies goes (a copy under the real number comes before or after the original,
     as zenoh's paths happen to fall in a run: a duplicate or a replay then, not a jump). Only the
-    jump check stands. ``creds``: None (plain tcp), "none" (TLS without a certificate), or a
-    robot id whose stolen certificate and key it uses."""
+    jump check stands. Before the leader's first state it also speaks for it first: a forged
+    first state, at its start moved 42 m, again and again until the real leader is heard (the
+    race CI once lost, made certain). ``creds``: None (plain tcp), "none" (TLS without a
+    certificate), or a robot id whose stolen certificate and key it uses."""
 
     def __init__(self, run_dir: Path, creds: int | str | None) -> None:
         self.run_dir, self.creds = run_dir, creds
         self.heard = 0
-        self.forged = {"leader": 0, "as_3": 0}
+        self.forged = {"leader": 0, "as_3": 0, "first": 0}
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._attack)  # its own thread: the bench needs the main one
 
@@ -157,6 +189,11 @@ class Forger:
                 self.forged["as_3"] += 1
 
         sub = attacker.declare_subscriber(f"{prefix}/*/state", forge, allowed_origin=remote)
+        x, y, h = docs[3]["robot"]["pose"]
+        first = RobotState(4, AHEAD, 0.0, Pose(x + 42.0, y, h), 0.0, 0.0, "leader", (x + 42.0, y), (0.0, 0.0))
+        while self.forged["leader"] == 0 and not self.stop.wait(0.01):  # until the real leader speaks
+            pub4.put(encode(first))
+            self.forged["first"] += 1
         self.stop.wait()
         sub.undeclare()
         attacker.close()
@@ -192,7 +229,7 @@ def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
         res = fleet_run.run(sc, str(path), tmp_path / "attacked", "lockstep", "auto", gcs=none, insecure=True)
     assert res.failure is None, res.failure
     assert res.report["security"]["zenoh"].startswith("insecure")
-    assert forger.forged["leader"] > 100 and forger.forged["as_3"] > 100  # the attack did run
+    assert forger.forged["leader"] > 100 and forger.forged["as_3"] > 100 and forger.forged["first"] > 0  # the attack did run
     _same_trajectories(tmp_path / "clean", tmp_path / "attacked")
     refused = {rid: z["refused"] for rid, z in res.report["zenoh"].items()}
     assert all(r["jump"] > 0 for rid, r in refused.items() if rid != "4")  # every robot but the leader saw it

@@ -29,7 +29,10 @@ def test_every_builtin_robot_round_trips_through_its_config_file(name: str, tmp_
     for r in sc.robots:
         path = tmp_path / f"robot{r.id}.json"
         path.write_text(firmware_config(sc, r.id, Wiring(zenoh_insecure=True), "lockstep").to_json())
-        assert load(path).robot_config() == robot_config(sc, r)  # the same robot the reference engine runs
+        cfg = load(path)
+        assert cfg.robot_config() == robot_config(sc, r)  # the same robot the reference engine runs
+        # where every other robot starts: the plausibility check's first reference for it
+        assert {p.id: (p.x, p.y) for p in cfg.robot.fleet_start} == {o.id: o.pose[:2] for o in sc.robots if o.id != r.id}
 
 
 @pytest.mark.parametrize(
@@ -50,6 +53,9 @@ def test_every_builtin_robot_round_trips_through_its_config_file(name: str, tmp_
         (lambda d: d["gcs"].update(datum=[95.0, 0.0, 0.0]), "gcs.datum"),
         (lambda d: d["sensors"].update(port=70000), "sensors.port"),
         (lambda d: d.update(schema=2), "schema"),
+        (lambda d: d["robot"]["fleet_start"].append(d["robot"]["fleet_start"][0]), "robot.fleet_start[1]"),
+        (lambda d: d["robot"]["fleet_start"].append({"id": d["robot"]["id"], "x": 0.0, "y": 0.0}), "robot.fleet_start[1]"),
+        (lambda d: d["robot"]["fleet_start"][0].update(x="east"), "robot.fleet_start[0].x"),
     ],
 )
 def test_a_bad_config_names_its_field(edit, field: str) -> None:  # type: ignore[no-untyped-def]
