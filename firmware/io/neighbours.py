@@ -127,7 +127,8 @@ class NeighbourLink:
         self._recent: dict[int, deque[RobotState]] = {}
         self.alive: set[int] = set()
         known = frozenset(self.fleet_ids) if self.fleet_ids else None
-        self.guard = StateGuard(max_speed_mps=self.max_speed_mps, known=known)
+        tick = self.dt_s if self.reliable and self.dt_s > 0 else None  # lockstep: states are stamped k * dt
+        self.guard = StateGuard(max_speed_mps=self.max_speed_mps, known=known, tick_s=tick)
         self.stats.refused = self.guard.rejected
         # No robot has moved from its start before this instant: lockstep's clock is the fleet's
         # control time, 0 at tick 0; realtime's the wall clock, and no robot ticks before every
@@ -224,7 +225,7 @@ class NeighbourLink:
             if kind == "fleet" and self.control is not None and key_id in self.control:
                 # An in-neighbour's fleet-rate copy: its every state comes on its state key, in order.
                 # Taking copies from both keys would let routers, which may reorder across keys,
-                # hand a robot a state older than one it already took (a "seq_back").
+                # hand a robot a state older than one it already took (refused as "older").
                 return
         else:
             key_id = key
@@ -238,9 +239,7 @@ class NeighbourLink:
         if self.guard.check(s, key_id, now) is not None:
             return
         self.stats.received += 1
-        old = self._latest.get(s.robot_id)
-        if old is None or s.seq >= old.seq:
-            self._latest[s.robot_id] = s
+        self._latest[s.robot_id] = s  # the guard takes only states stamped after the last it took
         recent = self._recent.get(s.robot_id)
         if recent is None:
             recent = self._recent[s.robot_id] = deque(maxlen=HISTORY)
@@ -258,7 +257,6 @@ class NeighbourLink:
         with self._lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.alive.discard(rid)
-                self.guard.forget(rid)  # a restarted firmware starts again from sequence 0
                 self.stats.lost_events += rid in self._latest
                 # Realtime: a robot that is gone is forgotten at once, so nobody steers by its
                 # last state. Lockstep: states are asked for by exact tick, so the ones it sent

@@ -8,8 +8,11 @@ Reasons:
   with whatever ids a flood makes up);
 - ``non_finite``: a NaN or infinity anywhere;
 - ``future``: stamped later than the receiver's clock plus ``future_s``;
-- ``seq_back`` / ``duplicate``: a sequence number below / equal to the last accepted one (a
-  replay; zenoh keeps one publisher's order, so an honest sender never goes back);
+- ``wrong_tick``: lockstep only (``tick_s``), a sequence number that is not the tick its stamp is
+  at: every robot's state of tick k is stamped k × dt there, so a renumbered copy is no state;
+- ``older`` / ``duplicate``: stamped before / at the instant of the last accepted state (a replay
+  or a copy: an honest robot's stamps only grow, from tick to tick and across a restart of its
+  firmware, and zenoh keeps one publisher's order);
 - ``jump``: farther from the last accepted state than ``max_speed_mps`` times the time between
   their stamps, plus ``slack_m`` (a pose fix's own noise).
 
@@ -22,10 +25,11 @@ would be taken, and the real states refused as replays of it or jumps from it. A
 starts long after its fleet (a restarted firmware) refuses a neighbour until the reach from its
 anchor, growing at ``max_speed_mps``, covers how far that robot has gone.
 
-A robot whose liveliness goes may come back as a restarted firmware, from sequence 0: its
-sequence is then no longer checked against the old one, but its position still is (a robot does
-not move faster because it was restarted). Forgetting the position too would let whichever state
-came first after a flood or a lost lease become the reference, a forged one included.
+A restarted firmware counts its sequence from 0 again, and its stamps go on growing (the wall
+clock's, unless the clock is stepped back): it is heard at once, and its position is still
+checked against its last state (a robot does not move faster because it was restarted).
+Forgetting the position when a robot's liveliness goes would let whichever state came first
+after a flood or a lost lease become the reference, a forged one included.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from dataclasses import dataclass, field
 
 from firmware.wire.neighbour_state import RobotState
 
-REASONS = ("wrong_key", "unknown_robot", "non_finite", "future", "seq_back", "duplicate", "jump")
+REASONS = ("wrong_key", "unknown_robot", "non_finite", "future", "wrong_tick", "older", "duplicate", "jump")
 
 
 @dataclass
@@ -44,14 +48,14 @@ class StateGuard:
     slack_m: float = 0.5
     future_s: float = 0.5
     known: frozenset[int] | None = None  # the fleet's other robots; None: any id
+    tick_s: float | None = None  # lockstep: the fleet's period, a state of tick k is stamped k * tick_s
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
     _last: dict[int, RobotState] = field(default_factory=dict)
-    _restarted: set[int] = field(default_factory=set)  # may start again from any sequence number
     _anchors: dict[int, tuple[float, float, float]] = field(default_factory=dict)  # id -> (x, y, stamp)
 
     def anchor(self, robot_id: int, x: float, y: float, stamp_s: float) -> None:
         """Where ``robot_id`` was at ``stamp_s`` (it starts there): the reference for its first
-        state, whose sequence number it does not know."""
+        state."""
         self._anchors[robot_id] = (x, y, stamp_s)
 
     def check(self, s: RobotState, key_id: int | None, now: float) -> str | None:
@@ -59,7 +63,6 @@ class StateGuard:
         why = self._why(s, key_id, now)
         if why is None:
             self._last[s.robot_id] = s
-            self._restarted.discard(s.robot_id)
         else:
             self.rejected[why] += 1
         return why
@@ -73,22 +76,21 @@ class StateGuard:
             return "non_finite"
         if s.stamp_s > now + self.future_s:
             return "future"
+        if self.tick_s is not None and round(s.stamp_s / self.tick_s) != s.seq:
+            return "wrong_tick"
         last = self._last.get(s.robot_id)
         if last is None:
             ref = self._anchors.get(s.robot_id)
             return None if ref is None else self._jump(s, *ref)
-        if s.robot_id not in self._restarted:
-            if s.seq < last.seq:
-                return "seq_back"
-            if s.seq == last.seq:
-                return "duplicate"
+        # By stamp, not sequence number: a forged copy numbered ahead would otherwise, once taken,
+        # have every real state after it refused as going back (a lock-out, for good). The
+        # sequence number is the lockstep exchange's index (firmware.io.neighbours), not evidence.
+        if s.stamp_s < last.stamp_s:
+            return "older"
+        if s.stamp_s == last.stamp_s:
+            return "duplicate"
         return self._jump(s, last.pose.x, last.pose.y, last.stamp_s)
 
     def _jump(self, s: RobotState, x: float, y: float, stamp_s: float) -> str | None:
         reach = self.max_speed_mps * max(s.stamp_s - stamp_s, 0.0) + self.slack_m
         return "jump" if math.hypot(s.pose.x - x, s.pose.y - y) > reach else None
-
-    def forget(self, robot_id: int) -> None:
-        """Its liveliness went: a firmware that comes back may count from 0 again."""
-        if robot_id in self._last:
-            self._restarted.add(robot_id)

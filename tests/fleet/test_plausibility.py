@@ -38,7 +38,8 @@ def test_an_honest_sequence_passes() -> None:
     "bad, reason",
     [
         (_s(0, 11, 0.11, 42.0), "jump"),  # the forged leader of issue 10: the real state moved 42 m
-        (_s(0, 9, 0.09, 0.2), "seq_back"),
+        (_s(0, 9, 0.09, 0.2), "older"),
+        (_s(0, 11, 0.09, 0.2), "older"),  # numbered ahead, stamped before: a replay all the same
         (_s(0, 10, 0.10, 0.2), "duplicate"),
         (_s(0, 11, 5.0, 0.2), "future"),
         (_s(0, 11, 0.11, math.nan), "non_finite"),
@@ -52,31 +53,53 @@ def test_implausible_states_are_refused_by_reason(bad: RobotState, reason: str) 
     assert g.check(_s(0, 11, 0.11, 0.23), 0, 0.11) is None  # the reference was not moved by it
 
 
-def test_a_robot_cannot_speak_for_another_and_a_restart_is_forgiven() -> None:
+def test_a_robot_cannot_speak_for_another_and_a_restart_is_heard_at_once() -> None:
     g = StateGuard()
     assert g.check(_s(0, 1, 0.0, 0.0), 3, 0.0) == "wrong_key"
     assert g.check(_s(0, 100, 1.0, 0.0), 0, 1.0) is None
-    assert g.check(_s(0, 0, 1.1, 0.0), 0, 1.1) == "seq_back"
-    g.forget(0)  # its liveliness went: a new process starts from 0
-    assert g.check(_s(0, 5000, 1.2, 1e4), 0, 1.2) == "jump"  # but a forgery arriving first is no reference
-    assert g.check(_s(0, 0, 1.2, 0.0), 0, 1.2) is None
-    assert g.check(_s(0, 0, 1.3, 0.0), 0, 1.3) == "duplicate"  # and from then on its sequence counts again
+    assert g.check(_s(0, 0, 1.1, 0.0), 0, 1.1) is None  # restarted: its sequence from 0, its clock on
+    assert g.check(_s(0, 5000, 1.2, 1e4), 0, 1.2) == "jump"  # but its position is still checked
+    assert g.check(_s(0, 1, 1.2, 0.0), 0, 1.2) is None
+    assert g.check(_s(0, 1, 1.2, 0.0), 0, 1.3) == "duplicate"
 
 
 def test_a_forgery_that_beats_a_robots_first_state_is_refused_by_where_it_starts() -> None:
-    """The race CI lost once: the forged leader (moved 42 m, numbered far ahead) reached robot 1
-    before the leader's first real state. With nothing accepted yet it was taken, and every real
-    state after it refused as a replay (seq_back): robot 1 lost its leader for the whole run."""
-    forged = _s(4, 1_000_000, 0.0, 42.0)
+    """The race CI lost once: the forged leader (moved 42 m) reached robot 1 before the leader's
+    first real state. With nothing accepted yet it was taken, and every real state after it
+    refused (then as going back in sequence): robot 1 lost its leader for the whole run."""
+    forged = _s(4, 0, 0.0, 42.0)
     real = [_s(4, k, 0.01 * k, 0.001 * k) for k in range(50)]
     blind = StateGuard(max_speed_mps=3.0)
     assert blind.check(forged, 4, 0.0) is None  # no reference: taken
-    assert [blind.check(s, 4, s.stamp_s) for s in real] == ["seq_back"] * 50
+    assert [blind.check(s, 4, s.stamp_s) for s in real] == ["duplicate"] + ["jump"] * 49
     g = StateGuard(max_speed_mps=3.0)
     g.anchor(4, 0.0, 0.0, 0.0)  # robot 4 starts at the origin; the receiver listens from t = 0
     assert g.check(forged, 4, 0.0) == "jump"
     assert all(g.check(s, 4, s.stamp_s) is None for s in real)
-    assert g.rejected["jump"] == 1 and g.rejected["seq_back"] == 0
+    assert g.rejected["jump"] == 1 and sum(g.rejected.values()) == 1
+
+
+def test_a_copy_numbered_ahead_does_not_lock_the_real_robot_out() -> None:
+    """An unmoved copy of a real state, numbered far ahead, is where the robot is, so the checks
+    take it when it wins a race. Ordered by sequence number, every real state after it would be
+    refused as going back; ordered by stamp, it costs the one state it copied."""
+    g = StateGuard(max_speed_mps=3.0)
+    real = [_s(4, k, 0.01 * k, 0.01 * k) for k in range(20)]
+    assert g.check(real[0], 4, 0.0) is None
+    ahead = dataclasses.replace(real[1], seq=real[1].seq + AHEAD)
+    assert g.check(ahead, 4, 0.01) is None  # it beat real[1] here
+    assert g.check(real[1], 4, 0.01) == "duplicate"
+    assert all(g.check(s, 4, s.stamp_s) is None for s in real[2:])
+    assert g.check(dataclasses.replace(real[5], seq=AHEAD), 4, 0.2) == "older"  # late, it is a replay
+
+
+def test_in_lockstep_a_renumbered_state_is_no_state() -> None:
+    """Lockstep stamps tick k at k x dt: a copy under any other number is refused outright."""
+    g = StateGuard(max_speed_mps=3.0, tick_s=0.01)
+    assert g.check(_s(4, 7, 7 * 0.01, 0.0), 4, 0.07) is None
+    assert g.check(_s(4, 8 + AHEAD, 8 * 0.01, 0.0), 4, 0.08) == "wrong_tick"
+    assert g.check(_s(4, 9, 8 * 0.01, 0.0), 4, 0.08) == "wrong_tick"
+    assert g.check(_s(4, 8, 8 * 0.01, 0.0), 4, 0.08) is None
 
 
 def test_a_late_receiver_takes_a_neighbour_once_the_reach_from_its_start_covers_it() -> None:
@@ -109,12 +132,15 @@ def test_forged_states_on_a_real_zenoh_link_are_refused() -> None:
         put.put(encode(_s(0, 2, now + 0.01, 42.0)))  # moved 42 m in 10 ms
         put.put(encode(_s(2, 3, now + 0.01, 0.0)))  # robot 2 on robot 0's key
         put.put(encode(_s(0, 4, now + 60.0, 0.0)))  # from the future
+        put.put(encode(_s(0, 1_000_005, now + 0.02, 0.0)))  # not moved, numbered far ahead: taken
+        put.put(encode(_s(0, 6, now + 0.03, 0.01)))  # and the robot's own next state is still heard
         deadline = time.monotonic() + 3.0
-        while sum(link.stats.refused.values()) < 3 and time.monotonic() < deadline:
+        while (sum(link.stats.refused.values()) < 3 or link.stats.received < 3) and time.monotonic() < deadline:
             link.latest()
             time.sleep(0.02)
         assert link.stats.refused["jump"] == 1 and link.stats.refused["wrong_key"] == 1 and link.stats.refused["future"] == 1
-        assert link.latest()[0].pose.x == 0.0 and 2 not in link.latest()
+        assert link.stats.received == 3 and sum(link.stats.refused.values()) == 3
+        assert (link.latest()[0].seq, link.latest()[0].pose.x) == (6, 0.01) and 2 not in link.latest()
     finally:
         forger.close()
         link.close()
@@ -136,13 +162,12 @@ class Forger:
     robot's listen endpoint (read from the run's config files, as anyone on the network could
     find the ports) and re-publishes every state of the leader (robot 4) moved 42 m, on the
     leader's key, and robot 2's states on robot 3's key. The forged leader is numbered far ahead
-    of the real one, so no replay check can refuse it, however the race between the forgery and
-    the state it copies goes (a copy under the real number comes before or after the original,
-    as zenoh's paths happen to fall in a run: a duplicate or a replay then, not a jump). Only the
-    jump check stands. Before the leader's first state it also speaks for it first: a forged
-    first state, at its start moved 42 m, again and again until the real leader is heard (the
-    race CI once lost, made certain). ``creds``: None (plain tcp), "none" (TLS without a
-    certificate), or a robot id whose stolen certificate and key it uses."""
+    of the real one; in lockstep, where tick k is stamped k x dt, that alone refuses it
+    (wrong_tick). Before the leader's first state it also speaks for it first: the leader's
+    first state (sequence 0, stamp 0), its start moved 42 m, again and again until the real
+    leader is heard (the race CI once lost, made certain): with nothing accepted yet, only the
+    jump from where the leader starts refuses that. ``creds``: None (plain tcp), "none" (TLS
+    without a certificate), or a robot id whose stolen certificate and key it uses."""
 
     def __init__(self, run_dir: Path, creds: int | str | None) -> None:
         self.run_dir, self.creds = run_dir, creds
@@ -190,7 +215,7 @@ class Forger:
 
         sub = attacker.declare_subscriber(f"{prefix}/*/state", forge, allowed_origin=remote)
         x, y, h = docs[3]["robot"]["pose"]
-        first = RobotState(4, AHEAD, 0.0, Pose(x + 42.0, y, h), 0.0, 0.0, "leader", (x + 42.0, y), (0.0, 0.0))
+        first = RobotState(4, 0, 0.0, Pose(x + 42.0, y, h), 0.0, 0.0, "leader", (x + 42.0, y), (0.0, 0.0))
         while self.forged["leader"] == 0 and not self.stop.wait(0.01):  # until the real leader speaks
             pub4.put(encode(first))
             self.forged["first"] += 1
@@ -232,7 +257,9 @@ def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
     assert forger.forged["leader"] > 100 and forger.forged["as_3"] > 100 and forger.forged["first"] > 0  # the attack did run
     _same_trajectories(tmp_path / "clean", tmp_path / "attacked")
     refused = {rid: z["refused"] for rid, z in res.report["zenoh"].items()}
-    assert all(r["jump"] > 0 for rid, r in refused.items() if rid != "4")  # every robot but the leader saw it
+    # every robot but the leader: the forged first state refused as a jump from the leader's start,
+    # the renumbered copies as no tick's state
+    assert all(r["jump"] > 0 and r["wrong_tick"] > 0 for rid, r in refused.items() if rid != "4"), refused
     # robot 2's own state on robot 3's key: refused by everyone who hears that key (robot 3's
     # out-neighbours: firmware.io.neighbours) but robot 2, which ignores its own id
     hears_3 = {str(r.id) for r in sc.robots if 3 in sc.in_neighbours(r.id) and r.id != 2}
