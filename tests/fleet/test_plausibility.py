@@ -122,24 +122,26 @@ def test_forged_states_on_a_real_zenoh_link_are_refused() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    link = NeighbourLink("plaus", 1, [f"tcp/127.0.0.1:{port}"], [], max_speed_mps=3.0)
+    # robot 0 starts at the origin (robot.fleet_start): a first state far from it is no reference
+    link = NeighbourLink("plaus", 1, [f"tcp/127.0.0.1:{port}"], [], max_speed_mps=3.0, starts={0: (0.0, 0.0)})
     forger = zenoh.open(loopback_config([], [f"tcp/127.0.0.1:{port}"]))
     try:
         time.sleep(0.5)
         put = forger.declare_publisher("fleet/plaus/robot/0/state")
         now = time.time()
-        put.put(encode(_s(0, 1, now, 0.0)))  # a first, honest-looking state
+        put.put(encode(_s(0, 0, now, 42.0)))  # robot 0's first state, spoken for it first: 42 m off
+        put.put(encode(_s(0, 1, now, 0.0)))  # its first honest-looking state
         put.put(encode(_s(0, 2, now + 0.01, 42.0)))  # moved 42 m in 10 ms
         put.put(encode(_s(2, 3, now + 0.01, 0.0)))  # robot 2 on robot 0's key
         put.put(encode(_s(0, 4, now + 60.0, 0.0)))  # from the future
         put.put(encode(_s(0, 1_000_005, now + 0.02, 0.0)))  # not moved, numbered far ahead: taken
         put.put(encode(_s(0, 6, now + 0.03, 0.01)))  # and the robot's own next state is still heard
         deadline = time.monotonic() + 3.0
-        while (sum(link.stats.refused.values()) < 3 or link.stats.received < 3) and time.monotonic() < deadline:
+        while (sum(link.stats.refused.values()) < 4 or link.stats.received < 3) and time.monotonic() < deadline:
             link.latest()
             time.sleep(0.02)
-        assert link.stats.refused["jump"] == 1 and link.stats.refused["wrong_key"] == 1 and link.stats.refused["future"] == 1
-        assert link.stats.received == 3 and sum(link.stats.refused.values()) == 3
+        assert link.stats.refused["jump"] == 2 and link.stats.refused["wrong_key"] == 1 and link.stats.refused["future"] == 1
+        assert link.stats.received == 3 and sum(link.stats.refused.values()) == 4
         assert (link.latest()[0].seq, link.latest()[0].pose.x) == (6, 0.01) and 2 not in link.latest()
     finally:
         forger.close()
@@ -165,8 +167,9 @@ class Forger:
     of the real one; in lockstep, where tick k is stamped k x dt, that alone refuses it
     (wrong_tick). Before the leader's first state it also speaks for it first: the leader's
     first state (sequence 0, stamp 0), its start moved 42 m, again and again until the real
-    leader is heard (the race CI once lost, made certain): with nothing accepted yet, only the
-    jump from where the leader starts refuses that. ``creds``: None (plain tcp), "none" (TLS
+    leader is heard (the race CI once lost, made likely: only the receivers the forger is already
+    connected to get these): with nothing accepted yet, only the jump from where the leader starts
+    refuses that. ``creds``: None (plain tcp), "none" (TLS
     without a certificate), or a robot id whose stolen certificate and key it uses."""
 
     def __init__(self, run_dir: Path, creds: int | str | None) -> None:
@@ -257,9 +260,11 @@ def test_the_forged_leader_attack_changes_nothing(tmp_path) -> None:
     assert forger.forged["leader"] > 100 and forger.forged["as_3"] > 100 and forger.forged["first"] > 0  # the attack did run
     _same_trajectories(tmp_path / "clean", tmp_path / "attacked")
     refused = {rid: z["refused"] for rid, z in res.report["zenoh"].items()}
-    # every robot but the leader: the forged first state refused as a jump from the leader's start,
-    # the renumbered copies as no tick's state
-    assert all(r["jump"] > 0 and r["wrong_tick"] > 0 for rid, r in refused.items() if rid != "4"), refused
+    # Every robot but the leader refused the renumbered copies as no tick's state. The forged first
+    # states are refused as jumps by those they reach before the real one; which those are is the
+    # forger's connections' race with the fleet's start (test_forged_states_on_a_real_zenoh_link_
+    # are_refused runs it without the race), so they are not counted here.
+    assert all(r["wrong_tick"] > 0 for rid, r in refused.items() if rid != "4"), refused
     # robot 2's own state on robot 3's key: refused by everyone who hears that key (robot 3's
     # out-neighbours: firmware.io.neighbours) but robot 2, which ignores its own id
     hears_3 = {str(r.id) for r in sc.robots if 3 in sc.in_neighbours(r.id) and r.id != 2}
