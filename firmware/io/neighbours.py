@@ -135,8 +135,7 @@ class NeighbourLink:
         # one, this one too, is on zenoh (firmware.runtime.process.Firmware.start).
         since = 0.0 if self.reliable else time.time()
         for rid, (x, y) in self.starts.items():
-            if rid != self.robot_id:
-                self.guard.anchor(rid, x, y, since)
+            self.guard.anchor(rid, x, y, since)
         self.now_s: float | None = None  # lockstep: the firmware's control time; None: the wall clock
         self.inbox = None if self.radio is None or self.radio.ideal else Inbox(self.radio, self.robot_id)
         self.session = zenoh.open(self._config())

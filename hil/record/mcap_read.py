@@ -58,12 +58,13 @@ def salvage(path: Path) -> tuple[dict[str, int], int | None]:
     """A recording that may have been cut off (its writer killed): (messages per topic, last
     log time) of everything up to the last whole chunk of its last part, read as streams."""
     counts: dict[str, int] = {}
-    ends = []
+    ends: list[int] = []
     for p in parts(path) or [path]:
         c, _, end = salvage_span(p)
         for topic, n in c.items():
             counts[topic] = counts.get(topic, 0) + n
-        ends += [] if end is None else [end]
+        if end is not None:
+            ends.append(end)
     return counts, max(ends, default=None)
 
 

@@ -169,8 +169,8 @@ class Forger:
     first state (sequence 0, stamp 0), its start moved 42 m, again and again until the real
     leader is heard (the race CI once lost, made likely: only the receivers the forger is already
     connected to get these): with nothing accepted yet, only the jump from where the leader starts
-    refuses that. ``creds``: None (plain tcp), "none" (TLS
-    without a certificate), or a robot id whose stolen certificate and key it uses."""
+    refuses that. ``creds``: None (plain tcp), "none" (TLS without a certificate), or a robot id
+    whose stolen certificate and key it uses."""
 
     def __init__(self, run_dir: Path, creds: int | str | None) -> None:
         self.run_dir, self.creds = run_dir, creds
