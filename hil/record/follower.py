@@ -40,6 +40,12 @@ POLL_S = 0.1
 BATCH_TICKS = 10
 REALTIME_MARGIN_S = 0.5
 KEEP_SAMPLES = 200  # what is written is dropped from memory, but for this many (a long run stays bounded)
+# A backlog (the recorder, last in line at SCHED_FIFO 1, did not run for a while) is taken in
+# rounds of this much sim time, each source read in chunks only as far as the round's end: what
+# the recorder holds is one round's, however long it was away. Read whole, every backlog left its
+# size in the process's heap for good (a 20 s stop: +12.5 MiB of RSS that never went back).
+ROUND_TICKS = 100
+CHUNK_BYTES = 1 << 15  # about half a second of a robot's CAN log, ten seconds of its tlog
 
 
 class _Tail:
@@ -50,14 +56,23 @@ class _Tail:
         self._pos = 0
 
     def read(self) -> bytes:
+        """At most CHUNK_BYTES; fewer: the file's end (for now)."""
         try:
             with self.path.open("rb") as f:
                 f.seek(self._pos)
-                data = f.read()
+                data = f.read(CHUNK_BYTES)
         except FileNotFoundError:
             return b""
         self._pos += len(data)
         return data
+
+
+def read_through(source: _Bus | _Tlog, until_t: float | None) -> None:
+    """Chunks of ``source`` until its file's end or, with ``until_t``, until what it has read is
+    stamped past it (the rest waits in the file for a later round)."""
+    while until_t is None or not source.pending or source.pending[-1][0] <= until_t:
+        if source.read_chunk() < CHUNK_BYTES:
+            return
 
 
 class _Bus:
@@ -69,8 +84,10 @@ class _Bus:
         self.pending: list[tuple[float, int, bytes]] = []  # (t, id, data) not yet written
         self._partial = b""
 
-    def read(self) -> None:
-        data = self._partial + self.tail.read()
+    def read_chunk(self) -> int:
+        """One chunk of the log parsed into ``pending``; returns the bytes read."""
+        chunk = self.tail.read()
+        data = self._partial + chunk
         lines = data.split(b"\n")
         self._partial = lines.pop()  # a line still being written
         for ln in lines:
@@ -91,6 +108,7 @@ class _Bus:
             else:
                 t = max(0.0, ts - self.epoch_s)  # before "go" (the drives' configuration): at the run's start
             self.pending.append((t, arb_id, data_b))
+        return len(chunk)
 
     def ready_tick(self) -> int:
         """Lockstep: the last tick whose frames (and tlog entries) are all in."""
@@ -105,24 +123,35 @@ class _Tlog:
         self.sysid = sysid_of(rid)
         self.mav = mavlink.MAVLink(None)
         self.mav.robust_parsing = True
-        self.pending: list[tuple[float, Any]] = []
+        self.pending: list[tuple[float, bytes]] = []  # (t, packet): parsed when written (take)
         self._buf = b""
 
-    def read(self) -> None:
-        self._buf += self.tail.read()
-        while len(self._buf) >= 9:
-            n = _packet_len(self._buf[8:])
-            if n is None or len(self._buf) < 8 + n:
-                return
-            (stamp,) = struct.unpack(">Q", self._buf[:8])
-            pkt, self._buf = self._buf[8 : 8 + n], self._buf[8 + n :]
+    def read_chunk(self) -> int:
+        """One chunk of the tlog parsed into ``pending``; returns the bytes read."""
+        chunk = self.tail.read()
+        buf, i = self._buf + chunk, 0
+        while len(buf) - i >= 9:
+            n = _packet_len(buf[i + 8 : i + 11])
+            if n is None or len(buf) - i < 8 + n:
+                break
+            (stamp,) = struct.unpack_from(">Q", buf, i)
+            self.pending.append((max(0.0, stamp / 1e6 - self.epoch_s), buf[i + 8 : i + 8 + n]))
+            i += 8 + n
+        self._buf = buf[i:]
+        return len(chunk)
+
+    def take(self, limit: float) -> list[tuple[float, Any]]:
+        """The messages stamped before limit, parsed now, in the tlog's order: what is held
+        meanwhile is the packets' bytes, not pymavlink's objects (a kilobyte each)."""
+        take, self.pending = _split(self.pending, limit)
+        out = []
+        for t, pkt in take:
             try:
                 msgs = self.mav.parse_buffer(pkt) or []
             except mavlink.MAVError:
                 continue
-            for m in msgs:
-                if m.get_type() != "BAD_DATA":
-                    self.pending.append((max(0.0, stamp / 1e6 - self.epoch_s), m))
+            out += [(t, m) for m in msgs if m.get_type() != "BAD_DATA"]
+        return out
 
 
 def _packet_len(b: bytes) -> int | None:
@@ -207,11 +236,20 @@ class HilRecorder:
         self.mc.counts.cpu_s += time.thread_time() - c0
 
     def _poll(self, final: bool) -> None:
-        self.truth.read_into(self.rec)
-        for b in self.buses.values():
-            b.read()
-        for tl in self.tlogs.values():
-            tl.read()
+        """Everything the sources hold now, a round (ROUND_TICKS of truth) at a time."""
+        while True:
+            more = self.truth.read_into(self.rec, ROUND_TICKS)
+            # Every source as far as the truth read: a batch is only written once all are past it.
+            until = self.rec.t[-1] + 2 * self.dt if more and self.rec.t else None
+            for src in (*self.buses.values(), *self.tlogs.values()):
+                read_through(src, until)
+            self._write(final and not more)
+            if not more:
+                return
+
+    def _write(self, final: bool) -> None:
+        """The whole batches every source has passed (all of them with ``final``), then what was
+        written dropped from memory."""
         n = self._base + len(self.rec.t)
         if final:
             upto = n
@@ -248,8 +286,7 @@ class HilRecorder:
                     self._can_event(rid, t, dec)
         for rid in self.ids:
             tl = self.tlogs[rid]
-            take_m, tl.pending = _split(tl.pending, limit)
-            for t, m in take_m:
+            for t, m in tl.take(limit):
                 self.mc.mavlink(rid, t, "out" if m.get_srcSystem() == tl.sysid else "in", mavlink_fields(m))
                 self._mavlink_event(rid, t, m, tl.sysid)
         self.mc.planned_events(t_end)

@@ -74,18 +74,20 @@ class JournalFollower:
             self.ids, self._per, self._sectors = head["robots"], len(head["per_robot"]), head.get("scan_sectors", 0)
         return bool(self.ids)
 
-    def _rows(self, name: str, path: Path, width: int) -> np.ndarray:
+    def _rows(self, name: str, path: Path, width: int, max_rows: int | None = None) -> np.ndarray:
         with path.open("rb") as f:
             f.seek(self._pos[name])
-            data = f.read()
+            data = f.read(-1 if max_rows is None else max_rows * 8 * width)
         whole = len(data) // (8 * width) * 8 * width  # a row cut by a flush or a kill waits (or is dropped)
         self._pos[name] += whole
         return np.frombuffer(data[:whole], dtype="<f8").reshape(-1, width)
 
-    def read_into(self, rec: Recording) -> None:
+    def read_into(self, rec: Recording, max_rows: int | None = None) -> bool:
+        """Appends the rows flushed since the last call, at most ``max_rows`` of truth (and of
+        scans as many as those ticks can hold); True: the cap was reached, more may wait."""
         if not self.ready():
-            return
-        rows = self._rows("truth", self.path, 2 + self._per * len(self.ids))
+            return False
+        rows = self._rows("truth", self.path, 2 + self._per * len(self.ids), max_rows)
         if len(rows):
             rec.t += rows[:, 0].tolist()
             for k, rid in enumerate(self.ids):
@@ -99,8 +101,16 @@ class JournalFollower:
             rec.collisions = int(rows[-1, 1])
         scans = self.path.with_name("scans.journal")
         if self._sectors and scans.exists():
-            for r in self._rows("scans", scans, 2 + self._sectors):
+            width = 2 + self._sectors
+            got = self._rows("scans", scans, width, None if max_rows is None else max_rows * len(self.ids))
+            if max_rows is not None and len(rows) and len(got):
+                # Bounded: no scan later than the truth read (the rest is read again next time).
+                keep = int(np.searchsorted(got[:, 0], rows[-1, 0], side="right"))
+                self._pos["scans"] -= (len(got) - keep) * 8 * width
+                got = got[:keep]
+            for r in got:
                 rec.scans.append((float(r[0]), int(r[1]), r[2:].copy()))
+        return max_rows is not None and len(rows) == max_rows
 
 
 def firmware_stats(out: Path, ids: list[int], rec: Recording) -> tuple[dict[str, Any], ...]:

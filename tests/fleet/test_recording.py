@@ -270,3 +270,48 @@ def test_a_realtime_recording_is_on_the_runs_one_epoch(tmp_path: Path) -> None:
     _one_epoch(values, 3.0)
     assert abs(values["/tf"][0].log_time_ns / 1e9 - time.time()) < 600  # today's wall clock, not 2026-01-01
     assert counts["/robot0/can"] > 0
+
+
+def _rewrite(run: Path, dest: Path, pending_max: dict[str, int]) -> bytes:
+    """The run's recording written again from its files, as the reaper does; the most CAN frames
+    any bus held unwritten at once into ``pending_max``."""
+    from hil.record import follower, run_mcap
+
+    sc = scenario.load("square")
+    dest.mkdir()
+    mc = run_mcap.open_run(sc, "square", dest, engine="hil", clock="lockstep")
+    rec = follower.HilRecorder(mc, run, list(IDS), True, sc.dt_s)
+    rec.open_sources(None)
+    write = rec._write
+
+    def watched(final: bool) -> None:
+        pending_max["frames"] = max([pending_max.get("frames", 0), *(len(b.pending) for b in rec.buses.values())])
+        write(final)
+
+    rec._write = watched  # type: ignore[method-assign]
+    rec.stop({})
+    return (dest / "run.mcap").read_bytes()
+
+
+@pytest.mark.fleet
+def test_a_backlog_is_recorded_in_rounds_to_the_same_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A recorder that was away (stopped, starved) takes what piled up in rounds, each source read
+    in chunks only as far as the round: what it holds is a round's worth whatever the backlog,
+    and the file is the same byte for byte as one written at once."""
+    from hil.record import follower
+
+    run = tmp_path / "run"
+    _fleet("run", "square", "--clock", "lockstep", "--duration", "2", "--out", str(run))
+    whole_max: dict[str, int] = {}
+    monkeypatch.setattr(follower, "ROUND_TICKS", 10_000)  # the whole run in one round
+    monkeypatch.setattr(follower, "CHUNK_BYTES", 1 << 24)
+    whole = _rewrite(run, tmp_path / "whole", whole_max)
+    rounds_max: dict[str, int] = {}
+    monkeypatch.setattr(follower, "ROUND_TICKS", 7)
+    monkeypatch.setattr(follower, "CHUNK_BYTES", 300)  # a few frames: lines and tlog records cut across chunks
+    assert _rewrite(run, tmp_path / "rounds", rounds_max) == whole
+    frames = json.loads((run / "report.json").read_text())["can"]["1"]["frames"]
+    assert whole_max["frames"] >= frames  # at once: every frame of the run held before it is written
+    # In rounds: a round's worth (7 of 200 ticks, and a chunk), beside the drives' configuration
+    # before the first SYNC, which is all at tick 0 (about a tenth of this short run's frames).
+    assert rounds_max["frames"] < frames / 5

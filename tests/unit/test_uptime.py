@@ -205,3 +205,23 @@ def test_the_firmwares_writer_takes_the_tlog_in_order_and_drops_rather_than_wait
     sink.close()
     assert bytes(got) == b"".join(kept)
     assert json.loads((tmp_path / "firmware1.json").read_text()) == {"loop": {}}
+
+
+def test_the_recorders_frame_cache_stays_bounded_however_many_frames_are_distinct() -> None:
+    """Every TPDO carries the wheel's position, so most frames of a bus are distinct: the
+    recorder's cache of decoded frames holds at most SEEN_MAX whatever it has seen, and a frame
+    decodes the same from the cache and after it was cleared."""
+    from hil.canbus.decode import SEEN_MAX, FrameDecoder
+    from hil.scenario.build import LEFT_NODE
+
+    dec = FrameDecoder((LEFT_NODE,))
+    tpdo = 0x180 + LEFT_NODE
+    first = dec.record(tpdo, bytes.fromhex("3700") + (0).to_bytes(4, "little", signed=True))
+    sizes = []
+    for k in range(1, 30_001):  # five minutes of one drive's TPDO1 at 100 Hz
+        frame = bytes.fromhex("3700") + (k * 37).to_bytes(4, "little", signed=True)
+        dec.record(tpdo, frame)
+        if k % 5_000 == 0:
+            sizes.append(len(dec._seen))
+    assert max(sizes) <= SEEN_MAX
+    assert dec.record(tpdo, bytes.fromhex("3700") + (0).to_bytes(4, "little", signed=True)) == first
