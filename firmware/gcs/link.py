@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import socket
 import struct
 import time
@@ -109,6 +110,10 @@ class GroundStationLink:
         self.dest = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+        # Asked every tick whether anything came, and a ground station sends a few datagrams a
+        # second: a poll says "nothing" in a third of the time an empty read takes to raise.
+        self._readable = select.poll()
+        self._readable.register(self.sock, select.POLLIN)
         self.mav = mavlink.MAVLink(self, srcSystem=self.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
         self._signatures = signing.enable(self.mav, signing_key) if signing_key is not None else None
@@ -166,13 +171,14 @@ class GroundStationLink:
     def poll(self) -> Any:
         """Handle whatever arrived; returns the (possibly changed) gains."""
         now = time.monotonic()
-        for _ in range(POLL_MAX):  # a flood waits in the socket (the kernel bounds it), not in the tick
-            try:
-                data, _ = self.sock.recvfrom(4096, socket.MSG_DONTWAIT)
-            except BlockingIOError:
-                break
-            self._log(data)
-            self.feed(data, now)
+        if self._readable.poll(0):  # most ticks nothing came: no read to fail
+            for _ in range(POLL_MAX):  # a flood waits in the socket (the kernel bounds it), not in the tick
+                try:
+                    data, _ = self.sock.recvfrom(4096, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    break
+                self._log(data)
+                self.feed(data, now)
         for reply in self.missions.poll(now):
             self.send(reply)
         return self.gains

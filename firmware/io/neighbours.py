@@ -294,15 +294,19 @@ class NeighbourLink:
 
     def at_seq(self, seq: int) -> dict[int, RobotState]:
         """Each in-neighbour's state with exactly this sequence number, where still held, and
-        every other robot's newest fleet-rate state up to it."""
+        every other robot's newest fleet-rate state up to it. Searched from the newest back: the
+        guard keeps a robot's states in stamp order, and in lockstep a state of tick k is
+        stamped k * dt, so the first match is the answer (a fleet of 32 asked every state of
+        every robot's history each tick before)."""
         self._pump()
         with self._lock:
             out = {}
             for j, recent in self._recent.items():
                 exact = self.control is None or j in self.control
-                for st in recent:
-                    if st.seq == seq if exact else st.seq <= seq and (j not in out or st.seq > out[j].seq):
+                for st in reversed(recent):
+                    if st.seq == seq or (not exact and st.seq < seq):
                         out[j] = st
+                        break
             return out
 
     def wait_for(self, ids: Sequence[int], seq: int, timeout_s: float) -> bool:

@@ -53,13 +53,14 @@ def run_realtime(
     last_phases: Callable[[float], dict[str, float]],
     phase_s: float = 0.0,
 ) -> None:
-    """``last_phases(cpu_s)``: the phase times of the tick just run, for the stall record.
+    """``last_phases(cpu_s)``: the phase times of the tick just run, for the stall record (asked
+    only when there is a stall to record: the tick's phases are still the last tick's then).
     Deadlines t0 + k * dt with t0 on the grid of ``phase_s`` (first_deadline)."""
     t0 = first_deadline(time.monotonic(), dt, phase_s)
     wall0 = time.time() + (t0 - time.monotonic())
     k = 0
     prev_start: float | None = None
-    prev_phases: dict[str, float] = {}
+    prev_cpu: float | None = None  # the last tick's process CPU time [s]
     cpu = time.process_time()
     while k < ticks and not stopped():
         deadline = t0 + k * dt
@@ -72,7 +73,12 @@ def run_realtime(
             stats.stall(
                 # stamped with the deadline missed, as hil/perf/jitter.py stamps its own: the same
                 # stall seen by both then has the same time
-                {"wall_s": wall0 + (deadline - t0), "tick": k, "late_ms": 1e3 * (now - deadline), "prev_tick_ms": prev_phases}
+                {
+                    "wall_s": wall0 + (deadline - t0),
+                    "tick": k,
+                    "late_ms": 1e3 * (now - deadline),
+                    "prev_tick_ms": {} if prev_cpu is None else last_phases(prev_cpu),
+                }
             )
         step, clamped = dt, False
         if prev_start is not None:
@@ -84,7 +90,7 @@ def run_realtime(
         prev_start = now
         tick(k, wall0 + (now - t0), step)
         c = time.process_time()
-        prev_phases = last_phases(c - cpu)
+        prev_cpu = c - cpu
         cpu = c
         k += 1
         late = time.monotonic() - (t0 + k * dt)

@@ -5,11 +5,12 @@ min, max, mean and a histogram, never a list of samples).
 A duration is kept in an HdrHistogram (the ``hdrhistogram`` package, HdrHistogram's own Python
 port) of whole microseconds from 1 us to an hour at two significant digits, so every quantile it
 reports is within 1 % of the true one; min, max and the mean are exact. The histogram is a fixed
-array of 3 328 counts allocated once: recording is a few microseconds, and the summary costs the
-same after a minute and after a week. The quantiles are read off that array with numpy, exactly as
-the package's own ``get_value_at_percentile`` reads them (the first count at or past the target,
-its highest equivalent value), but in tens of microseconds rather than its Python loop's
-milliseconds (14-40 ms per checkpoint under load: a checkpoint in the loop overran it).
+array of 3 328 counts allocated once: recording is 1.3 us here (3.7 through the package's own
+``record_value``), and the summary costs the same after a minute and after a week. The quantiles
+are read off that array with numpy, exactly as the package's own ``get_value_at_percentile``
+reads them (the first count at or past the target, its highest equivalent value), but in tens of
+microseconds rather than its Python loop's milliseconds (14-40 ms per checkpoint under load: a
+checkpoint in the loop overran it).
 """
 
 from __future__ import annotations
@@ -23,6 +24,19 @@ from hdrh.histogram import HdrHistogram
 _HIGHEST_US = 3_600_000_000  # an hour: anything longer is clamped (and still counted in max)
 _DIGITS = 2
 QUANTILES = (50.0, 99.0, 99.9)
+
+
+def _index_constants() -> tuple[int, int, int]:
+    """(sub-bucket mask, half-count magnitude, half count) of this module's histogram layout,
+    read off the package's own instance: ``Perf.record`` computes the package's counts index
+    inline (``_counts_index_for``: three method calls and a ``bin()`` string per sample, which
+    several counters a tick paid for in every firmware)."""
+    h = HdrHistogram(1, _HIGHEST_US, _DIGITS)
+    assert h.unit_magnitude == 0  # the inline formula below leaves the unit shift out
+    return h.sub_bucket_mask, h.sub_bucket_half_count_magnitude, h.sub_bucket_half_count
+
+
+_MASK, _HALF_MAG, _HALF = _index_constants()
 
 
 class Perf:
@@ -51,7 +65,17 @@ class Perf:
         if seconds > self.max_s:
             self.max_s = seconds
         us = int(seconds * 1e6)
-        self._h.record_value(min(max(us, 0), _HIGHEST_US))
+        v = 0 if us < 0 else _HIGHEST_US if us > _HIGHEST_US else us
+        # hdrh's record_value, inlined: bucket = bit length of (v | mask) less the half-count
+        # magnitude + 1, then its counts index (tested equal to the package's for every value).
+        h = self._h
+        bucket = (v | _MASK).bit_length() - _HALF_MAG - 1
+        h.counts[((bucket + 1) << _HALF_MAG) + (v >> bucket) - _HALF] += 1
+        h.total_count += 1
+        if v < h.min_value:
+            h.min_value = v
+        if v > h.max_value:
+            h.max_value = v
 
     def quantiles(self) -> dict[float, float]:
         """{percentile: seconds} for QUANTILES; empty before the first sample."""

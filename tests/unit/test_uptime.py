@@ -13,6 +13,7 @@ import tracemalloc
 from pathlib import Path
 
 from fake_links import follower_firmware, leader_state
+from hdrh.histogram import HdrHistogram
 
 from firmware.io.sensors import PoseFix
 from firmware.laws.geometry import Pose
@@ -205,6 +206,25 @@ def test_the_firmwares_writer_takes_the_tlog_in_order_and_drops_rather_than_wait
     sink.close()
     assert bytes(got) == b"".join(kept)
     assert json.loads((tmp_path / "firmware1.json").read_text()) == {"loop": {}}
+
+
+def test_perf_records_where_hdrhistogram_itself_records() -> None:
+    """Perf.record's inline counts index is the package's own: the same counts, total, min and
+    max as record_value, over every bucket's edges, zero, a negative and the clamp."""
+    p, h = Perf(), HdrHistogram(1, 3_600_000_000, 2)
+    values = [0, 1, 2, 127, 128, 255, 256, 1000, 12_345, 2**31, 3_600_000_000]
+    values += [2**e + d for e in range(1, 32) for d in (-1, 0, 1)]
+    rng = random.Random(3)
+    values += [int(rng.lognormvariate(6.0, 3.0)) for _ in range(5000)]
+    for us in values:
+        p.record(us / 1e6)
+        h.record_value(min(int(us / 1e6 * 1e6), 3_600_000_000))
+    p.record(-0.5)
+    h.record_value(0)
+    p.record(1e9)  # clamped to an hour, as record() always did
+    h.record_value(3_600_000_000)
+    assert list(p._h.counts) == list(h.counts)
+    assert (p._h.total_count, p._h.min_value, p._h.max_value) == (h.total_count, h.min_value, h.max_value)
 
 
 def test_the_recorders_frame_cache_stays_bounded_however_many_frames_are_distinct() -> None:
