@@ -254,7 +254,9 @@ def _soak_long(sc: scenario.Scenario, name: str, dest: Path, every_s: float, opt
     for rid, c in (v.get("checkpoint") or {}).items():
         out.print(
             f"robot {rid}: checkpoint p99 {c['reference_p99_ms']:.2f} ms at minute {v['reference_uptime_s'] / 60:.0f}, "
-            f"{c['last_p99_ms']:.2f} ms in the last window ({'flat' if c['flat'] else 'NOT flat'})"
+            f"{c['last_p99_ms']:.2f} ms in the last window, {c['ratio']:.2f}x"
+            + ("" if c.get("host_ratio") is None else f" ({c['ratio_less_host']:.2f}x less the host's {c['host_ratio']:.2f}x)")
+            + f" ({'flat' if c['flat'] else 'NOT flat'})"
         )
     if doc["failure"]:
         err.print(f"[bold red]run failed:[/] {doc['failure']}")

@@ -114,3 +114,23 @@ def test_the_sampler_writes_each_sample_as_it_comes_and_keeps_none(tmp_path: Pat
     back = soak.read_samples(path)
     assert back == seen and [set(s["processes"]) for s in back] == [{"firmware 1", "bench"}] * 3
     assert all(s["processes"]["bench"]["anon_mib"] > 0 and s["sim_t_s"] == 1.0 for s in back)
+
+
+def _drifting(minute: float, ckpt_s: float, compute_s: float) -> dict:
+    s = _sample(minute, 30.1, 56.5, ckpt_s)
+    s["loops"]["1"]["window"]["compute_p50_s"] = compute_s
+    return s
+
+
+def test_a_checkpoint_is_judged_less_the_hosts_own_drift() -> None:
+    """The host slower by 1.4x at the end (the tick's fixed work, compute p50, with it): a
+    checkpoint at 2.2x its minute 5 is the host's, at 4x it grew by itself; with the host as it
+    was, 2.2x is growth."""
+    base = [_drifting(m, 0.0010, 0.00030) for m in range(1, 60)]
+    v = soak.verdicts([*base, _drifting(60, 0.0022, 0.00042)], 3600.0)
+    c = v["checkpoint"]["1"]
+    assert (c["ratio"], c["host_ratio"], c["ratio_less_host"]) == (2.2, 1.4, 1.571) and v["checkpoint_flat"]
+    assert not soak.verdicts([*base, _drifting(60, 0.0040, 0.00042)], 3600.0)["checkpoint_flat"]
+    assert not soak.verdicts([*base, _drifting(60, 0.0022, 0.00030)], 3600.0)["checkpoint_flat"]
+    faster = soak.verdicts([*base, _drifting(60, 0.0022, 0.00020)], 3600.0)  # a faster host excuses nothing
+    assert faster["checkpoint"]["1"]["ratio_less_host"] == 3.3 and not faster["checkpoint_flat"]
