@@ -175,9 +175,10 @@ def _host_drift(ratio: float, ref_win: dict[str, Any], last_win: dict[str, Any])
     ``host_ratio`` is the last window's compute p50 over the reference window's."""
     a, b = ref_win.get("compute_p50_s"), last_win.get("compute_p50_s")
     if not a or not b:
-        return {"host_ratio": None, "ratio_less_host": None, "flat": ratio <= CHECKPOINT_FLAT}
+        return {"ratio": round(ratio, 3), "host_ratio": None, "ratio_less_host": None, "flat": ratio <= CHECKPOINT_FLAT}
     host = b / a
     return {
+        "ratio": round(ratio, 3),
         "host_ratio": round(host, 3),
         "ratio_less_host": round(ratio / host, 3),
         "flat": min(ratio, ratio / host) <= CHECKPOINT_FLAT,
@@ -221,7 +222,6 @@ def verdicts(samples: list[dict[str, Any]], duration_s: float | None = None) -> 
                     "first_p99_ms": None if not first else round(1e3 * first, 3),
                     "reference_p99_ms": round(1e3 * a, 3),
                     "last_p99_ms": round(1e3 * b, 3),
-                    "ratio": round(b / a, 3),
                     **_host_drift(b / a, ref_win, wins[-1][1]),
                 }
     loops: dict[str, Any] = {}
