@@ -25,9 +25,14 @@ run: setup
 reproduce: setup
 	$(BIN)/fleet reproduce --out runs/reproduce
 
-# The test suite. pytest exits 5 when it collects nothing; that is a failure here too.
+# The test suite, in two parts. The in-process folders first, on a pytest-xdist worker per core
+# (idle workers steal queued tests: the fuzz tests are long); then the folders whose tests start
+# fleets of processes, one test at a time, since a realtime fleet needs every core for itself.
+# pytest exits 5 when it collects nothing; that is a failure here too.
+IN_PROCESS_TESTS := tests/unit tests/fuzz tests/project
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist worksteal $(IN_PROCESS_TESTS)
+	$(BIN)/python -m pytest -q $(addprefix --ignore=,$(IN_PROCESS_TESTS))
 
 # Lint: ruff check and ruff format (configured in pyproject.toml); fails on any finding.
 lint: setup

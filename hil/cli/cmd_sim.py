@@ -25,7 +25,6 @@ from hil.cli.common import (
     safety_line,
     scenario_name,
 )
-from hil.engine import reference, report
 from hil.record import run_mcap
 
 
@@ -61,6 +60,10 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
+    # Here, not at the top: the report's plots import matplotlib, a second of every `fleet`
+    # command's start-up (a minute in the VM's software-emulated CPUs), whatever the command.
+    from hil.engine import reference, report
+
     sc = impaired(scenario.load(scenario_name(a)), a)
     dest = Path(a.out or f"runs/{sc.name}-sim")
     live_port = check_live_port(a)

@@ -139,13 +139,13 @@ def test_a_can_flood_leaves_the_master_bounded() -> None:
 
     import can
     import canopen
+    from can_networks import virtual_network
 
     from firmware.io.drive_master import EMCY_KEPT, SDO_QUEUE_MAX, DriveMaster
     from robot_sim.drive import EDS_PATH
 
     logging.getLogger("canopen").setLevel(logging.CRITICAL)
-    net = canopen.Network()
-    net.connect(interface="virtual", channel="flood-master")
+    net = virtual_network("flood-master")
     dm = DriveMaster(net, 1, EDS_PATH)
     listener = canopen.network.MessageListener(net)
     rng = random.Random(4)

@@ -268,6 +268,7 @@ def can_pair():
 
     import can
     import canopen
+    from can_networks import virtual_network
 
     from firmware.io.drive_master import DriveMaster
     from robot_sim import cia402
@@ -275,9 +276,7 @@ def can_pair():
     from robot_sim.motor import Motor, MotorParams
 
     logging.getLogger("canopen").setLevel(logging.CRITICAL)  # each refusal is logged; thousands of them here
-    slave, master = canopen.Network(), canopen.Network()
-    slave.connect(interface="virtual", channel="fuzz-drive")
-    master.connect(interface="virtual", channel="fuzz-master")
+    slave, master = virtual_network("fuzz-drive"), virtual_network("fuzz-master")
     drive = EmulatedDrive(slave, 1, Motor(MotorParams(4096, 0.1)))
     drive.local.nmt.state = "OPERATIONAL"
     drive.mode = 3

@@ -6,6 +6,8 @@ names)."""
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -115,3 +117,14 @@ def test_the_bench_keeps_modules_and_functions_small() -> None:
                 if n > FUNCTION_LINES_MAX:
                     too_long.append(f"{rel}:{node.lineno} {node.name}: {n} lines")
     assert not too_long, too_long
+
+
+def test_the_fleet_command_starts_without_plotting() -> None:
+    """`fleet`'s parser, which every command builds, imports no plotting library: matplotlib was
+    most of a second of every command's start-up here (`fleet vcan up`, `fleet gcs list` too) and
+    most of a minute in the VM's software-emulated CPUs. The commands that plot import it."""
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "hil.cli", "--help"], capture_output=True, text=True,
+                       timeout=60, cwd=ROOT)  # fmt: skip
+    assert r.returncode == 0 and "usage: fleet" in r.stdout, r.stderr[-2000:]
+    imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
+    assert "hil.cli.main" in imported and not {m for m in imported if m.split(".")[0] in ("matplotlib", "PIL", "scipy")}

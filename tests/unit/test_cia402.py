@@ -8,6 +8,7 @@ from collections.abc import Iterator
 
 import canopen
 import pytest
+from can_networks import virtual_network
 
 from firmware.io.drive_master import DriveError, DriveMaster, state_of
 from robot_sim import cia402
@@ -20,9 +21,7 @@ _channels = itertools.count()
 @pytest.fixture
 def bench() -> Iterator[tuple[canopen.Network, canopen.Network, EmulatedDrive, Motor]]:
     ch = f"cia402-{next(_channels)}"
-    slave, master = canopen.Network(), canopen.Network()
-    slave.connect(interface="virtual", channel=ch)
-    master.connect(interface="virtual", channel=ch)
+    slave, master = virtual_network(ch), virtual_network(ch)
     motor = Motor(MotorParams(4096, 0.1))
     drive = EmulatedDrive(slave, 1, motor)
     yield slave, master, drive, motor
@@ -172,7 +171,10 @@ def test_sdo_reads_come_from_the_eds_and_live_state(bench) -> None:
     assert struct.unpack("<I", drive.local.get_data(0x1A00, 1))[0] == 0x60410010
 
 
-def test_master_reports_a_drive_that_will_not_enable(bench) -> None:
+def test_master_reports_a_drive_that_will_not_enable(bench, monkeypatch: pytest.MonkeyPatch) -> None:
+    import firmware.io.drive_master as drive_master
+
+    monkeypatch.setattr(drive_master, "STATE_TIMEOUT_S", 0.5)  # the drive is in FAULT at once: no need to wait 10 s
     slave, master, drive, motor = bench
     drive.local.add_write_callback(
         lambda index, subindex, od, data: setattr(drive, "state", cia402.FAULT) if index == 0x6040 else None

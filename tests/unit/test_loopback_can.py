@@ -6,6 +6,7 @@ periodic sends, thread safety and filters; and frames no bus could carry refused
 from __future__ import annotations
 
 import itertools
+import os
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -13,7 +14,9 @@ from concurrent.futures import ThreadPoolExecutor
 import can
 import pytest
 
-_channels = itertools.count()
+# Channels are machine-wide (multicast groups): named by this process too, since the tests of
+# another pytest-xdist worker count from 0 as well.
+_channels = (f"{os.getpid()}-{n}" for n in itertools.count())
 TIMEOUT = 0.5
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import itertools
 
-import canopen
+from can_networks import virtual_network
 
 from robot_sim import cia402
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
@@ -134,8 +134,7 @@ def test_steal_already_booked_forgives_at_once_without_holding() -> None:
 
 def test_a_held_drive_stops_its_wheel_and_drives_again_when_released() -> None:
     ch = f"judge-{next(_channels)}"
-    net = canopen.Network()
-    net.connect(interface="virtual", channel=ch)
+    net = virtual_network(ch)
     motor = Motor(MotorParams(4096, 0.1))
     drive = EmulatedDrive(net, 1, motor)
     try:

@@ -16,7 +16,9 @@ SHM = Path("/dev/shm")
 
 
 def _shm() -> set[str]:
-    return set(os.listdir(SHM)) if SHM.is_dir() else set()
+    # Not POSIX named semaphores (sem.*): multiprocessing makes those, in the tests running
+    # beside this one on another pytest-xdist worker too; zenoh names its segments <id>.zenoh.
+    return {n for n in os.listdir(SHM) if not n.startswith("sem.")} if SHM.is_dir() else set()
 
 
 def test_no_session_leaves_a_shared_memory_segment_behind() -> None:

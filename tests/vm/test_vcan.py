@@ -10,27 +10,29 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 import canopen
-import live_client
 import pytest
-from fleet_cli import fleet_popen
 
-from hil import scenario
 from hil.canbus.buses import kernel_has_socketcan
-from hil.engine import metrics, reference
-from hil.net.ports import free_ports
-from hil.record import mcap_read
-from hil.run import fleet_run
 from hil.vm import qemu
 
+if TYPE_CHECKING:
+    from hil import scenario
+
+# The bench (fleet_run, the reference engine, the recording's reader) is imported in the tests that
+# use it: this module is collected inside the VM too, where an import costs ~17x what it does here
+# and the bench's took most of a minute of the suite's run there.
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _assert_follows_as_the_reference(sc: scenario.Scenario, rep: dict) -> None:
+def _assert_follows_as_the_reference(sc: "scenario.Scenario", rep: dict) -> None:
     """The fleet's processes on SocketCAN follow as the reference engine does: the paper's E
     within 20 %."""
+    from hil.engine import metrics, reference
+
     sim_e = metrics.compute(sc, reference.run(sc))["E_m"]
     assert abs(rep["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e, (rep["metrics"]["E_m"], sim_e)
 
@@ -67,6 +69,9 @@ def test_cia402_over_socketcan() -> None:
 @pytest.mark.vcan
 def test_fleet_lockstep_over_vcan(tmp_path: Path) -> None:
     """Two-robot enhanced following as real processes on vcan0/vcan1 (5 s: the paper's N = 500)."""
+    from hil import scenario
+    from hil.run import fleet_run
+
     src = (REPO / "hil" / "scenarios" / "exp3-enhanced.toml").read_text().replace("duration_s = 10.0", "duration_s = 5.0")
     path = tmp_path / "exp3-short.toml"
     path.write_text(src)
@@ -107,6 +112,13 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     """`fleet run exp3-enhanced --vm --live PORT`: the fleet on vcan0/vcan1 in the VM (lockstep by
     default there), its live view reached on this host's loopback, and its report, candump logs and
     recording in the host's --out directory."""
+    import live_client
+    from fleet_cli import fleet_popen
+
+    from hil import scenario
+    from hil.net.ports import free_ports
+    from hil.record import mcap_read
+
     if kernel_has_socketcan():
         pytest.skip("the host has SocketCAN: fleet run --transport socketcan runs here directly")
     try:
