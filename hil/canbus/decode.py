@@ -4,6 +4,7 @@ the object dictionary is written down) rather than from a second copy of the lay
 
 from __future__ import annotations
 
+import functools
 import json
 from importlib import resources
 from typing import Any
@@ -20,7 +21,8 @@ _NMT_STATES = {0: "BOOTUP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONA
 # Distinct frames kept decoded (about 600 bytes each). Most of a bus repeats (SYNC, heartbeats, a
 # wheel's RPDO at constant speed) and stays cached at this size: 79 % of a square's frames are
 # hits, 87 % at 50 000 — which held 30 MiB, the TPDOs' position counts making most of them
-# distinct, and each fill-and-clear left the recorder's heap larger (its RSS grew in steps).
+# distinct, and each fill-and-clear left the recorder's heap larger (its RSS grew in steps). Least
+# recently used first out, one at a time, so the cache's memory stays where it filled to.
 SEEN_MAX = 4096
 
 
@@ -48,8 +50,13 @@ class FrameDecoder:
                 offset += bits // 8
             for node in node_ids:
                 self._layout[base + node] = (name, fields)
+        # functools' C cache, per decoder: a frame's key is (arb_id, data) as bytes.
+        self._record = functools.lru_cache(maxsize=SEEN_MAX)(self._record_uncached)
 
-        self._seen: dict[tuple[int, bytes], tuple[dict[str, Any], bytes]] = {}
+    @property
+    def cache(self) -> functools._CacheInfo:
+        """The frame cache's hits, misses and size."""
+        return self._record.cache_info()
 
     def decode(self, arb_id: int, data: bytes) -> dict[str, Any]:
         """{service, node, and the decoded fields}; a frame that does not parse keeps its service only."""
@@ -59,14 +66,11 @@ class FrameDecoder:
         """(the decoded fields, the recording's JSON message {id, data (hex), ...the fields}).
         Cyclic traffic repeats itself (a wheel at constant speed): each distinct frame is decoded
         and encoded once, which is most of what recording a bus costs."""
-        key = (arb_id, data)
-        hit = self._seen.get(key)
-        if hit is None:
-            if len(self._seen) >= SEEN_MAX:
-                self._seen.clear()
-            dec = self._decode(arb_id, data)
-            hit = self._seen[key] = (dec, json.dumps({"id": arb_id, "data": data.hex(), **dec}).encode())
-        return hit
+        return self._record(arb_id, bytes(data))
+
+    def _record_uncached(self, arb_id: int, data: bytes) -> tuple[dict[str, Any], bytes]:
+        dec = self._decode(arb_id, data)
+        return dec, json.dumps({"id": arb_id, "data": data.hex(), **dec}).encode()
 
     def _decode(self, arb_id: int, data: bytes) -> dict[str, Any]:
         out: dict[str, Any] = {"service": service(arb_id)}

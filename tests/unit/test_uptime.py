@@ -229,8 +229,10 @@ def test_perf_records_where_hdrhistogram_itself_records() -> None:
 
 def test_the_recorders_frame_cache_stays_bounded_however_many_frames_are_distinct() -> None:
     """Every TPDO carries the wheel's position, so most frames of a bus are distinct: the
-    recorder's cache of decoded frames holds at most SEEN_MAX whatever it has seen, and a frame
-    decodes the same from the cache and after it was cleared."""
+    recorder's cache of decoded frames fills to SEEN_MAX and stays there (one out for one in, not
+    emptied and filled again, which grew the recorder's heap in steps), the frame that recurs every
+    tick (SYNC) stays a hit throughout, and a frame decodes the same from the cache and after it
+    was dropped."""
     from hil.canbus.decode import SEEN_MAX, FrameDecoder
     from hil.scenario.build import LEFT_NODE
 
@@ -239,9 +241,12 @@ def test_the_recorders_frame_cache_stays_bounded_however_many_frames_are_distinc
     first = dec.record(tpdo, bytes.fromhex("3700") + (0).to_bytes(4, "little", signed=True))
     sizes = []
     for k in range(1, 30_001):  # five minutes of one drive's TPDO1 at 100 Hz
+        dec.record(0x080, b"")
         frame = bytes.fromhex("3700") + (k * 37).to_bytes(4, "little", signed=True)
         dec.record(tpdo, frame)
         if k % 5_000 == 0:
-            sizes.append(len(dec._seen))
-    assert max(sizes) <= SEEN_MAX
+            sizes.append(dec.cache.currsize)
+    assert sizes == [SEEN_MAX] * len(sizes)
+    assert dec.cache.hits == 30_000 - 1  # every SYNC but the first
+    assert dec.cache.misses == 30_000 + 2
     assert dec.record(tpdo, bytes.fromhex("3700") + (0).to_bytes(4, "little", signed=True)) == first
