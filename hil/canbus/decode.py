@@ -21,8 +21,9 @@ _NMT_STATES = {0: "BOOTUP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONA
 # Distinct frames kept decoded (about 600 bytes each). Most of a bus repeats (SYNC, heartbeats, a
 # wheel's RPDO at constant speed) and stays cached at this size: 79 % of a square's frames are
 # hits, 87 % at 50 000 — which held 30 MiB, the TPDOs' position counts making most of them
-# distinct, and each fill-and-clear left the recorder's heap larger (its RSS grew in steps). Least
-# recently used first out, one at a time, so the cache's memory stays where it filled to.
+# distinct. Least recently used first out, one at a time: the cache's memory stays where it filled
+# to and the recurring frames stay hits (emptied whenever it filled, it was suspected of the
+# recorder's RSS steps in an hour's soak; it was not one: docs/benchmarks.md, the hour at f3027f8).
 SEEN_MAX = 4096
 
 
