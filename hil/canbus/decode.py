@@ -51,7 +51,7 @@ class FrameDecoder:
                 offset += bits // 8
             for node in node_ids:
                 self._layout[base + node] = (name, fields)
-        # functools' C cache, per decoder: a frame's key is (arb_id, data) as bytes.
+        # functools' C cache, per decoder: a frame's key is (arb_id, data), data as bytes.
         self._record = functools.lru_cache(maxsize=SEEN_MAX)(self._record_uncached)
 
     @property
@@ -67,7 +67,7 @@ class FrameDecoder:
         """(the decoded fields, the recording's JSON message {id, data (hex), ...the fields}).
         Cyclic traffic repeats itself (a wheel at constant speed): each distinct frame is decoded
         and encoded once, which is most of what recording a bus costs."""
-        return self._record(arb_id, bytes(data))
+        return self._record(arb_id, data)
 
     def _record_uncached(self, arb_id: int, data: bytes) -> tuple[dict[str, Any], bytes]:
         dec = self._decode(arb_id, data)

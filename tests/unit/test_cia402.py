@@ -10,6 +10,7 @@ import canopen
 import pytest
 from can_networks import virtual_network
 
+from firmware.io import drive_master
 from firmware.io.drive_master import DriveError, DriveMaster, state_of
 from robot_sim import cia402
 from robot_sim.drive import EDS_PATH, EMCY_RPDO_TIMEOUT, EmulatedDrive
@@ -172,8 +173,6 @@ def test_sdo_reads_come_from_the_eds_and_live_state(bench) -> None:
 
 
 def test_master_reports_a_drive_that_will_not_enable(bench, monkeypatch: pytest.MonkeyPatch) -> None:
-    import firmware.io.drive_master as drive_master
-
     monkeypatch.setattr(drive_master, "STATE_TIMEOUT_S", 0.5)  # the drive is in FAULT at once: no need to wait 10 s
     slave, master, drive, motor = bench
     drive.local.add_write_callback(
