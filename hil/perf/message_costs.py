@@ -1,7 +1,8 @@
 """The floor under the fleet's cost: what one message of each field library costs in CPython on
 this machine, measured in isolation (one process, nothing else running), and what one robot's
-control tick costs in the reference engine. `fleet bench --robots` reports them beside the
-fleet's figures, so a reader can add up what a robot-tick cannot cost less than.
+control tick costs in the reference engine (``python -m hil.perf.message_costs [OUT.json]``;
+docs/benchmarks.md puts them beside `fleet bench --robots`), so a reader can add up what a
+robot-tick cannot cost less than.
 
 Each figure is CPU time (process_time: every thread, Rust's included) per message, taking the
 median of a few repetitions. The paths are the bench's own:
@@ -15,13 +16,22 @@ median of a few repetitions. The paths are the bench's own:
 - ``mavlink_pose``: one ODOMETRY packed by pymavlink and parsed from its datagram;
 - ``tick_<n>``: one robot's tick (firmware.control.tick) in the reference engine on scale-<n>,
   the world's physics included.
+
+``after_sleep`` measures what the figures above leave out: the same work done after the thread
+has slept, as a 100 Hz loop sleeps between its ticks. A tick's input decoding (one ODOMETRY
+through the firmware's sensor link, one TPDO through canopen into a PDO map, one neighbour state
+decoded) is timed alone (thread CPU time, median of many), back to back and after sleeping 1 ms
+and 10 ms each time. On a virtual machine whose vCPU halts when idle, code that ran hot a moment
+ago runs cold again after every sleep (caches, branch predictors and TLB given to other tenants
+meanwhile): the ratio is what each tick of each process pays on top of the figures above.
 """
 
 from __future__ import annotations
 
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -128,6 +138,64 @@ def tick(n_robots: int, duration_s: float = 3.0) -> float:
     return (time.process_time() - c0) / (sc.ticks * n_robots)
 
 
+@contextmanager
+def tick_inputs() -> Iterator[Callable[[], bool]]:
+    """One tick's decoding of its inputs, on the firmware's own paths: a call returns True if all
+    three decoded."""
+    import canopen
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from firmware.io.sensors import SensorLink
+    from firmware.laws.geometry import Pose
+    from firmware.wire.neighbour_state import RobotState, decode, encode
+    from robot_sim.drive import EDS_PATH
+
+    tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    nan21 = [float("nan")] * 21
+    q = [1.0, 0.0, 0.0, 0.0]
+    odometry = tx.odometry_encode(1, 1, 1, 1.0, 2.0, 0.0, q, 1.0, 0.0, 0.0, 0.0, 0.0, 0.1, nan21, nan21).pack(tx)
+    link = SensorLink("127.0.0.1", 0)
+    net = canopen.Network()
+    node = canopen.RemoteNode(1, str(EDS_PATH))
+    net.add_node(node)
+    node.tpdo.read(from_od=True)
+    m = next(m for m in node.tpdo.map.values() if m.enabled)
+    seen = []
+    m.add_callback(lambda pdo: seen.append([v.raw for v in pdo]))
+    data = bytearray(m.length // 8)
+    state = encode(RobotState(1, 0, 0.0, Pose(1.0, 2.0, 0.3), 1.0, 0.1, "follower", (1.0, 2.0), (0.5, 0.1)))
+
+    def work() -> bool:
+        link.pose, seen[:] = None, []
+        link.feed(odometry)
+        net.notify(m.cob_id, data, 0.0)
+        return decode(state).robot_id == 1 and link.pose is not None and bool(seen)
+
+    try:
+        yield work
+    finally:
+        link.close()
+
+
+def after_sleep(gaps_s: tuple[float, ...] = (0.0, 0.001, 0.01), n: int = 400) -> dict[str, float]:
+    """Median thread CPU [us] of one tick's input decoding, done after sleeping each gap."""
+    out = {}
+    with tick_inputs() as work:
+        for _ in range(200):
+            if not work():  # warm: imports, first-call caches
+                raise RuntimeError("the tick's inputs did not decode")
+        for gap in gaps_s:
+            cpu = []
+            for _ in range(n):
+                if gap:
+                    time.sleep(gap)
+                c0 = time.thread_time_ns()
+                work()
+                cpu.append(time.thread_time_ns() - c0)
+            out[f"{gap * 1e3:g}ms"] = round(statistics.median(cpu) / 1e3, 1)
+    return out
+
+
 def measure(tick_sizes: tuple[int, ...] = (4, 32)) -> dict[str, Any]:
     us = {
         "can_frame": can_frame(),
@@ -136,7 +204,7 @@ def measure(tick_sizes: tuple[int, ...] = (4, 32)) -> dict[str, Any]:
         "mavlink_pose": mavlink_pose(),
     }
     us |= {f"tick_{n}": tick(n) for n in tick_sizes}
-    return {"cpu_us_per_message": {k: round(1e6 * v, 2) for k, v in us.items()}}
+    return {"cpu_us_per_message": {k: round(1e6 * v, 2) for k, v in us.items()}, "tick_inputs_us_after_sleep": after_sleep()}
 
 
 if __name__ == "__main__":
