@@ -67,7 +67,7 @@ class StealClock:
         return max(0.0, upto[-1] - before[-1])
 
 
-FIRST, LAST = 10, 40  # stalls kept: the first ones, and a ring of the latest
+FIRST, LAST = 10, 40  # stalls kept (a record each, however many late ticks): the first ones, and a ring of the latest
 WRITE_EVERY_S = 1.0
 _QUANTILES = [50.0, 99.0, 99.9]
 # The realtime world loop's phases in order (robot_sim.server._run_realtime stamps their ends).
@@ -87,7 +87,8 @@ class LoopHealth:
         self.max_late_s = 0.0
         self.first_stalls: list[dict[str, Any]] = []
         self.last_stalls: deque[dict[str, Any]] = deque(maxlen=LAST)
-        self.stalls_total = 0
+        self.stalls_total = 0  # world ticks that began late (a stall's every tick)
+        self._behind: dict[str, Any] | None = None  # the stall going on: the record its late ticks extend
         # The intervals (wall clock) in which the loop did not run at all, one per stall: the stall
         # rings above also fill with the late ticks that catch up after it, 40 in a few ms.
         self._unrun: deque[tuple[float, float]] = deque(maxlen=LAST)
@@ -110,19 +111,36 @@ class LoopHealth:
         late = max(0.0, late_s)
         self._late.record_value(min(int(late * 1e6), 3_600_000_000))
         self.max_late_s = max(self.max_late_s, late)
-        if late > STALL_S:
+        if late <= STALL_S:
+            self._behind = None  # caught up: the stall, if there was one, is over
+        else:
             self.stalls_total += 1
             unrun = late if unrun_s is None else min(late, max(0.0, unrun_s))
-            rec: dict[str, Any] = {"wall_s": wall_s, "tick": k, "late_ms": round(1e3 * late, 3)}
             if unrun > STALL_S:
                 began = wall_s + late
                 self._unrun.append((began - unrun, began))
             if stamps and stamps[0]:
-                rec["prev_tick_ms"] = {n: round(1e3 * (stamps[i + 1] - stamps[i]), 3) for i, n in enumerate(PHASES)}
                 unrun += self._long_phases(stamps, to_wall)
-            rec["unrun_ms"] = round(1e3 * unrun, 3)
-            self._keep_stall(rec)
+            if self._behind is None:
+                rec: dict[str, Any] = {"wall_s": wall_s, "tick": k, "late_ms": round(1e3 * late, 3), "ticks": 0}
+                if stamps and stamps[0]:
+                    rec["prev_tick_ms"] = {n: round(1e3 * (stamps[i + 1] - stamps[i]), 3) for i, n in enumerate(PHASES)}
+                rec["unrun_ms"] = 0.0
+                self._keep_stall(rec)
+                self._behind = rec
+            self._extend(self._behind, late, wall_s, unrun)
         self._write_if_due()
+
+    @staticmethod
+    def _extend(rec: dict[str, Any], late: float, wall_s: float, unrun: float) -> None:
+        """One more late tick of the stall ``rec``: the world is still behind its clock. A stall
+        is one record from its first late tick to the first tick on time, whatever its length:
+        a loop that runs behind for seconds (16 firmwares above it on two cores) made a record
+        a tick, and the rings then kept only its last 0.6 s, not the moment a drive fell silent."""
+        rec["ticks"] += 1
+        rec["late_ms"] = max(rec["late_ms"], round(1e3 * late, 3))
+        rec["span_ms"] = round(1e3 * (wall_s + late - rec["wall_s"]), 3)  # from its first deadline to this tick's start
+        rec["unrun_ms"] = round(rec["unrun_ms"] + 1e3 * unrun, 3)
 
     def _long_phases(self, stamps: list[float], to_wall: float | None) -> float:
         """The tick before's phases longer than a stall, kept as time not run; their sum. A machine

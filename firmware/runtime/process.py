@@ -18,6 +18,7 @@ import math
 import os
 import select
 import signal
+import sys
 import threading
 import time
 from dataclasses import asdict, dataclass
@@ -460,6 +461,13 @@ def run_firmware(cfg: FirmwareConfig) -> int:
         gc.freeze()
         print(json.dumps({"robot": cfg.robot.id, "ready": True}), flush=True)
         fw.run()
-    finally:
-        fw.close()
+    except BaseException:
+        # What ended the run is the error to report. Closing after it may fail too (a zenoh
+        # session whose peers never came times out closing), and must not take its place.
+        try:
+            fw.close()
+        except Exception as e:  # noqa: BLE001 - any failure to close is secondary here
+            print(f"firmware: closing after the error below failed too: {type(e).__name__}: {e}", file=sys.stderr)
+        raise
+    fw.close()
     return 0 if fw.stats.fault is None else EXIT_FAULT

@@ -6,7 +6,7 @@ An RPDO-watchdog expiry (EMCY 0x8250) is judged by when the RPDOs *arrived* (rob
 a robot_sim that did not read its bus cannot cause one; the record still says how much of the gap
 robot_sim was itself stalled, and the verdict names whichever process (or the host) was not
 running when the RPDOs should have come. A drive gone silent (no heartbeat) is the emulator's when
-robot_sim's world loop — which sends every drive's heartbeat — was stalled for most of the silence.
+robot_sim's world loop — which sends every drive's heartbeat — was stalled, or behind its clock, for most of the silence.
 Either is the host's first when its hypervisor took a quarter or more of the machine's CPU time
 around it (HOST_STOLE): then robot_sim and the firmwares stalled because the host did (a VM's
 vCPUs stopped for most of a second, which no 100 ms watchdog outlives).
@@ -49,7 +49,7 @@ def fault_cause(
             return {"cause": "host (its hypervisor took the vCPUs)", "why": why, "silent_s": span,
                     "robot_sim_stalled_s": round(own, 3), "host_stolen_share": round(stolen, 3)}  # fmt: skip
         if own >= 0.5 * span:
-            return {"cause": "emulator (robot_sim's loop, the drives' heartbeat, was stalled)", "why": why,
+            return {"cause": "emulator (robot_sim's loop, the drives' heartbeat, stalled or ran behind)", "why": why,
                     "silent_s": span, "robot_sim_stalled_s": round(own, 3)}  # fmt: skip
         return {"cause": "drive (silent)", "why": why, "silent_s": span, "robot_sim_stalled_s": round(own, 3)}
     if EMCY_RPDO_TIMEOUT not in why or wall_s is None:
@@ -84,11 +84,12 @@ def fault_cause(
 
 
 def _overlap(stalls: list[dict[str, Any]], start: float, end: float) -> float:
-    """How much of [start, end] the given stall records (a late tick: its deadline and lateness) cover."""
+    """How much of [start, end] the given stall records cover: each from its first deadline for
+    its span (robot_sim: first late tick to last), or for its lateness (one late tick)."""
     out = 0.0
     for s in stalls:
         a = float(s["wall_s"])
-        b = a + float(s["late_ms"]) / 1e3
+        b = a + float(s.get("span_ms", s["late_ms"])) / 1e3
         out = max(out, min(b, end) - max(a, start))  # the stalls of one wait overlap: the longest counts
     return max(0.0, out)
 

@@ -30,6 +30,28 @@ def test_a_drive_silent_at_start_up_while_robot_sims_bus_reader_was_not_run_is_t
     assert got["cause"].startswith("emulator") and 0.3 < got["robot_sim_stalled_s"] <= 0.38
 
 
+def test_a_drive_silent_while_robot_sim_ran_behind_for_seconds_is_the_emulators() -> None:
+    """16 firmwares above robot_sim on two cores: its world loop ran 0.3-0.8 s behind its clock
+    for five seconds, every tick late, and the robots' drives fell silent 3 s in. Kept a record a
+    late tick, the rings held only the last 0.6 s and the silence read as the drive's; the late
+    ticks of one stall are one record now, however long it lasts. LoopHealth builds them here."""
+    from robot_sim.loop_health import FIRST, LAST, LoopHealth
+
+    h = LoopHealth(None)
+    t0 = 870.0
+    h.tick(0, 0.0, t0)
+    for k in range(1, 500):  # five seconds of world ticks, each 0.3 s late and falling further behind
+        deadline = t0 + 0.01 * k
+        h.tick(k, 0.3 + 0.001 * k, deadline, None, 0.002)
+    h.tick(500, 0.0, t0 + 5.0)  # caught up
+    stalls = h.summary()["stalls"]
+    assert h.stalls_total == 499 > FIRST + LAST and len(stalls) == 1
+    assert stalls[0]["ticks"] == 499 and stalls[0]["late_ms"] == 799.0
+    why = "left drive silent: no heartbeat for 0.35 s"
+    got = fault_cause(why, t0 + 3.44, [], [], None, stalls)
+    assert got["cause"].startswith("emulator") and got["robot_sim_stalled_s"] == 0.35
+
+
 def test_a_drive_silent_while_robot_sim_ran_is_the_drives() -> None:
     why = "left drive silent: no heartbeat for 0.36 s"
     got = fault_cause(why, 500.0, [], [], None, SIM_STALLS)  # robot_sim's stall was a minute later

@@ -86,7 +86,10 @@ def test_robot_sims_own_stall_is_the_time_its_loop_did_not_run() -> None:
         now = max(now, deadline)
         h.tick(k, now - deadline, deadline, [1.0] * 8, now - max(deadline, prev_end))
         prev_end = now = now + 0.002  # each tick takes 2 ms
-    assert h.stalls_total > 50 and len(h.first_stalls) + len(h.last_stalls) == 50  # the stall's own record gone
+    # one stall: a record from its first late tick to the last, however many ticks it took to catch up
+    (rec,) = h.summary()["stalls"]
+    assert h.stalls_total == rec["ticks"] > 50 and rec["tick"] == 1 and rec["late_ms"] == 500.0
+    assert rec["span_ms"] > 500.0 and abs(rec["unrun_ms"] - 500.0) < 1e-6
     assert abs(h.stalled_during(t0, t0 + 2.0) - 0.5) < 1e-6
     assert abs(h.stalled_during(t0 + 0.26, t0 + 0.36) - 0.1) < 1e-6  # a window inside it
     assert h.stalled_during(t0 + 0.52, t0 + 2.0) == 0.0  # catching up, it ran
