@@ -55,3 +55,35 @@ def test_the_process_exits_with_its_start_up_code_and_one_line_of_why(failing: N
     assert firmware_main.main(["--config", "robot.json"]) == EXIT_STARTUP
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == f"error: {WHY}"  # the last line, which the bench shows as the failure
+
+
+def test_a_drive_that_does_not_answer_over_sdo_is_named() -> None:
+    """canopen's SDO errors are not RuntimeErrors: one from a drive's configuration left the
+    firmware with a traceback ending in "No SDO response received", naming no drive."""
+    from canopen.sdo.exceptions import SdoCommunicationError
+
+    from firmware.io.drive_master import DriveError
+
+    class Drive:
+        def __init__(self, node_id: int, answers: bool) -> None:
+            self.node = SimpleNamespace(id=node_id)
+            self.answers = answers
+
+        def configure(self, *_: int) -> None:
+            if not self.answers:
+                raise SdoCommunicationError("No SDO response received")
+
+        def start(self) -> None:
+            pass
+
+    fw = SimpleNamespace(
+        cfg=SimpleNamespace(
+            loop=SimpleNamespace(startup_timeout_s=1.0), drives=SimpleNamespace(accel_counts_s2=1, heartbeat_ms=50)
+        ),
+        link=SimpleNamespace(wait_alive=lambda ids, timeout: True),
+        others=[],
+        left=Drive(1, answers=True),
+        right=Drive(2, answers=False),
+    )
+    with pytest.raises(DriveError, match=r"^right drive \(node 2\) over SDO: No SDO response received$"):
+        process.Firmware.start(fw)  # type: ignore[arg-type]
