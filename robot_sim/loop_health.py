@@ -89,8 +89,8 @@ class LoopHealth:
         self.last_stalls: deque[dict[str, Any]] = deque(maxlen=LAST)
         self.stalls_total = 0  # world ticks that began late (a stall's every tick)
         self._behind: dict[str, Any] | None = None  # the stall going on: the record its late ticks extend
-        # The intervals (wall clock) in which the loop did not run at all, one per stall: the stall
-        # rings above also fill with the late ticks that catch up after it, 40 in a few ms.
+        # The intervals (wall clock) in which the loop did not run at all (a stall's record spans
+        # its catch-up too, the late ticks that ran): what the RPDO watchdog's verdict asks about.
         self._unrun: deque[tuple[float, float]] = deque(maxlen=LAST)
         self.watchdog: list[dict[str, Any]] = []  # each RPDO-watchdog expiry, with what robot_sim was doing
         self.forgiven: deque[dict[str, Any]] = deque(maxlen=LAST)  # gaps the host's stolen time explains

@@ -63,7 +63,9 @@ def can_frame(n: int = 5000) -> float:
         return _per_op(go, n)
 
 
-def canopen_tpdo(n: int = 20000) -> float:
+def _tpdo_map(on_pdo: Callable[[Any], object]) -> tuple[Any, Any, bytearray]:
+    """(a canopen Network, a RemoteNode's first enabled TPDO map from the drive's EDS, a frame of
+    its length): a TPDO received through ``Network.notify`` reaches ``on_pdo``."""
     import canopen
 
     from robot_sim.drive import EDS_PATH
@@ -73,8 +75,20 @@ def canopen_tpdo(n: int = 20000) -> float:
     net.add_node(node)
     node.tpdo.read(from_od=True)
     m = next(m for m in node.tpdo.map.values() if m.enabled)
-    m.add_callback(lambda pdo: [v.raw for v in pdo])  # as the drive master reads its feedback
-    data = bytearray(m.length // 8)
+    m.add_callback(on_pdo)
+    return net, m, bytearray(m.length // 8)
+
+
+def _state() -> Any:
+    """A follower's neighbour state, as the fleet publishes them."""
+    from firmware.laws.geometry import Pose
+    from firmware.wire.neighbour_state import RobotState
+
+    return RobotState(1, 0, 0.0, Pose(1.0, 2.0, 0.3), 1.0, 0.1, "follower", (1.0, 2.0), (0.5, 0.1))
+
+
+def canopen_tpdo(n: int = 20000) -> float:
+    net, m, data = _tpdo_map(lambda pdo: [v.raw for v in pdo])  # as the drive master reads its feedback
 
     def go(k: int) -> None:
         for _ in range(k):
@@ -87,8 +101,7 @@ def zenoh_state(n: int = 3000) -> float:
     import zenoh
 
     from firmware.io.neighbours import loopback_config
-    from firmware.laws.geometry import Pose
-    from firmware.wire.neighbour_state import RobotState, decode, encode
+    from firmware.wire.neighbour_state import decode, encode
     from hil.net.ports import free_ports
 
     pa, pb = free_ports(2)
@@ -98,7 +111,7 @@ def zenoh_state(n: int = 3000) -> float:
         sub = b.declare_subscriber("costs/state", zenoh.handlers.FifoChannel(1024))
         pub = a.declare_publisher("costs/state", congestion_control=zenoh.CongestionControl.BLOCK)
         time.sleep(1.0)  # the sessions connect and the subscriber's interest reaches the publisher
-        s = RobotState(1, 0, 0.0, Pose(1.0, 2.0, 0.3), 1.0, 0.1, "follower", (1.0, 2.0), (0.5, 0.1))
+        s = _state()
 
         def go(k: int) -> None:
             for _ in range(k):
@@ -142,28 +155,19 @@ def tick(n_robots: int, duration_s: float = 3.0) -> float:
 def tick_inputs() -> Iterator[Callable[[], bool]]:
     """One tick's decoding of its inputs, on the firmware's own paths: a call returns True if all
     three decoded."""
-    import canopen
     from pymavlink.dialects.v20 import common as mavlink
 
     from firmware.io.sensors import SensorLink
-    from firmware.laws.geometry import Pose
-    from firmware.wire.neighbour_state import RobotState, decode, encode
-    from robot_sim.drive import EDS_PATH
+    from firmware.wire.neighbour_state import decode, encode
 
     tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     nan21 = [float("nan")] * 21
     q = [1.0, 0.0, 0.0, 0.0]
     odometry = tx.odometry_encode(1, 1, 1, 1.0, 2.0, 0.0, q, 1.0, 0.0, 0.0, 0.0, 0.0, 0.1, nan21, nan21).pack(tx)
     link = SensorLink("127.0.0.1", 0)
-    net = canopen.Network()
-    node = canopen.RemoteNode(1, str(EDS_PATH))
-    net.add_node(node)
-    node.tpdo.read(from_od=True)
-    m = next(m for m in node.tpdo.map.values() if m.enabled)
-    seen = []
-    m.add_callback(lambda pdo: seen.append([v.raw for v in pdo]))
-    data = bytearray(m.length // 8)
-    state = encode(RobotState(1, 0, 0.0, Pose(1.0, 2.0, 0.3), 1.0, 0.1, "follower", (1.0, 2.0), (0.5, 0.1)))
+    seen: list[list[Any]] = []
+    net, m, data = _tpdo_map(lambda pdo: seen.append([v.raw for v in pdo]))
+    state = encode(_state())
 
     def work() -> bool:
         link.pose, seen[:] = None, []
