@@ -5,6 +5,7 @@ comes too close to an obstacle; then the best admissible arc in the dynamic wind
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,23 +41,79 @@ _DETOUR_SPEED_FRACTION = 0.3  # cruise speed while going round an obstacle, of m
 _BOUND_SLACK_M = 1e-6
 
 
-def _arcs(pose: Pose, v: np.ndarray, omega: np.ndarray, horizon_s: float, steps: int = 24) -> np.ndarray:
-    """Points (samples, steps, 3) of the constant-(v, omega) arcs from pose, v and omega 1-D."""
-    t = np.linspace(horizon_s / steps, horizon_s, steps)[None, :]
-    v, w = v[:, None], omega[:, None]
-    th = pose.heading + w * t
-    straight = np.abs(w) < 1e-6
-    w_safe = np.where(straight, 1.0, w)
-    x = np.where(straight, pose.x + v * t * math.cos(pose.heading), pose.x + v / w_safe * (np.sin(th) - math.sin(pose.heading)))
-    y = np.where(straight, pose.y + v * t * math.sin(pose.heading), pose.y - v / w_safe * (np.cos(th) - math.cos(pose.heading)))
-    return np.stack([x, y, th], axis=2)
+_STEPS = 24  # points sampled along each predicted arc
 
 
-def _clearance(arcs: np.ndarray, obstacles: Sequence[Circle], robot_radius: float) -> np.ndarray:
-    """Smallest footprint-to-surface distance along each arc (samples,)."""
+@functools.lru_cache(maxsize=8)
+def _times(horizon_s: float, steps: int = _STEPS) -> tuple[float, ...]:
+    """The arcs' sample times (0, horizon] — the same floats for the one-arc check and the window."""
+    return tuple(np.linspace(horizon_s / steps, horizon_s, steps).tolist())
+
+
+def arc_keeps(pose: Pose, v: float, w: float, obstacles: Sequence[Circle], prm: DwaParams) -> bool:
+    """Whether the one constant-(v, w) arc from pose keeps the safety margin from every obstacle at
+    every sample. Every point of the arc lies within |v| * horizon of the pose (a chord is no longer
+    than its arc): an obstacle farther than that plus the margin cannot come within it and is not
+    sampled (the slack keeps the bound clear of rounding; "not >=" lets a NaN fail, as sampled).
+    Plain floats: numpy's per-call cost on one arc of 24 points was most of the check. The same
+    operations in the same order as the window's arrays (math.sin and cos give numpy's bits; only
+    hypot may differ by an ulp)."""
+    reach = abs(v) * prm.horizon_s + prm.radius_m + prm.safety_margin_m + _BOUND_SLACK_M
+    near = [o for o in obstacles if not math.hypot(o.x - pose.x, o.y - pose.y) - o.radius >= reach]
+    sh, ch = math.sin(pose.heading), math.cos(pose.heading)
+    straight = abs(w) < 1e-6
+    k = 0.0 if straight else v / w
+    for t in _times(prm.horizon_s) if near else ():
+        if straight:
+            x, y = pose.x + v * t * ch, pose.y + v * t * sh
+        else:
+            th = pose.heading + w * t
+            x, y = pose.x + k * (math.sin(th) - sh), pose.y - k * (math.cos(th) - ch)
+        for o in near:
+            if not math.hypot(x - o.x, y - o.y) - o.radius - prm.radius_m >= prm.safety_margin_m:
+                return False
+    return True
+
+
+def _arc_clearance(
+    pose: Pose, vs: np.ndarray, ws: np.ndarray, horizon_s: float, obstacles: Sequence[Circle], radius: float
+) -> np.ndarray:
+    """Smallest footprint-to-surface distance along each arc of the window, (len(vs) * len(ws),)
+    in the order of meshgrid(vs, ws, indexing="ij").ravel(). The heading, sine and cosine depend
+    on (w, t) only, so they are computed once per turn rate, not once per arc (a ninth of the
+    transcendentals at 9 speeds); every arc's points are the same floats as arc by arc."""
+    t = np.asarray(_times(horizon_s))[None, :]
+    sh, ch = math.sin(pose.heading), math.cos(pose.heading)
+    straight = np.abs(ws) < 1e-6
+    th = pose.heading + ws[:, None] * t  # (w, t)
+    k = vs[:, None] / np.where(straight, 1.0, ws)[None, :]  # (v, w)
+    x = pose.x + k[:, :, None] * (np.sin(th) - sh)[None, :, :]  # (v, w, t)
+    y = pose.y - k[:, :, None] * (np.cos(th) - ch)[None, :, :]
+    if straight.any():
+        vt = vs[:, None] * t  # (v, t)
+        x[:, straight, :] = (pose.x + vt * ch)[:, None, :]
+        y[:, straight, :] = (pose.y + vt * sh)[:, None, :]
     ob = np.array([(o.x, o.y, o.radius) for o in obstacles])
-    d = np.hypot(arcs[:, :, None, 0] - ob[None, None, :, 0], arcs[:, :, None, 1] - ob[None, None, :, 1])
-    return (d - ob[None, None, :, 2] - robot_radius).min(axis=(1, 2))
+    d = np.hypot(x[..., None] - ob[:, 0], y[..., None] - ob[:, 1]) - ob[:, 2] - radius  # (v, w, t, obstacle)
+    return d.min(axis=(2, 3)).ravel()
+
+
+def window_clearance(pose: Pose, vs: np.ndarray, ws: np.ndarray, obstacles: Sequence[Circle], prm: DwaParams) -> np.ndarray:
+    """Each window arc's clearance, capped at CAP = max(2 m, the margins): the score uses it capped
+    at 2 m and the admissibility tests compare it with the margins, so above CAP its value changes
+    nothing. An obstacle farther than the window's longest arc plus CAP from the pose therefore
+    cannot count and is left out of the (arcs x samples x obstacles) distances."""
+    cap = max(2.0, prm.safety_margin_m, prm.hard_margin_m)
+    reach = cap + float(vs.max()) * prm.horizon_s + prm.radius_m + _BOUND_SLACK_M
+    inside = [o for o in obstacles if not math.hypot(o.x - pose.x, o.y - pose.y) - o.radius >= reach]
+    if not inside:
+        return np.full(len(vs) * len(ws), cap)
+    return np.minimum(_arc_clearance(pose, vs, ws, prm.horizon_s, inside, prm.radius_m), cap)
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one float, NaN passing through as it does there, without its per-call cost."""
+    return lo if x < lo else hi if x > hi else x
 
 
 def detour_goal(pose: Pose, target: tuple[float, float], obstacles: Sequence[Circle], clearance_m: float) -> tuple[float, float]:
@@ -117,17 +174,9 @@ def dwa_command(
     command, ``target`` the point the robot is heading for (its follow point or goal)."""
     if not obstacles:
         return desired[0], desired[1], False
-    v_des = float(np.clip(desired[0], 0.0, prm.max_speed_mps))
-    w_des = float(np.clip(desired[1], -prm.max_omega_rps, prm.max_omega_rps))
-    # Every point of the arc lies within v * horizon of the pose (a chord is no longer than its
-    # arc): when every obstacle is farther than that plus the margin, the arc keeps the margin
-    # and the answer is known without sampling it. The slack keeps the bound clear of rounding,
-    # so what passes here would have passed the sampled check too.
-    reach = v_des * prm.horizon_s + prm.radius_m + prm.safety_margin_m + _BOUND_SLACK_M
-    if all(math.hypot(o.x - pose.x, o.y - pose.y) - o.radius >= reach for o in obstacles):
-        return desired[0], desired[1], False
-    own = _arcs(pose, np.array([v_des]), np.array([w_des]), prm.horizon_s)
-    if _clearance(own, obstacles, prm.radius_m)[0] >= prm.safety_margin_m:
+    v_des = _clip(desired[0], 0.0, prm.max_speed_mps)
+    w_des = _clip(desired[1], -prm.max_omega_rps, prm.max_omega_rps)
+    if arc_keeps(pose, v_des, w_des, obstacles, prm):
         return desired[0], desired[1], False
     v0, w0 = current
     vs = np.linspace(
@@ -140,9 +189,8 @@ def dwa_command(
         min(prm.max_omega_rps, w0 + prm.max_alpha_rps2 * prm.window_s),
         prm.omega_samples,
     )
-    vv, ww = (a.ravel() for a in np.meshgrid(vs, ws, indexing="ij"))
-    arcs = _arcs(pose, vv, ww, prm.horizon_s)
-    clear = _clearance(arcs, obstacles, prm.radius_m)
+    vv, ww = np.repeat(vs, len(ws)), np.tile(ws, len(vs))  # meshgrid(vs, ws, indexing="ij"), raveled
+    clear = window_clearance(pose, vs, ws, obstacles, prm)
     # Arcs keeping the safety margin; if there are none (the robot is already inside it, e.g.
     # skirting an obstacle), arcs keeping the hard floor, the clearance term then steering it
     # back out. Demanding "no closer than now" instead freezes a robot that must first curve
@@ -160,7 +208,7 @@ def dwa_command(
     # A law whose point is abeam asks for no speed; going round needs some.
     cruise = max(v_des, _DETOUR_SPEED_FRACTION * prm.max_speed_mps)
     v_des = max(0.0, cruise * math.cos(err))
-    w_des = float(np.clip(2.0 * err, -prm.max_omega_rps, prm.max_omega_rps))
+    w_des = _clip(2.0 * err, -prm.max_omega_rps, prm.max_omega_rps)
     # Scored by closeness to that pursuit command, clearance and speed. A heading-at-arc-end term
     # (classic DWA) is left out: over a 2 s horizon it prefers standing still to turning.
     score = (
