@@ -17,7 +17,11 @@ from firmware.runtime.perf import Perf
 
 FIRST_STALLS = 10  # the run's first stalls are kept (start-up, the first minutes) ...
 LAST_STALLS = 40  # ... and a ring of the latest: what a long run's report needs of them
-MAX_STALLS = FIRST_STALLS + LAST_STALLS
+# ... and the latest at the moment a fault latched: a faulted firmware ticks on (wheels at zero)
+# until the run ends, and on a loaded machine its later stalls pushed the one that explains the
+# fault out of the ring before the report could line it up with the drive's watchdog record.
+FAULT_STALLS = 10
+MAX_STALLS = FIRST_STALLS + LAST_STALLS + FAULT_STALLS
 MAX_MISSING = 200  # the latest "an in-neighbour went missing" events
 WINDOW_S = 60.0  # the loop's figures are also kept per window of this much wall time (fleet soak)
 
@@ -83,6 +87,7 @@ class LoopStats:
     first_stalls: list[dict[str, object]] = field(default_factory=list)
     last_stalls: deque[dict[str, object]] = field(default_factory=lambda: deque(maxlen=LAST_STALLS))
     stalls_total: int = 0
+    fault_stalls: list[dict[str, object]] = field(default_factory=list)  # the ring's last FAULT_STALLS at the fault
     # Realtime: seconds this loop itself did not run, summed (its ticks' starts more than a period
     # and STALL_S apart). A drive's silence it was not awake to see is no evidence (_check_drives).
     own_stall_s: float = 0.0
@@ -92,6 +97,7 @@ class LoopStats:
     def latch_fault(self, why: str, t: float, k: int) -> None:
         if self.fault is None:
             self.fault, self.fault_t_s, self.fault_tick = why, t, k
+            self.fault_stalls = list(self.last_stalls)[-FAULT_STALLS:]
 
     def stall(self, record: dict[str, object]) -> None:
         self.stalls_total += 1
@@ -137,7 +143,9 @@ class LoopStats:
 
     @property
     def stalls(self) -> list[dict[str, object]]:
-        return [*self.first_stalls, *self.last_stalls]
+        """The kept stalls in time order: the first ones, those before the fault, the latest."""
+        later = {id(r) for r in self.last_stalls}
+        return [*self.first_stalls, *(r for r in self.fault_stalls if id(r) not in later), *self.last_stalls]
 
     def summary(self) -> dict[str, object]:
         err = self.period_error.summary("period_error")
@@ -173,7 +181,7 @@ class LoopStats:
                 p.footprint for p in (self.period_error, self.compute, self.neighbour_age, self.checkpoint, self.checkpoint_cpu)
             ),
             "missing": len(self.missing),
-            "stalls": len(self.first_stalls) + len(self.last_stalls),
+            "stalls": len(self.stalls),
         }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from firmware.runtime.stats import FIRST_STALLS, LAST_STALLS, MAX_STALLS, LoopStats
 from hil.run.attribution import fault_cause
 from hil.run.host_load import HostMonitor, Sample
 
@@ -109,3 +110,21 @@ def test_the_hosts_ring_keeps_the_latest_hour_in_one_array_whatever_the_runs_len
     assert got is not None and got.wall_s == oldest_kept
     assert host.at(oldest_kept - 0.6) is None  # an hour and more ago: forgotten
     assert host.worst is not None and host.worst.wall_s == newest
+
+
+def test_the_firmwares_stall_behind_its_fault_is_kept_however_many_come_after() -> None:
+    """A 16-robot realtime run: robots faulted on EMCY 0x8250, 'it sent no RPDO' with its loop 0 ms
+    late, because the faulted firmware ticked on and its later stalls turned the ring over."""
+    stats = LoopStats()
+    for k in range(FIRST_STALLS + 5):  # start-up's stalls, then a few
+        stats.stall({"wall_s": 100.0 + k, "tick": k, "late_ms": 7.0})
+    stats.stall({"wall_s": 600.0 - 0.115, "tick": 50_000, "late_ms": 115.0})  # the loop did not run: no RPDO
+    stats.latch_fault("left drive EMCY 0x8250", 600.05, 50_010)
+    for k in range(3 * LAST_STALLS):  # wheels at zero, ticking on to the run's end on a loaded machine
+        stats.stall({"wall_s": 700.0 + k, "tick": 60_000 + k, "late_ms": 8.0})
+    kept = stats.stalls
+    assert [s["wall_s"] for s in kept] == sorted(s["wall_s"] for s in kept)  # in time order, none twice
+    assert len(kept) == FIRST_STALLS + 6 + LAST_STALLS <= MAX_STALLS  # the 6 in the ring at the fault, bounded
+    rec = {"robot": 3, "node": 1, "wall_s": 600.0, "gap_s": 0.12, "robot_sim_stalled_s": 0.0, "host_stolen_s": 0.0}
+    got = fault_cause("left drive EMCY 0x8250", 600.05, [rec], kept, None)
+    assert got["cause"] == "firmware (its loop ran late: the machine's load)" and got["firmware_late_ms"] == 115.0
