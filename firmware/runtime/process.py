@@ -455,8 +455,8 @@ def run_firmware(cfg: FirmwareConfig) -> int:
         fw.start()
         # Real-time from the first tick, not before (lockstep too: there wake-up latency sets the
         # speed). Start-up (imports, TLS handshakes, SDO configuration) is no deadline's work: at
-        # FIFO priority, 16 firmwares starting at once on two cores starved robot_sim below them
-        # until the drives' SDO answers timed out.
+        # FIFO priority, 16 firmwares starting at once on two cores starved robot_sim (then below
+        # them) until the drives' SDO answers timed out.
         set_all_threads_realtime(cfg.loop.rt_priority)
         # Everything allocated so far (modules, numpy, zenoh, canopen) lives for the whole run:
         # freeze it out of the collector, so a full collection in the loop has little to scan

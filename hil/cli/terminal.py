@@ -67,8 +67,24 @@ def loop_table(rep: dict[str, Any]) -> Table:
     if host.get("steal_pct") is not None:
         cpu = res.get("cpu_per_robot_tick_ms")
         t.caption = (f"host: steal {host['steal_pct']:.1f} % of CPU time, CPU pressure {host['cpu_pressure_some_pct']:.0f} %"
-                     + ("" if cpu is None else f"; fleet CPU {cpu:.2f} ms per robot-tick"))  # fmt: skip
+                     + ("" if cpu is None else f"; fleet CPU {cpu:.2f} ms per robot-tick") + rt_throttled(res))  # fmt: skip
     return t
+
+
+THROTTLE_NEAR = 0.95  # of the real-time budget over the whole run: some of its seconds were over it
+
+
+def rt_throttled(res: dict[str, Any]) -> str:
+    """A caption's warning when the real-time processes used (nearly) all the kernel lets them
+    have: then the kernel stops every one of them at once, for the rest of each second over it."""
+    budget, used = res.get("rt_budget"), res.get("rt_cpu_pct")
+    if not budget or used is None or used < THROTTLE_NEAR * budget["pct"]:
+        return ""
+    stop_ms = (budget["period_us"] - budget["runtime_us"]) / 1e3
+    return (
+        f"; real-time processes used {used:.0f} % of the {budget['pct']:.0f} % the kernel allows them: "
+        f"throttled, every one stopped for up to {stop_ms:.0f} ms a second (docs: known-limits.md)"
+    )
 
 
 def fidelity_table(fid: dict[str, Any]) -> Table:

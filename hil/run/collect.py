@@ -6,6 +6,7 @@ reference engine beside it. Written to report.json."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -13,6 +14,7 @@ from hil.canbus import monitor
 from hil.engine import fates, fidelity, reference, report
 from hil.record import run_files
 from hil.run import attribution
+from hil.run.resources import rt_budget
 
 if TYPE_CHECKING:
     from hil.run.fleet_run import Bench
@@ -124,6 +126,9 @@ def resources(bench: Bench, ticks: int) -> dict[str, Any]:
         "cpu_per_robot_tick_ms": 1e3 * fleet / robot_ticks if robot_ticks else None,
         "cpu_per_robot_tick_ms_with_recorder": 1e3 * bench.cpu.total_s / robot_ticks if robot_ticks else None,
         "cpu_share_pct": bench.cpu.shares(),  # of one core, per process, over the world's loop
+        # the real-time processes' share beside what the kernel lets them have before it throttles
+        "rt_cpu_pct": bench.cpu.rt_share_pct(),
+        "rt_budget": rt_budget(os.cpu_count() or 1),
         "rss_peak_mib": dict(sorted(bench.rss_peak_mib.items())),
         "firmware_rss_peak_mib_max": max(fw, default=None),
     }

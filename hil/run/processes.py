@@ -16,18 +16,20 @@ from typing import Any
 from hil.engine import fates
 
 # Runs ask for SCHED_FIFO (granted to root), above everything else on the machine; without the
-# right they run at normal priority. Realtime: the firmwares above the simulated hardware. On a
-# robot the drives are hardware of their own and take none of the firmware's CPU; on this bench
-# they share two cores with it, and above the firmwares robot_sim's world tick (a few ms at four
-# robots) lands on their deadlines: period error p99 4.3-5.2 ms with robot_sim below, 5.4-10.8 ms
-# with it above, in interleaved runs here. robot_sim's own lateness is measured and reported beside
-# the firmwares' (robot_sim.loop_health), its drives judge the RPDO watchdog by arrival stamps (a
-# robot_sim running late faults nothing), and each robot has its slot in the period
+# right they run at normal priority. robot_sim is the hardware, and on a robot the drives are
+# hardware of their own that no firmware can starve, so it runs above the firmwares in both clocks.
+# Realtime: it once sat below them, when its world tick took a few ms at four robots and landed on
+# their deadlines (period error p99 4.3-5.2 ms below, 5.4-10.8 ms above); its tick now takes about
+# 1 ms, and above them the square's five runs back to back held p99 0.07-0.08 ms with no overrun.
+# Below sixteen firmwares it starved until every drive it plays fell silent within two seconds;
+# above, five runs of 16 robots (15-20 s) ended with 0, 0, 1, 2 and 6 robots faulted. Its own lateness is
+# measured and reported beside the firmwares' (robot_sim.loop_health), its drives judge the RPDO
+# watchdog by arrival stamps, and each robot has its slot in the period after the world's tick
 # (hil.scenario.build.phase_of). Lockstep: the processes are stages of one pipeline, one tick after
 # another, and robot_sim is the hub every stage waits on: it goes first, and its wake-ups set the
 # speed (3.4-3.9x instead of 2.5-2.8x on a 30 s square here).
 FIRMWARE_RT_PRIORITY = 20
-SIM_RT_PRIORITY = {"realtime": 10, "lockstep": 25}
+SIM_RT_PRIORITY = {"realtime": 25, "lockstep": 25}  # above FIRMWARE_RT_PRIORITY in both
 MONITOR_RT_PRIORITY = {"realtime": 5, "lockstep": 30}  # the candump listeners (hil/canbus/monitor.py)
 # The recorder (hil/record/recorder.py): SCHED_FIFO 1, below every process of the fleet, so it never
 # takes a core from one; but above the machine's normal processes, or on two cores saturated by the

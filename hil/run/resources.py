@@ -26,6 +26,39 @@ def cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) * _TICK_S  # fields 14 and 15 of proc(5)
 
 
+def realtime(pid: int) -> bool | None:
+    """Whether a live process's main thread runs at a real-time policy (SCHED_FIFO or SCHED_RR),
+    None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[38]) in (os.SCHED_FIFO, os.SCHED_RR)  # field 41
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+RT_RUNTIME_FILES = ("/proc/sys/kernel/sched_rt_runtime_us", "/sys/fs/cgroup/cpu/cpu.rt_runtime_us")
+RT_PERIOD_FILES = ("/proc/sys/kernel/sched_rt_period_us", "/sys/fs/cgroup/cpu/cpu.rt_period_us")
+
+
+def rt_budget(cpus: int) -> dict[str, float] | None:
+    """What the kernel lets real-time tasks have before it throttles them (every one stopped for
+    the rest of the period): the system's setting and, under cgroup v1's real-time group
+    scheduling, the root group's, the smaller; None when unlimited or unreadable. Over it, every
+    SCHED_FIFO process of the fleet stops at once, each second, for period - runtime."""
+    best: tuple[float, float] | None = None
+    for runtime_file, period_file in zip(RT_RUNTIME_FILES, RT_PERIOD_FILES, strict=True):
+        try:
+            with open(runtime_file) as f, open(period_file) as g:
+                runtime, period = int(f.read()), int(g.read())
+        except (OSError, ValueError):
+            continue
+        if runtime >= 0 and period > 0 and (best is None or runtime / period < best[0] / best[1]):
+            best = (runtime, period)
+    if best is None:
+        return None
+    return {"runtime_us": best[0], "period_us": best[1], "pct": round(100.0 * cpus * best[0] / best[1], 1)}
+
+
 def status_mib(pid: int, field: str) -> float | None:
     """A memory field of /proc/<pid>/status (VmHWM: peak resident, VmRSS: resident now) [MiB],
     None once the process is gone."""
@@ -57,6 +90,7 @@ class CpuMeter:
         self._first: dict[int, float] = {}
         self._last: dict[int, float] = {}
         self._names: dict[int, str] = {}
+        self._rt: set[int] = set()  # the processes seen at a real-time policy
         self._own0 = self._own1 = 0.0
         self._t0 = self._t1 = 0.0
 
@@ -81,6 +115,8 @@ class CpuMeter:
             c = cpu_s(p)
             if c is not None:
                 self._last[p] = c
+                if p not in self._rt and realtime(p):  # a firmware takes its priority after start-up
+                    self._rt.add(p)
         self._own1 = own_cpu_s()
         self._t1 = time.monotonic()
 
@@ -101,3 +137,8 @@ class CpuMeter:
             name = self._names.get(p, str(p))
             out[name] = out.get(name, 0.0) + 100.0 * (self._last[p] - self._first[p]) / span
         return {k: round(v, 2) for k, v in sorted(out.items())}
+
+    def rt_share_pct(self) -> float:
+        """The CPU of the processes seen at a real-time policy, as a percentage of one core."""
+        span = max(self._t1 - self._t0, 1e-9)
+        return round(sum(100.0 * (self._last[p] - self._first[p]) / span for p in self._rt), 2)
