@@ -170,11 +170,18 @@ def _drives_section(spec: RobotSpec, w: Wiring) -> fwcfg.DrivesSection:
     )
 
 
+WORLD_SLOT = 0.25  # of the period, from phase 0: robot_sim's world tick, which no robot's wakes into
+
+
 def phase_of(sc: Scenario, robot_id: int) -> float:
     """The bench's slot for a robot in the period: robot_sim's world tick at 0, the robots spread
-    evenly after it, so that no two processes of one machine wake for the same instant."""
+    evenly after the first quarter, so that no two processes of one machine wake for the same
+    instant. robot_sim runs above the firmwares (hil.run.processes), and its tick grows with the
+    fleet (about 1.8 ms at 8 robots): robots spread from 0 woke into it, and at 8 robots the worst
+    period-error p99 was 0.85-2.81 ms in three runs, against 0.42-0.69 ms with the quarter kept clear."""
     index = [r.id for r in sc.robots].index(robot_id)
-    return round(sc.dt_s * (index + 1) / (len(sc.robots) + 1), 9)
+    start = WORLD_SLOT * sc.dt_s
+    return round(start + (sc.dt_s - start) * (index + 1) / (len(sc.robots) + 1), 9)
 
 
 def _accel_counts(accel_mps2: float, beta: float) -> int:

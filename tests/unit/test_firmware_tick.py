@@ -156,4 +156,5 @@ def test_deadlines_sit_on_the_machines_grid_at_the_robots_phase() -> None:
     assert first_deadline(100.012, 0.01, 0.002) == pytest.approx(100.022)  # strictly after now
     sc = scenario.load("square")
     phases = [build.phase_of(sc, r.id) for r in sc.robots]
-    assert phases == pytest.approx([0.002, 0.004, 0.006, 0.008])  # robot_sim's world at 0
+    # robot_sim's world at 0 and its quarter of the period clear, the robots evenly after it
+    assert phases == pytest.approx([0.004, 0.0055, 0.007, 0.0085])
