@@ -16,24 +16,35 @@ from collections.abc import Iterable
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 
 
-def cpu_s(pid: int) -> float | None:
-    """utime + stime of a live process [s], None once it is gone."""
+def _stat(pid: int) -> list[str] | None:
+    """/proc/<pid>/stat's fields after the command name (fields[0] is proc(5)'s field 3), None once
+    the process is gone."""
     try:
         with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
+            return f.read().rsplit(")", 1)[1].split()
     except (OSError, IndexError):
         return None
-    return (int(fields[11]) + int(fields[12])) * _TICK_S  # fields 14 and 15 of proc(5)
+
+
+def _cpu(fields: list[str]) -> float:
+    return (int(fields[11]) + int(fields[12])) * _TICK_S  # utime + stime, fields 14 and 15 of proc(5)
+
+
+def _realtime(fields: list[str]) -> bool:
+    return int(fields[38]) in (os.SCHED_FIFO, os.SCHED_RR)  # policy, field 41
+
+
+def cpu_s(pid: int) -> float | None:
+    """utime + stime of a live process [s], None once it is gone."""
+    fields = _stat(pid)
+    return None if fields is None else _cpu(fields)
 
 
 def realtime(pid: int) -> bool | None:
     """Whether a live process's main thread runs at a real-time policy (SCHED_FIFO or SCHED_RR),
     None once it is gone."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return int(f.read().rsplit(")", 1)[1].split()[38]) in (os.SCHED_FIFO, os.SCHED_RR)  # field 41
-    except (OSError, IndexError, ValueError):
-        return None
+    fields = _stat(pid)
+    return None if fields is None else _realtime(fields)
 
 
 RT_RUNTIME_FILES = ("/proc/sys/kernel/sched_rt_runtime_us", "/sys/fs/cgroup/cpu/cpu.rt_runtime_us")
@@ -112,10 +123,10 @@ class CpuMeter:
 
     def sample(self) -> None:
         for p in self._first:
-            c = cpu_s(p)
-            if c is not None:
-                self._last[p] = c
-                if p not in self._rt and realtime(p):  # a firmware takes its priority after start-up
+            fields = _stat(p)  # one read for both figures
+            if fields is not None:
+                self._last[p] = _cpu(fields)
+                if p not in self._rt and _realtime(fields):  # a firmware takes its priority after start-up
                     self._rt.add(p)
         self._own1 = own_cpu_s()
         self._t1 = time.monotonic()
