@@ -81,6 +81,13 @@ def rt_throttled(res: dict[str, Any]) -> str:
     if not budget or used is None or used < THROTTLE_NEAR * budget["pct"]:
         return ""
     stop_ms = (budget["period_us"] - budget["runtime_us"]) / 1e3
+    if stop_ms <= 0:
+        # A kernel that lets real-time tasks have every CPU whole never throttles them: the fleet
+        # simply took the machine, and whatever runs at normal priority got nothing meanwhile.
+        return (
+            f"; real-time processes used {used:.0f} % of the machine's {budget['pct']:.0f} %: the CPUs are "
+            "saturated (the kernel does not throttle them here; docs: known-limits.md)"
+        )
     return (
         f"; real-time processes used {used:.0f} % of the {budget['pct']:.0f} % the kernel allows them: "
         f"throttled, every one stopped for up to {stop_ms:.0f} ms a second (docs: known-limits.md)"

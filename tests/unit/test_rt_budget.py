@@ -67,3 +67,11 @@ def test_the_caption_warns_only_when_the_fleet_used_the_budget() -> None:
     assert rt_throttled({"rt_cpu_pct": 120.0, "rt_budget": budget}) == ""
     assert rt_throttled({"rt_cpu_pct": 188.5, "rt_budget": None}) == ""  # unlimited
     assert rt_throttled({}) == ""  # a report from before these fields
+
+
+def test_a_kernel_that_never_throttles_is_reported_as_saturation_not_throttling() -> None:
+    whole = {"runtime_us": 1000000, "period_us": 1000000, "pct": 200.0}  # sched_rt_runtime_us = period
+    warned = rt_throttled({"rt_cpu_pct": 195.0, "rt_budget": whole})
+    assert "used 195 % of the machine's 200 %" in warned and "saturated" in warned
+    assert "throttled" not in warned and "ms a second" not in warned
+    assert rt_throttled({"rt_cpu_pct": 150.0, "rt_budget": whole}) == ""
