@@ -19,12 +19,14 @@ from typing import Any
 
 from firmware.control.registry import FORMATION
 from firmware.control.robot import Command, RobotConfig, RobotController
+from firmware.laws.frozen import quick_init
 from firmware.laws.geometry import Pose, integrate_unicycle
 from firmware.laws.kinematics import encoder_rates_from_twist, twist_from_encoder_rates
 from firmware.laws.obstacles import RangeScan
 from firmware.wire.neighbour_state import RobotState
 
 
+@quick_init
 @dataclass(frozen=True)
 class GroundCommands:
     """What the ground station changed since the last tick (firmware/gcs)."""
@@ -37,6 +39,7 @@ class GroundCommands:
 NO_COMMANDS = GroundCommands()
 
 
+@quick_init
 @dataclass(frozen=True)
 class TickInputs:
     k: int  # tick number (the published state's sequence number)
@@ -50,6 +53,7 @@ class TickInputs:
     fault: str | None = None  # drive supervision's verdict: the wheels get zero
 
 
+@quick_init
 @dataclass(frozen=True)
 class TickOutputs:
     wheel_targets: tuple[int, int]  # (left, right) target velocity [counts/s] for the drives

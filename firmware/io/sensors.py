@@ -15,6 +15,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from firmware.laws.frozen import quick_init
 from firmware.laws.geometry import Pose, wrap_angle
 from firmware.laws.obstacles import RangeScan
 from firmware.wire.mavlink_datagram import parse_datagram
@@ -23,12 +24,14 @@ DRAIN_MAX = 64  # datagrams handled per realtime tick at most (SensorLink.drain)
 MAX_POSITION_M = 100_000.0  # a pose fix farther from the local origin than this is no fix (out of range)
 
 
+@quick_init
 @dataclass(frozen=True)
 class PoseFix:
     stamp_s: float
     pose: Pose | None  # None: the estimator reported failure (quality -1) or sent no finite position
 
 
+@quick_init
 @dataclass(frozen=True)
 class Scan:
     stamp_s: float

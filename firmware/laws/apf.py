@@ -18,9 +18,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from firmware.laws.frozen import quick_init
 from firmware.laws.obstacles import Circle
 
 
+@quick_init
 @dataclass(frozen=True)
 class ApfParams:
     step_m: float  # lambda: plan step per call [m]

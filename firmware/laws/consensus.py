@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from firmware.laws.frozen import quick_init
+
 FloatArray = NDArray[np.float64]
 
 
@@ -65,6 +67,7 @@ def has_spanning_tree(a: FloatArray) -> bool:
     return False
 
 
+@quick_init
 @dataclass(frozen=True)
 class PointState:
     """A robot's consensus state as shared with its neighbours (world frame)."""

@@ -12,9 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware.laws.frozen import quick_init
 from firmware.laws.geometry import Pose, from_body
 
 
+@quick_init
 @dataclass(frozen=True)
 class Circle:
     x: float  # [m] world
@@ -22,6 +24,7 @@ class Circle:
     radius: float  # [m]
 
 
+@quick_init
 @dataclass(frozen=True)
 class RangeScan:
     """Sectors in the body frame: sector k points at angle_min + k * increment (CCW, 0 = forward)."""

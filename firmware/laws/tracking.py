@@ -17,9 +17,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from firmware.laws.frozen import quick_init
 from firmware.laws.geometry import Pose, to_body, wrap_angle
 
 
+@quick_init
 @dataclass(frozen=True)
 class Reference:
     """A point the robot should be at, moving with the given speed and turn rate."""
@@ -31,6 +33,7 @@ class Reference:
     omega: float  # [rad/s] reference turn rate
 
 
+@quick_init
 @dataclass(frozen=True)
 class TrackingGains:
     k_x: float = 10.0  # [1/s] along-track gain (paper K_v)

@@ -10,11 +10,13 @@ import math
 import struct
 from dataclasses import dataclass
 
+from firmware.laws.frozen import quick_init
 from firmware.laws.geometry import Pose, integrate_unicycle
 
 SCHEMA_VERSION = 1
 
 
+@quick_init
 @dataclass(frozen=True)
 class RobotState:
     robot_id: int

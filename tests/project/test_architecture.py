@@ -18,7 +18,7 @@ IO_AND_CLOCKS = {"can", "canopen", "zenoh", "pymavlink", "socket", "select", "th
 # package -> first-party prefixes it may import (anything else first-party is a violation)
 ALLOWED = {
     "firmware.laws": ("firmware.laws",),
-    "firmware.wire": ("firmware.wire", "firmware.laws.geometry"),
+    "firmware.wire": ("firmware.wire", "firmware.laws.geometry", "firmware.laws.frozen"),  # the contracts: poses, records
     "firmware.control": ("firmware.control", "firmware.laws", "firmware.wire"),
     "firmware.io": ("firmware.io", "firmware.laws", "firmware.wire", "firmware.control.params"),
     "firmware.gcs": ("firmware.gcs", "firmware.laws", "firmware.wire", "firmware.control.params"),

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 from firmware.laws.consensus import PointState
 from firmware.laws.dwa import dwa_command
 from firmware.laws.enhanced import follow_point
+from firmware.laws.frozen import quick_init
 from firmware.laws.geometry import Pose
 from firmware.laws.obstacles import Circle
 from firmware.wire.neighbour_state import RobotState
@@ -28,6 +29,7 @@ class Command:
     guarded: bool = False  # the safety layer changed the command this tick
 
 
+@quick_init
 @dataclass(frozen=True)
 class LawInput:
     t: float  # [s] control time of the tick
