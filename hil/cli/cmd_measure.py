@@ -97,9 +97,10 @@ def cmd_bench_scale(a: argparse.Namespace) -> int:
     dest.mkdir(parents=True, exist_ok=True)
     with err.status("benchmarking") as status:
         res = scale_bench.run(dest, robots, a.realtime_s, a.lockstep_s, progress=lambda m: status.update(m))
-    # Seven short columns: it reads at 80 columns; bench.md has every figure.
+    # Eight short columns: it reads at 80 columns; bench.md has every figure.
     t = Table(title=f"HIL fleet scaling (scale-N), {res['machine']['cpus']} CPUs")
-    for col in ("robots", "RT overruns %", "RT p99 \\[ms]", "CPU/tick \\[ms]", "lockstep", "start \\[s]", "RSS \\[MiB]"):
+    for col in ("robots", "RT overruns %", "RT p99 \\[ms]", "CPU/tick \\[ms]", "RT CPU % (budget)", "lockstep", "start \\[s]",
+                "RSS \\[MiB]"):  # fmt: skip
         t.add_column(col, justify="right")
     f = scale_bench.figure
     for r in res["summary"]:
@@ -108,6 +109,7 @@ def cmd_bench_scale(a: argparse.Namespace) -> int:
             "failed" if r["rt_failure"] else f(r["rt_overrun_pct"], 3),
             f(r["rt_period_error_p99_ms"]),
             f(r["rt_cpu_per_robot_tick_ms"] or r["ls_cpu_per_robot_tick_ms"]),
+            scale_bench.rt_share(r),
             "failed" if r["ls_failure"] else f(r["ls_speed"], 2, "x"),
             f(r["startup_s"], 1),
             f(r["firmware_rss_mib"], 0),

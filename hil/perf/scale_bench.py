@@ -117,6 +117,9 @@ def row(n: int, runs: dict[str, Any]) -> dict[str, Any]:
         "ls_failure": ls.get("failure"),
         "rt_cpu_share_pct": _shares(_get(rt, "resources", "cpu_share_pct")),
         "rt_host_steal_pct": rt.get("host_steal_pct"),
+        # the real-time processes' CPU beside what the kernel lets them have (hil.run.resources)
+        "rt_rt_cpu_pct": _get(rt, "resources", "rt_cpu_pct"),
+        "rt_budget_pct": _get(rt, "resources", "rt_budget", "pct"),
         "startup_s": _get(ls, "resources", "startup_s") or _get(rt, "resources", "startup_s"),
         "firmware_rss_mib": max(
             (v for v in (_get(rt, "resources", "firmware_rss_peak_mib_max"), _get(ls, "resources", "firmware_rss_peak_mib_max"))
@@ -149,6 +152,15 @@ def figure(v: Any, nd: int = 2, unit: str = "") -> str:
     return f"{v:.{nd}f}{unit}"
 
 
+def rt_share(r: dict[str, Any]) -> str:
+    """The real-time processes' CPU and the kernel's budget for them, "190 (190)": equal means
+    throttled, or, with the budget at every CPU whole, saturated (docs/known-limits.md)."""
+    used, budget = r.get("rt_rt_cpu_pct"), r.get("rt_budget_pct")
+    if used is None:
+        return "-"
+    return f"{figure(used, 0)} ({'unlimited' if budget is None else figure(budget, 0)})"
+
+
 def markdown(result: dict[str, Any]) -> str:
     m = result["machine"]
     lines = [
@@ -156,9 +168,9 @@ def markdown(result: dict[str, Any]) -> str:
         f"{m['cpus']} CPUs, Python {m['python']} ({m['platform']}).",
         "",
         "| robots | realtime: overruns % (probe %) | period error p99 [ms] | world speed | compute p99 [ms] "
-        "| CPU / robot-tick [ms] | host steal % | lockstep speed | lockstep wall / robot-tick [ms] | start-up [s] "
-        "| firmware RSS [MiB] |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| CPU / robot-tick [ms] | real-time CPU % (budget %) | host steal % | lockstep speed "
+        "| lockstep wall / robot-tick [ms] | start-up [s] | firmware RSS [MiB] |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     f = figure
     for r in result["summary"]:
@@ -167,8 +179,9 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(
             f"| {r['robots']} | {f(r['rt_overrun_pct'], 3)} ({f(r['probe_overrun_pct'], 3)}){rt_fail} "
             f"| {f(r['rt_period_error_p99_ms'])} | {f(r['rt_world_speed'], 3)}x | {f(r['rt_compute_p99_ms'])} "
-            f"| {f(r['rt_cpu_per_robot_tick_ms'])} | {f(r['rt_host_steal_pct'], 1)} | {f(r['ls_speed'])}x{ls_fail} "
-            f"| {f(r['ls_wall_per_robot_tick_ms'])} | {f(r['startup_s'], 1)} | {f(r['firmware_rss_mib'], 0)} |"
+            f"| {f(r['rt_cpu_per_robot_tick_ms'])} | {rt_share(r)} | {f(r['rt_host_steal_pct'], 1)} "
+            f"| {f(r['ls_speed'])}x{ls_fail} | {f(r['ls_wall_per_robot_tick_ms'])} | {f(r['startup_s'], 1)} "
+            f"| {f(r['firmware_rss_mib'], 0)} |"
         )
     lines += ["", "CPU per process in realtime, % of one core (report.json `resources.cpu_share_pct`):", ""]
     names = sorted({k for r in result["summary"] for k in (r["rt_cpu_share_pct"] or {})})

@@ -15,7 +15,7 @@ OK = {
     "rt_compute_p99_ms": 0.76, "rt_cpu_per_robot_tick_ms": 1.47, "rt_failure": None, "ls_speed": 4.95,
     "ls_wall_per_robot_tick_ms": 0.51, "ls_cpu_per_robot_tick_ms": 0.99, "ls_failure": None,
     "rt_cpu_share_pct": {"firmware (each, mean)": 10.8, "robot_sim": 11.1}, "rt_host_steal_pct": 0.0,
-    "startup_s": 3.8, "firmware_rss_mib": 79.0,
+    "rt_rt_cpu_pct": 52.7, "rt_budget_pct": 190.0, "startup_s": 3.8, "firmware_rss_mib": 79.0,
 }  # fmt: skip
 
 
@@ -34,5 +34,7 @@ def test_the_table_names_a_failed_size_and_the_plot_draws_every_panel(tmp_path: 
     assert set(rows) == {"4", "16", "32"}
     assert "(failed)" in rows["16"] and "(failed)" in rows["32"] and "(failed)" not in rows["4"]
     assert "4.95x" in rows["4"] and "0.22x" in rows["32"]
+    assert "| 53 (190) |" in rows["4"] and "| - |" in rows["32"]  # the real-time share beside the kernel's budget
+    assert scale_bench.rt_share(OK | {"rt_budget_pct": None}) == "53 (unlimited)"
     scale_bench.plot(r, tmp_path / "bench.png")
     assert_a_plot(tmp_path / "bench.png", min_size=(1000, 700))
