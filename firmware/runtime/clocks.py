@@ -62,6 +62,7 @@ def run_realtime(
     prev_start: float | None = None
     prev_cpu: float | None = None  # the last tick's process CPU time [s]
     cpu = time.process_time()
+    skipped_over = False  # the last tick overran whole periods: its stall is on record already
     while k < ticks and not stopped():
         deadline = t0 + k * dt
         now = time.monotonic()
@@ -69,7 +70,7 @@ def run_realtime(
             time.sleep(deadline - now)
             now = time.monotonic()
         stats.started_late(now - deadline)
-        if now - deadline > STALL_S:
+        if now - deadline > STALL_S and not skipped_over:
             stats.stall(
                 # stamped with the deadline missed, as hil/perf/jitter.py stamps its own: the same
                 # stall seen by both then has the same time
@@ -93,8 +94,24 @@ def run_realtime(
         prev_cpu = c - cpu
         cpu = c
         k += 1
-        late = time.monotonic() - (t0 + k * dt)
-        if late > dt:  # missed whole periods: count them, and do not try to catch up in a burst
+        end = time.monotonic()
+        late = end - (t0 + k * dt)
+        skipped_over = late > dt
+        if skipped_over:  # missed whole periods: count them, and do not try to catch up in a burst
             skipped = int(late // dt)
             stats.overran(skipped)
+            if end - now - dt > STALL_S:
+                # The stall was inside this tick (a late start was recorded when it started).
+                # The periods it covered are skipped, so the next tick starts nearly on time and
+                # its own lateness would hide the stall: recorded here, whole, with the phase
+                # times of the tick that held it.
+                stats.stall(
+                    {
+                        "wall_s": wall0 + (k * dt),
+                        "tick": k,
+                        "late_ms": 1e3 * late,
+                        "prev_tick_ms": last_phases(prev_cpu),
+                        "in": "tick",
+                    }
+                )
             k += skipped

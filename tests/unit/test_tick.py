@@ -175,3 +175,40 @@ def test_a_non_finite_state_or_command_is_a_fault_with_wheels_at_zero() -> None:
     assert any(e.startswith("fault:") for e in bad.events)
     later = tick.step(TickInputs(2, 0.02, 0.01, (0, 0), Pose(0.0, 0.0, 0.0), None, {}))
     assert later.fault == bad.fault and later.wheel_targets == (0, 0) and not later.events  # latched, told once
+
+
+def test_a_stall_inside_a_tick_is_recorded_whole_with_that_tick_s_phases(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A tick held 0.25 s (a starved process, a frozen VM) overruns whole periods, which are
+    skipped, so the tick after starts nearly on time: the stall must still be on record, once,
+    at the deadline it missed and for all its lateness, with the phases of the tick it hit. A
+    late start (here before tick 9) is recorded as before, and only once too."""
+    from firmware.runtime import clocks
+    from firmware.runtime.stats import LoopStats
+
+    fake = _FakeTime()
+    monkeypatch.setattr(clocks, "time", fake)
+    ran: list[int] = []
+    sleep = fake.sleep
+
+    def oversleep(s: float) -> None:  # the sleep before the ninth tick wakes 31.2 ms late
+        sleep(s + (0.0312 if len(ran) == 8 else 0.0))
+
+    monkeypatch.setattr(fake, "sleep", oversleep)
+
+    def tick(k: int, t: float, dt: float) -> None:
+        ran.append(k)
+        fake.now += 0.2597 if len(ran) == 4 else 0.001  # the fourth tick (k = 3) is held: 9.7 ms left over
+
+    phases = {"law": 259.7}
+    stats = LoopStats()
+    clocks.run_realtime(tick, 80, DT, lambda: False, stats, lambda cpu: phases)
+    stalls = stats.stalls
+    inside = [s for s in stalls if s.get("in") == "tick"]
+    assert len(inside) == 1, stalls
+    s = inside[0]
+    assert s["tick"] == 4 and s["prev_tick_ms"] == phases
+    assert s["late_ms"] == pytest.approx(1e3 * (0.2597 - DT), abs=0.01)  # past tick 4's deadline
+    assert s["wall_s"] == pytest.approx(1.7e9 + 100.0 + DT * (1 + 4), abs=DT)
+    late_starts = [s for s in stalls if "in" not in s]
+    assert len(late_starts) == 1 and late_starts[0]["late_ms"] > clocks.STALL_S * 1e3, stalls
+    assert stats.stalls_total == 2 and stats.overruns >= 25
