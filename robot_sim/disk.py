@@ -1,4 +1,4 @@
-"""robot_sim's file writes, made by a thread of their own at normal priority, never by the world loop.
+"""robot_sim's file writes, made by a thread of their own at the loop's priority, never by the world loop.
 
 The world loop is the drives' heartbeat: while it waits, every emulated drive on every bus falls
 silent and every firmware faults (0.35 s without a heartbeat). A write(2) or rename(2) can wait
@@ -79,12 +79,11 @@ class DiskThread:
             return self._cv.wait_for(lambda: not self._jobs and not self._busy, timeout_s)
 
     def _run(self) -> None:
-        # A thread inherits its creator's real-time policy; the file system must never hold a
-        # real-time core, nor wait at a priority that starves the firmwares.
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_OTHER, os.sched_param(0))
-        except (OSError, AttributeError):
-            pass
+        # This thread keeps the real-time policy it inherits from the world loop: it takes the
+        # interpreter lock, and a holder of that lock below the loop is a priority inversion. At
+        # normal priority, under sixteen firmwares that kept both cores, it was preempted holding
+        # the lock and the world loop (every drive's heartbeat) waited 0.1-0.24 s for it. It
+        # sleeps in the file system, which takes no core.
         while True:
             with self._cv:
                 while not self._jobs and not self._closed:

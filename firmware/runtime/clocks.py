@@ -44,6 +44,22 @@ def first_deadline(now: float, dt: float, phase_s: float) -> float:
     return phase_s + (math.floor((now - phase_s) / dt) + 1) * dt
 
 
+def _stall_record(
+    wall_s: float, tick: int, late_s: float, phases: dict[str, float], inside: str | None = None
+) -> dict[str, object]:
+    """One stall, stamped with the deadline missed, as hil/perf/jitter.py stamps its own: the same
+    stall seen by both then has the same time. ``inside="tick"``: the tick itself held it."""
+    record: dict[str, object] = {
+        "wall_s": wall_s,
+        "tick": tick,
+        "late_ms": 1e3 * late_s,
+        "prev_tick_ms": phases,
+    }
+    if inside is not None:
+        record["in"] = inside
+    return record
+
+
 def run_realtime(
     tick: TickFn,
     ticks: int,
@@ -71,16 +87,8 @@ def run_realtime(
             now = time.monotonic()
         stats.started_late(now - deadline)
         if now - deadline > STALL_S and not skipped_over:
-            stats.stall(
-                # stamped with the deadline missed, as hil/perf/jitter.py stamps its own: the same
-                # stall seen by both then has the same time
-                {
-                    "wall_s": wall0 + (deadline - t0),
-                    "tick": k,
-                    "late_ms": 1e3 * (now - deadline),
-                    "prev_tick_ms": {} if prev_cpu is None else last_phases(prev_cpu),
-                }
-            )
+            phases = {} if prev_cpu is None else last_phases(prev_cpu)
+            stats.stall(_stall_record(wall0 + (deadline - t0), k, now - deadline, phases))
         step, clamped = dt, False
         if prev_start is not None:
             since = now - prev_start
@@ -105,13 +113,5 @@ def run_realtime(
                 # The periods it covered are skipped, so the next tick starts nearly on time and
                 # its own lateness would hide the stall: recorded here, whole, with the phase
                 # times of the tick that held it.
-                stats.stall(
-                    {
-                        "wall_s": wall0 + (k * dt),
-                        "tick": k,
-                        "late_ms": 1e3 * late,
-                        "prev_tick_ms": last_phases(prev_cpu),
-                        "in": "tick",
-                    }
-                )
+                stats.stall(_stall_record(wall0 + k * dt, k, late, last_phases(prev_cpu), "tick"))
             k += skipped

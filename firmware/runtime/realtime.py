@@ -1,6 +1,13 @@
 """SCHED_FIFO for a process, as robot firmware on a Linux controller runs: the one place the
 project sets a real-time priority (the firmware on itself; the bench on robot_sim, its CAN
-listeners and the jitter probe)."""
+listeners and the jitter probe).
+
+Every thread of a real-time process that runs Python has the loop's priority, none below it: they
+share one interpreter lock, which has no priority inheritance, so a thread below the loop that is
+preempted while it holds the lock (the machine's cores busy with real-time work above it) holds
+the loop too, for as long as that work lasts (a priority inversion; a 16-robot fleet once held
+three firmwares in their first tick for 20 s so). Threads inherit the policy of the thread that
+starts them; those started before ``set_all_threads_realtime`` are given it there."""
 
 from __future__ import annotations
 

@@ -1,12 +1,12 @@
 """The statistics file, replaced whole every checkpoint (a reader, or a kill, sees the old file or
 the new one, never half of one), and the ground-station tlog's records of the last second, both
-written by a thread of its own below the loop's priority: the loop thread never waits on a file.
+written by a thread of its own at the loop's priority: the loop thread never waits on a file.
 
 The loop only hands over the text it made (a few kB, firmware.runtime.stats): the file system's
 part (open, write, rename) cost 0.4-0.6 ms of the loop's time on this project's machines, most of
 it in rename(2), and it releases the interpreter lock throughout, so on another thread it costs
 the loop nothing. The writer holds one pending text at most: if it falls behind (a saturated
-machine starves a low-priority thread), the newest text replaces the unwritten one. Appends
+disk is slow), the newest text replaces the unwritten one. Appends
 (the tlog) are written in order; beyond APPEND_BACKLOG_MAX bytes unwritten, a batch is dropped
 and counted (``dropped_bytes``) rather than the loop made to wait for the disk. A write can wait on
 the file system for over a second on this project's machines (robot_sim.disk says when).
@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import BinaryIO
 
 APPEND_BACKLOG_MAX = 1 << 20
-WRITER_RT_PRIORITY = 1
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -79,17 +78,13 @@ class StatsWriter:
             self._cv.notify()
 
     def _run(self) -> None:
-        # A thread inherits its creator's policy: under a real-time loop, the lowest real-time
-        # priority (as PX4's log writer), below every loop and above every normal process. At
-        # normal priority the bench's own processes starved it for over 0.1 s on a 2-core CI
-        # machine, and a kill in that time lost a second checkpoint; it sleeps in the file
-        # system, so it takes no core from a loop while the disk is slow.
-        try:
-            tid = threading.get_native_id()
-            if os.sched_getscheduler(tid) == os.SCHED_FIFO:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(WRITER_RT_PRIORITY))
-        except (OSError, AttributeError):
-            pass
+        # This thread keeps the policy it inherits from the loop that made it (SCHED_FIFO at the
+        # loop's priority, firmware.runtime.realtime): it takes the interpreter lock, and a
+        # holder of that lock below the loop is a priority inversion. At FIFO 1 (as PX4's log
+        # writer, which has no such lock) a 16-robot fleet, whose firmwares kept both cores,
+        # left it preempted holding the lock at its first checkpoint, and its loop waited for it
+        # to the run's end (20 s). It sleeps in the file system, which takes no core; the Python
+        # it runs between the system calls is a few tens of microseconds a checkpoint.
         while True:
             with self._cv:
                 while self._pending is None and not self._appends and not self._closed:

@@ -25,7 +25,7 @@ from hil.run import fleet_run
 pytestmark = pytest.mark.fleet
 
 # A checkpoint handed to the firmware's writer thread is on disk within this (it runs at the
-# lowest real-time priority: only the loops come before it)
+# loop's priority)
 WRITE_S = 0.2
 
 
@@ -95,7 +95,7 @@ def test_sigkill_of_a_firmware_the_can_listener_and_robot_sim(tmp_path: Path) ->
     # the killed firmware: its tlog and statistics to within a checkpoint (1 s) of its death, plus
     # the time its writer's thread takes to put a checkpoint on disk (a kill before that loses the
     # checkpoint: the last one may have been handed over a tick before the kill), WRITE_S at most
-    # at the lowest real-time priority; the tlog also loses up to the 0.1 s between two records of
+    # at the loop's priority; the tlog also loses up to the 0.1 s between two records of
     # its fastest stream
     died = next(c.marks["kill"] for c in bench.children if c.robot == 2)
     assert died["wall_s"] - 1.1 - WRITE_S <= _last_tlog_stamp(tmp_path / "mavlink" / "robot2.tlog") <= died["wall_s"] + 0.1
