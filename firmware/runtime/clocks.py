@@ -44,7 +44,7 @@ def first_deadline(now: float, dt: float, phase_s: float) -> float:
     return phase_s + (math.floor((now - phase_s) / dt) + 1) * dt
 
 
-def _stall_record(
+def stall_record(
     wall_s: float, tick: int, late_s: float, phases: dict[str, float], inside: str | None = None
 ) -> dict[str, object]:
     """One stall, stamped with the deadline missed, as hil/perf/jitter.py stamps its own: the same
@@ -88,7 +88,7 @@ def run_realtime(
         stats.started_late(now - deadline)
         if now - deadline > STALL_S and not skipped_over:
             phases = {} if prev_cpu is None else last_phases(prev_cpu)
-            stats.stall(_stall_record(wall0 + (deadline - t0), k, now - deadline, phases))
+            stats.stall(stall_record(wall0 + (deadline - t0), k, now - deadline, phases))
         step, clamped = dt, False
         if prev_start is not None:
             since = now - prev_start
@@ -113,5 +113,5 @@ def run_realtime(
                 # The periods it covered are skipped, so the next tick starts nearly on time and
                 # its own lateness would hide the stall: recorded here, whole, with the phase
                 # times of the tick that held it.
-                stats.stall(_stall_record(wall0 + k * dt, k, late, last_phases(prev_cpu), "tick"))
+                stats.stall(stall_record(wall0 + k * dt, k, late, last_phases(prev_cpu), "tick"))
             k += skipped

@@ -44,9 +44,7 @@ def collect(bench: Bench) -> dict[str, Any]:
         rep["network"] = net  # the simulated radio, per receiver: dropped, of which partitioned, delayed
     if gcs:
         rep["gcs"] = gcs
-    for rid, lp in loop.items():  # a realtime firmware told to stop at the end exits in fault then
-        if lp["fault"] is not None and int(rid) not in bench.fates:
-            bench.fates[int(rid)] = bench.in_fault(int(rid), lp["fault"])
+    faults_at_exit(bench, loop, faults, len(rec.t) - 1)
     if bench.sc.faults or bench.fates:
         missing = {int(rid): lp.get("missing", []) for rid, lp in loop.items()}
         to_sim = bench.sim_time if bench.clock == "realtime" else (lambda t: t)
@@ -78,6 +76,18 @@ def collect(bench: Bench) -> dict[str, Any]:
         fidelity.plot(bench.sc, rec, ref, rep["fidelity"], bench.out / "fidelity.png")
     (bench.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
     return rep
+
+
+def faults_at_exit(bench: Bench, loop: dict[str, Any], sim_faults: dict[str, str], ticks: int) -> None:
+    """The fates only the files tell: a realtime firmware told to stop at the end exits in fault
+    (its statistics have it); drives robot_sim faulted under a firmware that never latched it."""
+    for rid, lp in loop.items():
+        if lp["fault"] is not None and int(rid) not in bench.fates:
+            bench.fates[int(rid)] = bench.in_fault(int(rid), lp["fault"])
+    for rid, why in sim_faults.items():
+        lp = loop.get(str(rid))
+        if lp is not None and lp["fault"] is None and int(rid) not in bench.fates:
+            bench.fates[int(rid)] = bench.unlatched(int(rid), why, int(lp["ticks"]), ticks)
 
 
 def sim_stats(out: Path) -> dict[str, Any]:

@@ -230,6 +230,29 @@ class Supervisor:
             )  # fmt: skip
         return fate
 
+    def unlatched(self, rid: int, sim_why: str, ticks_run: int, ticks: int) -> dict[str, Any]:
+        """The fate of a robot whose drives robot_sim faulted while its firmware reported no
+        fault: a firmware that ticks latches its drives' EMCY within a tick, so this one was held,
+        alive and not ticking, from before the fault to the run's end (16 robots once left three
+        so, held by a priority inversion, firmware.runtime.realtime). t_s: when the drives faulted."""
+        sim = sim_stats(self.out)
+        watchdog = [w for w in sim.get("watchdog", []) if w["robot"] == rid]
+        first = min(watchdog, key=lambda w: float(w["wall_s"]), default=None)
+        child = next((c for c in self.firmwares if c.robot == rid), None)
+        fate: dict[str, Any] = {
+            "fate": "ended in fault (unplanned)",
+            "exit_code": None if child is None else child.proc.returncode,
+            "t_s": None if first is None else first["t_s"],
+            "why": f"its drives faulted ({sim_why}) and the firmware never latched it: its loop ran {ticks_run} of {ticks} ticks",
+        }
+        # judged as the drive's RPDO-watchdog EMCY it never read, at the watchdog's own time
+        emcy = f"drive EMCY {attribution.EMCY_RPDO_TIMEOUT}" if first is not None else sim_why
+        fate["attribution"] = attribution.fault_cause(
+            emcy, None if first is None else float(first["wall_s"]), watchdog,
+            self.firmware_stalls.get(rid, []), self.host, sim.get("stalls", []),
+        )  # fmt: skip
+        return fate
+
     def deaths(self) -> dict[int, dict[str, Any]]:
         """The fates, a realtime kill's time taken from the firmware's last words (its wall clock
         mapped to sim time through robot_sim's progress)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from firmware.runtime.stats import FIRST_STALLS, LAST_STALLS, MAX_STALLS, LoopStats
 from hil.run.attribution import fault_cause
 from hil.run.host_load import HostMonitor, Sample
@@ -128,3 +130,33 @@ def test_the_firmwares_stall_behind_its_fault_is_kept_however_many_come_after() 
     rec = {"robot": 3, "node": 1, "wall_s": 600.0, "gap_s": 0.12, "robot_sim_stalled_s": 0.0, "host_stolen_s": 0.0}
     got = fault_cause("left drive EMCY 0x8250", 600.05, [rec], kept, None)
     assert got["cause"] == "firmware (its loop ran late: the machine's load)" and got["firmware_late_ms"] == 115.0
+
+
+def test_drives_faulted_under_a_firmware_held_in_its_first_tick_are_that_robots_fault(tmp_path: Path) -> None:
+    """16 robots: a firmware held in its first tick to the run's end (a priority inversion)
+    never latched the RPDO-watchdog EMCY robot_sim sent at t = 1.01 s, and its fate read "ran to
+    the end". The records are that run's (robot 4): robot_sim's watchdog record and the
+    firmware's stall record of the tick that held it."""
+    import json
+    from types import SimpleNamespace
+
+    from firmware.runtime import clocks
+    from hil.run.supervisor import Supervisor
+
+    wall = 1798071936.906988
+    sim = {"watchdog": [{"robot": 4, "node": n, "t_s": 1.01, "wall_s": wall, "gap_s": 1.8425,
+                         "robot_sim_stalled_s": 0.0195, "host_stolen_s": 0.0, "held_s": 1.01} for n in (1, 2)],
+           "stalls": []}  # fmt: skip
+    (tmp_path / "robot_sim.json").write_text(json.dumps(sim))
+    held = clocks.stall_record(wall - 1.83, 1, 21.142, {"gcs": 0.985, "process_cpu": 453.1}, "tick")
+    sup = Supervisor.__new__(Supervisor)
+    sup.out, sup.host = tmp_path, None
+    sup.firmware_stalls = {4: [held]}
+    sup.firmwares = [SimpleNamespace(robot=4, proc=SimpleNamespace(returncode=0))]  # type: ignore[list-item]
+    why = "RPDO watchdog on node 1 at t = 1.01 s (no RPDO for 1.843 s)"
+    fate = sup.unlatched(4, why, 1, 2000)
+    assert fate["fate"] == "ended in fault (unplanned)" and fate["exit_code"] == 0
+    assert fate["t_s"] == 1.01  # when the drives faulted, not the end of the run
+    assert "never latched" in fate["why"] and "ran 1 of 2000 ticks" in fate["why"]
+    assert fate["attribution"]["cause"] == "firmware (its loop ran late: the machine's load)"
+    assert fate["attribution"]["firmware_late_ms"] == 21142.0
