@@ -235,8 +235,7 @@ class Firmware:
         ph.mark("inputs", time.perf_counter())
         out = self.tick.step(inputs)
         if out.fault is not None and self.stats.fault is None:
-            self.stats.latch_fault(out.fault, t, k)  # ends the run in fault, like a drive's; the wheels are already at zero
-            self._say_fault(k)
+            self._latch(out.fault, t, k)  # ends the run in fault, like a drive's; the wheels are already at zero
         self.link.stats.stale_events += len(out.newly_stale)
         for age in out.neighbour_ages:
             self.stats.neighbour_age.record(age)
@@ -330,9 +329,17 @@ class Firmware:
             elif d.feedback.tpdo_count and not d.operation_enabled:
                 why = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
             if why is not None:
-                self.stats.latch_fault(why, t, k)
-                self._say_fault(k)
+                self._latch(why, t, k)
                 return
+
+    def _latch(self, why: str, t: float, k: int) -> None:
+        """The fault latched, stamped when: lockstep, the tick's control time (reproducible);
+        realtime, the wall clock now, the tick's start plus what it has run. A tick held inside
+        (a 16-robot firmware once for 1.13 s) reads an EMCY that came after the tick started:
+        stamped with its start, the fault came before its cause."""
+        at = t if self.lockstep else t + self.phases.elapsed(time.perf_counter())
+        self.stats.latch_fault(why, at, k)
+        self._say_fault(k)
 
     def _stalled_in_tick(self) -> float:
         """How far this tick has run past one period, if a stall hit it (a frozen machine that

@@ -76,7 +76,7 @@ class LoopStats:
     # breaks exact reproducibility; 0 in a healthy run).
     lockstep_timeouts: dict[str, int] = field(default_factory=lambda: {"pose": 0, "scan": 0, "neighbours": 0})
     fault: str | None = None
-    fault_t_s: float | None = None  # control time of the tick that latched it (realtime: the wall clock)
+    fault_t_s: float | None = None  # when it latched: lockstep, its tick's control time; realtime, the wall clock
     fault_tick: int | None = None
     missing: deque[dict[str, float]] = field(default_factory=lambda: deque(maxlen=MAX_MISSING))  # {"t_s", "robot"}
     missing_total: int = 0

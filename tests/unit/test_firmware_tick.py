@@ -158,3 +158,37 @@ def test_deadlines_sit_on_the_machines_grid_at_the_robots_phase() -> None:
     phases = [build.phase_of(sc, r.id) for r in sc.robots]
     # robot_sim's world at 0 and its quarter of the period clear, the robots evenly after it
     assert phases == pytest.approx([0.004, 0.0055, 0.007, 0.0085])
+
+
+def test_a_realtime_fault_is_stamped_when_it_latched_not_when_its_tick_began(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A 16-robot firmware was held 1.13 s inside a tick and read its drive's EMCY after it; the
+    fault was stamped with the tick's start, before the EMCY came. Held here inside the wait for
+    the drives' answers, on a fake clock."""
+    import time
+
+    clock = [100.0]
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
+    fw, links, _ = follower_firmware("realtime")
+    links.neighbours.states = [leader_state(0, 0.0)]
+
+    def held(timeout_s: float) -> bool:
+        clock[0] += 1.13  # the loop held, and the EMCY came meanwhile
+        links.right.emcy_codes.append(0x8250)
+        return True
+
+    links.left.wait_feedback = held  # type: ignore[method-assign]
+    fw.run_tick(1, 5000.0, 0.01)  # a realtime tick's t: the wall clock at its start
+    assert fw.stats.fault == "right drive EMCY 0x8250"
+    assert fw.stats.fault_t_s == pytest.approx(5001.13)
+
+
+def test_a_lockstep_fault_keeps_its_ticks_control_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    import time
+
+    clock = [100.0]
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
+    fw, links, _ = follower_firmware("lockstep")
+    links.right.emcy_codes.append(0x8250)
+    clock[0] += 3.0  # however long the machine took: a lockstep run reproduces
+    fw.run_tick(1, 0.01, 0.01)
+    assert fw.stats.fault == "right drive EMCY 0x8250" and fw.stats.fault_t_s == 0.01
