@@ -48,6 +48,16 @@ from firmware.wire.neighbour_state import RobotState, fleet_tick
 
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
 CHECKPOINT_S = 1.0  # the statistics file is rewritten this often: a kill -9 loses at most this much
+
+
+def first_checkpoint_after(robot_id: int) -> float:
+    """Seconds from the first tick to the first checkpoint, spread over one period by robot id
+    (the golden-ratio sequence: any number of robots lands evenly). A fleet starts its loops
+    together; with the same delay every firmware's checkpoint, about 1 ms of CPU, came in the
+    same few milliseconds of each second, sixteen of them on two cores."""
+    return CHECKPOINT_S * ((0.5 + 0.6180339887 * robot_id) % 1.0)
+
+
 HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
 KILL_FLUSH_S = 0.05
 
@@ -141,7 +151,7 @@ class Firmware:
         self._scan_used = -math.inf  # stamp of the last scan given to the tick
         self._fix_used = -math.inf  # and of the last pose fix
         self._last_status = 0.0
-        self._last_checkpoint = time.monotonic()
+        self._next_checkpoint: float | None = None  # set by the first tick (_status)
         self.pump: BusPump | None = None
         self._synced = False  # the coming tick's SYNC has been sent already
         self._stalls_json: tuple[int, str] = (-1, "[]")  # (stalls_total it was made at, the JSON)
@@ -166,6 +176,7 @@ class Firmware:
         if not self.link.wait_alive(self.others, timeout):
             missing = sorted(set(self.others) - self.link.alive)
             raise RuntimeError(f"robots {missing} did not appear on zenoh within {timeout} s")
+        self._open_writer()
         # Drives last: once enabled they expect cyclic RPDOs, so nothing may stand between
         # enabling them and the first tick.
         d = self.cfg.drives
@@ -374,9 +385,26 @@ class Firmware:
             st = self.stats
             line = {"robot": self.cfg.robot.id, "tick": k, "overruns": st.overruns, "fault": st.fault, "fault_t_s": st.fault_t_s}
             print(json.dumps(line), flush=True)
-        if now - self._last_checkpoint >= CHECKPOINT_S:
-            self._last_checkpoint = now
+        if self._next_checkpoint is None:
+            self._next_checkpoint = now + first_checkpoint_after(self.cfg.robot.id)
+        if now >= self._next_checkpoint:
+            # on its own grid, so the fleet's stay spread; after a stall, not again at once
+            self._next_checkpoint += CHECKPOINT_S
+            if self._next_checkpoint <= now:
+                self._next_checkpoint = now + CHECKPOINT_S
             self._checkpoint()
+
+    def _open_writer(self) -> None:
+        """The statistics writer and its thread, made in start-up, before run_firmware makes every
+        thread real-time: so it has the loop's priority (firmware.runtime.stats_file), and the
+        first tick does not pay for a thread's start (at 16 robots on two cores, first ticks
+        that started it and wrote the first checkpoint ran 0.09-0.27 s, 5-24 ms of it in their
+        measured phases)."""
+        if self.cfg.stats is None or self._writer is not None:
+            return
+        self._writer = StatsWriter(Path(self.cfg.stats))
+        if self.gcs is not None:
+            self.gcs.tlog_to(self._writer.append)
 
     def _checkpoint(self) -> None:
         """What a SIGKILL must not take: the statistics so far, replaced whole, never half
@@ -387,10 +415,8 @@ class Firmware:
             return
         c0, cpu0 = time.perf_counter(), time.thread_time()
         self.stats.roll_window(time.time())
-        if self._writer is None:  # made here, in the loop: after the threads were made real-time
-            self._writer = StatsWriter(Path(self.cfg.stats))
-            if self.gcs is not None:
-                self.gcs.tlog_to(self._writer.append)
+        self._open_writer()  # a firmware ticked without start() (tests with fake links)
+        assert self._writer is not None
         if self.gcs is not None:
             self.gcs.flush_tlog()
         self._writer.submit(self._stats_json())

@@ -192,3 +192,36 @@ def test_a_lockstep_fault_keeps_its_ticks_control_time(monkeypatch: pytest.Monke
     clock[0] += 3.0  # however long the machine took: a lockstep run reproduces
     fw.run_tick(1, 0.01, 0.01)
     assert fw.stats.fault == "right drive EMCY 0x8250" and fw.stats.fault_t_s == 0.01
+
+
+def test_a_fleets_checkpoints_are_spread_over_the_second_and_none_is_in_the_first_tick(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A fleet starts its loops together: with one delay for all, every firmware's checkpoint
+    came in the same few milliseconds of each second (and the first in tick 0)."""
+    import time
+
+    from firmware.runtime.process import CHECKPOINT_S, first_checkpoint_after
+
+    for n in range(2, 33):
+        at = sorted(first_checkpoint_after(i) for i in range(n))
+        assert 0.0 <= at[0] and at[-1] < CHECKPOINT_S
+        gaps = [b - a for a, b in zip(at, at[1:])] + [CHECKPOINT_S - at[-1] + at[0]]
+        assert min(gaps) >= 0.4 * CHECKPOINT_S / n  # evenly enough, whatever the fleet's size
+
+    clock = [50.0]
+    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
+    fw, links, _ = follower_firmware("realtime")
+    done: list[float] = []
+    monkeypatch.setattr(fw, "_checkpoint", lambda: done.append(clock[0]))
+    first = first_checkpoint_after(fw.cfg.robot.id)
+    for k in range(300):
+        fw.run_tick(k, 0.01 * k, 0.01)
+        clock[0] += 0.01
+    assert done[0] == pytest.approx(50.0 + first, abs=0.011)  # not in tick 0
+    assert len(done) == 3 and all(abs(b - a - CHECKPOINT_S) <= 0.011 for a, b in zip(done, done[1:]))
+    clock[0] += 5.0  # the loop held five seconds: one checkpoint after it, not five at once
+    for k in range(300, 310):
+        fw.run_tick(k, 0.01 * k, 0.01)
+        clock[0] += 0.01
+    assert len(done) == 4
