@@ -81,9 +81,11 @@ class DiskThread:
     def _run(self) -> None:
         # This thread keeps the real-time policy it inherits from the world loop: it takes the
         # interpreter lock, and a holder of that lock below the loop is a priority inversion. At
-        # normal priority, under sixteen firmwares that kept both cores, it was preempted holding
-        # the lock and the world loop (every drive's heartbeat) waited 0.1-0.24 s for it. It
-        # sleeps in the file system, which takes no core.
+        # normal priority, with sixteen firmwares above it keeping both cores, it could be
+        # preempted holding the lock for as long as they kept them, and the world loop (every
+        # drive's heartbeat) would wait that long: what held the firmwares' loops so (their
+        # writer at FIFO 1, firmware.runtime.stats_file). It sleeps in the file system, which
+        # takes no core.
         while True:
             with self._cv:
                 while not self._jobs and not self._closed:
