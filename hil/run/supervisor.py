@@ -22,6 +22,8 @@ from hil.run.processes import PLAN_RT_PRIORITY, Child, say
 from hil.run.recorder_child import RecorderChild
 from hil.scenario.schema import Scenario
 
+UNLATCHED_S = 1.0  # a ticking firmware latches its drive's EMCY within a tick
+
 
 class Supervisor:
     """Bench's base: what it supervises, set by Bench.__init__ and Bench.start."""
@@ -47,6 +49,7 @@ class Supervisor:
     cpu: resources.CpuMeter
     rss_peak_mib: dict[str, float]
     _told_finished: set[int]
+    _sim_faulted_at: dict[int, float]  # robot_sim's first progress line that gave the robot's drives a fault
     _stopping: bool
     _cpu_done: bool
 
@@ -111,6 +114,7 @@ class Supervisor:
                 while time.monotonic() < deadline + 15.0 and sim.proc.poll() is None:
                     time.sleep(0.05)
                 return
+            self._watch_unlatched()
             if on_progress is not None:
                 on_progress(self)
             time.sleep(0.2)
@@ -128,6 +132,27 @@ class Supervisor:
         return deadline
 
     # -- faults, as they happen ----------------------------------------------------------------
+    def _watch_unlatched(self) -> None:
+        """robot_sim's drive faults (its progress lines) that the robot's firmware has not latched
+        UNLATCHED_S later: said on the progress line then, since a firmware that is not ticking
+        sends no fault line (Supervisor.unlatched gives its fate at the end)."""
+        prog = self.sim_progress()
+        if not prog or "t" not in prog:
+            return
+        t = float(prog["t"])
+        for key, why in (prog.get("faults") or {}).items():
+            rid = int(key)
+            if rid in self.faults_seen or rid in self.fates or self._sim_faulted_at.get(rid) == -1.0:
+                continue
+            if any(f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss") for f in self.sc.faults):
+                continue  # planned: a frozen firmware is meant not to latch it yet
+            first = self._sim_faulted_at.setdefault(rid, t)
+            if t - first >= UNLATCHED_S:
+                self._sim_faulted_at[rid] = -1.0  # said once
+                self.events.append(
+                    f"robot {rid}: its drives faulted at t = {first:.2f} s ({why}); its firmware has not latched it"
+                )
+
     def sim_time(self, wall_s: float) -> float | None:
         t = None if self.sim is None or self.sim.clock is None else self.sim.clock.sim_time_at(wall_s)
         if t is None and self.clock == "realtime":

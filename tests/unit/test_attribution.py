@@ -160,3 +160,32 @@ def test_drives_faulted_under_a_firmware_held_in_its_first_tick_are_that_robots_
     assert "never latched" in fate["why"] and "ran 1 of 2000 ticks" in fate["why"]
     assert fate["attribution"]["cause"] == "firmware (its loop ran late: the machine's load)"
     assert fate["attribution"]["firmware_late_ms"] == 21142.0
+
+
+def test_drives_faulted_under_a_firmware_that_does_not_latch_it_are_said_while_the_run_goes_on() -> None:
+    """A held firmware sends no fault line: robot_sim's progress lines carry its drives' fault,
+    and once a second of sim time has passed without the firmware latching it, the progress line
+    says so, once. A fault the firmware latched, or a planned freeze, is not said this way."""
+    from collections import deque
+    from types import SimpleNamespace
+
+    from hil.run.supervisor import Supervisor
+
+    sup = Supervisor.__new__(Supervisor)
+    sup.sim = SimpleNamespace(marks={})  # type: ignore[assignment]
+    sup.events, sup.faults_seen, sup.fates, sup._sim_faulted_at = deque(), {}, {}, {}
+    sup.sc = SimpleNamespace(faults=[SimpleNamespace(robot=9, kind="freeze")])  # type: ignore[assignment]
+    why = "RPDO watchdog on node 1 at t = 1.01 s (no RPDO for 1.843 s)"
+
+    def progress(t: float, faults: dict[str, str]) -> None:
+        sup.sim.marks["tick"] = {"t": t, "faults": faults}  # type: ignore[union-attr]
+        sup._watch_unlatched()
+
+    progress(1.0, {})
+    progress(1.1, {"4": why, "7": "EMCY", "9": why})
+    sup.faults_seen[7] = {"t_s": 1.11}  # robot 7's firmware latched its fault
+    progress(2.0, {"4": why, "7": "EMCY", "9": why})
+    assert not sup.events  # not a second yet
+    for t in (2.1, 2.5, 9.0):
+        progress(t, {"4": why, "7": "EMCY", "9": why})
+    assert list(sup.events) == [f"robot 4: its drives faulted at t = 1.10 s ({why}); its firmware has not latched it"]
