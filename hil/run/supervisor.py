@@ -149,9 +149,7 @@ class Supervisor:
             first = self._sim_faulted_at.setdefault(rid, t)
             if t - first >= UNLATCHED_S:
                 self._sim_faulted_at[rid] = -1.0  # said once
-                self.events.append(
-                    f"robot {rid}: its drives faulted at t = {first:.2f} s ({why}); its firmware has not latched it"
-                )
+                self.events.append(f"robot {rid}: robot_sim faulted its drives ({why}); its firmware has not latched it")
 
     def sim_time(self, wall_s: float) -> float | None:
         t = None if self.sim is None or self.sim.clock is None else self.sim.clock.sim_time_at(wall_s)
@@ -249,9 +247,11 @@ class Supervisor:
         }
         if plan is None:
             sim = sim_stats(self.out)  # robot_sim.json, read once
+            watchdog = [w for w in sim.get("watchdog", []) if w["robot"] == rid]
+            if watchdog:  # when the drives faulted: a firmware held (or frozen) latches it later
+                fate["drive_fault_t_s"] = min(float(w["t_s"]) for w in watchdog)
             fate["attribution"] = attribution.fault_cause(
-                why, seen.get("wall_s"), [w for w in sim.get("watchdog", []) if w["robot"] == rid],
-                self.firmware_stalls.get(rid, []), self.host, sim.get("stalls", []),
+                why, seen.get("wall_s"), watchdog, self.firmware_stalls.get(rid, []), self.host, sim.get("stalls", []),
             )  # fmt: skip
         return fate
 

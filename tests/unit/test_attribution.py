@@ -188,4 +188,22 @@ def test_drives_faulted_under_a_firmware_that_does_not_latch_it_are_said_while_t
     assert not sup.events  # not a second yet
     for t in (2.1, 2.5, 9.0):
         progress(t, {"4": why, "7": "EMCY", "9": why})
-    assert list(sup.events) == [f"robot 4: its drives faulted at t = 1.10 s ({why}); its firmware has not latched it"]
+    assert list(sup.events) == [f"robot 4: robot_sim faulted its drives ({why}); its firmware has not latched it"]
+
+
+def test_a_fault_latched_long_after_the_drives_faulted_gives_both_times(tmp_path: Path) -> None:
+    """A firmware frozen for 28 s and resumed at the run's end latched its drive's EMCY at
+    t = 35.16 s of a 20 s run; robot_sim's watchdog had faulted the drives at 8.18 s."""
+    import json
+    from types import SimpleNamespace
+
+    from hil.run.supervisor import Supervisor
+
+    wd = {"robot": 3, "node": 1, "t_s": 8.18, "wall_s": 1798077880.2, "gap_s": 1.1185, "robot_sim_stalled_s": 0.0}
+    (tmp_path / "robot_sim.json").write_text(json.dumps({"watchdog": [wd, wd | {"node": 2, "t_s": 8.19}], "stalls": []}))
+    sup = Supervisor.__new__(Supervisor)
+    sup.out, sup.host, sup.firmware_stalls = tmp_path, None, {}
+    sup.sc = SimpleNamespace(faults=[])  # type: ignore[assignment]
+    sup.faults_seen = {3: {"t_s": 35.16, "wall_s": 1798077907.25}}
+    fate = sup.in_fault(3, "left drive EMCY 0x8250")
+    assert fate["t_s"] == 35.16 and fate["drive_fault_t_s"] == 8.18
