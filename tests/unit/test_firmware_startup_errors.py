@@ -84,6 +84,7 @@ def test_a_drive_that_does_not_answer_over_sdo_is_named() -> None:
         others=[],
         left=Drive(1, answers=True),
         right=Drive(2, answers=False),
+        _open_writer=lambda: None,  # the statistics writer: none here
     )
     with pytest.raises(DriveError, match=r"^right drive \(node 2\) over SDO: No SDO response received$"):
         process.Firmware.start(fw)  # type: ignore[arg-type]
