@@ -48,6 +48,8 @@ from firmware.wire.neighbour_state import RobotState, fleet_tick
 
 STATUS_PERIOD_S = 0.5  # a progress line on stdout for the bench's live view
 CHECKPOINT_S = 1.0  # the statistics file is rewritten this often: a kill -9 loses at most this much
+HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
+KILL_FLUSH_S = 0.05
 
 
 def first_checkpoint_after(robot_id: int) -> float:
@@ -56,10 +58,6 @@ def first_checkpoint_after(robot_id: int) -> float:
     together; with the same delay every firmware's checkpoint, about 1 ms of CPU, came in the
     same few milliseconds of each second, sixteen of them on two cores."""
     return CHECKPOINT_S * ((0.5 + 0.6180339887 * robot_id) % 1.0)
-
-
-HEARTBEAT_TIMEOUT_S = 0.35  # three missed heartbeats and a margin: the drive is gone
-KILL_FLUSH_S = 0.05
 
 
 @dataclass

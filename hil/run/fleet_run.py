@@ -86,6 +86,7 @@ class Bench(Supervisor):
         self.rec = RecorderChild(live_port, live_host)
         self._told_finished: set[int] = set()
         self._sim_faulted_at: dict[int, float] = {}
+        self._unlatched_said: set[int] = set()
         self.on_robot_failure = on_robot_failure  # continue: a robot that dies leaves the fleet; stop: ends the run
         self.fates: dict[int, dict[str, Any]] = {}  # robots whose firmware exited before the end
         self.planned_kills = {f.robot: f.at_s for f in sc.faults if f.kind == "kill"}

@@ -23,6 +23,13 @@ from hil.run.recorder_child import RecorderChild
 from hil.scenario.schema import Scenario
 
 UNLATCHED_S = 1.0  # a ticking firmware latches its drive's EMCY within a tick
+# planned faults that fault the robot's drives (or keep its firmware from seeing that they did)
+DRIVE_FAULT_PLANS = ("drive_fault", "freeze", "can_loss")
+
+
+def _watchdog_of(sim: dict[str, Any], rid: int) -> list[dict[str, Any]]:
+    """robot_sim's RPDO-watchdog records for one robot (robot_sim.json)."""
+    return [w for w in sim.get("watchdog", []) if w["robot"] == rid]
 
 
 class Supervisor:
@@ -49,7 +56,8 @@ class Supervisor:
     cpu: resources.CpuMeter
     rss_peak_mib: dict[str, float]
     _told_finished: set[int]
-    _sim_faulted_at: dict[int, float]  # robot_sim's first progress line that gave the robot's drives a fault
+    _sim_faulted_at: dict[int, float]  # sim time of robot_sim's first progress line with the robot's drives faulted
+    _unlatched_said: set[int]
     _stopping: bool
     _cpu_done: bool
 
@@ -142,14 +150,18 @@ class Supervisor:
         t = float(prog["t"])
         for key, why in (prog.get("faults") or {}).items():
             rid = int(key)
-            if rid in self.faults_seen or rid in self.fates or self._sim_faulted_at.get(rid) == -1.0:
+            if rid in self.faults_seen or rid in self.fates or rid in self._unlatched_said:
                 continue
-            if any(f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss") for f in self.sc.faults):
+            if self._planned_drive_fault(rid) is not None:
                 continue  # planned: a frozen firmware is meant not to latch it yet
             first = self._sim_faulted_at.setdefault(rid, t)
             if t - first >= UNLATCHED_S:
-                self._sim_faulted_at[rid] = -1.0  # said once
+                self._unlatched_said.add(rid)
                 self.events.append(f"robot {rid}: robot_sim faulted its drives ({why}); its firmware has not latched it")
+
+    def _planned_drive_fault(self, rid: int) -> Any:
+        """The scenario's planned fault of this robot's drives (DRIVE_FAULT_PLANS), or None."""
+        return next((f for f in self.sc.faults if f.robot == rid and f.kind in DRIVE_FAULT_PLANS), None)
 
     def sim_time(self, wall_s: float) -> float | None:
         t = None if self.sim is None or self.sim.clock is None else self.sim.clock.sim_time_at(wall_s)
@@ -166,7 +178,7 @@ class Supervisor:
             t_s = line.get("fault_t_s")
         else:  # the firmware's control time is the wall clock: robot_sim's clock maps it
             t_s = self.sim_time(float(line.get("fault_t_s") or line.get("wall_s") or line["_rx_wall_s"]))
-        planned = any(f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss") for f in self.sc.faults)
+        planned = self._planned_drive_fault(rid) is not None
         self.faults_seen[rid] = {"t_s": t_s, "why": line["fault"], "planned": planned, "wall_s": line.get("wall_s")}
         when = "?" if t_s is None else f"{t_s:.2f}"
         self.events.append(f"robot {rid} {'fault (planned)' if planned else 'FAULT'} at t = {when} s: {line['fault']}")
@@ -237,7 +249,7 @@ class Supervisor:
         """The fate of a firmware that ran to the end in fault: planned if the scenario faulted
         that robot's drives, froze it or made its bus lossy; t_s is then when that began, else
         when the firmware latched the fault (in sim time), with whose fault it looks like."""
-        plan = next((f for f in self.sc.faults if f.robot == rid and f.kind in ("drive_fault", "freeze", "can_loss")), None)
+        plan = self._planned_drive_fault(rid)
         seen = self.faults_seen.get(rid, {})
         fate: dict[str, Any] = {
             "fate": "ended in fault (planned)" if plan else "ended in fault (unplanned)",
@@ -247,7 +259,7 @@ class Supervisor:
         }
         if plan is None:
             sim = sim_stats(self.out)  # robot_sim.json, read once
-            watchdog = [w for w in sim.get("watchdog", []) if w["robot"] == rid]
+            watchdog = _watchdog_of(sim, rid)
             if watchdog:  # when the drives faulted: a firmware held (or frozen) latches it later
                 fate["drive_fault_t_s"] = min(float(w["t_s"]) for w in watchdog)
             fate["attribution"] = attribution.fault_cause(
@@ -261,7 +273,7 @@ class Supervisor:
         alive and not ticking, from before the fault to the run's end (16 robots once left three
         so, held by a priority inversion, firmware.runtime.realtime). t_s: when the drives faulted."""
         sim = sim_stats(self.out)
-        watchdog = [w for w in sim.get("watchdog", []) if w["robot"] == rid]
+        watchdog = _watchdog_of(sim, rid)
         first = min(watchdog, key=lambda w: float(w["wall_s"]), default=None)
         child = next((c for c in self.firmwares if c.robot == rid), None)
         fate: dict[str, Any] = {

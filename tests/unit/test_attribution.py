@@ -173,7 +173,7 @@ def test_drives_faulted_under_a_firmware_that_does_not_latch_it_are_said_while_t
 
     sup = Supervisor.__new__(Supervisor)
     sup.sim = SimpleNamespace(marks={})  # type: ignore[assignment]
-    sup.events, sup.faults_seen, sup.fates, sup._sim_faulted_at = deque(), {}, {}, {}
+    sup.events, sup.faults_seen, sup.fates, sup._sim_faulted_at, sup._unlatched_said = deque(), {}, {}, {}, set()
     sup.sc = SimpleNamespace(faults=[SimpleNamespace(robot=9, kind="freeze")])  # type: ignore[assignment]
     why = "RPDO watchdog on node 1 at t = 1.01 s (no RPDO for 1.843 s)"
 
