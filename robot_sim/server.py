@@ -42,6 +42,7 @@ from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.journal import Journal
 from robot_sim.loop_health import PHASES, LoopHealth
+from robot_sim.memory_lock import lock_memory_if_realtime
 from robot_sim.watchdog_judge import WatchdogJudge
 from robot_sim.world import World
 
@@ -429,6 +430,7 @@ def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: 
     server = SimServer(world, wiring, opt, journal=truth_path.with_suffix(".journal"))
     gc.collect()
     gc.freeze()  # as in the firmware: keep full collections short during the run
+    lock_memory_if_realtime()
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     print(json.dumps({"ready": True}), flush=True)

@@ -41,7 +41,7 @@ from firmware.laws.geometry import Pose
 from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
 from firmware.runtime.exits import EXIT_FAULT
-from firmware.runtime.realtime import set_all_threads_realtime
+from firmware.runtime.realtime import lock_memory, set_all_threads_realtime
 from firmware.runtime.stats import LoopStats, PhaseTimer
 from firmware.runtime.stats_file import StatsWriter, write_atomic
 from firmware.wire.neighbour_state import RobotState, fleet_tick
@@ -488,7 +488,8 @@ def run_firmware(cfg: FirmwareConfig) -> int:
         # speed). Start-up (imports, TLS handshakes, SDO configuration) is no deadline's work: at
         # FIFO priority, 16 firmwares starting at once on two cores starved robot_sim (then below
         # them) until the drives' SDO answers timed out.
-        set_all_threads_realtime(cfg.loop.rt_priority)
+        if set_all_threads_realtime(cfg.loop.rt_priority):
+            lock_memory()  # a real-time loop must not wait on the disk for a reclaimed code page
         # Everything allocated so far (modules, numpy, zenoh, canopen) lives for the whole run:
         # freeze it out of the collector, so a full collection in the loop has little to scan
         # and cannot stall a tick for milliseconds.

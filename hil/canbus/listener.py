@@ -22,7 +22,7 @@ from typing import Any
 
 import can
 
-from firmware.runtime.realtime import set_realtime_priority
+from firmware.runtime.realtime import lock_memory, set_realtime_priority
 from hil.canbus.monitor import BusMonitor, read_all
 
 FLUSH_S = 1.0
@@ -33,7 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spec", required=True)
     p.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (the bench sets it from outside too)")
     a = p.parse_args(argv)
-    set_realtime_priority(a.rt_priority)
+    if set_realtime_priority(a.rt_priority):
+        lock_memory()  # as every real-time process of the fleet (firmware/runtime/realtime.py)
     spec = json.loads(Path(a.spec).read_text())
     # The priority the bench gave this process from outside (chrt-like) covers its one thread.
     monitors = [BusMonitor(b["label"], can.Bus(interface=b["interface"], channel=b["channel"]), Path(b["log"])) for b in spec]

@@ -141,4 +141,6 @@ def resources(bench: Bench, ticks: int) -> dict[str, Any]:
         "rt_budget": rt_budget(os.cpu_count() or 1),
         "rss_peak_mib": dict(sorted(bench.rss_peak_mib.items())),
         "firmware_rss_peak_mib_max": max(fw, default=None),
+        "memory_locked": dict(sorted(bench.memory_locked.items())),  # mlockall, as a real-time process does
+        "major_faults": bench.cpu.major_faults(),  # over the world's loop, per process
     }

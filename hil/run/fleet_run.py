@@ -115,6 +115,7 @@ class Bench(Supervisor):
         self.cpu = resources.CpuMeter()  # every process of the run, the world's loop only
         self._cpu_done = False
         self.rss_peak_mib: dict[str, float] = {}  # per process, sampled while it runs
+        self.memory_locked: dict[str, bool] = {}  # per process, whether it was seen with its memory locked (mlock)
 
     # What the report, the live view and the soak read of the parts.
     insecure = property(lambda self: self.creds.insecure)
@@ -248,8 +249,7 @@ class Bench(Supervisor):
         self.go_wall_s = time.time()
         self.rec.tell(f"go {'-' if self.clock == 'lockstep' else repr(self.go_wall_s)}")
         self.startup_s = time.monotonic() - self.started_s
-        others = [c for c in (self.listener, self.rec.child) if c is not None]
-        measured = [*self.children, *self.infra, *others]
+        measured = self.measured()
         self.cpu.start((c.proc.pid for c in measured), {c.proc.pid: c.name for c in measured})
         self.host.start()
         for f in self.sc.faults:

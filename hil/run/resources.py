@@ -1,5 +1,6 @@
 """What a run's processes cost the machine, read from /proc (Linux): CPU time of every process
-the bench started (all threads, user + system), and each process's peak resident set (VmHWM).
+the bench started (all threads, user + system), its major page faults, and each process's peak
+resident set (VmHWM) and locked memory (VmLck).
 
 The bench snapshots CPU when the world's clock starts and when it ends, so ``cpu_s`` is the
 fleet's loop alone (start-up and teardown excluded); divided by robots x ticks it is the CPU one
@@ -28,6 +29,10 @@ def _stat(pid: int) -> list[str] | None:
 
 def _cpu(fields: list[str]) -> float:
     return (int(fields[11]) + int(fields[12])) * _TICK_S  # utime + stime, fields 14 and 15 of proc(5)
+
+
+def _majflt(fields: list[str]) -> int:
+    return int(fields[9])  # major page faults (a page read back from the disk), field 12 of proc(5)
 
 
 def _realtime(fields: list[str]) -> bool:
@@ -73,18 +78,22 @@ def rt_budget(cpus: int) -> dict[str, float] | None:
 def status_mib(pid: int, field: str) -> float | None:
     """A memory field of /proc/<pid>/status (VmHWM: peak resident, VmRSS: resident now) [MiB],
     None once the process is gone."""
+    return statuses_mib(pid, (field,)).get(field)
+
+
+def statuses_mib(pid: int, fields: tuple[str, ...]) -> dict[str, float]:
+    """Several memory fields of /proc/<pid>/status in one read [MiB]; {} once the process is gone
+    (VmLck: locked by mlock, which every real-time process of the fleet does)."""
+    out: dict[str, float] = {}
     try:
         with open(f"/proc/{pid}/status") as f:
             for line in f:
-                if line.startswith(field + ":"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
-
-
-def peak_rss_mib(pid: int) -> float | None:
-    return status_mib(pid, "VmHWM")
+                name, _, rest = line.partition(":")
+                if name in fields:
+                    out[name] = int(rest.split()[0]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return {}
+    return out
 
 
 def own_cpu_s() -> float:
@@ -100,6 +109,7 @@ class CpuMeter:
     def __init__(self) -> None:
         self._first: dict[int, float] = {}
         self._last: dict[int, float] = {}
+        self._majflt: dict[int, tuple[int, int]] = {}  # major page faults: first and last reading
         self._names: dict[int, str] = {}
         self._rt: set[int] = set()  # the processes seen at a real-time policy
         self._own0 = self._own1 = 0.0
@@ -109,23 +119,28 @@ class CpuMeter:
         self._own0 = self._own1 = own_cpu_s()
         self._t0 = self._t1 = time.monotonic()
         for p in pids:
-            c = cpu_s(p)
-            if c is not None:
-                self._first[p] = self._last[p] = c
+            self._first_reading(p)
         self._names = dict(names or {})
 
     def add(self, pid: int, name: str) -> None:
         """Also count a process started later (from its first reading on)."""
-        c = cpu_s(pid)
-        if c is not None:
-            self._first[pid] = self._last[pid] = c
+        if self._first_reading(pid):
             self._names[pid] = name
+
+    def _first_reading(self, pid: int) -> bool:
+        fields = _stat(pid)
+        if fields is None:
+            return False
+        self._first[pid] = self._last[pid] = _cpu(fields)
+        self._majflt[pid] = (_majflt(fields), _majflt(fields))
+        return True
 
     def sample(self) -> None:
         for p in self._first:
             fields = _stat(p)  # one read for both figures
             if fields is not None:
                 self._last[p] = _cpu(fields)
+                self._majflt[p] = (self._majflt[p][0], _majflt(fields))
                 if p not in self._rt and _realtime(fields):  # a firmware takes its priority after start-up
                     self._rt.add(p)
         self._own1 = own_cpu_s()
@@ -148,6 +163,15 @@ class CpuMeter:
             name = self._names.get(p, str(p))
             out[name] = out.get(name, 0.0) + 100.0 * (self._last[p] - self._first[p]) / span
         return {k: round(v, 2) for k, v in sorted(out.items())}
+
+    def major_faults(self) -> dict[str, int]:
+        """Each process's major page faults over the span: pages its code or data had to wait
+        for the disk to bring back (a real-time process locks its memory so that it has none)."""
+        out: dict[str, int] = {}
+        for p, (first, last) in self._majflt.items():
+            name = self._names.get(p, str(p))
+            out[name] = out.get(name, 0) + last - first
+        return dict(sorted(out.items()))
 
     def rt_share_pct(self) -> float:
         """The CPU of the processes seen at a real-time policy, as a percentage of one core."""

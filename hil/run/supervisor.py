@@ -44,6 +44,7 @@ class Supervisor:
     firmwares: list[Child]
     infra: list[Child]
     rec: RecorderChild
+    listener: Child | None
     fates: dict[int, dict[str, Any]]
     planned_kills: dict[int, float]
     faults_seen: dict[int, dict[str, Any]]
@@ -55,6 +56,7 @@ class Supervisor:
     go_wall_s: float | None
     cpu: resources.CpuMeter
     rss_peak_mib: dict[str, float]
+    memory_locked: dict[str, bool]
     _told_finished: set[int]
     _sim_faulted_at: dict[int, float]  # sim time of robot_sim's first progress line with the robot's drives faulted
     _unlatched_said: set[int]
@@ -64,14 +66,20 @@ class Supervisor:
     def sim_progress(self) -> dict[str, Any] | None:
         return None if self.sim is None else self.sim.marks.get("tick")
 
+    def measured(self) -> list[Child]:
+        """Every process whose cost the run reports: the fleet's, the CAN listener, the recorder."""
+        return [*self.children, *self.infra, *(c for c in (self.listener, self.rec.child) if c is not None)]
+
     def _sample_resources(self) -> None:
         if self._cpu_done:
             return
         self.cpu.sample()
-        for c in self.children:
-            rss = resources.peak_rss_mib(c.proc.pid)
-            if rss is not None:
-                self.rss_peak_mib[c.name] = max(rss, self.rss_peak_mib.get(c.name, 0.0))
+        for c in self.measured():
+            mem = resources.statuses_mib(c.proc.pid, ("VmHWM", "VmLck"))
+            if "VmHWM" in mem:
+                self.rss_peak_mib[c.name] = max(mem["VmHWM"], self.rss_peak_mib.get(c.name, 0.0))
+            if "VmLck" in mem:  # mlockall's reach, not what is resident (MCL_ONFAULT: as touched)
+                self.memory_locked[c.name] = self.memory_locked.get(c.name, False) or mem["VmLck"] > 0
 
     def supervise(self, on_progress: Any = None) -> None:
         """Until robot_sim finishes: a child that exits early, or with an error, ends the run; so

@@ -90,6 +90,9 @@ def test_realtime_two_robots(tmp_path: Path) -> None:
         # Every period of the world's 10 s is either a tick or a counted overrun.
         assert lp["fault"] is None and lp["ticks"] + lp["overruns"] >= 990
         assert lp["period_error_p50_s"] < 0.005
+    if os.geteuid() == 0:  # real-time processes (root, as in CI) lock their memory; the recorder has no deadline
+        locked = rep["resources"]["memory_locked"]
+        assert locked == {"CAN listener": True, "firmware 0": True, "firmware 1": True, "recorder": False, "robot_sim": True}
 
 
 def test_realtime_square(tmp_path: Path) -> None:
