@@ -299,6 +299,15 @@ class DriveMaster:
         return age - (own_stall_s - self._blind_mark[1])
 
     @property
+    def nmt_state(self) -> str:
+        """The drive's NMT state as its latest heartbeat gave it (canopen's NmtMaster)."""
+        return self.node.nmt.state
+
+    @property
+    def nmt_operational(self) -> bool:
+        return self.node.nmt.state == "OPERATIONAL"
+
+    @property
     def operation_enabled(self) -> bool:
         return state_of(self.feedback.statusword) == "OPERATION ENABLED"
 

@@ -40,6 +40,7 @@ from firmware.io.zenoh_security import TlsFiles
 from firmware.laws.geometry import Pose
 from firmware.runtime import clocks
 from firmware.runtime.config import FirmwareConfig
+from firmware.runtime.drive_hold import DriveHolds
 from firmware.runtime.exits import EXIT_FAULT
 from firmware.runtime.realtime import lock_memory, set_all_threads_realtime
 from firmware.runtime.stats import LoopStats, PhaseTimer
@@ -143,6 +144,7 @@ class Firmware:
         robot = cfg.robot_config()
         self.tick = RobotTick(robot, cfg.initial_pose)
         self.stats = LoopStats()
+        self.holds = DriveHolds()  # realtime: silent drives held before they are faults
         self.safety = SafetyActivity()
         self.phases = PhaseTimer()
         self._stop = threading.Event()
@@ -239,7 +241,7 @@ class Firmware:
             scan=scan.scan if new_scan else None,  # type: ignore[union-attr]
             heard=heard,
             ground=ground,
-            fault=self.stats.fault,
+            fault=self.stats.fault or self.holds.holding,  # held: wheels at zero, no law (no wind-up)
         )
         ph.mark("inputs", time.perf_counter())
         out = self.tick.step(inputs)
@@ -334,9 +336,16 @@ class Firmware:
             if d.emcy_codes:
                 why = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
             elif age > HEARTBEAT_TIMEOUT_S and (self.lockstep or not self._can_backlog()):
-                why = f"{name} drive silent: no heartbeat for {age:.2f} s"
+                # Realtime: held first (wheels at zero), a fault only if the drive does not come
+                # back having kept control (firmware.runtime.drive_hold); lockstep's time is exact.
+                if self.lockstep or not self.holds.silent(name, t, age, d.feedback.tpdo_count):
+                    why = f"{name} drive silent: no heartbeat for {age:.2f} s"
             elif d.feedback.tpdo_count and not d.operation_enabled:
                 why = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
+            elif not d.nmt_operational:
+                why = f"{name} drive not OPERATIONAL (NMT {d.nmt_state}): it restarted"
+            else:
+                self.holds.heard(name, t, d.feedback.tpdo_count)
             if why is not None:
                 self._latch(why, t, k)
                 return
@@ -441,6 +450,7 @@ class Firmware:
         # tlog bytes the writer thread dropped rather than make the loop wait on the disk
         loop["tlog_dropped_bytes"] = 0 if self._writer is None else self._writer.dropped_bytes
         loop["stats_write_lag_max_ms"] = 0.0 if self._writer is None else round(self._writer.lag_max_s * 1e3, 3)
+        loop["drive_holds"] = self.holds.summary()
         st: dict[str, object] = {"loop": loop, "zenoh": asdict(self.link.stats)}
         if self.cfg.robot.safety is not None:
             st["safety"] = self.safety.summary(self.cfg.loop.dt_s)

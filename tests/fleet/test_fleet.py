@@ -132,7 +132,7 @@ def test_a_silent_drive_faults_the_robot(tmp_path: Path) -> None:
         time.sleep(1.0)
         assert bench.sim is not None
         os.kill(bench.sim.proc.pid, signal.SIGKILL)
-        time.sleep(1.5)  # > the heartbeat timeout
+        time.sleep(2.5)  # > the heartbeat timeout and the hold (firmware.runtime.drive_hold)
         assert all(fw.proc.poll() is None for fw in bench.firmwares)
         bench.supervise()
     finally:
@@ -349,6 +349,38 @@ def test_a_frozen_machine_faults_no_robot_in_realtime(tmp_path: Path) -> None:
     for rid in ("0", "1"):
         lp = rep["loop"][rid]
         assert lp["fault"] is None and 1.1 < lp["own_stall_s"] < 1.5, lp  # two freezes of 0.6 s (0.65 s for one)
+
+
+def test_a_frozen_emulator_holds_the_robots_and_faults_none(tmp_path: Path) -> None:
+    """robot_sim alone stopped for 0.6 s, the firmwares running (on this machine the host once
+    held robot_sim's vCPU so for 0.5 s, and every robot faulted "drive silent"). Each firmware
+    holds its robot (both wheels at zero) when the heartbeats stop, and releases it when a drive
+    comes back in operation enabled: the run passes, the holds are in the report."""
+    out = tmp_path / "run"
+    p = fleet_popen("run", "exp3-enhanced", "--duration", "5", "--gcs", "none", "--insecure", "--out", out)
+    assert p.stderr is not None
+    err: list[str] = []
+    try:
+        for line in p.stderr:
+            err.append(line)
+            if "t = 2.00 /" in line:
+                break
+        sim = [d for d in _descendants(p.pid) if "robot_sim" in _argv(d)]
+        assert len(sim) == 1
+        _freeze(sim, [])
+        err += p.stderr.readlines()
+    finally:
+        if p.poll() is None:
+            for d in _descendants(p.pid):
+                os.kill(d, signal.SIGCONT)
+        p.wait(timeout=120)
+    assert p.returncode == 0, "".join(err)[-3000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["robot_sim"]["watchdog"] == []  # the RPDOs it did not read were judged by their arrival
+    for rid in ("0", "1"):
+        holds = rep["loop"][rid]["drive_holds"]
+        assert rep["loop"][rid]["fault"] is None and holds["released"] >= 1 and holds["total"] == holds["released"], holds
+        assert all(0.35 < h["silent_s"] < 0.7 and h["held_s"] < 0.5 for h in holds["last"]), holds
 
 
 def test_realtime_faults_freeze_and_a_lossy_bus(tmp_path: Path) -> None:

@@ -31,6 +31,11 @@ class FakeDrive:
     heartbeat_age_s: float = 0.01  # wall clock (realtime supervision)
     heartbeat_t: float = 0.0  # control time of the last heartbeat (lockstep supervision)
     answers: bool = True
+    nmt_state: str = "OPERATIONAL"
+
+    @property
+    def nmt_operational(self) -> bool:
+        return self.nmt_state == "OPERATIONAL"
 
     def heartbeat_age_at(self, t: float) -> float:
         return t - self.heartbeat_t

@@ -7,10 +7,13 @@ from __future__ import annotations
 import math
 
 import pytest
-from fake_links import follower_firmware, leader_state
+from fake_links import Links, follower_firmware, leader_state
 
+from firmware.io.drive_master import Feedback
 from firmware.io.sensors import PoseFix
 from firmware.laws.geometry import Pose
+from firmware.runtime.drive_hold import HOLD_S
+from firmware.runtime.process import Firmware
 from hil import scenario
 
 
@@ -60,9 +63,73 @@ def test_a_silent_drive_and_a_missing_tpdo_are_seen() -> None:
     assert fw.stats.tpdo_timeouts == 1 and fw.stats.fault is None
     links.left.heartbeat_age_s = 0.5
     fw.run_tick(1, 0.01, 0.01)
+    assert fw.stats.fault is None and fw.holds.holding is not None  # realtime: held first (below)
+    fw.run_tick(101, 0.01 + HOLD_S, 0.01)
     assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent")
     links.right.feedback.statusword = 0x0218  # and a drive in FAULT would have been caught too
     assert not links.right.operation_enabled
+
+
+def _held_follower() -> tuple[Firmware, Links]:
+    """A realtime follower driving, whose left drive then falls silent for 0.36 s at t = 0.02."""
+    fw, links, _ = follower_firmware("realtime")
+    links.neighbours.states = [leader_state(0, 0.0)]
+    links.sensors.pose = PoseFix(0.0, Pose(4.0, -3.0, math.pi / 2))
+    fw.run_tick(1, 0.01, 0.01)
+    assert links.left.commands[-1] != 0
+    links.left.heartbeat_age_s = 0.36
+    fw.run_tick(2, 0.02, 0.01)
+    assert fw.stats.fault is None and fw.holds.holding == "left drive silent, held: no heartbeat for 0.36 s"
+    assert links.left.commands[-1] == 0 and links.right.commands[-1] == 0  # held: both wheels at zero
+    return fw, links
+
+
+def _back(links: Links, tpdo_count: int, statusword: int = 0x0637) -> None:
+    links.left.heartbeat_age_s = 0.01
+    links.left.feedback = Feedback(statusword=statusword, tpdo_count=tpdo_count)
+
+
+def test_a_silent_drive_that_comes_back_in_control_is_released_and_the_robot_goes_on() -> None:
+    """Its emulator's vCPU frozen by the host: the heartbeats stop, the drive keeps every RPDO.
+    Back, it is held until a TPDO newer than the silence shows it still in operation enabled."""
+    fw, links = _held_follower()
+    fw.run_tick(3, 0.03, 0.01)  # still silent: still held
+    _back(links, tpdo_count=1)  # a heartbeat, but no TPDO since the silence: the old statusword vouches for nothing
+    fw.run_tick(4, 0.04, 0.01)
+    assert fw.holds.holding is not None and links.left.commands[-1] == 0
+    _back(links, tpdo_count=2)
+    fw.run_tick(5, 0.05, 0.01)
+    assert fw.stats.fault is None and fw.holds.holding is None
+    assert links.left.commands[-1] != 0 and links.right.commands[-1] != 0  # driving again
+    (rec,) = fw.holds.summary()["last"]
+    assert rec == {"drive": "left", "t_s": 0.02, "silent_s": 0.36, "held_s": 0.03, "outcome": "released"}
+    assert fw._stats_doc()["loop"]["drive_holds"]["released"] == 1
+
+
+@pytest.mark.parametrize(
+    ("comes_back", "fault"),
+    [
+        ("restarted", "left drive not OPERATIONAL (NMT PRE-OPERATIONAL): it restarted"),
+        ("watchdog", "left drive EMCY 0x8250"),
+        ("never", "left drive silent: no heartbeat for"),
+    ],
+)
+def test_a_silent_drive_that_did_not_keep_control_is_a_fault(comes_back: str, fault: str) -> None:
+    """A drive that rebooted (back PRE-OPERATIONAL), one that missed RPDOs (its own watchdog's
+    EMCY), one that never comes back within HOLD_S: each latches, the wheels stay at zero."""
+    fw, links = _held_follower()
+    if comes_back == "restarted":
+        _back(links, tpdo_count=1)
+        links.left.nmt_state = "PRE-OPERATIONAL"
+    elif comes_back == "watchdog":
+        _back(links, tpdo_count=2, statusword=0x0218)
+        links.left.emcy_codes.append(0x8250)
+    fw.run_tick(3, 0.03, 0.01)
+    if comes_back == "never":
+        assert fw.stats.fault is None
+        fw.run_tick(200, 0.02 + HOLD_S, 0.01)
+    assert fw.stats.fault is not None and fw.stats.fault.startswith(fault)
+    assert links.left.commands[-1] == 0 and links.right.commands[-1] == 0
 
 
 def test_realtime_does_not_count_silence_the_loop_itself_was_stalled_through() -> None:
@@ -77,7 +144,7 @@ def test_realtime_does_not_count_silence_the_loop_itself_was_stalled_through() -
     assert fw.stats.fault is None
     links.left.heartbeat_age_s = 0.4 + 0.36
     fw.run_tick(2, 0.76, 0.01)
-    assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent: no heartbeat for 0.36 s")
+    assert fw.holds.holding == "left drive silent, held: no heartbeat for 0.36 s"
 
 
 def test_a_stall_inside_the_tick_is_not_counted_as_a_drives_silence(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -102,7 +169,7 @@ def test_a_stall_inside_the_tick_is_not_counted_as_a_drives_silence(monkeypatch:
     assert fw.stats.fault is None
     links.left.wait_feedback = lambda timeout_s: True  # type: ignore[method-assign]
     fw.run_tick(2, 0.02, 0.01)  # own_stall_s still 0 here: this fake tick skips the clock
-    assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent: no heartbeat for 0.65 s")
+    assert fw.holds.holding == "left drive silent, held: no heartbeat for 0.65 s"
 
 
 def test_lockstep_judges_a_drive_silent_in_control_time_not_wall_time() -> None:
