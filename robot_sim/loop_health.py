@@ -96,6 +96,7 @@ class LoopHealth:
         self.forgiven: deque[dict[str, Any]] = deque(maxlen=LAST)  # gaps the host's stolen time explains
         self.forgiven_total = 0
         self.frames_read = 0  # realtime: frames read off the buses by the world loop
+        self.cpus_held: Any = None  # robot_sim.cpu_probe.HeldCpus, when its probes run
         self._last_write = time.monotonic()
 
     def tick(
@@ -195,6 +196,7 @@ class LoopHealth:
             "watchdog": self.watchdog,
             "watchdog_forgiven_total": self.forgiven_total,
             "watchdog_forgiven": list(self.forgiven),
+            "cpus_held": None if self.cpus_held is None else self.cpus_held.summary(),
         }
 
     def write(self, now: bool = False) -> None:

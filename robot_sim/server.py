@@ -25,8 +25,10 @@ from __future__ import annotations
 import gc
 import json
 import math
+import os
 import random
 import select
+import subprocess
 import sys
 import threading
 import time
@@ -37,6 +39,7 @@ import can
 import canopen
 
 from robot_sim.bus_reader import BusReader
+from robot_sim.cpu_probe import end_probes, start_probes
 from robot_sim.disk import DiskThread
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
@@ -428,14 +431,24 @@ def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: 
 
     # Its real-time priority, if any, is set from outside by the bench that starts it (chrt-like).
     server = SimServer(world, wiring, opt, journal=truth_path.with_suffix(".journal"))
+    probes: list[subprocess.Popen[str]] = []
+    held = None
+    if opt.clock == "realtime" and os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        # Which CPU the host held, and when, for the watchdog's verdict (robot_sim.cpu_probe).
+        # Only at a real-time policy: a probe's lateness says the CPU was held only above the fleet.
+        probes, held = start_probes(truth_path.parent)
+        server.watchdogs.held = server.health.cpus_held = held
     gc.collect()
     gc.freeze()  # as in the firmware: keep full collections short during the run
     lock_memory_if_realtime()
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
-    print(json.dumps({"ready": True}), flush=True)
+    print(json.dumps({"ready": True, "cpu_probes": [p.pid for p in probes]}), flush=True)
     try:
         server.run()
     finally:
-        server.close(truth_path)
+        end_probes(probes)
+        server.close(truth_path)  # robot_sim.json's last write reads the rings: before they close
+        if held is not None:
+            held.close()
     return 0

@@ -6,7 +6,8 @@ with a host that sometimes takes one of them for a few hundred milliseconds. A f
 timer sleeps on the taken vCPU is frozen though it did nothing wrong, while robot_sim, on the
 other vCPU, runs on and sees the RPDOs stop. Two things are not the firmware's to fill:
 
-- time the hypervisor took from this machine in the gap (/proc/stat's steal counter);
+- time the hypervisor took from this machine in the gap (/proc/stat's steal counter), or held one
+  of its CPUs for (robot_sim.cpu_probe: the host often books none of that as steal);
 - time robot_sim's own loop did not run in it (LoopHealth's stall records): the frames that came
   meanwhile are still counted by their arrival, so a gap left in them then is the machine
   stopping both.
@@ -31,6 +32,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from robot_sim import cia402
+from robot_sim.cpu_probe import HeldCpus
 from robot_sim.loop_health import LoopHealth, StealClock
 
 SETTLE_S = 0.1  # RPDOs back this long: the frozen vCPU has run (and booked its steal) for ten ticks
@@ -67,6 +69,7 @@ class WatchdogJudge:
     def __init__(self, health: LoopHealth, emcy_code: int, steal: StealClock | None = None) -> None:
         self.health = health
         self.steal = StealClock() if steal is None else steal
+        self.held: HeldCpus | None = None  # realtime at a real-time policy: the CPUs' held intervals
         self.emcy_code = emcy_code
         self._held: dict[tuple[int, int], _Held] = {}
         self._forgiven: set[tuple[int, int, float]] = set()
@@ -111,10 +114,11 @@ class WatchdogJudge:
         return f"RPDO watchdog on node {d.node_id} at t = {self._t_s:.2f} s (no RPDO for {end - held.gap_start:.3f} s)"
 
     def _explained(self, rid: int, d: Watched, start: float, end: float, held_s: float | None) -> bool:
-        """True (and the gap counted as forgiven, once) if the host's steal or robot_sim's own
-        stall covers all of the gap [start, end] but the watchdog time."""
+        """True (and the gap counted as forgiven, once) if the host's steal, a CPU it held, or
+        robot_sim's own stall covers all of the gap [start, end] but the watchdog time."""
         rec = self._record(rid, d, start, end, held_s)
-        if (end - start) - max(rec["host_stolen_s"], rec["robot_sim_stalled_s"]) > d.watchdog_s:
+        took = max(rec["host_stolen_s"], rec["host_held_s"], rec["robot_sim_stalled_s"])
+        if (end - start) - took > d.watchdog_s:
             return False
         key = (rid, d.node_id, start)
         if key not in self._forgiven:
@@ -133,6 +137,8 @@ class WatchdogJudge:
             "robot_sim_stalled_s": round(self.health.stalled_during(start + w, end + w), 4),
             # up to now, not to the gap's end: the steal of a gap is booked after it (module doc)
             "host_stolen_s": round(self.steal.stolen(start, self._now), 4),
+            # the most the host held any one CPU in it (the firmware's, most likely)
+            "host_held_s": round(self.held.held(start, self._now), 4) if self.held is not None else 0.0,
         }  # fmt: skip
         if held_s is not None:
             rec["held_s"] = round(held_s, 4)  # how long the wheel stood waiting for the verdict

@@ -251,6 +251,8 @@ class Bench(Supervisor):
         self.startup_s = time.monotonic() - self.started_s
         measured = self.measured()
         self.cpu.start((c.proc.pid for c in measured), {c.proc.pid: c.name for c in measured})
+        for pid in (self.sim.marks.get("ready", {}) if self.sim is not None else {}).get("cpu_probes", []):
+            self.cpu.add(pid, "cpu probes")  # robot_sim's own children (robot_sim.cpu_probe)
         self.host.start()
         for f in self.sc.faults:
             if f.kind == "freeze":

@@ -329,7 +329,7 @@ def test_a_frozen_machine_faults_no_robot_in_realtime(tmp_path: Path) -> None:
                 err.append(line)
                 if mark in line:
                     break
-            procs = [d for d in _descendants(p.pid) if "robot_sim" in _argv(d) or "firmware" in _argv(d)]
+            procs = [d for d in _descendants(p.pid) if "-m robot_sim --spec" in _argv(d) or "firmware" in _argv(d)]
             firmwares = [d for d in procs if "firmware" in _argv(d)]
             sim = [d for d in procs if d not in firmwares]
             assert len(firmwares) == 2 and len(sim) == 1, [_argv(d) for d in procs]
@@ -365,7 +365,7 @@ def test_a_frozen_emulator_holds_the_robots_and_faults_none(tmp_path: Path) -> N
             err.append(line)
             if "t = 2.00 /" in line:
                 break
-        sim = [d for d in _descendants(p.pid) if "robot_sim" in _argv(d)]
+        sim = [d for d in _descendants(p.pid) if "-m robot_sim --spec" in _argv(d)]  # not its CPU probes
         assert len(sim) == 1
         _freeze(sim, [])
         err += p.stderr.readlines()

@@ -150,3 +150,30 @@ def test_a_held_drive_stops_its_wheel_and_drives_again_when_released() -> None:
     finally:
         drive.close()
         net.disconnect()
+
+
+class _Held:
+    """The CPUs' held intervals (robot_sim.cpu_probe.HeldCpus) as the test sets them."""
+
+    def __init__(self) -> None:
+        self.intervals: list[tuple[float, float]] = []
+
+    def held(self, start: float, end: float) -> float:
+        return sum(max(0.0, min(b, end) - max(a, start)) for a, b in self.intervals)
+
+
+def test_a_gap_a_held_cpu_explains_is_forgiven_though_no_steal_was_booked() -> None:
+    """The host held the firmware's vCPU 0.3 s and booked none of it as steal; the probe pinned
+    to that CPU woke 0.3 s late. The gap is the host's, not the firmware's: no fault."""
+    judge, _, health = _judge()
+    held = _Held()
+    judge.held = held  # type: ignore[assignment]
+    d = _Drive(1)
+    _run(judge, d, 0.0, 1.0, rpdo_from=0.0)
+    _run(judge, d, 1.0, 1.3)
+    assert d.hold and not d.faulted
+    held.intervals.append((1.0, 1.3))  # the probe's late wake-up, written when it ran again
+    faults = _run(judge, d, 1.3, 1.3 + SETTLE_S + 0.02, rpdo_from=1.3)
+    assert not any(faults.values()) and not d.faulted and not d.hold
+    rec = health.forgiven[-1]
+    assert rec["host_stolen_s"] == 0.0 and rec["host_held_s"] > 0.29
