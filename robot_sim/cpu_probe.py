@@ -111,21 +111,25 @@ READY_S = 30.0  # a probe's start-up (an interpreter; seconds in a software-emul
 
 
 def start_probes(directory: Path) -> tuple[list[subprocess.Popen[str]], HeldCpus]:
-    """One probe per CPU this process may run on, each ready (its ring made) before the next;
-    their rings ``cpu<N>.held`` in ``directory``."""
-    procs: list[subprocess.Popen[str]] = []
-    paths = []
-    for cpu in sorted(os.sched_getaffinity(0)):
-        path = directory / f"cpu{cpu}.held"
-        argv = [sys.executable, "-m", "robot_sim.cpu_probe", "--cpu", str(cpu), "--ring", str(path)]
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True)
-        procs.append(proc)
+    """One probe per CPU this process may run on, started together, each ready (its ring made)
+    on return; their rings ``cpu<N>.held`` in ``directory``."""
+    cpus = sorted(os.sched_getaffinity(0))
+    paths = [directory / f"cpu{cpu}.held" for cpu in cpus]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "robot_sim.cpu_probe", "--cpu", str(cpu), "--ring", str(path)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for cpu, path in zip(cpus, paths, strict=True)
+    ]
+    for cpu, proc in zip(cpus, procs, strict=True):
         assert proc.stdout is not None
         ready, _, _ = select.select([proc.stdout], [], [], READY_S)
         if not ready or not proc.stdout.readline().strip():
             end_probes(procs)
             raise OSError(f"robot_sim.cpu_probe for CPU {cpu} did not start (exit {proc.poll()})")
-        paths.append(path)
     return procs, HeldCpus(paths)
 
 

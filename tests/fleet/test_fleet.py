@@ -96,11 +96,17 @@ def test_realtime_two_robots(tmp_path: Path) -> None:
 
 
 def test_realtime_square(tmp_path: Path) -> None:
-    rep = _run("square", tmp_path, "realtime")
-    m = rep["metrics"]
-    assert m["goal_reached"] and m["collisions"] == 0
-    assert all(d < 0.3 for d in m["final_deviation_m"].values())
-    assert rep["sim_faults"] == {}
+    """The main job's square in real time, its first 40 s: the formation forms and moves as the
+    reference engine's does. The whole 130 s, the goal reached, is `make run`'s (and `fleet soak
+    square --runs N`'s, the benchmark that runs it back to back): it took 137 s of CI's 30 minutes."""
+    sc = scenario.with_duration(scenario.load("square"), 40.0)
+    res = fleet_run.run(sc, "square", tmp_path, "realtime", "auto")
+    assert res.failure is None, res.failure
+    m, ref = res.report["metrics"], metrics.compute(sc, reference.run(sc))
+    assert m["collisions"] == 0 and res.report["sim_faults"] == {}
+    assert m["formation_settling_time_s"] is not None and m["formation_settling_time_s"] < 15.0
+    for rid, d in m["final_deviation_m"].items():  # the followers in their places on the move, as in the reference
+        assert abs(d - ref["final_deviation_m"][rid]) < 0.15, (rid, d, ref["final_deviation_m"][rid])
 
 
 def test_a_dying_firmware_ends_the_run_and_is_named(tmp_path: Path) -> None:
