@@ -1,6 +1,6 @@
 """A drive's heartbeat silence in real time: the robot is held (both wheels at zero, the law not
 run), then either the drive comes back having never lost control, and the robot goes on, or it
-does not within HOLD_S, and the silence is a fault (docs/architecture.md §10.2).
+does not within HOLD_S, and the silence is a fault (docs/architecture.md §10.3).
 
 Why not a fault at once: a silence has two causes that the consumer cannot tell apart at the
 moment it expires. The drive may be gone (power, cable, a reboot), or its heartbeats may only be
@@ -9,8 +9,9 @@ late while it still takes every RPDO (on this bench: its emulator's vCPU frozen 
 What comes back tells them apart: a drive that rebooted is not OPERATIONAL, and one that missed
 RPDOs has tripped its own RPDO watchdog (EMCY 0x8250, out of operation enabled), both faults.
 Only a drive that is back OPERATIONAL, with a fresh TPDO showing operation enabled and no EMCY, is
-released. The wheels are at zero from the moment the silence expires, as with a fault, so the
-hold costs nothing in safety; a drive that is gone is latched at most HOLD_S later than before.
+released, and at most RELEASES_MAX times a minute. The wheels are at zero from the moment the
+silence expires, as with a fault, so the hold costs nothing in safety; a drive that is gone is
+latched at most HOLD_S later than before.
 Bounded: the last HOLDS_KEPT holds are kept, with counts."""
 
 from __future__ import annotations
@@ -20,6 +21,10 @@ from dataclasses import dataclass
 
 HOLD_S = 1.0  # how long a silent drive may take to come back before its silence is a fault
 HOLDS_KEPT = 10
+# A drive that keeps falling silent and coming back (a loose connector) is not held forever: once
+# it has been released RELEASES_MAX times within RELEASES_WINDOW_S, its next silence is a fault.
+RELEASES_MAX = 3
+RELEASES_WINDOW_S = 60.0
 
 
 @dataclass
@@ -39,6 +44,7 @@ class DriveHolds:
         self.released = 0
         self.longest_s = 0.0
         self.last: deque[dict[str, object]] = deque(maxlen=HOLDS_KEPT)
+        self._releases: dict[str, deque[float]] = {}  # per drive, its latest release times
 
     @property
     def holding(self) -> str | None:
@@ -56,6 +62,10 @@ class DriveHolds:
         if h is None:
             self._open[drive] = h = _Hold(drive, t_s, silent_s, tpdos)
             self.total += 1
+            recent = self._releases.get(drive, ())
+            if len(recent) == RELEASES_MAX and t_s - recent[0] < RELEASES_WINDOW_S:
+                self._close(h, t_s, "fault: released too often")
+                return False
         if t_s - h.t_s < HOLD_S:
             return True
         self._close(h, t_s, "fault")
@@ -69,6 +79,7 @@ class DriveHolds:
         if h is not None and tpdos > h.tpdos_at_start:
             self._close(h, t_s, "released")
             self.released += 1
+            self._releases.setdefault(drive, deque(maxlen=RELEASES_MAX)).append(t_s)
 
     def _close(self, h: _Hold, t_s: float, outcome: str) -> None:
         del self._open[h.drive]

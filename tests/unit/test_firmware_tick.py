@@ -12,7 +12,7 @@ from fake_links import Links, follower_firmware, leader_state
 from firmware.io.drive_master import Feedback
 from firmware.io.sensors import PoseFix
 from firmware.laws.geometry import Pose
-from firmware.runtime.drive_hold import HOLD_S
+from firmware.runtime.drive_hold import HOLD_S, RELEASES_MAX
 from firmware.runtime.process import Firmware
 from hil import scenario
 
@@ -292,3 +292,23 @@ def test_a_fleets_checkpoints_are_spread_over_the_second_and_none_is_in_the_firs
         fw.run_tick(k, 0.01 * k, 0.01)
         clock[0] += 0.01
     assert len(done) == 4
+
+
+def test_a_drive_that_keeps_falling_silent_is_released_three_times_a_minute_then_faulted() -> None:
+    """A loose connector: silent, back in control, silent again. Held and released each time up
+    to RELEASES_MAX within a minute; the next silence is the fault, without a hold."""
+    fw, links = _held_follower()  # the first silence, at t = 0.02
+    t, k = 0.02, 2
+    for n in range(1, RELEASES_MAX + 1):
+        t, k = t + 0.01, k + 1
+        _back(links, tpdo_count=1 + n)
+        fw.run_tick(k, t, 0.01)
+        assert fw.holds.holding is None and fw.holds.released == n and fw.stats.fault is None
+        t, k = t + 5.0, k + 500
+        links.left.heartbeat_age_s = 0.36
+        fw.run_tick(k, t, 0.01)
+        if n < RELEASES_MAX:
+            assert fw.holds.holding is not None and fw.stats.fault is None
+    assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent")
+    assert fw.holds.summary()["last"][-1]["outcome"] == "fault: released too often"
+    assert links.left.commands[-1] == 0 and links.right.commands[-1] == 0
