@@ -26,6 +26,7 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 PERIOD_S = 0.005
@@ -36,6 +37,11 @@ _HEADER = struct.Struct("<Qdd")  # count, total_s, max_s
 _INTERVAL = struct.Struct("<dd")  # start, end (monotonic)
 SIZE = _HEADER.size + RING * _INTERVAL.size
 PR_SET_PDEATHSIG = 1
+
+
+def overlap_s(intervals: Iterable[tuple[float, float]], start: float, end: float) -> float:
+    """How much of [start, end] the intervals cover, each summed (two that overlap count twice)."""
+    return sum(max(0.0, min(b, end) - max(a, start)) for a, b in intervals)
 
 
 class HeldRing:
@@ -89,16 +95,17 @@ class HeldCpus:
         for p in self.paths:
             ring = self._ring(p)
             if ring is not None:
-                best = max(best, sum(max(0.0, min(b, end) - max(a, start)) for a, b in ring.intervals()))
+                best = max(best, overlap_s(ring.intervals(), start, end))
         return best
 
     def summary(self) -> dict[str, dict[str, float]]:
         out = {}
-        for n, p in enumerate(self.paths):
+        for p in self.paths:
             ring = self._ring(p)
             if ring is not None:
                 count, total, longest = ring.summary()
-                out[str(n)] = {"count": count, "total_s": round(total, 4), "max_s": round(longest, 4)}
+                # keyed by the CPU's number (the ring's name, cpu<N>.held), not its place in the list
+                out[p.stem.removeprefix("cpu")] = {"count": count, "total_s": round(total, 4), "max_s": round(longest, 4)}
         return out
 
     def close(self) -> None:

@@ -19,6 +19,7 @@ from typing import Any
 
 from hdrh.histogram import HdrHistogram
 
+from robot_sim.cpu_probe import overlap_s
 from robot_sim.disk import DiskThread, replace_file
 
 STALL_S = 0.005  # a world tick this late is a stall (the firmware's threshold too)
@@ -180,7 +181,7 @@ class LoopHealth:
 
     def stalled_during(self, start_wall_s: float, end_wall_s: float) -> float:
         """How much of [start, end] robot_sim's loop did not run at all (its latest LAST stalls)."""
-        return sum(max(0.0, min(b, end_wall_s) - max(a, start_wall_s)) for a, b in self._unrun)
+        return overlap_s(self._unrun, start_wall_s, end_wall_s)
 
     def summary(self) -> dict[str, Any]:
         q = self._late.get_percentile_to_value_dict(_QUANTILES) if self.ticks else {}

@@ -69,7 +69,7 @@ def may_lock_all_memory() -> bool:
 
 def lock_memory() -> bool:
     """mlockall: every page this process has, and every page it touches from now on, stays
-    resident (report.json ``resources.locked_mib`` shows it per process). False when not
+    resident (report.json ``resources.memory_locked`` shows it per process). False when not
     permitted (``may_lock_all_memory``) or the kernel refuses (before Linux 4.4, no MCL_ONFAULT)."""
     if not may_lock_all_memory():
         return False
