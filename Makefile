@@ -25,14 +25,16 @@ run: setup
 reproduce: setup
 	$(BIN)/fleet reproduce --out runs/reproduce
 
-# The test suite, in two parts. The in-process folders first, on a pytest-xdist worker per core
-# (idle workers steal queued tests: the fuzz tests are long); then the folders whose tests start
-# fleets of processes, one test at a time, since a realtime fleet needs every core for itself.
-# pytest exits 5 when it collects nothing; that is a failure here too.
-IN_PROCESS_TESTS := tests/unit tests/fuzz tests/project
+# The test suite, in two parts. First every test that does not need the cores to itself, on a
+# pytest-xdist worker per core: the in-process folders and the lockstep fleets, which are exact at
+# any speed. CF_SHARED_CPUS makes a realtime fleet refuse to start there, so a test that needs one
+# and is not marked `realtime` fails at once rather than running late. The VM's tests take minutes
+# and start first (tests/conftest.py). Then the tests marked `realtime`, one at a time, since a
+# realtime fleet needs every core for itself. pytest exits 5 when it collects nothing; that is a
+# failure here too.
 test: setup
-	$(BIN)/python -m pytest -q -n auto --dist worksteal $(IN_PROCESS_TESTS)
-	$(BIN)/python -m pytest -q $(addprefix --ignore=,$(IN_PROCESS_TESTS))
+	CF_SHARED_CPUS=1 $(BIN)/python -m pytest -q -n auto --dist worksteal -m "not realtime" tests
+	$(BIN)/python -m pytest -q -m realtime tests
 
 # Lint: ruff check and ruff format (configured in pyproject.toml); fails on any finding.
 lint: setup

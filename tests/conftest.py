@@ -12,20 +12,47 @@ from fleet_cli import fleet as run_fleet
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "fleet: starts real bench processes (robot_sim, firmware)")
     config.addinivalue_line("markers", "vcan: needs SocketCAN vcan links (run in the QEMU VM where the host has none)")
+    config.addinivalue_line(
+        "markers", "realtime: runs a realtime fleet, which needs the cores to itself (make test: one at a time, after the rest)"
+    )
+    config.addinivalue_line("markers", "minutes: takes minutes (the VM's); put where an xdist worker begins")
     config.addinivalue_line("markers", "fuzz: decoder property tests, 3 000 cases each, FLEET_FUZZ_EXAMPLES=N (make test, CI)")
 
 
+@pytest.hookimpl(trylast=True)  # after -m has deselected: the long tests go where the workers begin
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Without SocketCAN on this kernel the vcan tests are not collected here: test_vcan.py's
-    VM test runs them inside a VM that has it (deselected, not skipped: they do run)."""
+    """Without SocketCAN on this kernel the vcan tests are not collected here: test_vcan.py's VM
+    test runs them inside a VM that has it (deselected, not skipped: they do run). The tests that
+    take minutes go where pytest-xdist's workers begin, so that the rest run beside them."""
     from hil.canbus.buses import kernel_has_socketcan
 
-    if kernel_has_socketcan():
-        return
-    keep = [i for i in items if "vcan" not in i.keywords]
-    if len(keep) != len(items):
-        config.hook.pytest_deselected(items=[i for i in items if "vcan" in i.keywords])
-        items[:] = keep
+    if not kernel_has_socketcan():
+        keep = [i for i in items if "vcan" not in i.keywords]
+        if len(keep) != len(items):
+            config.hook.pytest_deselected(items=[i for i in items if "vcan" in i.keywords])
+            items[:] = keep
+    _spread_the_long_ones(items)
+
+
+def _spread_the_long_ones(items: list[pytest.Item]) -> None:
+    """Each test marked `minutes` to the front of a worker's share. pytest-xdist's worksteal hands
+    the workers contiguous slices of this list in turn (each the rest divided by the workers left)
+    and lets an idle one take from the end of another's, so a long test at the front of a slice
+    starts at once and the others run beside it. Without xdist: all at the front. The order is
+    the same on every worker, as xdist requires."""
+    long = [i for i in items if "minutes" in i.keywords]
+    rest = [i for i in items if "minutes" not in i.keywords]
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    out: list[pytest.Item] = []
+    left = len(items)
+    for k in range(workers):
+        mine = long[k::workers]
+        size = left // (workers - k)
+        take = max(0, size - len(mine))
+        out += mine + rest[:take]
+        rest = rest[take:]
+        left -= len(mine) + take
+    items[:] = out + rest
 
 
 def _children() -> set[int]:

@@ -12,7 +12,8 @@ Only a drive that is back OPERATIONAL, with a fresh TPDO showing operation enabl
 released, and at most RELEASES_MAX times a minute. The wheels are at zero from the moment the
 silence expires, as with a fault, so the hold costs nothing in safety; a drive that is gone is
 latched at most HOLD_S later than before.
-Bounded: the last HOLDS_KEPT holds are kept, with counts."""
+Bounded: the last HOLDS_KEPT holds are kept, with counts; what began or ended since the caller
+last asked (take_news) is at most a hold's start and end per drive."""
 
 from __future__ import annotations
 
@@ -45,6 +46,7 @@ class DriveHolds:
         self.longest_s = 0.0
         self.last: deque[dict[str, object]] = deque(maxlen=HOLDS_KEPT)
         self._releases: dict[str, deque[float]] = {}  # per drive, its latest release times
+        self._news: list[dict[str, object]] = []  # begun and ended since take_news: for the bench's progress line
 
     @property
     def holding(self) -> str | None:
@@ -62,6 +64,7 @@ class DriveHolds:
         if h is None:
             self._open[drive] = h = _Hold(drive, t_s, silent_s, tpdos)
             self.total += 1
+            self._news.append({"drive": drive, "t_s": round(t_s, 3), "silent_s": round(silent_s, 3), "outcome": "held"})
             recent = self._releases.get(drive, ())
             if len(recent) == RELEASES_MAX and t_s - recent[0] < RELEASES_WINDOW_S:
                 self._close(h, t_s, "fault: released too often")
@@ -87,6 +90,13 @@ class DriveHolds:
         self.longest_s = max(self.longest_s, held)
         self.last.append({"drive": h.drive, "t_s": round(h.t_s, 3), "silent_s": round(h.silent_s, 3),
                           "held_s": round(held, 3), "outcome": outcome})  # fmt: skip
+        self._news.append(self.last[-1])
+
+    def take_news(self) -> list[dict[str, object]]:
+        """The holds begun ("held") and ended (their outcome) since the last call; empty on
+        almost every tick."""
+        news, self._news = self._news, []
+        return news
 
     def summary(self) -> dict[str, object]:
         return {"total": self.total, "released": self.released, "longest_s": round(self.longest_s, 3),

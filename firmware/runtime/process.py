@@ -348,7 +348,9 @@ class Firmware:
                 self.holds.heard(name, t, d.feedback.tpdo_count)
             if why is not None:
                 self._latch(why, t, k)
-                return
+                break
+        for news in self.holds.take_news():  # rare: a hold begun or ended, for the bench's progress line
+            print(json.dumps({"robot": self.cfg.robot.id, "tick": k, "hold": news, "wall_s": time.time()}), flush=True)
 
     def _latch(self, why: str, t: float, k: int) -> None:
         """The fault latched, stamped when: lockstep, the tick's control time (reproducible);

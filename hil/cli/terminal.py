@@ -107,6 +107,8 @@ def fidelity_table(fid: dict[str, Any]) -> Table:
 def recording_line(rec: dict[str, Any] | None) -> str:
     if not rec:
         return "recording: none"
+    if "messages" not in rec:  # the recorder ended without its summary: only the error is known
+        return f"recording: {rec['path']}, [bold red]error: {rec.get('error', 'no summary')}[/]"
     n = sum(rec["messages"].values())
     err = f", [bold red]error: {rec['error']}[/]" if rec.get("error") else ""
     more = len(rec.get("parts", ())) - 1

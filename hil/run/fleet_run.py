@@ -54,6 +54,10 @@ from robot_sim.server import RobotWiring
 from robot_sim.spec import dump as dump_sim_spec
 
 INTERRUPTED = "interrupted (Ctrl-C)"  # a run's failure when Ctrl-C stopped it
+# Set where this machine's cores are shared with other work that will not wait (the parallel part
+# of `make test`): a realtime fleet needs them to itself, so it refuses to start rather than run
+# late. Lockstep runs are exact at any speed and start as usual (docs/testing.md).
+SHARED_CPUS_ENV = "CF_SHARED_CPUS"
 
 
 class Bench(Supervisor):
@@ -77,6 +81,9 @@ class Bench(Supervisor):
         record: bool = True,
         live_host: str = run_mcap.LIVE_HOST,
     ) -> None:
+        if clock == "realtime" and os.environ.get(SHARED_CPUS_ENV):
+            raise BusError(f"a realtime fleet needs this machine's cores to itself, and {SHARED_CPUS_ENV} is set (they are "
+                           "shared with other work): unset it, or run with --clock lockstep")  # fmt: skip
         if clock == "lockstep" and (rt := [f.kind for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]):
             raise BusError(f"faults {', '.join(sorted(set(rt)))} need --clock realtime (lockstep stops time for every robot)")
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
@@ -146,7 +153,14 @@ class Bench(Supervisor):
         # every thread it starts inherits the policy.
         set_realtime_priority(rt_priority, proc.pid)
         self.reaper.tell(f"pid {proc.pid} {reaper.start_time(proc.pid)}")
-        child = Child(name, proc, robot=robot, clock=clock, on_fault=self._on_fault if robot is not None else None)
+        child = Child(
+            name,
+            proc,
+            robot=robot,
+            clock=clock,
+            on_fault=self._on_fault if robot is not None else None,
+            on_hold=self._on_hold if robot is not None else None,
+        )
         child.start_readers()
         if listed:
             (self.infra if infra else self.children).append(child)

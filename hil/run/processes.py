@@ -43,6 +43,7 @@ PLAN_RT_PRIORITY = 40
 READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
 
 
+READER_DRAIN_S = 10.0  # an exited child's pipes are at their end: its readers finish as soon as they run
 LINES_KEPT = 200  # a child's latest stdout lines; the ones that matter are also kept by key (Child.marks)
 MARK_KEYS = ("ready", "tick", "kill", "done", "summary", "final", "counts", "stats")
 
@@ -64,10 +65,21 @@ class Child:
     robot: int | None = None  # a firmware's robot id
     clock: fates.SimClock | None = None  # robot_sim's: its progress lines map wall time to sim time
     on_fault: Any = None  # called with (child, line) on the first fault line, from the reader thread
+    on_hold: Any = None  # called with (child, line) on each line saying a drive's hold began or ended
+    readers: list[threading.Thread] = field(default_factory=list)
 
     def start_readers(self) -> None:
-        threading.Thread(target=self._read_out, daemon=True).start()
-        threading.Thread(target=self._read_err, daemon=True).start()
+        self.readers = [threading.Thread(target=f, daemon=True) for f in (self._read_out, self._read_err)]
+        for t in self.readers:
+            t.start()
+
+    def drain(self, timeout_s: float = READER_DRAIN_S) -> None:
+        """After the process has exited: until its readers have taken the last of its output. Its
+        exit comes before they read its final lines (a summary, the last counts), and on a loaded
+        machine well before: marks read without this could miss them."""
+        deadline = time.monotonic() + timeout_s
+        for t in self.readers:
+            t.join(max(0.0, deadline - time.monotonic()))
 
     def _read_out(self) -> None:
         assert self.proc.stdout is not None
@@ -87,6 +99,8 @@ class Child:
                     self.marks[key] = msg
             if self.clock is not None:
                 self.clock.note(msg)
+            if "hold" in msg and self.on_hold is not None:
+                self.on_hold(self, msg)
             if msg.get("fault") and self.fault is None:
                 self.fault = msg
                 if self.on_fault is not None:
@@ -134,3 +148,4 @@ def terminate(children: list[Child], grace_s: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             c.proc.kill()
             c.proc.wait()
+        c.drain()

@@ -53,6 +53,7 @@ class RecorderChild:
             rec.proc.wait(timeout=RECORDER_FINISH_S)
         except subprocess.TimeoutExpired:
             terminate([rec])
+        rec.drain()
         summary = rec.marks.get("summary", {}).get("summary")
         if summary is None:
             why = " | ".join(rec.stderr_tail[-3:]) or f"exit {rec.proc.returncode}"

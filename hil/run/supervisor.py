@@ -14,6 +14,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+from firmware.runtime.drive_hold import HOLD_S
 from firmware.runtime.exits import EXIT_FAULT
 from firmware.runtime.realtime import set_realtime_priority
 from hil.run import attribution, host_load, resources
@@ -190,6 +191,19 @@ class Supervisor:
         self.faults_seen[rid] = {"t_s": t_s, "why": line["fault"], "planned": planned, "wall_s": line.get("wall_s")}
         when = "?" if t_s is None else f"{t_s:.2f}"
         self.events.append(f"robot {rid} {'fault (planned)' if planned else 'FAULT'} at t = {when} s: {line['fault']}")
+
+    def _on_hold(self, child: Child, line: dict[str, Any]) -> None:
+        """A firmware's drive hold began or ended (firmware.runtime.drive_hold), said when it comes;
+        a hold that ends in a fault is said by the fault's own line."""
+        h = line["hold"]
+        t = self.sim_time(float(line.get("wall_s") or line["_rx_wall_s"]))
+        when = "?" if t is None else f"{t:.2f}"
+        if h.get("outcome") == "held":
+            self.events.append(f"robot {child.robot} at t = {when} s: {h['drive']} drive silent {h['silent_s']:.2f} s, held "
+                               f"(wheels at zero) until it is back, for {HOLD_S:g} s at most")  # fmt: skip
+        elif h.get("outcome") == "released":
+            held = f"{h['held_s']:.2f}"
+            self.events.append(f"robot {child.robot} at t = {when} s: {h['drive']} drive back, released after {held} s")
 
     def _ended(self, c: Child) -> bool:
         return c.proc.poll() is not None or c.robot in self.faults_seen

@@ -55,6 +55,7 @@ def _wait(pred, timeout_s: float) -> None:
         time.sleep(0.05)
 
 
+@pytest.mark.realtime
 def test_sigkill_of_a_firmware_the_can_listener_and_robot_sim(tmp_path: Path) -> None:
     """In one realtime run: robot 2's firmware is SIGKILLed at 3 s (the scenario's planned kill),
     the CAN listener at about 4 s, robot_sim at about 6 s. The fleet goes on after the first two;
@@ -122,6 +123,7 @@ def _ours(tag: str) -> list[str]:
 
 
 @pytest.mark.skipif(os.geteuid() != 0 and not os.environ.get("CI"), reason="--hosts needs root (CI runs as root)")
+@pytest.mark.realtime
 def test_sigkill_of_fleet_run_leaves_no_process_namespace_or_link(tmp_path: Path) -> None:
     """`fleet run --hosts 2` killed with SIGKILL mid-run: its reaper ends every child, removes
     its namespaces and bridges, and writes a partial report; the trajectories and CAN logs reach

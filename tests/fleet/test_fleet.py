@@ -81,6 +81,7 @@ def test_lockstep_square_matches_reference(tmp_path: Path) -> None:
     assert all(c["frames_by_service"]["SYNC"] == rep["ticks"] for c in rep["can"].values())
 
 
+@pytest.mark.realtime
 def test_realtime_two_robots(tmp_path: Path) -> None:
     rep = _run("exp3-enhanced", tmp_path, "realtime")
     sim = _sim_metrics("exp3-enhanced")
@@ -95,6 +96,7 @@ def test_realtime_two_robots(tmp_path: Path) -> None:
         assert locked == {"CAN listener": True, "firmware 0": True, "firmware 1": True, "recorder": False, "robot_sim": True}
 
 
+@pytest.mark.realtime
 def test_realtime_square(tmp_path: Path) -> None:
     """The main job's square in real time, its first 40 s: the formation forms and moves as the
     reference engine's does. The whole 130 s, the goal reached, is `make run`'s (and `fleet soak
@@ -109,6 +111,7 @@ def test_realtime_square(tmp_path: Path) -> None:
         assert abs(d - ref["final_deviation_m"][rid]) < 0.15, (rid, d, ref["final_deviation_m"][rid])
 
 
+@pytest.mark.realtime
 def test_a_dying_firmware_ends_the_run_and_is_named(tmp_path: Path) -> None:
     sc = scenario.load("exp3-enhanced")
     bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto", on_robot_failure="stop")
@@ -128,6 +131,7 @@ def test_a_dying_firmware_ends_the_run_and_is_named(tmp_path: Path) -> None:
     assert rep["failure"] == bench.failure
 
 
+@pytest.mark.realtime
 def test_a_silent_drive_faults_the_robot(tmp_path: Path) -> None:
     """robot_sim killed: the drives' heartbeats stop; each firmware commands zero and stays in
     fault (it keeps running, as firmware does), and the bench ends the run naming robot_sim."""
@@ -149,6 +153,7 @@ def test_a_silent_drive_faults_the_robot(tmp_path: Path) -> None:
         assert "silent" in st["loop"]["fault"]
 
 
+@pytest.mark.realtime
 def test_vcan_command_reports_a_kernel_without_can(fleet: FleetRun) -> None:
     from hil.canbus.buses import kernel_has_socketcan
 
@@ -171,6 +176,7 @@ def _bench_processes(tag: str) -> list[int]:
     return out
 
 
+@pytest.mark.realtime
 def test_ctrl_c_stops_everything_and_reports(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = fleet_popen("run", "square", "--out", out)
@@ -252,6 +258,7 @@ def test_planned_faults_in_lockstep_equal_the_reference_and_the_run_goes_on(tmp_
         np.testing.assert_allclose(truth[f"pose_{rid}"][:, :2], np.asarray(ref.pose[rid])[:, :2], atol=1e-3)
 
 
+@pytest.mark.realtime
 def test_an_unplanned_death_does_not_end_the_run_but_fails_it(tmp_path: Path) -> None:
     sc = scenario.load("exp3-enhanced")
     bench = fleet_run.Bench(sc, "exp3-enhanced", tmp_path, "realtime", "auto")
@@ -271,6 +278,7 @@ def test_an_unplanned_death_does_not_end_the_run_but_fails_it(tmp_path: Path) ->
     assert "watchdog" in rep["sim_faults"]["1"]
 
 
+@pytest.mark.realtime
 def test_a_planned_kill_in_realtime_stops_the_wheels_within_the_watchdog(tmp_path: Path) -> None:
     path = tmp_path / "kill.toml"
     from importlib import resources
@@ -317,6 +325,7 @@ def _freeze(first: list[int], then: list[int], for_s: float = 0.6, lag_s: float 
         os.kill(d, signal.SIGCONT)
 
 
+@pytest.mark.realtime
 def test_a_frozen_machine_faults_no_robot_in_realtime(tmp_path: Path) -> None:
     """A hypervisor that takes both vCPUs for 0.6 s stops robot_sim and every firmware together
     (as in a CI run, and in two soak runs of twenty: every robot faulted). Played here by SIGSTOP
@@ -357,6 +366,7 @@ def test_a_frozen_machine_faults_no_robot_in_realtime(tmp_path: Path) -> None:
         assert lp["fault"] is None and 1.1 < lp["own_stall_s"] < 1.5, lp  # two freezes of 0.6 s (0.65 s for one)
 
 
+@pytest.mark.realtime
 def test_a_frozen_emulator_holds_the_robots_and_faults_none(tmp_path: Path) -> None:
     """robot_sim alone stopped for 0.6 s, the firmwares running (on this machine the host once
     held robot_sim's vCPU so for 0.5 s, and every robot faulted "drive silent"). Each firmware
@@ -381,6 +391,10 @@ def test_a_frozen_emulator_holds_the_robots_and_faults_none(tmp_path: Path) -> N
                 os.kill(d, signal.SIGCONT)
         p.wait(timeout=120)
     assert p.returncode == 0, "".join(err)[-3000:]
+    said = " ".join("".join(err).split())  # the progress lines, as wrapped for the terminal
+    for rid in ("0", "1"):  # each hold and release said when it came
+        assert re.search(rf"robot {rid} at t = [\d.]+ s: (left|right) drive silent 0\.\d+ s, held \(wheels at zero\)", said), said
+        assert re.search(rf"robot {rid} at t = [\d.]+ s: (left|right) drive back, released after 0\.\d+ s", said), said
     rep = json.loads((out / "report.json").read_text())
     assert rep["robot_sim"]["watchdog"] == []  # the RPDOs it did not read were judged by their arrival
     for rid in ("0", "1"):
@@ -389,6 +403,7 @@ def test_a_frozen_emulator_holds_the_robots_and_faults_none(tmp_path: Path) -> N
         assert all(0.35 < h["silent_s"] < 0.7 and h["held_s"] < 0.5 for h in holds["last"]), holds
 
 
+@pytest.mark.realtime
 def test_realtime_faults_freeze_and_a_lossy_bus(tmp_path: Path) -> None:
     from importlib import resources
 
@@ -436,6 +451,7 @@ def report_of_reference(sc: scenario.Scenario) -> dict:
     return report.build(sc, reference.run(sc), "sim")
 
 
+@pytest.mark.realtime
 def test_the_safety_layer_acts_the_same_in_lockstep_and_keeps_a_realtime_fleet_apart(tmp_path: Path) -> None:
     """tailgate: a follower told to drive into its leader. The HIL firmwares' safety layers act on
     the same ticks as the reference engine's, and in realtime under loss they still keep apart."""
@@ -453,6 +469,7 @@ def test_the_safety_layer_acts_the_same_in_lockstep_and_keeps_a_realtime_fleet_a
     assert rt.report["safety"]["1"]["active_ticks"] > 100
 
 
+@pytest.mark.realtime
 def test_a_fleet_whose_robots_all_fault_ends_at_once_with_exit_3(tmp_path: Path) -> None:
     """Each robot's left drive reports a fault (an EMCY on its bus, sent from outside with
     python-can, as a real drive's over-current would be): each fault is on the progress output

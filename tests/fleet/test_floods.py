@@ -64,6 +64,7 @@ def test_a_zenoh_flood_is_bounded_per_drain_and_in_memory() -> None:
 
 
 @pytest.mark.fleet
+@pytest.mark.realtime
 def test_the_fleet_runs_through_every_flood_at_once(tmp_path: Path) -> None:
     path = builtin_file(tmp_path, "square", 14.0)
     sc = scenario.load(str(path))

@@ -20,6 +20,7 @@ from hil.run.options import GcsOptions
 pytestmark = pytest.mark.fleet
 
 
+@pytest.mark.realtime
 def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> None:
     (port,) = free_ports(1)
     gcs = GroundStation(f"udpin:127.0.0.1:{port}")
@@ -77,6 +78,7 @@ def test_ground_station_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> Non
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "PARAM_VALUE", "PARAM_SET", "COMMAND_LONG", "COMMAND_ACK"} <= kinds
 
 
+@pytest.mark.realtime
 def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follows(tmp_path: Path) -> None:
     secret = "a fleet's own secret"
     key_file = tmp_path / "fleet.secret"
@@ -139,6 +141,7 @@ def test_signed_fleet_leader_drives_an_uploaded_mission_and_the_formation_follow
     assert st["gcs"]["refused_unsigned"] >= 1 and st["gcs"]["commands"] == 0
 
 
+@pytest.mark.realtime
 def test_fleet_gcs_command_drives_the_fleet_from_a_terminal(fleet: FleetRun, tmp_path: Path) -> None:
     import subprocess
 

@@ -187,6 +187,7 @@ def _configs(out: Path) -> list[dict]:
 
 
 @pytest.mark.fleet
+@pytest.mark.realtime
 def test_a_link_partition_takes_a_host_off_the_radio_and_heals(tmp_path: Path) -> None:
     _needs_root()
     extra = '\n[[network.partitions]]\nstart_s = 7.0\nend_s = 10.0\ngroups = [[1, 2], [3, 4]]\nmode = "link"\n'
@@ -211,6 +212,7 @@ def test_a_link_partition_takes_a_host_off_the_radio_and_heals(tmp_path: Path) -
 
 
 @pytest.mark.fleet
+@pytest.mark.realtime
 def test_ctrl_c_with_hosts_removes_every_namespace_and_link(tmp_path: Path) -> None:
     _needs_root()
     out = tmp_path / "run"
@@ -233,6 +235,7 @@ def test_ctrl_c_with_hosts_removes_every_namespace_and_link(tmp_path: Path) -> N
     assert _ours(tag) == []
 
 
+@pytest.mark.realtime
 def test_hosts_without_root_exit_2_and_say_so(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -67,6 +67,7 @@ class Console:
                 self.proc.wait()
 
 
+@pytest.mark.realtime
 def test_mavproxy_headless_sees_tunes_and_commands_the_fleet(tmp_path: Path) -> None:
     # beside this interpreter first: the venv's bin/ need not be on PATH (`make test` does not activate it)
     beside = Path(sys.executable).parent / "mavproxy.py"

@@ -260,6 +260,7 @@ def test_the_docs_layout_is_the_squares_and_a_runs_layout_frames_its_scene(tmp_p
 
 
 @pytest.mark.fleet
+@pytest.mark.realtime
 def test_a_realtime_recording_is_on_the_runs_one_epoch(tmp_path: Path) -> None:
     """Realtime: the epoch is the wall clock at "go"; the drives' configuration before it is
     stamped at the run's start, and nothing (the "run begins" event included) sits on the

@@ -4,6 +4,7 @@ supervision. Between the pure tick's tests (test_tick.py) and the whole-fleet te
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -104,6 +105,20 @@ def test_a_silent_drive_that_comes_back_in_control_is_released_and_the_robot_goe
     (rec,) = fw.holds.summary()["last"]
     assert rec == {"drive": "left", "t_s": 0.02, "silent_s": 0.36, "held_s": 0.03, "outcome": "released"}
     assert fw._stats_doc()["loop"]["drive_holds"]["released"] == 1
+
+
+def test_a_hold_and_its_release_are_each_said_once_for_the_bench(capsys: pytest.CaptureFixture[str]) -> None:
+    """One line when the hold begins and one when it ends (the bench prints them on its progress
+    line), none on the ticks between."""
+    fw, links = _held_follower()
+    fw.run_tick(3, 0.03, 0.01)
+    _back(links, tpdo_count=2)
+    fw.run_tick(4, 0.04, 0.01)
+    fw.run_tick(5, 0.05, 0.01)
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if '"hold"' in ln]
+    assert [(ln["robot"], ln["tick"]) for ln in lines] == [(1, 2), (1, 4)]
+    assert lines[0]["hold"] == {"drive": "left", "t_s": 0.02, "silent_s": 0.36, "outcome": "held"}
+    assert lines[1]["hold"]["outcome"] == "released" and lines[1]["hold"]["held_s"] == 0.02
 
 
 @pytest.mark.parametrize(

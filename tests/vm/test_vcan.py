@@ -1,11 +1,14 @@
-"""The bench on real SocketCAN (vcan). Where the host kernel has no CAN (this project's CI), the
-``vcan``-marked tests are not collected on the host; ``test_vcan_suite_in_vm`` runs them inside
-a QEMU VM with Debian's kernel instead. Under CI=true that VM run must happen: it fails, never
-skips, when the VM cannot be set up."""
+"""The bench on real SocketCAN (vcan). Where the host kernel has SocketCAN, the ``vcan``-marked
+tests run directly. Where it has none (this project's CI) they are not collected, and
+``test_fleet_run_vm_brings_the_run_back`` runs the fleet on vcan inside a QEMU VM with Debian's
+kernel instead, as a user does (``fleet run --vm``): `fleet vcan up 4` there, CiA 402 drives and
+masters on vcan0/vcan1, the run's candump logs and report back on the host. (The vcan-marked
+tests were also run in a VM of their own; that boot added nothing the fleet's does not check and
+cost CI 2-6 minutes.) Under CI=true the VM run must happen: it fails, never skips, when the VM
+cannot be set up."""
 
 import json
 import os
-import re
 import subprocess
 import sys
 import time
@@ -86,28 +89,7 @@ def test_fleet_lockstep_over_vcan(tmp_path: Path) -> None:
     assert all(c["bus"].startswith("socketcan:vcan") and c["errors"] == 0 for c in res.report["can"].values())
 
 
-def test_vcan_suite_in_vm() -> None:
-    if kernel_has_socketcan():
-        pytest.skip("the host has SocketCAN: the vcan tests run directly")  # never on CI's kernel
-    in_ci = os.environ.get("CI") == "true"
-    try:
-        qemu.setup(log=lambda m: print(f"[vm setup] {m}", file=sys.stderr))
-    except qemu.VmError as e:
-        if in_ci:
-            raise
-        pytest.skip(f"no VM here ({e}); CI runs it")
-    # Not the fleet one: test_fleet_run_vm_brings_the_run_back runs a fleet on the VM's vcan as a
-    # user does (fleet run --vm), with the same checks; twice cost CI 2.5 min.
-    rc, out = qemu.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "vcan", "-k", "not test_fleet_lockstep_over_vcan",
-         "tests/vm/test_vcan.py"],
-        cwd=REPO,
-    )  # fmt: skip
-    print(out[-3000:])
-    assert rc == 0, out[-3000:]
-    assert re.search(r"\b2 passed\b", out), out[-3000:]
-
-
+@pytest.mark.minutes
 def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     """`fleet run exp3-enhanced --vm --live PORT`: the fleet on vcan0/vcan1 in the VM (lockstep by
     default there), its live view reached on this host's loopback, and its report, candump logs and
@@ -146,6 +128,7 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
     assert seen.channels["/robot1/can"]["schemaName"] == "consensus_fleet.CanFrame" and seen.data["/robot1/can"] > 0
     assert seen.times == sorted(seen.times) and seen.times[0] >= 1_767_225_600 * 10**9  # lockstep: the run epoch
     assert "lockstep, because" in stderr and "t = " in stderr  # why lockstep, and the guest's progress as it came
+    assert "vcan0..vcan3 up (4 created)" in stderr  # `fleet vcan up 4`, run by the guest before the fleet
     assert f"ws://127.0.0.1:{port}" in stderr and qemu.GUEST_ADDR not in stderr  # the URL a viewer here uses, only
     rep = json.loads((out / "report.json").read_text())
     assert rep["failure"] is None and rep["clock"] == "lockstep" and rep["transport"] == "socketcan"
