@@ -54,9 +54,10 @@ from robot_sim.server import RobotWiring
 from robot_sim.spec import dump as dump_sim_spec
 
 INTERRUPTED = "interrupted (Ctrl-C)"  # a run's failure when Ctrl-C stopped it
-# Set where this machine's cores are shared with other work that will not wait (the parallel part
-# of `make test`): a realtime fleet needs them to itself, so it refuses to start rather than run
-# late. Lockstep runs are exact at any speed and start as usual (docs/testing.md).
+# Set where this machine's cores are shared with other work (the first part of `make test`): a
+# realtime fleet needs them to itself, so it refuses to start rather than run late; a lockstep
+# fleet, exact at any speed, runs at normal priority, so that its SCHED_FIFO processes do not
+# starve the other work (docs/testing.md).
 SHARED_CPUS_ENV = "CF_SHARED_CPUS"
 
 
@@ -87,6 +88,7 @@ class Bench(Supervisor):
         if clock == "lockstep" and (rt := [f.kind for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]):
             raise BusError(f"faults {', '.join(sorted(set(rt)))} need --clock realtime (lockstep stops time for every robot)")
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
+        self.shared_cpus = bool(os.environ.get(SHARED_CPUS_ENV))  # lockstep then: no real-time priorities
         self.gcs = gcs
         self.record = record  # run.mcap (off: to measure what recording costs, or for long soaks)
         self.compare = compare  # also run the reference engine and report the fidelity (hil.engine.fidelity)
@@ -151,7 +153,7 @@ class Bench(Supervisor):
         )
         # Set from outside, as chrt does, before the child's interpreter has started a thread:
         # every thread it starts inherits the policy.
-        set_realtime_priority(rt_priority, proc.pid)
+        set_realtime_priority(self._priority(rt_priority), proc.pid)
         self.reaper.tell(f"pid {proc.pid} {reaper.start_time(proc.pid)}")
         child = Child(
             name,
@@ -198,6 +200,10 @@ class Bench(Supervisor):
         self._start_firmwares(hil_ports, zenoh_ports)
         self._go()
 
+    def _priority(self, rt_priority: int) -> int:
+        """A process's SCHED_FIFO priority in this run: 0 (normal) on shared cores (SHARED_CPUS_ENV)."""
+        return 0 if self.shared_cpus else rt_priority
+
     def _start_listener(self) -> None:
         """The CAN listener (hil.canbus.listener): every bus logged in candump format, counted."""
         (self.out / "can").mkdir(exist_ok=True)
@@ -205,7 +211,7 @@ class Bench(Supervisor):
         buses = [{"label": b.label, "interface": b.interface, "channel": b.channel, "log": logs[rid]}
                  for rid, b in zip(self.ids, self.buses)]  # fmt: skip
         (self.out / "can" / "listener.json").write_text(json.dumps(buses, indent=1))
-        prio = MONITOR_RT_PRIORITY[self.clock]
+        prio = self._priority(MONITOR_RT_PRIORITY[self.clock])
         spec = str(self.out / "can" / "listener.json")
         self.listener = self._spawn("CAN listener", ["-m", "hil.canbus.listener", "--spec", spec, f"--rt-priority={prio}"], prio,
                                     listed=False)  # fmt: skip
@@ -228,7 +234,12 @@ class Bench(Supervisor):
             host = self.rig.host_of(rid)
             wiring = self._firmware_wiring(rid, b, host, hil_ports[rid], zenoh_ports)
             cfg = firmware_config(
-                self.rig.fw_sc, rid, wiring, self.clock, rt_priority=FIRMWARE_RT_PRIORITY, phase_s=phase_of(self.sc, rid)
+                self.rig.fw_sc,
+                rid,
+                wiring,
+                self.clock,
+                rt_priority=self._priority(FIRMWARE_RT_PRIORITY),
+                phase_s=phase_of(self.sc, rid),
             )
             path = self.out / "config" / f"robot{rid}.json"
             path.write_text(cfg.to_json())

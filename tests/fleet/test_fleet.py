@@ -81,6 +81,30 @@ def test_lockstep_square_matches_reference(tmp_path: Path) -> None:
     assert all(c["frames_by_service"]["SYNC"] == rep["ticks"] for c in rep["can"].values())
 
 
+def test_on_shared_cores_a_lockstep_fleet_runs_at_normal_priority_the_same_run_and_a_realtime_one_refuses(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:  # fmt: skip
+    """CF_SHARED_CPUS (make test's first part): a lockstep fleet's processes take no real-time
+    priority, so they cannot starve the tests beside them, and the run is the same bit for bit;
+    a realtime fleet is refused before anything starts."""
+    from hil.canbus.buses import BusError
+
+    sc = scenario.with_duration(scenario.load("exp3-enhanced"), 1.0)
+    monkeypatch.setenv(fleet_run.SHARED_CPUS_ENV, "1")
+    with pytest.raises(BusError, match="cores to itself"):
+        fleet_run.Bench(sc, "exp3-enhanced", tmp_path / "rt", "realtime", "auto")
+    shared = fleet_run.run(sc, "exp3-enhanced", tmp_path / "shared", "lockstep", "auto")
+    monkeypatch.delenv(fleet_run.SHARED_CPUS_ENV)
+    alone = fleet_run.run(sc, "exp3-enhanced", tmp_path / "alone", "lockstep", "auto")
+    assert shared.failure is None and alone.failure is None, (shared.failure, alone.failure)
+    assert shared.report["resources"]["rt_cpu_pct"] == 0
+    if os.geteuid() == 0:  # root (CI): the fleet's processes at SCHED_FIFO when the cores are its own
+        assert alone.report["resources"]["rt_cpu_pct"] > 0
+    a, b = _truth(tmp_path / "shared"), _truth(tmp_path / "alone")
+    assert a.keys() == b.keys() and "pose_1" in a
+    assert all(np.array_equal(a[k], b[k]) for k in a if k != "wall_s"), [k for k in a if not np.array_equal(a[k], b[k])]
+
+
 @pytest.mark.realtime
 def test_realtime_two_robots(tmp_path: Path) -> None:
     rep = _run("exp3-enhanced", tmp_path, "realtime")

@@ -87,14 +87,20 @@ def test_no_message_and_double_shutdown(pair) -> None:  # type: ignore[no-untype
 def test_fileno_and_timestamps(pair) -> None:  # type: ignore[no-untyped-def]
     a, b = pair
     assert a.fileno() > 0
+    t0 = time.time()
     b.send(can.Message())
     time.sleep(0.01)
     b.send(can.Message())
     m1, m2 = a.recv(TIMEOUT), a.recv(TIMEOUT)
+    t1 = time.time()
     assert m1 is not None and m2 is not None
-    assert abs(m1.timestamp - time.time()) < 1.0  # absolute (epoch) time, as python-can wants
+    # The kernel's arrival stamps, on the epoch as python-can wants, each between its send and its
+    # receive. Not asserted: that the second is later. On a machine whose cores are busy with
+    # real-time work (CI's first part, beside lockstep fleets) two stamps 10 ms apart in sending
+    # once came 60 us apart and reversed: the kernel stamps a looped-back datagram when its
+    # softirq gets to it, and that can be deferred.
+    assert t0 - 0.001 <= m1.timestamp <= t1 + 0.001 and t0 - 0.001 <= m2.timestamp <= t1 + 0.001
     assert (m1.timestamp % 1) + (m2.timestamp % 1) > 0  # sub-second resolution
-    assert m2.timestamp > m1.timestamp
 
 
 def test_own_messages_when_asked_and_unique_instances(pair) -> None:  # type: ignore[no-untyped-def]
