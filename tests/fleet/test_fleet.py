@@ -76,7 +76,8 @@ def test_lockstep_square_matches_reference(tmp_path: Path) -> None:
     assert all(d < 0.1 for d in m["final_deviation_m"].values())
     assert abs(m["formation_error_rms_m"] - sim["formation_error_rms_m"]) <= 0.2 * sim["formation_error_rms_m"]
     assert all(lp["fault"] is None for lp in rep["loop"].values())
-    assert rep["realtime_factor"] > 1.0  # the benchmark reports the figure; here: faster than real time
+    # Not asserted: its speed (realtime_factor), which `fleet bench` measures; this run shares the
+    # cores with the rest of make test's first part, at normal priority.
     # The bench's candump listeners kept up with a fleet running flat out: every SYNC is logged.
     assert all(c["frames_by_service"]["SYNC"] == rep["ticks"] for c in rep["can"].values())
 
