@@ -307,6 +307,7 @@ class Bench(Supervisor):
             lst.proc.wait(timeout=130.0)
         except (OSError, subprocess.TimeoutExpired):
             terminate([lst])
+        lst.drain()  # its "final" counts are its last line: read before the report is
 
     # -- report ------------------------------------------------------------------------------
     def collect(self) -> dict[str, Any]:
