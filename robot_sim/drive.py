@@ -212,11 +212,15 @@ class EmulatedDrive:
         return self._struct(map_index, fields).pack(*values)
 
     def send_tpdos(self) -> None:
-        """Send TPDO1 and TPDO2 with the current feedback (on SYNC, or when lockstep releases it)."""
+        """Send TPDO2 and TPDO1 with the current feedback (on SYNC, or when lockstep releases it).
+        TPDO1 last: it is the one sent on every SYNC, which the master's tick waits for, so
+        whatever else this SYNC brings is on the bus before the master answers. The other way
+        round, a TPDO2 raced the master's RPDOs, and a lockstep run's CAN log (and run.mcap) was
+        not the same twice on a busy machine."""
         if self.local.nmt.state != "OPERATIONAL":
             return
         self._sync_count += 1
-        for comm, mapping in ((0x1800, 0x1A00), (0x1801, 0x1A01)):
+        for comm, mapping in ((0x1801, 0x1A01), (0x1800, 0x1A00)):
             cob, every = self._comm(comm)
             # Transmission type 1..240: every n-th SYNC (CiA 301), counted from the first.
             if 1 <= every <= 240 and (self._sync_count - 1) % every == 0:
