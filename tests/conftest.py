@@ -21,9 +21,10 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.hookimpl(trylast=True)  # after -m has deselected: the long tests go where the workers begin
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Without SocketCAN on this kernel the vcan tests are not collected here: test_vcan.py's VM
-    test runs them inside a VM that has it (deselected, not skipped: they do run). The tests that
-    take minutes go where pytest-xdist's workers begin, so that the rest run beside them."""
+    """Without SocketCAN on this kernel the vcan tests are not collected here (deselected, not
+    skipped): test_vcan.py's `fleet run --vm` test runs the fleet on vcan in a VM that has it,
+    which covers what they check. The tests that take minutes go where pytest-xdist's workers
+    begin, so that the rest run beside them."""
     from hil.canbus.buses import kernel_has_socketcan
 
     if not kernel_has_socketcan():

@@ -82,13 +82,13 @@ class Bench(Supervisor):
         record: bool = True,
         live_host: str = run_mcap.LIVE_HOST,
     ) -> None:
-        if clock == "realtime" and os.environ.get(SHARED_CPUS_ENV):
+        self.shared_cpus = bool(os.environ.get(SHARED_CPUS_ENV))  # lockstep then: no real-time priorities
+        if clock == "realtime" and self.shared_cpus:
             raise BusError(f"a realtime fleet needs this machine's cores to itself, and {SHARED_CPUS_ENV} is set (they are "
                            "shared with other work): unset it, or run with --clock lockstep")  # fmt: skip
         if clock == "lockstep" and (rt := [f.kind for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]):
             raise BusError(f"faults {', '.join(sorted(set(rt)))} need --clock realtime (lockstep stops time for every robot)")
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
-        self.shared_cpus = bool(os.environ.get(SHARED_CPUS_ENV))  # lockstep then: no real-time priorities
         self.gcs = gcs
         self.record = record  # run.mcap (off: to measure what recording costs, or for long soaks)
         self.compare = compare  # also run the reference engine and report the fidelity (hil.engine.fidelity)
@@ -298,16 +298,17 @@ class Bench(Supervisor):
         """Let the listener read what is still queued (a fast lockstep run outpaces it) and close
         its logs; SIGTERM only if it does not within its drain limit."""
         lst = self.listener
-        if lst is None or lst.proc.poll() is not None:
+        if lst is None:
             return
-        try:
-            assert lst.proc.stdin is not None
-            lst.proc.stdin.write("stop\n")
-            lst.proc.stdin.flush()
-            lst.proc.wait(timeout=130.0)
-        except (OSError, subprocess.TimeoutExpired):
-            terminate([lst])
-        lst.drain()  # its "final" counts are its last line: read before the report is
+        if lst.proc.poll() is None:
+            try:
+                assert lst.proc.stdin is not None
+                lst.proc.stdin.write("stop\n")
+                lst.proc.stdin.flush()
+                lst.proc.wait(timeout=130.0)
+            except (OSError, subprocess.TimeoutExpired):
+                terminate([lst])
+        lst.drain()  # its "final" counts are its last line, exited early or not: read before the report is
 
     # -- report ------------------------------------------------------------------------------
     def collect(self) -> dict[str, Any]:
