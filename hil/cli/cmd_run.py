@@ -38,6 +38,10 @@ VM_WHY_LOCKSTEP = (
     "the VM emulates its CPUs in software (no KVM), about 15x slower than this machine: a 100 Hz realtime loop "
     "cannot keep its deadlines there, while lockstep gives the same run at any speed"
 )
+# The children's start-up limit in the guest (hil.run.processes.READY_TIMEOUT_ENV): the fleet there
+# took 53 s from its recorder's start to its first tick on an idle host, and more than twice that
+# beside CI's other tests.
+VM_READY_TIMEOUT_S = 900
 # What `fleet run --vm` sets for the guest itself rather than passing on (and the parser's own).
 GUEST_SETS = frozenset({"vm", "out", "clock", "transport", "live", "live_host", "live_url", "help"})
 
@@ -178,19 +182,25 @@ def run_in_vm(a: argparse.Namespace, sc: scenario.Scenario) -> int:
     """`fleet run SCENARIO --vm`: the same command inside the QEMU VM on SocketCAN vcan, its run
     directory written straight into the host's (shared read-write with the guest)."""
     from hil.net.ports import free_ports
+    from hil.run.processes import READY_TIMEOUT_ENV, ready_timeout_s
     from hil.vm import qemu
 
     if a.hosts:
         raise UsageError("--vm runs the fleet on one (virtual) host: leave out --hosts")
     if a.transport == "loopback":
         raise UsageError("--vm is there for SocketCAN: leave out --transport loopback (or drop --vm)")
+    # The guest's start-up limit: this host's, if set; else one for CPUs emulated in software.
+    try:
+        limit = ready_timeout_s() if READY_TIMEOUT_ENV in os.environ else VM_READY_TIMEOUT_S
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     dest = Path(a.out or f"runs/{sc.name}-hil").resolve()
     dest.mkdir(parents=True, exist_ok=True)
     clock = a.clock or "lockstep"
     if a.clock is None:
         err.print(f"--vm: lockstep, because {VM_WHY_LOCKSTEP}", highlight=False)
-    inner = [sys.executable, "-m", "hil.cli", "run", *guest_argv(a, a.run_parser), "--out", str(dest), "--clock", clock,
-             "--transport", "socketcan"]  # fmt: skip
+    inner = ["env", f"{READY_TIMEOUT_ENV}={limit:g}", sys.executable, "-m", "hil.cli", "run", *guest_argv(a, a.run_parser),
+             "--out", str(dest), "--clock", clock, "--transport", "socketcan"]  # fmt: skip
     forward = None
     if a.live is not None:
         # The guest's server on its own NIC, and QEMU forwarding this host's port to it: the viewer

@@ -111,7 +111,29 @@ def _cli_page(fleet: argparse.ArgumentParser, firmware: argparse.ArgumentParser,
         lines += _command(f"fleet {name}", sub, help_text)
     lines += _command("python -m firmware", firmware, "")
     lines += _command("python -m robot_sim", robot_sim, "")
+    lines += _environment()
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _environment() -> list[str]:
+    """The environment variables the bench reads, named by the constants that hold them."""
+    from hil.cli.cmd_run import VM_READY_TIMEOUT_S
+    from hil.run.fleet_run import SHARED_CPUS_ENV
+    from hil.run.processes import READY_TIMEOUT_ENV, READY_TIMEOUT_S
+
+    return [
+        "## Environment variables",
+        "",
+        "| variable | default | meaning |",
+        "|---|---|---|",
+        f"| `{SHARED_CPUS_ENV}` | unset | set (non-empty): this machine's cores are shared with other work, as in the first "
+        "part of `make test`. A realtime fleet is refused (exit 2); a lockstep one runs at normal priority, the same run |",
+        f"| `{READY_TIMEOUT_ENV}` | {READY_TIMEOUT_S:g} (`--vm`: {VM_READY_TIMEOUT_S:g} in the guest) | seconds a run's "
+        "processes have to start, each stage of them (imports, TLS); past it the run stops, naming the process "
+        "(exit 1). A positive number, or exit 2 |",
+        "| `CF_VM_CACHE` | `~/.cache/consensus-fleet/vm` | where `fleet vm setup` keeps the VM's kernel |",
+        "",
+    ]
 
 
 # -- declared settings -------------------------------------------------------------------------

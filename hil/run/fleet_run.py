@@ -41,6 +41,7 @@ from hil.run.processes import (
     SIM_RT_PRIORITY,
     Child,
     await_ready,
+    ready_timeout_s,
     say,
     terminate,
 )
@@ -59,6 +60,19 @@ INTERRUPTED = "interrupted (Ctrl-C)"  # a run's failure when Ctrl-C stopped it
 # fleet, exact at any speed, runs at normal priority, so that its SCHED_FIFO processes do not
 # starve the other work (docs/testing.md).
 SHARED_CPUS_ENV = "CF_SHARED_CPUS"
+
+
+def _refuse_what_cannot_run(sc: Scenario, clock: str, shared_cpus: bool) -> None:
+    """BusError, before any process starts, for a run this machine or its settings cannot give."""
+    if clock == "realtime" and shared_cpus:
+        raise BusError(f"a realtime fleet needs this machine's cores to itself, and {SHARED_CPUS_ENV} is set (they are "
+                       "shared with other work): unset it, or run with --clock lockstep")  # fmt: skip
+    try:
+        ready_timeout_s()  # a bad limit is refused now, not at the first wait
+    except ValueError as e:
+        raise BusError(str(e)) from None
+    if clock == "lockstep" and (rt := [f.kind for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]):
+        raise BusError(f"faults {', '.join(sorted(set(rt)))} need --clock realtime (lockstep stops time for every robot)")
 
 
 class Bench(Supervisor):
@@ -83,11 +97,7 @@ class Bench(Supervisor):
         live_host: str = run_mcap.LIVE_HOST,
     ) -> None:
         self.shared_cpus = bool(os.environ.get(SHARED_CPUS_ENV))  # lockstep then: no real-time priorities
-        if clock == "realtime" and self.shared_cpus:
-            raise BusError(f"a realtime fleet needs this machine's cores to itself, and {SHARED_CPUS_ENV} is set (they are "
-                           "shared with other work): unset it, or run with --clock lockstep")  # fmt: skip
-        if clock == "lockstep" and (rt := [f.kind for f in sc.faults if f.kind in REALTIME_ONLY_FAULTS]):
-            raise BusError(f"faults {', '.join(sorted(set(rt)))} need --clock realtime (lockstep stops time for every robot)")
+        _refuse_what_cannot_run(sc, clock, self.shared_cpus)
         self.sc, self.scenario_arg, self.out, self.clock = sc, scenario_arg, out, clock
         self.gcs = gcs
         self.record = record  # run.mcap (off: to measure what recording costs, or for long soaks)

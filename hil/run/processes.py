@@ -5,6 +5,7 @@ bench talks to one (``say``), waits for them (``await_ready``) and ends them, by
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import threading
@@ -40,7 +41,11 @@ RECORDER_RT_PRIORITY = 1
 # scenario times. At normal priority on two cores saturated by a --hosts fleet, CI saw a link come
 # back 0.25 s late (the thread's wake-up and the forked `ip` both queued behind SCHED_FIFO work).
 PLAN_RT_PRIORITY = 40
-READY_TIMEOUT_S = 120.0  # start-up of a child (imports, TLS handshakes; in the CI's software-emulated VM it took 60 s once)
+# A child's start-up (imports, TLS handshakes) must end within this, or the run stops and names it.
+# READY_TIMEOUT_ENV overrides it: `fleet run --vm` sets it for its guest, whose CPUs are emulated in
+# software (an import there takes 40-80 s; on a loaded CI host the fleet's start-up went past 120 s).
+READY_TIMEOUT_S = 120.0
+READY_TIMEOUT_ENV = "CF_READY_TIMEOUT_S"
 
 
 READER_DRAIN_S = 10.0  # an exited child's pipes are at their end: its readers finish as soon as they run
@@ -113,16 +118,31 @@ class Child:
             del self.stderr_tail[:-20]
 
 
+def ready_timeout_s() -> float:
+    """The start-up limit: READY_TIMEOUT_ENV's seconds if set (a positive number), else READY_TIMEOUT_S."""
+    raw = os.environ.get(READY_TIMEOUT_ENV)
+    if raw is None:
+        return READY_TIMEOUT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise ValueError(f"{READY_TIMEOUT_ENV}={raw!r}: give the start-up limit in seconds, a positive number")
+    return value
+
+
 def await_ready(children: list[Child]) -> None:
     """Until each of these has said it is ready; RuntimeError naming the first that exits or is too slow."""
-    deadline = time.monotonic() + READY_TIMEOUT_S
+    limit_s = ready_timeout_s()
+    deadline = time.monotonic() + limit_s
     for c in children:
         while not c.ready.wait(0.1):
             if c.proc.poll() is not None:
                 raise RuntimeError(f"{c.name} exited during start-up ({c.proc.returncode}): {' | '.join(c.stderr_tail[-3:])}")
             if time.monotonic() > deadline:
                 why = " | ".join(c.stderr_tail[-3:]) or "no message"
-                raise RuntimeError(f"{c.name} not ready within {READY_TIMEOUT_S} s: {why}")
+                raise RuntimeError(f"{c.name} not ready within {limit_s:g} s ({READY_TIMEOUT_ENV} sets the limit): {why}")
 
 
 def say(c: Child | None, line: str) -> None:

@@ -34,6 +34,18 @@ def _run(name: str, out: Path, clock: str, transport: str = "auto") -> dict:
     return res.report
 
 
+def _processes_naming(path: Path) -> list[int]:
+    """Pids of the live processes whose command line names path (a run's children name its --out)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and str(path).encode() in (d / "cmdline").read_bytes():
+                found.append(int(d.name))
+        except OSError:
+            continue  # gone meanwhile
+    return found
+
+
 def _truth(out: Path) -> dict[str, np.ndarray]:
     return dict(np.load(out / "truth.npz"))
 
@@ -104,6 +116,29 @@ def test_on_shared_cores_a_lockstep_fleet_runs_at_normal_priority_the_same_run_a
     a, b = _truth(tmp_path / "shared"), _truth(tmp_path / "alone")
     assert a.keys() == b.keys() and "pose_1" in a
     assert all(np.array_equal(a[k], b[k]) for k in a if k != "wall_s"), [k for k in a if not np.array_equal(a[k], b[k])]
+
+
+def test_the_start_up_limit_names_the_child_too_slow_for_it_and_a_bad_one_is_refused_before_anything_starts(
+    fleet: FleetRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:  # fmt: skip
+    """CF_READY_TIMEOUT_S (what `fleet run --vm` sets for its software-emulated guest): a child not
+    ready within it stops the run with its name and the variable; a value that is not a positive
+    number is a usage error, here and before --vm boots anything. The stopped run leaves no process."""
+    from hil.run.processes import READY_TIMEOUT_ENV
+
+    monkeypatch.setenv(READY_TIMEOUT_ENV, "0.05")  # no interpreter starts that fast
+    r = fleet("run", "exp3-enhanced", "--clock", "lockstep", "--duration", "1", "--gcs", "none", "--out", tmp_path / "a")
+    said = " ".join(r.stderr.split())
+    assert r.returncode == 1 and re.search(r"not ready within 0\.05 s \(CF_READY_TIMEOUT_S sets the limit\)", said), said
+    assert "not ready within 0.05 s" in json.loads((tmp_path / "a" / "report.json").read_text())["failure"]
+    assert not _processes_naming(tmp_path / "a")
+    for bad in ("-3", "abc", "inf", "0"):
+        monkeypatch.setenv(READY_TIMEOUT_ENV, bad)
+        for extra in ((), ("--vm",)):
+            r = fleet("run", "exp3-enhanced", "--clock", "lockstep", *extra, "--out", tmp_path / "b")
+            said = " ".join(r.stderr.split())
+            assert r.returncode == 2 and f"CF_READY_TIMEOUT_S={bad!r}: give the start-up limit in seconds" in said, said
+            assert "booting" not in said.lower() and not (tmp_path / "b" / "report.json").exists()
 
 
 @pytest.mark.realtime

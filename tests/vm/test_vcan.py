@@ -117,7 +117,8 @@ def test_fleet_run_vm_brings_the_run_back(tmp_path: Path) -> None:
         proc = fleet_popen("run", "exp3-enhanced", "--vm", "--duration", "2", "--insecure", "--gcs", "none", "--live", port,
                            "--out", out, stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
         try:
-            seen = live_client.watch(port, proc, ("/tf", "/robot1/can"), timeout_s=qemu.BOOT_TIMEOUT_S, recv_s=120)
+            seen = live_client.watch(port, proc, ("/tf", "/robot1/can"), timeout_s=qemu.BOOT_TIMEOUT_S)
+            print(f"live view, first of each kind (s after connecting): {seen.first}", file=sys.stderr)
         except AssertionError as e:
             proc.wait(timeout=qemu.BOOT_TIMEOUT_S)
             raise AssertionError(f"{e}\n--- its stderr:\n{log.read_text()[-3000:]}") from e
