@@ -27,6 +27,7 @@ from pathlib import Path
 import can
 import canopen
 from canopen.profiles.p402 import State402
+from canopen.sdo.exceptions import SdoError
 
 MODE_PROFILE_VELOCITY = 3
 CW_ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
@@ -189,6 +190,16 @@ class DriveMaster:
         emcy = self.node.emcy
         del emcy.log[:-EMCY_KEPT]
         del emcy.active[:-EMCY_KEPT]
+
+    def bring_up(self, name: str, accel_counts_s2: int, decel_counts_s2: int, heartbeat_ms: int) -> None:
+        """configure, then start. canopen's SDO errors are not DriveErrors (nor RuntimeErrors): one
+        from a drive that does not answer becomes a DriveError naming the drive (which wheel, which
+        node) and what canopen said, the start-up error the firmware exits with."""
+        try:
+            self.configure(accel_counts_s2, decel_counts_s2, heartbeat_ms)
+            self.start()
+        except SdoError as e:
+            raise DriveError(f"{name} drive (node {self.node_id}) over SDO: {e}") from e
 
     def start(self) -> None:
         """NMT start and the 402 state machine to operation enabled (transitions 2, 3, 4)."""

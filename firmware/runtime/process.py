@@ -25,7 +25,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import canopen
-from canopen.sdo.exceptions import SdoError
 
 from firmware.control.robot import RobotConfig
 from firmware.control.safety import SafetyActivity
@@ -33,7 +32,7 @@ from firmware.control.tick import GroundCommands, RobotTick, TickInputs, TickOut
 from firmware.gcs.link import GroundStationLink
 from firmware.gcs.mission import Waypoint
 from firmware.gcs.signing import key_from_passphrase
-from firmware.io.drive_master import BusPump, DriveError, DriveMaster
+from firmware.io.drive_master import BusPump, DriveMaster
 from firmware.io.neighbours import NeighbourLink, prefer_one_runtime
 from firmware.io.sensors import SensorLink
 from firmware.io.zenoh_security import TlsFiles
@@ -181,11 +180,7 @@ class Firmware:
         # enabling them and the first tick.
         d = self.cfg.drives
         for name, drive in (("left", self.left), ("right", self.right)):
-            try:
-                drive.configure(d.accel_counts_s2, d.accel_counts_s2, d.heartbeat_ms)
-                drive.start()
-            except SdoError as e:  # a drive that does not answer: which one, and what it said
-                raise DriveError(f"{name} drive (node {drive.node.id}) over SDO: {e}") from e
+            drive.bring_up(name, d.accel_counts_s2, d.accel_counts_s2, d.heartbeat_ms)
         # From here on only PDOs, SYNC, heartbeats and EMCYs travel: the loop reads them itself.
         self.pump = BusPump.take_over(self.network)
         for drive in (self.left, self.right):

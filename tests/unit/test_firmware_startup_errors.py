@@ -62,11 +62,11 @@ def test_a_drive_that_does_not_answer_over_sdo_is_named() -> None:
     firmware with a traceback ending in "No SDO response received", naming no drive."""
     from canopen.sdo.exceptions import SdoCommunicationError
 
-    from firmware.io.drive_master import DriveError
+    from firmware.io.drive_master import DriveError, DriveMaster
 
-    class Drive:
+    class Drive(DriveMaster):  # the real bring_up, over a drive that answers or does not
         def __init__(self, node_id: int, answers: bool) -> None:
-            self.node = SimpleNamespace(id=node_id)
+            self.node_id = node_id
             self.answers = answers
 
         def configure(self, *_: int) -> None:
