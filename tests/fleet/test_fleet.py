@@ -35,11 +35,12 @@ def _run(name: str, out: Path, clock: str, transport: str = "auto") -> dict:
 
 
 def _processes_naming(path: Path) -> list[int]:
-    """Pids of the live processes whose command line names path (a run's children name its --out)."""
+    """Pids of the live processes but this one whose command line names path: every process of a
+    run names its --out (the bench, the reaper, the listener, the recorder, robot_sim, firmwares)."""
     found = []
     for d in Path("/proc").iterdir():
         try:
-            if d.name.isdigit() and str(path).encode() in (d / "cmdline").read_bytes():
+            if d.name.isdigit() and d.name != str(os.getpid()) and str(path).encode() in (d / "cmdline").read_bytes():
                 found.append(int(d.name))
         except OSError:
             continue  # gone meanwhile
@@ -223,19 +224,6 @@ def test_vcan_command_reports_a_kernel_without_can(fleet: FleetRun) -> None:
     assert r.returncode == 2 and "SocketCAN" in r.stderr
 
 
-def _bench_processes(tag: str) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if tag in cmd and ("hil.cli" in cmd or "-m firmware" in cmd) and str(os.getpid()) != d.name:
-                out.append(int(d.name))
-    return out
-
-
 @pytest.mark.realtime
 def test_ctrl_c_stops_everything_and_reports(tmp_path: Path) -> None:
     out = tmp_path / "run"
@@ -254,7 +242,7 @@ def test_ctrl_c_stops_everything_and_reports(tmp_path: Path) -> None:
     assert proc.returncode == 1
     rep = json.loads((out / "report.json").read_text())
     assert rep["failure"] == "interrupted (Ctrl-C)"
-    assert _bench_processes(str(out)) == []  # every child's command line names the run's folder
+    assert _processes_naming(out) == []  # every child's command line names the run's folder
 
 
 def test_lockstep_under_an_impaired_network_is_exact_and_equals_the_reference(tmp_path: Path) -> None:
