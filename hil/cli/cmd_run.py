@@ -39,8 +39,8 @@ VM_WHY_LOCKSTEP = (
     "cannot keep its deadlines there, while lockstep gives the same run at any speed"
 )
 # The children's start-up limit in the guest (hil.run.processes.READY_TIMEOUT_ENV): the fleet there
-# took 53 s from its recorder's start to its first tick on an idle host, and more than twice that
-# beside CI's other tests.
+# took 53 s from its live server's hello to its first tick on an idle host, and more than 120 s
+# beside CI's other tests (its viewer waited that long for a message at 70f41aa).
 VM_READY_TIMEOUT_S = 900
 # What `fleet run --vm` sets for the guest itself rather than passing on (and the parser's own).
 GUEST_SETS = frozenset({"vm", "out", "clock", "transport", "live", "live_host", "live_url", "help"})

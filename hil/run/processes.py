@@ -5,6 +5,7 @@ bench talks to one (``say``), waits for them (``await_ready``) and ends them, by
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -126,8 +127,8 @@ def ready_timeout_s() -> float:
     try:
         value = float(raw)
     except ValueError:
-        value = float("nan")
-    if not value > 0 or value == float("inf"):
+        value = math.nan  # not a number: refused below, with the same words
+    if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{READY_TIMEOUT_ENV}={raw!r}: give the start-up limit in seconds, a positive number")
     return value
 
