@@ -17,6 +17,7 @@ from hdrh.histogram import HdrHistogram
 
 from firmware.io.sensors import PoseFix
 from firmware.laws.geometry import Pose
+from firmware.runtime import perf
 from firmware.runtime.perf import Perf
 from firmware.runtime.stats import LAST_STALLS, MAX_MISSING, LoopStats
 from hil import scenario
@@ -89,6 +90,19 @@ def test_perf_quantiles_are_hdrhistograms_own() -> None:
     assert p.n == 20_000 and p.max_s >= ours[99.9] >= ours[99.0] >= ours[50.0] > 0
     p.record(float("nan"))  # a clock gone wrong is not a duration
     assert p.n == 20_000
+
+
+def test_the_first_checkpoint_builds_no_table_in_the_loop() -> None:
+    """The quantiles' table of highest values (about 7 ms of hdrhistogram's Python per process)
+    is built when the counters are made, at start-up: a checkpoint in the loop, the first one
+    included, only reads it."""
+    perf._highest_values.cache_clear()
+    p = Perf()  # what LoopStats makes before the first tick
+    built = perf._highest_values.cache_info().misses
+    assert built == 1
+    p.record(0.002)
+    assert p.quantiles()[50.0] > 0
+    assert perf._highest_values.cache_info().misses == built
 
 
 def test_robot_sims_loop_keeps_nothing_per_tick(tmp_path: Path) -> None:
