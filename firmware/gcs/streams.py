@@ -4,6 +4,7 @@ argument; the link asks ``due(now)`` once per tick."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 DISABLED_US = -1  # MESSAGE_INTERVAL's "not sent" (and SET_MESSAGE_INTERVAL's "stop")
@@ -18,6 +19,9 @@ class Streams:
         self.defaults = dict(defaults_s)
         self.interval = dict(defaults_s)
         self._next: dict[int, float] = {}
+        # The earliest next due time of any stream: the loop asks every tick and the fastest
+        # default stream is 10 Hz, so nine asks in ten are answered by one comparison.
+        self._soonest = -math.inf
 
     def known(self, msg_id: int) -> bool:
         return msg_id in self.defaults
@@ -33,6 +37,7 @@ class Streams:
         else:
             self.interval[msg_id] = max(MIN_INTERVAL_S, interval_us * 1e-6)
         self._next.pop(msg_id, None)  # the new rate starts now
+        self._soonest = -math.inf
         return True
 
     def interval_us(self, msg_id: int) -> int:
@@ -40,13 +45,18 @@ class Streams:
         return DISABLED_US if s <= 0 else int(round(s * 1e6))
 
     def due(self, now: float) -> list[int]:
+        if now + _EPS_S < self._soonest:
+            return []
         out = []
+        soonest = math.inf
         for msg_id, s in self.interval.items():
             if s <= 0:
                 continue
             nxt = self._next.get(msg_id)
             if nxt is None or now + _EPS_S >= nxt:
                 # from the due time, not from now: a 10 Hz stream stays 10 Hz on a 100 Hz loop
-                self._next[msg_id] = now + s if nxt is None or now - nxt > s else nxt + s
+                nxt = self._next[msg_id] = now + s if nxt is None or now - nxt > s else nxt + s
                 out.append(msg_id)
+            soonest = min(soonest, nxt)
+        self._soonest = soonest
         return out

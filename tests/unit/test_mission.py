@@ -2,6 +2,7 @@
 message intervals and the datum: pure pieces, driven message by message with explicit time."""
 
 import math
+import random
 from typing import Any
 
 import pytest
@@ -164,3 +165,35 @@ def test_message_intervals() -> None:
     assert s.set_interval(3, 200_000) and 3 in s.due(6.0)
     assert not s.set_interval(99, 1000) and not s.set_interval(1, math.nan)
     assert s.set_interval(1, 1) and s.interval_us(1) == 10_000  # capped at the loop's rate
+
+
+def _plain_due(interval: dict[int, float], nxt: dict[int, float], now: float) -> list[int]:
+    """The schedule without the earliest-due shortcut: every stream looked at on every ask."""
+    out = []
+    for msg_id, s in interval.items():
+        if s <= 0:
+            continue
+        n = nxt.get(msg_id)
+        if n is None or now + 1e-6 >= n:
+            nxt[msg_id] = now + s if n is None or now - n > s else n + s
+            out.append(msg_id)
+    return out
+
+
+def test_message_intervals_shortcut_answers_as_every_stream_looked_at() -> None:
+    """``due`` answers most ticks from the earliest next due time alone: over random rate
+    changes (SET_MESSAGE_INTERVAL mid-run, stops, defaults), late ticks and jumps in time it
+    says what looking at every stream says, tick for tick."""
+    rng = random.Random(7)
+    defaults = {1: 0.1, 2: 1.0, 3: 0.0, 4: 0.5, 5: 10.0}
+    s = Streams(defaults)
+    interval, nxt = dict(defaults), {}
+    t = 0.0
+    for _ in range(20_000):
+        t += rng.choice((0.01, 0.01, 0.01, 0.02, 0.013, 0.3, 2.5))
+        if rng.random() < 0.01:
+            msg_id, us = rng.choice(list(defaults)), rng.choice((0, -1, 10_000, 50_000, 250_000, 2_000_000))
+            assert s.set_interval(msg_id, us)
+            interval[msg_id] = defaults[msg_id] if us == 0 else 0.0 if us < 0 else max(0.01, us * 1e-6)
+            nxt.pop(msg_id, None)
+        assert s.due(t) == _plain_due(interval, nxt, t), t
