@@ -44,15 +44,17 @@ def pose_from_odometry(m: Any) -> Pose:
     return Pose(m.y, m.x, wrap_angle(math.pi / 2 - yaw_ned))
 
 
+_UNKNOWN = 65535  # OBSTACLE_DISTANCE: no reading in this sector
+_KNOWN = _UNKNOWN.__ne__
+
+
 def scan_from_obstacle_distance(m: Any) -> RangeScan:
     inc_deg = m.increment_f if math.isfinite(m.increment_f) and m.increment_f > 0 else float(m.increment)
-    used = [d for d in m.distances if d != 65535]
-    n = len(used)
-    ranges = []
-    # FRD sector j at angle_offset + j*inc clockwise; FLU sector k at -(angle_offset + k*inc)
-    for k in range(n):
-        d = used[(-k) % n]
-        ranges.append(math.inf if d > m.max_distance else d / 100.0)
+    used = list(filter(_KNOWN, m.distances))
+    # FRD sector j at angle_offset + j*inc clockwise; FLU sector k at -(angle_offset + k*inc),
+    # so FLU sector k is FRD sector -k mod n: the first, then the rest reversed.
+    far = m.max_distance
+    ranges = [math.inf if d > far else d / 100.0 for d in used[:1] + used[:0:-1]]
     return RangeScan(ranges, -math.radians(m.angle_offset), math.radians(inc_deg), m.max_distance / 100.0)
 
 
@@ -60,17 +62,31 @@ _CRC = struct.Struct("<H")
 
 
 class _Fields:
-    """A message's fields by name (what _handle reads), without pymavlink's message object."""
+    """A message's fields by name (what _handle reads), without pymavlink's message object. A
+    field is cut from the unpacked tuple when it is read: _handle reads 5 of ODOMETRY's 20 and
+    setting them all cost more interpreter steps than the rest of the datagram's handling."""
 
-    def __init__(self, names: tuple[str, ...], counts: tuple[int, ...], flat: tuple[Any, ...]) -> None:
-        i = 0
-        for name, count in zip(names, counts):
-            setattr(self, name, list(flat[i : i + count]) if count else flat[i])
-            i += count or 1
+    __slots__ = ("_at", "_flat")
+
+    def __init__(self, at: dict[str, tuple[int, int]], flat: tuple[Any, ...]) -> None:
+        self._at = at
+        self._flat = flat
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            i, count = self._at[name]
+        except KeyError:
+            raise AttributeError(name) from None
+        return list(self._flat[i : i + count]) if count else self._flat[i]
 
 
-def _layout(cls: Any) -> tuple[Any, tuple[str, ...], tuple[int, ...]]:
-    return cls, tuple(cls.ordered_fieldnames), tuple(cls.array_lengths)
+def _layout(cls: Any) -> tuple[Any, dict[str, tuple[int, int]]]:
+    """The message class, and each field's (offset in the unpacked tuple, array length or 0)."""
+    at, i = {}, 0
+    for name, count in zip(cls.ordered_fieldnames, cls.array_lengths):
+        at[name] = (i, count)
+        i += count or 1
+    return cls, at
 
 
 _FAST = {c.id: _layout(c) for c in (mavlink.MAVLink_odometry_message, mavlink.MAVLink_obstacle_distance_message)}
@@ -90,7 +106,7 @@ def _one_unsigned_frame(data: bytes) -> tuple[int, _Fields] | None:
     fast = _FAST.get(msg_id)
     if fast is None:
         return None
-    cls, names, counts = fast
+    cls, at = fast
     crc = mavlink.x25crc(data[1 : n - 2])
     crc.accumulate(bytes((cls.crc_extra,)))
     if crc.crc != _CRC.unpack_from(data, n - 2)[0]:
@@ -100,7 +116,7 @@ def _one_unsigned_frame(data: bytes) -> tuple[int, _Fields] | None:
     if len(payload) > size:
         return None
     flat = cls.unpacker.unpack(payload + bytes(size - len(payload)))  # MAVLink 2 trims trailing zeros
-    return msg_id, _Fields(names, counts, flat)
+    return msg_id, _Fields(at, flat)
 
 
 class SensorLink:
@@ -150,12 +166,14 @@ class SensorLink:
 
     def _handle(self, msg_id: int, m: Any) -> None:
         if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
-            valid = m.quality != -1 and all(math.isfinite(v) for v in (m.x, m.y, *m.q))
-            valid = valid and abs(m.x) <= MAX_POSITION_M and abs(m.y) <= MAX_POSITION_M
+            x, y = m.x, m.y
+            valid = m.quality != -1 and all(map(math.isfinite, (x, y, *m.q)))
+            valid = valid and abs(x) <= MAX_POSITION_M and abs(y) <= MAX_POSITION_M
             self.pose = PoseFix(m.time_usec / 1e6, pose_from_odometry(m) if valid else None)
         elif msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE:
             # a scan whose orientation is not a number cannot place any reading: no scan
-            known = any(d != 65535 for d in m.distances) and math.isfinite(m.angle_offset)
+            d = m.distances
+            known = d.count(_UNKNOWN) < len(d) and math.isfinite(m.angle_offset)
             self.scan = Scan(m.time_usec / 1e6, scan_from_obstacle_distance(m) if known else None)
         else:
             return
