@@ -491,17 +491,19 @@ def run_firmware(cfg: FirmwareConfig) -> int:
     signal.signal(signal.SIGINT, lambda *_: fw.stop())
     try:
         fw.start()
+        # Everything allocated so far (modules, numpy, zenoh, canopen) lives for the whole run:
+        # freeze it out of the collector, so a full collection in the loop has little to scan
+        # and cannot stall a tick for milliseconds. Before the priority below: this collection
+        # takes about 30 ms, and at FIFO priority it held the CPU from the firmwares already
+        # ticking at the same priority (their first ticks started 20-25 ms late).
+        gc.collect()
+        gc.freeze()
         # Real-time from the first tick, not before (lockstep too: there wake-up latency sets the
         # speed). Start-up (imports, TLS handshakes, SDO configuration) is no deadline's work: at
         # FIFO priority, 16 firmwares starting at once on two cores starved robot_sim (then below
         # them) until the drives' SDO answers timed out.
         if set_all_threads_realtime(cfg.loop.rt_priority):
             lock_memory()  # a real-time loop must not wait on the disk for a reclaimed code page
-        # Everything allocated so far (modules, numpy, zenoh, canopen) lives for the whole run:
-        # freeze it out of the collector, so a full collection in the loop has little to scan
-        # and cannot stall a tick for milliseconds.
-        gc.collect()
-        gc.freeze()
         print(json.dumps({"robot": cfg.robot.id, "ready": True}), flush=True)
         fw.run()
     except BaseException:

@@ -88,3 +88,39 @@ def test_a_drive_that_does_not_answer_over_sdo_is_named() -> None:
     )
     with pytest.raises(DriveError, match=r"^right drive \(node 2\) over SDO: No SDO response received$"):
         process.Firmware.start(fw)  # type: ignore[arg-type]
+
+
+def test_the_start_up_collection_runs_before_the_loop_is_real_time(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The full collection after start-up (about 30 ms) must not run at the loop's FIFO
+    priority: there it held the CPU from the firmwares already ticking at that priority, whose
+    first ticks then started 20-35 ms late. It runs first; the priority comes just before the
+    first tick."""
+    order: list[str] = []
+
+    class _Runs:
+        def __init__(self, cfg: Any) -> None:
+            self.stats = SimpleNamespace(fault=None)
+
+        def stop(self) -> None:
+            pass
+
+        def start(self) -> None:
+            order.append("start")
+
+        def run(self) -> None:
+            order.append("loop")
+
+        def close(self) -> None:
+            order.append("close")
+
+    monkeypatch.setattr(process, "Firmware", _Runs)
+    monkeypatch.setattr(process.gc, "collect", lambda *a: order.append("collect") or 0)
+    monkeypatch.setattr(process.gc, "freeze", lambda: order.append("freeze"))
+    monkeypatch.setattr(process, "set_all_threads_realtime", lambda prio: order.append(f"real-time {prio}") or True)
+    monkeypatch.setattr(process, "lock_memory", lambda: order.append("lock") or True)
+    cfg = SimpleNamespace(loop=SimpleNamespace(rt_priority=20), robot=SimpleNamespace(id=3))
+    assert process.run_firmware(cfg) == 0  # type: ignore[arg-type]
+    assert order == ["start", "collect", "freeze", "real-time 20", "lock", "loop", "close"]
+    assert '"ready": true' in capsys.readouterr().out
