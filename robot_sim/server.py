@@ -407,6 +407,11 @@ class SimServer:
                     return
 
     def close(self, truth_path: Path | None) -> None:
+        # The world has ended, but realtime firmwares tick on until the bench stops them (after
+        # "done", below). What this thread writes now is no deadline's work, and at its FIFO
+        # priority, above theirs, it held a CPU from them: a 7-11 ms stall of every firmware at
+        # the world's end. The bus reader thread, which answers their SYNCs, keeps its priority.
+        leave_real_time()
         if self.journal is not None:
             self.journal.close()
             if truth_path is not None:
@@ -424,6 +429,13 @@ class SimServer:
             bus.network.disconnect()
         for link in self.hil.values():
             link.close()
+
+
+def leave_real_time() -> None:
+    """The calling thread to the normal policy (Linux: pid 0 is the calling thread, not the
+    process); lowering one's own priority needs no privilege."""
+    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: Path) -> int:

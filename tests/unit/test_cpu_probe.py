@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -72,3 +73,61 @@ def _alive(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="the probes run at SCHED_FIFO (root, as in CI)")
+def test_a_stopped_probe_ends_as_a_normal_process(tmp_path: Path) -> None:
+    """A probe runs above the whole fleet, pinned to its CPU; what it does once told to stop
+    (closing its ring, the interpreter's teardown) must not: at its priority that held every CPU
+    at once from the firmwares still ticking after the world's end."""
+    code = (
+        "import os, sys\nimport robot_sim.cpu_probe as p\n"
+        f"rc = p.main(['--cpu', '0', '--ring', {str(tmp_path / 'cpu0.held')!r}])\n"
+        "print('policy', os.sched_getscheduler(0), 'fifo', os.SCHED_FIFO, flush=True)\nsys.exit(rc)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    try:
+        assert json.loads(proc.stdout.readline()) == {"ready": True}
+        assert os.sched_getscheduler(proc.pid) == os.SCHED_FIFO  # above the fleet while it probes
+        proc.terminate()
+        out, _ = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    _, policy, _, fifo = out.split()
+    assert proc.returncode == 0 and int(policy) == os.SCHED_OTHER != int(fifo)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root (as in CI)")
+def test_robot_sim_writes_its_truth_below_the_fleet_while_its_bus_reader_keeps_its_priority() -> None:
+    """After the world's end robot_sim's main thread writes truth.npz (17 ms for a 130 s square,
+    0.3 s for an hour) while the firmwares still tick: it drops to the normal policy for that.
+    Its bus reader thread, made before at the same FIFO priority, still answers their SYNCs at it."""
+    from robot_sim.server import leave_real_time
+
+    seen: dict[str, int] = {}
+
+    def main_thread() -> None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(25))
+        reader_ready, lowered = threading.Event(), threading.Event()
+
+        def reader() -> None:  # created at FIFO 25, as the bus reader is at the world's end
+            reader_ready.set()
+            lowered.wait(5.0)
+            seen["reader"] = os.sched_getscheduler(0)
+
+        t = threading.Thread(target=reader)
+        t.start()
+        reader_ready.wait(5.0)
+        leave_real_time()
+        seen["main"] = os.sched_getscheduler(0)
+        lowered.set()
+        t.join(5.0)
+
+    m = threading.Thread(target=main_thread)  # not pytest's own thread: that one stays as it is
+    m.start()
+    m.join(10.0)
+    assert seen == {"main": os.SCHED_OTHER, "reader": os.SCHED_FIFO}
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's thread was never touched
