@@ -188,8 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     print('{"ready": true}', flush=True)
     probe(ring, stop)
     # Closing and the interpreter's teardown (several ms) at FIFO 90, pinned to its CPU, held
-    # both CPUs at once from the firmwares still ticking after the world's end: every robot
-    # stalled 5-14 ms there. Done as a normal process, nothing of the fleet waits for it.
+    # both CPUs at once from the firmwares still ticking after the world's end: nearly every
+    # robot stalled 5-18 ms there. Done as a normal process, nothing of the fleet waits for it.
     os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     ring.close()
     return 0

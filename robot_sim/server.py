@@ -408,9 +408,10 @@ class SimServer:
 
     def close(self, truth_path: Path | None) -> None:
         # The world has ended, but realtime firmwares tick on until the bench stops them (after
-        # "done", below). What this thread writes now is no deadline's work, and at its FIFO
-        # priority, above theirs, it held a CPU from them: a 7-11 ms stall of every firmware at
-        # the world's end. The bus reader thread, which answers their SYNCs, keeps its priority.
+        # "done", below). What this thread writes now is no deadline's work (truth.npz: 17 ms for
+        # a 130 s square, 0.3 s for an hour), and at its FIFO priority, above theirs, it would
+        # hold a CPU from them that long. The bus reader thread, which answers their SYNCs and
+        # sends the heartbeats until "end", was made at this priority and keeps it.
         leave_real_time()
         if self.journal is not None:
             self.journal.close()

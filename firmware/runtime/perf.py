@@ -48,7 +48,7 @@ class Perf:
         self._h = HdrHistogram(1, _HIGHEST_US, _DIGITS)
         self.reset()
         # The quantiles' table of highest values is built once per process, in the package's own
-        # Python (about 10 ms): here, at start-up, not in the loop's first checkpoint.
+        # Python (about 7 ms here): at start-up, not in the loop's first checkpoint.
         _highest_values(self._h.lowest_trackable_value, self._h.highest_trackable_value, self._h.significant_figures)
 
     def reset(self) -> None:

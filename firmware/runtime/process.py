@@ -495,7 +495,7 @@ def run_firmware(cfg: FirmwareConfig) -> int:
         # freeze it out of the collector, so a full collection in the loop has little to scan
         # and cannot stall a tick for milliseconds. Before the priority below: this collection
         # takes about 30 ms, and at FIFO priority it held the CPU from the firmwares already
-        # ticking at the same priority (their first ticks started 20-25 ms late).
+        # ticking at the same priority (their first ticks started 8-35 ms late).
         gc.collect()
         gc.freeze()
         # Real-time from the first tick, not before (lockstep too: there wake-up latency sets the
