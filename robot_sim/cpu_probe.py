@@ -29,6 +29,8 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
+from robot_sim.memory_lock import leave_real_time
+
 PERIOD_S = 0.005
 HELD_S = 0.02  # a wake-up this late: the CPU was held (a loop's stall threshold is 5 ms; this is well above jitter)
 PRIORITY = 90  # above every process of the fleet (robot_sim 25, the bench's planned acts 40)
@@ -190,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     # Closing and the interpreter's teardown (several ms) at FIFO 90, pinned to its CPU, held
     # both CPUs at once from the firmwares still ticking after the world's end: nearly every
     # robot stalled 5-18 ms there. Done as a normal process, nothing of the fleet waits for it.
-    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    leave_real_time()
     ring.close()
     return 0
 

@@ -45,7 +45,7 @@ from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.journal import Journal
 from robot_sim.loop_health import PHASES, LoopHealth
-from robot_sim.memory_lock import lock_memory_if_realtime
+from robot_sim.memory_lock import leave_real_time, lock_memory_if_realtime
 from robot_sim.watchdog_judge import WatchdogJudge
 from robot_sim.world import World
 
@@ -430,13 +430,6 @@ class SimServer:
             bus.network.disconnect()
         for link in self.hil.values():
             link.close()
-
-
-def leave_real_time() -> None:
-    """The calling thread to the normal policy (Linux: pid 0 is the calling thread, not the
-    process); lowering one's own priority needs no privilege."""
-    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def serve(world: World, wiring: list[RobotWiring], opt: SimOptions, truth_path: Path) -> int:

@@ -105,7 +105,7 @@ def test_robot_sim_writes_its_truth_below_the_fleet_while_its_bus_reader_keeps_i
     """After the world's end robot_sim's main thread writes truth.npz (17 ms for a 130 s square,
     0.3 s for an hour) while the firmwares still tick: it drops to the normal policy for that.
     Its bus reader thread, made before at the same FIFO priority, still answers their SYNCs at it."""
-    from robot_sim.server import leave_real_time
+    from robot_sim.memory_lock import leave_real_time
 
     seen: dict[str, int] = {}
 
