@@ -95,7 +95,7 @@ def test_the_start_up_collection_runs_before_the_loop_is_real_time(
 ) -> None:
     """The full collection after start-up (about 30 ms) must not run at the loop's FIFO
     priority: there it held the CPU from the firmwares already ticking at that priority, whose
-    first ticks then started 20-35 ms late. It runs first; the priority comes just before the
+    first ticks then started 8-35 ms late. It runs first; the priority comes just before the
     first tick."""
     order: list[str] = []
 
