@@ -3,8 +3,9 @@ CAN bus, and a MAVLink HIL link per robot for its range sensor and pose fix.
 
 Clock modes:
 - realtime: the world steps on the wall clock at dt, in one thread that also serves the buses:
-  at each world tick it reads everything queued on them since the last (RPDOs, then the SYNCs
-  after them, each answered with the drives' TPDOs; NMT, SDO), sends the heartbeats that are due
+  at each world tick it reads everything queued on them since the last (each firmware's SYNC,
+  sent at the start of its tick, answered with the drives' TPDOs, and the RPDOs after it; NMT,
+  SDO), sends the heartbeats that are due
   on the wall clock, and lets each drive judge its RPDO watchdog by the frames' arrival times — a
   gap robot_sim caused by not reading (a stall of its own) faults nothing. Before "go" and after
   the world's end, a reader thread (robot_sim.bus_reader) serves the buses instead.
@@ -349,9 +350,10 @@ class SimServer:
 
     def _serve_buses(self, now: float) -> float:
         """Everything queued on the robots' buses since the last world tick, in each bus's order:
-        RPDOs, and the SYNCs after them, each answered here with both drives' TPDOs (NMT, SDO
-        too); then the heartbeats that are due. Returns the wall-clock time by which every frame
-        counted had arrived (what the watchdogs are judged at), on the monotonic clock.
+        SYNCs (a firmware sends its own at the start of its tick), each answered here with both
+        drives' TPDOs, and the RPDOs after them (NMT, SDO too); then the heartbeats that are due.
+        Returns the wall-clock time by which every frame counted had arrived (what the watchdogs
+        are judged at), on the monotonic clock.
 
         A SYNC is answered at the world's next tick, not the instant it arrives: the TPDOs carry
         the same values either way (motor and encoder change only when the world steps, after

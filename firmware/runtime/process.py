@@ -152,7 +152,7 @@ class Firmware:
         self._last_status = 0.0
         self._next_checkpoint: float | None = None  # set by the first tick (_status)
         self.pump: BusPump | None = None
-        self._synced = False  # the coming tick's SYNC has been sent already
+        self._synced = False  # a SYNC is out whose answer the coming tick reads
         self._stalls_json: tuple[int, str] = (-1, "[]")  # (stalls_total it was made at, the JSON)
         self._writer: StatsWriter | None = None
         self.links = links if links is not None else open_links(cfg, robot, self.tick.ctrl.drives_route)
@@ -198,13 +198,27 @@ class Firmware:
             os.kill(os.getpid(), signal.SIGKILL)
         ph = self.phases
         ph.start(time.perf_counter())
-        # This tick's SYNC normally went out at the end of the last one, right after its RPDOs
-        # (_actuate): the drives' answers are then in by the time this tick starts, and reading
-        # them costs no second wake-up. Lockstep is unchanged by it: robot_sim answers the k-th
-        # SYNC only once the world is at tick k, whenever the SYNC came.
-        if not self._synced:
-            self._sync()
-        self._synced = False
+        wheels: tuple[int, int] | None = None
+        if self.lockstep:
+            # This tick's SYNC went out at the end of the last one, right after its RPDOs
+            # (_actuate): robot_sim answers the k-th SYNC once the world is at tick k, and this
+            # tick waits for that answer below.
+            if not self._synced:
+                self._sync()
+            self._synced = False
+        else:
+            # Realtime: the answer to the SYNC sent at the last tick's start, as it stands, then
+            # the next SYNC at once. robot_sim answers SYNCs at its own world tick, between two of
+            # ours (hil.scenario.build.phase_of). Sent at the end of the tick after a wait for its
+            # answer, a SYNC that once missed the world's tick (the first tick's, a stall's) made the
+            # next tick wait for the world's next one, which put that tick's SYNC after it too:
+            # robots stayed locked 2-5 ms a tick in that wait for the rest of a run (three runs in
+            # four of 40-60 s, 24 December). From the tick's start, no wait can move the SYNC.
+            wheels = self._feedback()
+            ph.mark("can_feedback", time.perf_counter())
+            if k + 1 < self.cfg.loop.ticks:
+                self._sync()
+                self._synced = True
         ph.mark("sync", time.perf_counter())
         if self.lockstep:
             self.link.now_s = t  # the plausibility check's clock: the fleet's control time
@@ -223,9 +237,10 @@ class Firmware:
         heard = self._heard(k, t, pose_fix)
         ground = self._ground_commands()
         ph.mark("neighbours", time.perf_counter())
-        wheels = self._feedback()
+        if wheels is None:
+            wheels = self._feedback()
+            ph.mark("can_feedback", time.perf_counter())
         c0 = time.perf_counter()
-        ph.mark("can_feedback", c0)
         self._check_drives(t, k)
         inputs = TickInputs(
             k=k,
@@ -250,7 +265,7 @@ class Firmware:
         self.safety.note(t, dt, out.command is not None and out.command.guarded)
         ph.mark("law", time.perf_counter())
         self._actuate(out)
-        if k + 1 < self.cfg.loop.ticks:
+        if self.lockstep and k + 1 < self.cfg.loop.ticks:
             self._sync()  # the next tick's SYNC (see the top of run_tick)
             self._synced = True
         ph.mark("outputs", time.perf_counter())
@@ -271,10 +286,22 @@ class Firmware:
         self.network.sync.transmit()
 
     def _feedback(self) -> tuple[int, int]:
-        """This SYNC's TPDOs from both drives: (left, right) velocity actual."""
-        wait = self.cfg.loop.lockstep_timeout_s if self.lockstep else 0.5 * self.cfg.loop.dt_s
+        """The last SYNC's TPDOs from both drives: (left, right) velocity actual. Lockstep waits
+        for them; realtime takes what has arrived (a drive's answer not in yet leaves its last
+        values, and the tick is counted in ``tpdo_timeouts``)."""
+        if self.lockstep:
+            wait = self.cfg.loop.lockstep_timeout_s
+        elif not self._synced:
+            return self._wheels()  # the first tick: no SYNC was sent yet
+        else:
+            wait = 0.0
+            if self.pump is not None:
+                self.pump.drain()
         if not (self.left.wait_feedback(wait) and self.right.wait_feedback(wait)):
             self.stats.tpdo_timeouts += 1
+        return self._wheels()
+
+    def _wheels(self) -> tuple[int, int]:
         return self.left.feedback.velocity_counts_per_s, self.right.feedback.velocity_counts_per_s
 
     def fleet_tick(self, k: int) -> bool:

@@ -23,9 +23,8 @@ def test_a_tick_reads_every_link_and_writes_both_drives_and_the_fleet() -> None:
     links.sensors.pose = PoseFix(0.0, Pose(4.0, 0.0, math.pi / 2))
     links.neighbours.states = [leader_state(0, 0.0)]
     fw.run_tick(1, 0.01, 0.01)
-    # One SYNC per tick, sent at the end of the tick before it (right after its RPDOs): the first
-    # tick sends its own first, then the next tick's.
-    assert syncs == [1, 1]
+    # One SYNC per tick (realtime: at its start, for the next tick to read the answer)
+    assert syncs == [1]
     (state,) = links.neighbours.published
     assert state.robot_id == 1 and state.seq == 1 and state.pose == Pose(4.0, 0.0, math.pi / 2)
     n_l, n_r = links.left.commands[-1], links.right.commands[-1]
@@ -61,11 +60,13 @@ def test_a_silent_drive_and_a_missing_tpdo_are_seen() -> None:
     fw, links, _ = follower_firmware("realtime")
     links.left.answers = False
     fw.run_tick(0, 0.0, 0.01)
+    assert fw.stats.tpdo_timeouts == 0  # the first tick: no SYNC out yet whose answer could be missing
+    fw.run_tick(1, 0.01, 0.01)
     assert fw.stats.tpdo_timeouts == 1 and fw.stats.fault is None
     links.left.heartbeat_age_s = 0.5
-    fw.run_tick(1, 0.01, 0.01)
+    fw.run_tick(2, 0.02, 0.01)
     assert fw.stats.fault is None and fw.holds.holding is not None  # realtime: held first (below)
-    fw.run_tick(101, 0.01 + HOLD_S, 0.01)
+    fw.run_tick(102, 0.02 + HOLD_S, 0.01)
     assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent")
     links.right.feedback.statusword = 0x0218  # and a drive in FAULT would have been caught too
     assert not links.right.operation_enabled
@@ -208,11 +209,11 @@ def test_the_fleet_hears_a_state_at_the_scan_rate_and_at_the_last_tick() -> None
     assert fw.fleet_tick(ticks - 1)
 
 
-def test_the_next_ticks_sync_follows_this_ticks_rpdos_and_the_last_tick_sends_none() -> None:
-    """SYNC at the end of the tick before (docs/architecture.md §10.2): in each tick the drives'
-    RPDOs first, then the next tick's SYNC; the run's last tick sends no SYNC for a tick that
-    will not come."""
-    fw, links, syncs = follower_firmware("realtime")
+def test_lockstep_sends_the_next_ticks_sync_after_this_ticks_rpdos_and_the_last_tick_sends_none() -> None:
+    """Lockstep's SYNC at the end of the tick before (docs/architecture.md §10.2): in each tick
+    the drives' RPDOs first, then the next tick's SYNC; the run's last tick sends no SYNC for a
+    tick that will not come."""
+    fw, links, syncs = follower_firmware("lockstep")
     order: list[str] = []
     links.network.sync.transmit = lambda: order.append("SYNC")  # type: ignore[attr-defined]
     links.left.command = lambda n: order.append("RPDO left")  # type: ignore[method-assign]
@@ -230,6 +231,63 @@ def test_the_next_ticks_sync_follows_this_ticks_rpdos_and_the_last_tick_sends_no
     assert order == ["RPDO left", "RPDO right"]
 
 
+def test_realtime_sends_the_next_ticks_sync_at_the_start_of_the_tick_and_the_last_tick_sends_none() -> None:
+    fw, links, syncs = follower_firmware("realtime")
+    order: list[str] = []
+    links.network.sync.transmit = lambda: order.append("SYNC")  # type: ignore[attr-defined]
+    links.left.command = lambda n: order.append("RPDO left")  # type: ignore[method-assign]
+    links.right.command = lambda n: order.append("RPDO right")  # type: ignore[method-assign]
+    links.left.wait_feedback = lambda timeout_s: order.append(f"TPDO left {timeout_s}") or True  # type: ignore[method-assign]
+    links.sensors.pose = PoseFix(0.0, Pose(4.0, 0.0, math.pi / 2))
+    links.neighbours.states = [leader_state(0, 0.0)]
+    fw.run_tick(0, 0.0, 0.01)
+    assert order == ["SYNC", "RPDO left", "RPDO right"]  # nothing to read yet
+    for k in (1, 2, fw.cfg.loop.ticks - 1):
+        order.clear()
+        fw.run_tick(k, k * 0.01, 0.01)
+        # the last SYNC's answer as it stands (never waited for), then the next SYNC
+        assert order == ["TPDO left 0.0", *(["SYNC"] if k < fw.cfg.loop.ticks - 1 else []), "RPDO left", "RPDO right"]
+
+
+class _WorldAnswers:
+    """robot_sim in realtime, on a fake clock: the drives answer a SYNC at the world's first tick
+    (k * dt) at or after it came; the firmware's tick computes for 1 ms before its RPDOs."""
+
+    def __init__(self, links: Links, dt: float) -> None:
+        self.now, self.dt, self.sync_at, self.waited = 0.0, dt, -1.0, 0.0
+        links.network.sync.transmit = lambda: setattr(self, "sync_at", self.now)  # type: ignore[attr-defined]
+        for drive in (links.left, links.right):
+            drive.wait_feedback = self.wait  # type: ignore[method-assign]
+        links.left.command = lambda n: setattr(self, "now", self.now + 1e-3)  # type: ignore[method-assign]
+
+    def wait(self, timeout_s: float) -> bool:
+        answered = math.ceil(round(self.sync_at / self.dt, 9)) * self.dt
+        if answered <= self.now:
+            return True
+        waited = min(timeout_s, answered - self.now)
+        self.now += waited
+        self.waited += waited
+        return answered <= self.now
+
+
+def test_one_late_tick_does_not_lock_the_loop_into_waiting_for_the_worlds_next_tick() -> None:
+    """The world answers SYNCs at its own tick, between two of a robot's (hil.scenario.build.phase_of).
+    With the SYNC sent at the end of a tick that first waited for the drives, a tick whose SYNC
+    missed the world's tick (here the first one, which sent its own SYNC and waited, and one that
+    starts 6 ms late) made the next tick wait ~4.5 ms for the world's next tick, which put its SYNC
+    after that one too, for the rest of the run (seen in three 40-60 s squares in four, 24 December)."""
+    fw, links, _ = follower_firmware("realtime")
+    links.sensors.pose = PoseFix(0.0, Pose(4.0, 0.0, math.pi / 2))
+    links.neighbours.states = [leader_state(0, 0.0)]
+    dt, phase = 0.01, 0.0055  # robot 2 of 4's slot
+    world = _WorldAnswers(links, dt)
+    for k in range(40):
+        world.now = max(world.now, k * dt + phase + (0.006 if k == 10 else 0.0))
+        fw.run_tick(k, world.now, dt)
+    assert world.waited == 0.0  # realtime never waits for the drives: the SYNC's timing cannot drift
+    assert fw.stats.tpdo_timeouts == 1  # the tick after the late one steered on the feedback before
+
+
 def test_deadlines_sit_on_the_machines_grid_at_the_robots_phase() -> None:
     from firmware.runtime.clocks import first_deadline
     from hil.scenario import build
@@ -244,7 +302,7 @@ def test_deadlines_sit_on_the_machines_grid_at_the_robots_phase() -> None:
 
 def test_a_realtime_fault_is_stamped_when_it_latched_not_when_its_tick_began(monkeypatch: pytest.MonkeyPatch) -> None:
     """A 16-robot firmware was held 1.13 s inside a tick and read its drive's EMCY after it; the
-    fault was stamped with the tick's start, before the EMCY came. Held here inside the wait for
+    fault was stamped with the tick's start, before the EMCY came. Held here inside the read of
     the drives' answers, on a fake clock."""
     import time
 
@@ -252,6 +310,7 @@ def test_a_realtime_fault_is_stamped_when_it_latched_not_when_its_tick_began(mon
     monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
     fw, links, _ = follower_firmware("realtime")
     links.neighbours.states = [leader_state(0, 0.0)]
+    fw.run_tick(0, 4999.99, 0.01)  # its SYNC is the one tick 1 reads the answer of
 
     def held(timeout_s: float) -> bool:
         clock[0] += 1.13  # the loop held, and the EMCY came meanwhile
