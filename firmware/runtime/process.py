@@ -214,10 +214,10 @@ class Firmware:
             # next tick wait for the world's next one, which put that tick's SYNC after it too:
             # robots stayed locked 2-5 ms a tick in that wait for the rest of a run (three runs in
             # four of 40-60 s, 24 December). From the tick's start, no wait can move the SYNC.
-            wheels = self._feedback()
+            wheels = self._feedback()  # it hands canopen what is queued: the SYNC needs no drain of its own
             ph.mark("can_feedback", time.perf_counter())
             if k + 1 < self.cfg.loop.ticks:
-                self._sync()
+                self._send_sync()
                 self._synced = True
         ph.mark("sync", time.perf_counter())
         if self.lockstep:
@@ -277,10 +277,13 @@ class Firmware:
         self._status(k)
 
     def _sync(self) -> None:
-        """The frames queued so far (heartbeats, EMCYs, late ones) to canopen, then SYNC: from
-        here both drives' TPDOs are this SYNC's answer."""
+        """The frames queued so far (heartbeats, EMCYs, late ones) to canopen, then SYNC."""
         if self.pump is not None:
             self.pump.drain()
+        self._send_sync()
+
+    def _send_sync(self) -> None:
+        """SYNC: from here both drives' TPDOs are this SYNC's answer."""
         for d in (self.left, self.right):
             d.expect_feedback()
         self.network.sync.transmit()
@@ -291,12 +294,12 @@ class Firmware:
         values, and the tick is counted in ``tpdo_timeouts``)."""
         if self.lockstep:
             wait = self.cfg.loop.lockstep_timeout_s
-        elif not self._synced:
-            return self._wheels()  # the first tick: no SYNC was sent yet
         else:
-            wait = 0.0
             if self.pump is not None:
-                self.pump.drain()
+                self.pump.drain()  # the frames queued so far (heartbeats, EMCYs, the answers) to canopen
+            if not self._synced:
+                return self._wheels()  # the first tick: no SYNC was sent yet
+            wait = 0.0
         if not (self.left.wait_feedback(wait) and self.right.wait_feedback(wait)):
             self.stats.tpdo_timeouts += 1
         return self._wheels()
