@@ -127,7 +127,15 @@ class Feedback:
     position_counts: int = 0
     velocity_counts_per_s: int = 0
     stamp_s: float = 0.0  # monotonic time of the last TPDO1
-    tpdo_count: int = 0
+    tpdo_count: int = 0  # cyclic TPDOs received: one answers each SYNC
+    syncs: int = 0  # SYNCs sent whose answer is expected (expect_feedback)
+
+    def answers_lost(self, settled: bool) -> int:
+        """SYNCs whose answer never came. ``settled``: the latest SYNC's answer had its time to come
+        (the bus read after the loop's end), and the count is exact; otherwise that answer may
+        still be on its way and is not counted. An answer that missed its tick and came later
+        (robot_sim answering late) is never counted here, only in the loop's ``tpdo_timeouts``."""
+        return max(0, self.syncs - (0 if settled else 1) - self.tpdo_count)
 
 
 class DriveMaster:
@@ -249,6 +257,7 @@ class DriveMaster:
 
     def expect_feedback(self) -> None:
         """Call right before SYNC: ``wait_feedback`` then waits for this SYNC's answer."""
+        self.feedback.syncs += 1
         self._fresh.clear()
 
     def wait_feedback(self, timeout_s: float) -> bool:

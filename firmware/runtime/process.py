@@ -470,10 +470,13 @@ class Firmware:
         head, sep, tail = text.partition('},"zenoh":')
         return f'{head},"stalls":{self._stalls_json[1]}{sep}{tail}' if sep else text
 
-    def _stats_doc(self) -> dict[str, object]:
+    def _stats_doc(self, final: bool = False) -> dict[str, object]:
+        """``final``: after the loop, the drives' last answers given their time (close)."""
         loop = self.stats.summary()
         loop["phases"] = self.phases.summary()
         loop["can_frames_read"] = 0 if self.pump is None else self.pump.frames
+        # of tpdo_timeouts' missing answers, those that never came (the rest came late, to a later tick)
+        loop["tpdo_lost"] = {name: d.feedback.answers_lost(final) for name, d in (("left", self.left), ("right", self.right))}
         # tlog bytes the writer thread dropped rather than make the loop wait on the disk
         loop["tlog_dropped_bytes"] = 0 if self._writer is None else self._writer.dropped_bytes
         loop["stats_write_lag_max_ms"] = 0.0 if self._writer is None else round(self._writer.lag_max_s * 1e3, 3)
@@ -507,7 +510,10 @@ class Firmware:
         for d in (self.left, self.right):
             d.stop()  # wheels to zero first: statistics can wait
         if self.cfg.stats is not None:
-            final = json.dumps(self._stats_doc(), indent=1)
+            if self.pump is not None:
+                for d in (self.left, self.right):
+                    d.wait_feedback(2 * self.cfg.loop.dt_s)  # the last SYNC's answer, for an exact tpdo_lost
+            final = json.dumps(self._stats_doc(final=True), indent=1)
             if self._writer is not None:
                 self._writer.close(final)
             else:

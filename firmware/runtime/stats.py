@@ -9,7 +9,9 @@ checkpoint serialises, is the same after a minute and after a week.
 
 from __future__ import annotations
 
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -185,22 +187,39 @@ class LoopStats:
         }
 
 
+# Every CPU_EVERY-th tick the phases are also timed on the loop thread's CPU clock: a
+# thread_time() costs ~2 us here (a system call, where perf_counter is 0.1 us), 16 us a tick for
+# every phase. 7 is prime to the scan's and the fleet states' every-10th ticks, so the sampled
+# ticks cover each of their residues alike over a run.
+CPU_EVERY = 7
+
+
 class PhaseTimer:
     """Marks the phases of one tick (perf_counter), kept for the stall record of the next, and
-    each phase's running mean and max over the run (constant size: one pair per phase)."""
+    each phase's running mean and max over the run (constant size: one pair per phase); on
+    every CPU_EVERY-th tick the phase's CPU in the loop thread as well (wall time counts whatever
+    ran in the loop's place: on two shared cores, robot_sim above it)."""
 
-    def __init__(self) -> None:
+    def __init__(self, cpu_clock: Callable[[], float] = time.thread_time) -> None:
         self._t0 = 0.0
         self._last = 0.0
         self._now: dict[str, float] = {}
         self.total: dict[str, float] = {}
         self.worst: dict[str, float] = {}
         self.ticks = 0
+        self._cpu_clock = cpu_clock
+        self._cpu_last: float | None = None  # set on a sampled tick
+        self.cpu_total: dict[str, float] = {}
+        self.cpu_ticks = 0
 
     def start(self, now: float) -> None:
         self._t0 = self._last = now
         self._now = {}
         self.ticks += 1
+        self._cpu_last = None
+        if self.ticks % CPU_EVERY == 1:
+            self.cpu_ticks += 1
+            self._cpu_last = self._cpu_clock()
 
     def elapsed(self, now: float) -> float:
         """Since this tick's start."""
@@ -213,6 +232,10 @@ class PhaseTimer:
         self.total[name] = self.total.get(name, 0.0) + d
         if d > self.worst.get(name, 0.0):
             self.worst[name] = d
+        if self._cpu_last is not None:
+            c = self._cpu_clock()
+            self.cpu_total[name] = self.cpu_total.get(name, 0.0) + c - self._cpu_last
+            self._cpu_last = c
 
     def ms(self, cpu_s: float) -> dict[str, float]:
         """The phases of the tick just run in ms, and the process CPU time over that whole period
@@ -222,8 +245,12 @@ class PhaseTimer:
         return out
 
     def summary(self) -> dict[str, dict[str, float]]:
-        n = max(1, self.ticks)
+        n, nc = max(1, self.ticks), max(1, self.cpu_ticks)
         return {
-            name: {"mean_ms": round(1e3 * tot / n, 4), "max_ms": round(1e3 * self.worst[name], 3)}
+            name: {
+                "mean_ms": round(1e3 * tot / n, 4),
+                "max_ms": round(1e3 * self.worst[name], 3),
+                "cpu_mean_ms": round(1e3 * self.cpu_total.get(name, 0.0) / nc, 4),
+            }
             for name, tot in self.total.items()
         }

@@ -488,6 +488,9 @@ ratio = 0.3
     assert lp1["period_error_max_s"] > 0.4 or lp1["overruns"] >= 40, lp1
     # The lossy bus cost the leader TPDOs (30 % for 2 s), not its drives: no fault there.
     assert rep["loop"]["0"]["tpdo_timeouts"] > 20 and rep["loop"]["0"]["fault"] is None
+    # Those answers were lost, not late (a lost one is missed by one tick each: at most the timeouts).
+    lost = rep["loop"]["0"]["tpdo_lost"]
+    assert all(20 < n <= rep["loop"]["0"]["tpdo_timeouts"] for n in lost.values()), lost
     assert "0" not in rep["sim_faults"]
     ref = report_of_reference(sc)
     assert ref["faults_not_played"] == ["freeze of robot 1 at 3 s", "can_loss of robot 0 at 5 s"]

@@ -295,3 +295,45 @@ def test_the_masters_silence_leaves_out_the_loops_own_stalls(bench) -> None:
     assert later < first - 0.35 and later <= dm.heartbeat_age_s - 0.4 + 1e-6
     dm.node.nmt.timestamp = time.time()  # a new heartbeat: nothing of the old stall is taken off it
     assert 0.0 <= dm.silence_s(1.4) < 0.05
+
+
+def test_the_master_tells_an_answer_that_came_late_from_one_that_never_came(bench) -> None:
+    """robot_sim answers a SYNC at its own world tick, which may come after the firmware's next
+    SYNC (the firmware's tick then counts a timeout); a frame the bus loses never comes. Only
+    the second is counted in ``answers_lost`` (report: ``loop.tpdo_lost``)."""
+    slave, master, drive, motor = bench
+    dm = _enabled(master)
+    held: list[EmulatedDrive] = []
+    drive.on_sync = held.append  # the world's tick answers them, below
+
+    def sync() -> None:
+        dm.expect_feedback()
+        master.sync.transmit()
+
+    def world_tick(answer: int) -> None:
+        assert _wait_until(lambda: len(held) == answer)
+        held.clear()
+        for _ in range(answer):
+            drive.send_tpdos()
+
+    sync()
+    world_tick(1)
+    assert dm.wait_feedback(1.0)
+    sync()  # its answer comes only after the next SYNC is out: late, not lost
+    assert _wait_until(lambda: len(held) == 1) and not dm.wait_feedback(0.05)
+    sync()
+    world_tick(2)
+    assert _wait_until(lambda: dm.feedback.tpdo_count == 3)
+    assert dm.feedback.answers_lost(settled=True) == 0
+    sync()  # this one's answer is lost on the bus
+    assert _wait_until(lambda: len(held) == 1)
+    held.clear()
+    sync()
+    assert dm.feedback.answers_lost(settled=False) == 1  # counted from the next SYNC on
+    world_tick(1)
+    assert _wait_until(lambda: dm.feedback.tpdo_count == 4)
+    assert dm.feedback.answers_lost(settled=True) == 1
+    sync()
+    world_tick(1)
+    assert _wait_until(lambda: dm.feedback.tpdo_count == 5)
+    assert dm.feedback.answers_lost(settled=True) == 1

@@ -19,7 +19,7 @@ from firmware.io.sensors import PoseFix
 from firmware.laws.geometry import Pose
 from firmware.runtime import perf
 from firmware.runtime.perf import Perf
-from firmware.runtime.stats import LAST_STALLS, MAX_MISSING, LoopStats
+from firmware.runtime.stats import CPU_EVERY, LAST_STALLS, MAX_MISSING, LoopStats, PhaseTimer
 from hil import scenario
 from hil.scenario import build
 from robot_sim.disk import DiskThread
@@ -264,3 +264,22 @@ def test_the_recorders_frame_cache_stays_bounded_however_many_frames_are_distinc
     assert dec.cache.hits == 30_000 - 1  # every SYNC but the first
     assert dec.cache.misses == 30_000 + 2
     assert dec.record(tpdo, bytes.fromhex("3700") + (0).to_bytes(4, "little", signed=True)) == first
+
+
+def test_phase_cpu_is_timed_on_every_seventh_tick_and_averaged_over_those() -> None:
+    """Wall time counts whatever ran in the loop's place; the thread's CPU clock does not. It is
+    read on every CPU_EVERY-th tick only (a system call per phase), and the mean is over those."""
+    cpu = [0.0]
+    calls: list[int] = []
+    timer = PhaseTimer(cpu_clock=lambda: calls.append(1) or cpu[0])
+    for k in range(10 * CPU_EVERY):
+        timer.start(float(k))
+        cpu[0] += 0.0002 * (1 + k % 2)  # odd ticks cost twice the CPU in "law"
+        timer.mark("law", k + 0.003)  # and 3 ms of wall time each: preempted
+        cpu[0] += 0.0001
+        timer.mark("outputs", k + 0.004)
+    assert len(calls) == 10 * 3  # a start and two marks on each of the ten sampled ticks
+    law, outputs = timer.summary()["law"], timer.summary()["outputs"]
+    assert law["mean_ms"] == 3.0 and outputs["mean_ms"] == 1.0
+    assert law["cpu_mean_ms"] == 0.3  # sampled ticks 0, 7, 14, ...: half of them odd
+    assert outputs["cpu_mean_ms"] == 0.1
