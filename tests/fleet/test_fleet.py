@@ -449,6 +449,7 @@ def test_a_frozen_emulator_holds_the_robots_and_faults_none(tmp_path: Path) -> N
         holds = rep["loop"][rid]["drive_holds"]
         assert rep["loop"][rid]["fault"] is None and holds["released"] >= 1 and holds["total"] == holds["released"], holds
         assert all(0.35 < h["silent_s"] < 0.7 and h["held_s"] < 0.5 for h in holds["last"]), holds
+        assert sorted(h["drive"] for h in holds["last"]) == ["left", "right"], holds  # one hold each for one silence
 
 
 @pytest.mark.realtime

@@ -122,6 +122,24 @@ def test_a_hold_and_its_release_are_each_said_once_for_the_bench(capsys: pytest.
     assert lines[1]["hold"]["outcome"] == "released" and lines[1]["hold"]["held_s"] == 0.02
 
 
+def test_a_hold_is_not_released_while_the_drives_frames_are_still_queued(monkeypatch: pytest.MonkeyPatch) -> None:
+    """robot_sim back from a stall answers the queued SYNCs before its next heartbeat: a tick that
+    finds frames still queued has a TPDO newer than the hold and no heartbeat yet. Released on it,
+    the next tick held the drive again, and the report had a second hold of the same silence."""
+    fw, links = _held_follower()
+    links.left.feedback = Feedback(statusword=0x0637, tpdo_count=2)  # a TPDO since the silence
+    monkeypatch.setattr(fw, "_can_backlog", lambda: True)  # and its heartbeat still queued
+    links.left.heartbeat_age_s = 0.5
+    fw.run_tick(3, 0.03, 0.01)
+    assert fw.holds.holding is not None and links.left.commands[-1] == 0
+    monkeypatch.setattr(fw, "_can_backlog", lambda: False)
+    _back(links, tpdo_count=2)  # read: the heartbeat
+    fw.run_tick(4, 0.04, 0.01)
+    assert fw.stats.fault is None and fw.holds.holding is None
+    (rec,) = fw.holds.summary()["last"]  # one hold, one release
+    assert rec["outcome"] == "released" and rec["held_s"] == 0.02
+
+
 @pytest.mark.parametrize(
     ("comes_back", "fault"),
     [
