@@ -24,6 +24,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import can
 import canopen
 
 from firmware.control.robot import RobotConfig
@@ -515,15 +516,25 @@ class Firmware:
         for d in (self.left, self.right):
             d.stop()  # wheels to zero first: statistics can wait
         if self.cfg.stats is not None:
-            if self.pump is not None:
-                for d in (self.left, self.right):
-                    d.wait_feedback(2 * self.cfg.loop.dt_s)  # the last SYNC's answer, for an exact tpdo_lost
-            final = json.dumps(self._stats_doc(final=True), indent=1)
+            final = json.dumps(self._stats_doc(final=self._settle_answers()), indent=1)
             if self._writer is not None:
                 self._writer.close(final)
             else:
                 write_atomic(Path(self.cfg.stats), final)
         self.links.close()
+
+    def _settle_answers(self) -> bool:
+        """After the loop: the last SYNC's answers given their time to come, so that the final
+        ``tpdo_lost`` is exact. False where the loop never read its bus or the bus is gone (the
+        count then leaves the last SYNC out): the final statistics are written either way."""
+        if self.pump is None:
+            return False
+        try:
+            for d in (self.left, self.right):
+                d.wait_feedback(2 * self.cfg.loop.dt_s)
+        except (OSError, can.CanError):
+            return False
+        return True
 
 
 def run_firmware(cfg: FirmwareConfig) -> int:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from types import SimpleNamespace
 
 import pytest
 from fake_links import Links, follower_firmware, leader_state
@@ -404,3 +405,24 @@ def test_a_drive_that_keeps_falling_silent_is_released_three_times_a_minute_then
     assert fw.stats.fault is not None and fw.stats.fault.startswith("left drive silent")
     assert fw.holds.summary()["last"][-1]["outcome"] == "fault: released too often"
     assert links.left.commands[-1] == 0 and links.right.commands[-1] == 0
+
+
+def test_the_final_statistics_are_written_when_the_bus_is_gone(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    """close() gives the last SYNC's answers their time to come (an exact tpdo_lost); a bus that
+    is gone (a vcan deleted under the firmware) raises there, and the statistics still land."""
+    from dataclasses import replace
+
+    fw, links, _ = follower_firmware("realtime")
+    fw.cfg = replace(fw.cfg, stats=str(tmp_path / "firmware1.json"))
+    links.neighbours.states = [leader_state(0, 0.0)]
+    fw.run_tick(0, 0.0, 0.01)
+    fw.run_tick(1, 0.01, 0.01)
+    monkeypatch.setattr(fw, "pump", SimpleNamespace(frames=0))  # the loop read its bus itself
+
+    def gone(timeout_s: float) -> bool:
+        raise OSError(100, "Network is down")
+
+    monkeypatch.setattr(links.left, "wait_feedback", gone)
+    fw.close()
+    loop = json.loads((tmp_path / "firmware1.json").read_text())["loop"]
+    assert loop["ticks"] == 2 and loop["tpdo_lost"] == {"left": 0, "right": 0}
