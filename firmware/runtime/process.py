@@ -361,16 +361,16 @@ class Firmware:
             why = None
             if d.emcy_codes:
                 why = f"{name} drive EMCY 0x{d.emcy_codes[-1]:04X}"
-            elif age > HEARTBEAT_TIMEOUT_S and (self.lockstep or not self._can_backlog()):
+            elif age > HEARTBEAT_TIMEOUT_S:
+                if not self.lockstep and self._can_backlog():
+                    # Frames queued: no verdict on the silence until they are read, and no release
+                    # either. Released on a TPDO come before the heartbeat (robot_sim back from a
+                    # stall answers its SYNCs first), a hold began again a tick later (CI, 24 December).
+                    continue
                 # Realtime: held first (wheels at zero), a fault only if the drive does not come
                 # back having kept control (firmware.runtime.drive_hold); lockstep's time is exact.
                 if self.lockstep or not self.holds.silent(name, t, age, d.feedback.tpdo_count):
                     why = f"{name} drive silent: no heartbeat for {age:.2f} s"
-            elif age > HEARTBEAT_TIMEOUT_S:
-                # Frames queued: no verdict on the silence until they are read, and no release
-                # either. Released here on a TPDO come before the heartbeat (robot_sim back from a
-                # stall answers its SYNCs first), a hold began again a tick later (CI, 24 December).
-                continue
             elif d.feedback.tpdo_count and not d.operation_enabled:
                 why = f"{name} drive left operation enabled (statusword 0x{d.feedback.statusword:04X})"
             elif not d.nmt_operational:
