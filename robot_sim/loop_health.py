@@ -75,8 +75,70 @@ _QUANTILES = [50.0, 99.0, 99.9]
 PHASES = ("serve_buses", "journal", "progress", "sensors", "watchdogs", "motors", "world_step")
 
 
+CPU_EVERY = 7  # phases timed on the thread's CPU clock on every 7th world tick (as the firmware's)
+
+
 def _finite_or_none(x: object) -> object:
     return None if isinstance(x, float) and not math.isfinite(x) else x
+
+
+class PhaseTimes:
+    """The realtime world loop's marks: ``stamps``, a tick's start and each PHASES' end on the
+    monotonic clock (what a stall's record keeps of the tick before it), and over the run each
+    phase's wall time (mean, max) and its CPU on the loop thread's own clock (``thread_time``, a
+    system call: read on every CPU_EVERY-th tick only, the mean over those). Wall time counts
+    whatever ran in the loop's place; the CPU clock is robot_sim's own cost, the figure beside the
+    firmware's ``loop.phases``. Fixed size: a sum and a max a phase."""
+
+    def __init__(self, cpu_clock: Callable[[], float] = time.thread_time) -> None:
+        n = len(PHASES)
+        self.stamps = [0.0] * (n + 1)
+        self._cpu_marks = [0.0] * (n + 1)
+        self._cpu_clock = cpu_clock
+        self._sampled = False
+        self.ticks = 0
+        self.cpu_ticks = 0
+        self._wall = [0.0] * n
+        self._worst = [0.0] * n
+        self._cpu = [0.0] * n
+
+    def begin(self, k: int, now: float) -> None:
+        self.stamps[0] = now
+        self._sampled = k % CPU_EVERY == 0
+        if self._sampled:
+            self._cpu_marks[0] = self._cpu_clock()
+
+    def mark(self, i: int, now: float) -> None:
+        """Phase ``PHASES[i - 1]`` ended at ``now``."""
+        self.stamps[i] = now
+        if self._sampled:
+            self._cpu_marks[i] = self._cpu_clock()
+
+    def end(self) -> None:
+        """The tick's last phase is marked: count it."""
+        self.ticks += 1
+        st, wall, worst = self.stamps, self._wall, self._worst
+        for i in range(len(PHASES)):
+            d = st[i + 1] - st[i]
+            wall[i] += d
+            if d > worst[i]:
+                worst[i] = d
+        if self._sampled:
+            self.cpu_ticks += 1
+            c = self._cpu_marks
+            for i in range(len(PHASES)):
+                self._cpu[i] += c[i + 1] - c[i]
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        n, nc = max(1, self.ticks), max(1, self.cpu_ticks)
+        return {
+            name: {
+                "mean_ms": round(1e3 * self._wall[i] / n, 4),
+                "max_ms": round(1e3 * self._worst[i], 3),
+                "cpu_mean_ms": round(1e3 * self._cpu[i] / nc, 4),
+            }
+            for i, name in enumerate(PHASES)
+        }
 
 
 class LoopHealth:
@@ -98,6 +160,7 @@ class LoopHealth:
         self.forgiven_total = 0
         self.frames_read = 0  # realtime: frames read off the buses by the world loop
         self.cpus_held: Any = None  # robot_sim.cpu_probe.HeldCpus, when its probes run
+        self.phases = PhaseTimes()  # realtime: fed by the world loop at each tick's end
         self._last_write = time.monotonic()
 
     def tick(
@@ -198,6 +261,7 @@ class LoopHealth:
             "watchdog_forgiven_total": self.forgiven_total,
             "watchdog_forgiven": list(self.forgiven),
             "cpus_held": None if self.cpus_held is None else self.cpus_held.summary(),
+            "phases": self.phases.summary() if self.phases.ticks else None,
         }
 
     def write(self, now: bool = False) -> None:

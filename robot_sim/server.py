@@ -45,7 +45,7 @@ from robot_sim.disk import DiskThread
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.journal import Journal
-from robot_sim.loop_health import PHASES, LoopHealth
+from robot_sim.loop_health import LoopHealth
 from robot_sim.memory_lock import leave_real_time, lock_memory_if_realtime
 from robot_sim.watchdog_judge import WatchdogJudge
 from robot_sim.world import World
@@ -309,8 +309,9 @@ class SimServer:
         start = (math.floor(now / dt) + 1) * dt
         wall0 = time.time() + (start - now)
         self._mono_to_wall = wall0 - start  # fixed for the run: a step of the wall clock moves no deadline
-        # the tick's start and each phase's end (loop_health.PHASES), kept for a stall's record
-        stamps = [0.0] * (len(PHASES) + 1)
+        # the tick's start and each phase's end (loop_health.PHASES): a stall's record, the phases' times
+        ph = self.health.phases
+        stamps = ph.stamps
         clock = time.monotonic
         try:
             for k in range(self.opt.ticks + 1):
@@ -321,28 +322,29 @@ class SimServer:
                 # not run since the later of its deadline and the tick before's end (stamps[-1])
                 unrun = now - max(deadline, stamps[-1]) if stamps[0] else now - deadline
                 self.health.tick(k, now - deadline, wall0 + (deadline - start), stamps, unrun, self._mono_to_wall)
-                stamps[0] = now
+                ph.begin(k, now)
                 read_at = self._serve_buses(now)
-                stamps[1] = clock()
+                ph.mark(1, clock())
                 self._sample()
-                stamps[2] = clock()
+                ph.mark(2, clock())
                 self._progress(k)
-                stamps[3] = clock()
+                ph.mark(3, clock())
                 if k == self.opt.ticks or self._stop.is_set():
                     break
                 self.tick = k
                 for rid in self.hil:
                     self._inject(rid, k)
                     self._send_sensors(rid, k)
-                stamps[4] = clock()
+                ph.mark(4, clock())
                 self._judge_watchdogs(k, read_at)
-                stamps[5] = clock()
+                ph.mark(5, clock())
                 for bus in self.buses.values():
                     for d in bus.drives:
                         d.apply_to_motor()
-                stamps[6] = clock()
+                ph.mark(6, clock())
                 self.world.step(dt)
-                stamps[7] = clock()
+                ph.mark(7, clock())
+                ph.end()
         finally:
             self.reader = BusReader([b.network for b in self.buses.values()], on_idle=self._beat_realtime)
             self.reader.start()  # the hold after the end: the drives stay up (hold_until_released)

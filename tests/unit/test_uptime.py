@@ -24,7 +24,8 @@ from hil import scenario
 from hil.scenario import build
 from robot_sim.disk import DiskThread
 from robot_sim.journal import Journal
-from robot_sim.loop_health import PHASES, LoopHealth
+from robot_sim.loop_health import CPU_EVERY as SIM_CPU_EVERY
+from robot_sim.loop_health import PHASES, LoopHealth, PhaseTimes
 
 
 def _run_ticks(fw, links, k0: int, k1: int) -> None:  # type: ignore[no-untyped-def]
@@ -124,6 +125,10 @@ def test_robot_sims_loop_keeps_nothing_per_tick(tmp_path: Path) -> None:
             late = 0.006 if k % 20 == 0 else rng.expovariate(1 / 0.0005)
             health.tick(k, late, 1.0e9 + k * 0.01, stamps)
             stamps[:] = [k * 0.01 + 1e-4 * i for i in range(len(stamps))]
+            health.phases.begin(k, stamps[0])
+            for i in range(1, len(stamps)):
+                health.phases.mark(i, stamps[i])
+            health.phases.end()
 
     run(0, 1_000)
     summary_1k = json.dumps(health.summary())
@@ -144,6 +149,7 @@ def test_robot_sims_loop_keeps_nothing_per_tick(tmp_path: Path) -> None:
     assert len(health.summary()["stalls"]) == len(json.loads(summary_1k)["stalls"]) == 50
     assert health.summary()["stalls"][-1]["prev_tick_ms"] == dict.fromkeys(PHASES, 0.1)  # the tick before's phases
     assert abs(len(summary_100k) - len(summary_1k)) < 0.05 * len(summary_1k)
+    assert health.summary()["phases"]["world_step"]["mean_ms"] == 0.1  # a sum a phase, not a sample a tick
     assert grown < 16_000, f"robot_sim's objects grew by {grown} bytes over the last 10 000 ticks"
     journal.close()
     disk.close()
@@ -283,3 +289,25 @@ def test_phase_cpu_is_timed_on_every_seventh_tick_and_averaged_over_those() -> N
     assert law["mean_ms"] == 3.0 and outputs["mean_ms"] == 1.0
     assert law["cpu_mean_ms"] == 0.3  # sampled ticks 0, 7, 14, ...: half of them odd
     assert outputs["cpu_mean_ms"] == 0.1
+
+
+def test_robot_sims_phases_are_timed_on_the_cpu_clock_every_seventh_tick() -> None:
+    """robot_sim's counterpart of the firmware's PhaseTimer: wall time every tick, the loop
+    thread's CPU on every CPU_EVERY-th (a system call per mark), each phase's mean over those."""
+    cpu = [0.0]
+    calls: list[int] = []
+    ph = PhaseTimes(cpu_clock=lambda: calls.append(1) or cpu[0])
+    n = len(PHASES)
+    for k in range(10 * SIM_CPU_EVERY):
+        ph.begin(k, float(k))
+        for i in range(1, n + 1):
+            # serve_buses: 2 ms of wall time, preempted; its CPU 0.3 ms on even ticks, 0.1 on odd
+            cpu[0] += (0.0003 if k % 2 == 0 else 0.0001) if i == 1 else 0.00005
+            ph.mark(i, k + 0.002 + 0.0001 * (i - 1))
+        ph.end()
+    assert len(calls) == 10 * (n + 1)  # a start and every mark, on the ten sampled ticks only
+    summary = ph.summary()
+    assert list(summary) == list(PHASES)
+    assert summary["serve_buses"]["mean_ms"] == 2.0 and summary["serve_buses"]["max_ms"] == 2.0
+    assert summary["serve_buses"]["cpu_mean_ms"] == 0.2  # sampled ticks 0, 7, 14, ...: half of them odd
+    assert summary["world_step"] == {"mean_ms": 0.1, "max_ms": 0.1, "cpu_mean_ms": 0.05}
