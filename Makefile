@@ -36,10 +36,11 @@ test: setup
 	CF_SHARED_CPUS=1 $(BIN)/python -m pytest -q -n auto --dist worksteal -m "not realtime" tests
 	$(BIN)/python -m pytest -q -m realtime tests
 
-# Lint: ruff check and ruff format (configured in pyproject.toml); fails on any finding.
+# Lint: ruff check, ruff format and mypy (all configured in pyproject.toml); fails on any finding.
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 # The docs site (MkDocs, Material theme) into site/, warnings as errors: a broken link or anchor
 # fails, and so does a generated page (docs/reference/, docs/index.md) older than the code.

@@ -119,7 +119,7 @@ class EmulatedDrive:
         network.subscribe(SYNC_COB_ID, self._sync)
         network.subscribe(0x200 + node_id, self._rpdo)
         # Power-on: boot-up message, then pre-operational (heartbeat per 0x1017 from here on).
-        network.send_message(0x700 + node_id, [0])
+        network.send_message(0x700 + node_id, b"\x00")
         self.local.nmt.state = "PRE-OPERATIONAL"
 
     def _start_heartbeat(self, heartbeat_time_ms: int) -> None:
@@ -128,7 +128,7 @@ class EmulatedDrive:
 
     def _beat(self) -> None:
         self.heartbeats += 1
-        self.network.send_message(0x700 + self.node_id, [_NMT_CODE[self.local.nmt.state]])
+        self.network.send_message(0x700 + self.node_id, bytes((_NMT_CODE[self.local.nmt.state],)))
 
     def send_heartbeat_if_due(self, tick: int, dt_s: float) -> None:
         """Lockstep: send the heartbeat (0x700 + node, NMT state) if tick k is on its period."""
@@ -157,12 +157,12 @@ class EmulatedDrive:
         with self._lock:
             return get()
 
-    def _sdo_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+    def _sdo_write(self, index: int, subindex: int, od: ODVariable, data: bytes | bytearray) -> None:
         if 0x1400 <= index <= 0x1BFF:
             self._maps.clear()
             self._cobs.clear()
             self._structs.clear()
-        value = od.decode_raw(data)
+        value = od.decode_raw(bytes(data))  # canopen hands a bytearray (its stub says bytes)
         if index == 0x2000:
             self._watchdog_ms = int(value)
         with self._lock:
@@ -189,7 +189,8 @@ class EmulatedDrive:
         for k in range(1, count + 1):
             entry = struct.unpack("<I", self.local.get_data(map_index, k))[0]
             idx, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
-            obj = self.od[idx] if isinstance(self.od[idx], ODVariable) else self.od[idx][sub]
+            entry_obj = self.od[idx]
+            obj = entry_obj if isinstance(entry_obj, ODVariable) else entry_obj[sub]
             signed = obj.data_type in (
                 canopen.objectdictionary.INTEGER8,
                 canopen.objectdictionary.INTEGER16,

@@ -20,6 +20,7 @@ import json
 import struct
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class Journal:
         width = self._row.size // 8
         n = self.path.stat().st_size // self._row.size
         rows = np.memmap(self.path, dtype="<f8", mode="r", shape=(n, width)) if n else np.zeros((0, width))
-        arrays: dict[str, np.ndarray] = {
+        arrays: dict[str, Any] = {  # Any: numpy types savez's keywords by its allow_pickle
             "t": rows[:, 0],
             "collisions": np.asarray(int(rows[-1, 1]) if n else 0),
             "wall_s": np.asarray(wall_s),

@@ -88,6 +88,7 @@ class SimOptions:
 
 @dataclass
 class _Bus:
+    can_bus: can.BusABC  # the network's bus (canopen types Network.bus as optional)
     network: canopen.Network
     drives: tuple[EmulatedDrive, EmulatedDrive]
     syncs: int = 0
@@ -108,7 +109,9 @@ class SimServer:
         self.faults: dict[int, str] = {}
         # Every file write of the run goes through this thread, never the world loop (robot_sim.disk).
         self.disk = DiskThread() if journal is not None else None
-        self.journal = Journal(journal, sorted(world.robots), opt.range_sectors, self.disk) if self.disk else None
+        self.journal = None
+        if journal is not None and self.disk is not None:
+            self.journal = Journal(journal, sorted(world.robots), opt.range_sectors, self.disk)
         self.health = LoopHealth(None if journal is None else journal.with_name("robot_sim.json"), self.disk)
         self.watchdogs = WatchdogJudge(self.health, EMCY_RPDO_TIMEOUT)
         self._mono_to_wall = time.time() - time.monotonic()
@@ -120,12 +123,13 @@ class SimServer:
         self._first_tick_at: float | None = None
         for w in wiring:
             # Each network on its bus without canopen's notifier thread: one reader serves them all.
-            net = canopen.Network(can.Bus(interface=w.can_interface, channel=w.can_channel))
+            can_bus = can.Bus(interface=w.can_interface, channel=w.can_channel)
+            net = canopen.Network(can_bus)
             r = world.robots[w.robot_id]
             lockstep = opt.clock == "lockstep"
             left = EmulatedDrive(net, w.left_node, r.left, sim_clock=lockstep)
             right = EmulatedDrive(net, w.right_node, r.right, sim_clock=lockstep)
-            bus = _Bus(net, (left, right))
+            bus = _Bus(can_bus, net, (left, right))
             if opt.clock == "lockstep":
                 left.on_sync = lambda _d, rid=w.robot_id: self._on_sync(rid)
                 right.on_sync = lambda _d: None  # one SYNC per bus: the left drive counts it
@@ -247,7 +251,7 @@ class SimServer:
         per frame, ten a tick at four robots."""
         threading.Thread(target=self._read_commands, daemon=True).start()
         self.reader.stop()
-        by_fd = {b.network.bus.fileno(): b for b in self.buses.values()}
+        by_fd = {b.can_bus.fileno(): b for b in self.buses.values()}
         for k in range(self.opt.ticks + 1):
             self._sample()
             self._progress(k)
@@ -290,7 +294,7 @@ class SimServer:
             # a bounded wait: a "dead" from the bench (another thread) must not wait for a frame
             for fd in select.select(fds, [], [], LOCKSTEP_POLL_S)[0]:
                 bus = by_fd[fd]
-                BusReader.read_all(bus.network.bus, bus.network)
+                BusReader.read_all(bus.can_bus, bus.network)
 
     def _sample(self) -> None:
         if self.journal is not None:
@@ -368,7 +372,7 @@ class SimServer:
             max_age = 1.0 if bus.read_mono is None else now - bus.read_mono + 0.001
             for d in bus.drives:
                 d.read_clock = (wall, now, max_age)
-            n = BusReader.read_all(bus.network.bus, bus.network, DRAIN_MAX)
+            n = BusReader.read_all(bus.can_bus, bus.network, DRAIN_MAX)
             bus.read_mono = now if n < DRAIN_MAX else None
             for d in bus.drives:
                 d.read_clock = None

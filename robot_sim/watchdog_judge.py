@@ -46,7 +46,7 @@ class Watched(Protocol):
     node_id: int
     last_rpdo_s: float
     hold: bool
-    state: int  # robot_sim.cia402's
+    state: str  # a robot_sim.cia402 state
 
     def watchdog_gap(self, now_s: float | None = None) -> float | None: ...
 

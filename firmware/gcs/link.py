@@ -114,7 +114,7 @@ class GroundStationLink:
         # second: a poll says "nothing" in a third of the time an empty read takes to raise.
         self._readable = select.poll()
         self._readable.register(self.sock, select.POLLIN)
-        self.mav = mavlink.MAVLink(self, srcSystem=self.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
+        self.mav: mavlink.MAVLink = mavlink.MAVLink(self, srcSystem=self.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
         self._signatures = signing.enable(self.mav, signing_key) if signing_key is not None else None
         self._sig_refused = 0  # every signature refusal, unsigned ones included
@@ -122,8 +122,8 @@ class GroundStationLink:
         self.datum = datum
         self.vehicle = VehicleState()
         self.stats = LinkStats()
-        self.streams = Streams(DEFAULT_INTERVALS_S)
-        self.drives_route = route is not None
+        self.streams: Streams = Streams(DEFAULT_INTERVALS_S)
+        self.drives_route: bool = route is not None
         self.missions = MissionServer(self.mav, datum, self.drives_route, self._on_mission)
         self.missions.load(route or [])
         self.progress = MissionProgress(self.missions.waypoints)

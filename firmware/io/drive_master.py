@@ -57,7 +57,12 @@ _STRUCT = {  # CiA 301 data types of the objects a PDO maps, as struct codes
 def _layout(m: canopen.pdo.PdoMap) -> tuple[struct.Struct, list[int]]:
     """A PDO map's frame layout (little-endian, in map order) and the objects' indices, from the
     map as canopen read it from the EDS."""
-    return struct.Struct("<" + "".join(_STRUCT[v.od.data_type] for v in m)), [v.od.index for v in m]
+    codes = []
+    for v in m:
+        if v.od.data_type not in _STRUCT:
+            raise DriveError(f"PDO 0x{m.cob_id:03X} maps 0x{v.od.index:04X} of data type {v.od.data_type}: not an integer")
+        codes.append(_STRUCT[v.od.data_type])
+    return struct.Struct("<" + "".join(codes)), [v.od.index for v in m]
 
 
 PUMP_MAX = 256  # frames handed to canopen per read at most: a flooded bus must not hold the tick
@@ -178,8 +183,10 @@ class DriveMaster:
         self.node.tpdo.read(from_od=True)
         self.node.rpdo.read(from_od=True)
         # The TPDO sent on every SYNC (transmission type 1) marks a tick's feedback as complete.
-        self._cyclic = next(m for m in self.node.tpdo.map.values() if m.enabled and m.trans_type == 1)
-        for m in self.node.tpdo.map.values():
+        tpdos = self.node.tpdo.map
+        assert tpdos is not None  # canopen's TPDO always has its maps (the base class allows none)
+        self._cyclic = next(m for m in tpdos.values() if m.enabled and m.trans_type == 1)
+        for m in tpdos.values():
             if m.enabled:
                 self._tpdo_layouts[id(m)] = _layout(m)
                 m.add_callback(self._on_tpdo)

@@ -155,7 +155,7 @@ class NeighbourLink:
         # payload and wakes the waiting loop; a full queue holds zenoh back as a FIFO channel
         # would (no state may be lost). The loop decodes and checks every state itself either way.
         if self.in_neighbours is None:
-            keyed = [(f"{prefix}/robot/*/state", None)]
+            keyed: list[tuple[str, int | None]] = [(f"{prefix}/robot/*/state", None)]
             self.control: frozenset[int] | None = None
         else:
             self.control = frozenset(self.in_neighbours) - {self.robot_id}

@@ -12,7 +12,7 @@ assigned to, ``dataclasses.replace``) is untouched.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 T = TypeVar("T")
 
@@ -34,8 +34,9 @@ def quick_init(cls: type[T]) -> type[T]:
         raise TypeError(f"{cls.__name__}: quick_init is for frozen dataclasses")
     if "__slots__" in cls.__dict__ or hasattr(cls, "__post_init__"):
         raise TypeError(f"{cls.__name__}: quick_init needs a __dict__ and no __post_init__")
-    fields = [f for f in dataclasses.fields(cls) if f.init]
-    if any(f.kw_only for f in fields) or len(fields) != len(dataclasses.fields(cls)):
+    every = dataclasses.fields(cast(Any, cls))  # a dataclass: its params were checked above
+    fields = [f for f in every if f.init]
+    if any(f.kw_only for f in fields) or len(fields) != len(every):
         raise TypeError(f"{cls.__name__}: quick_init takes only positional init fields")
     env: dict[str, Any] = {"_FACTORY": _FACTORY}
     args, lines = [], []
@@ -57,5 +58,5 @@ def quick_init(cls: type[T]) -> type[T]:
     init.__qualname__ = f"{cls.__qualname__}.__init__"
     init.__doc__ = cls.__init__.__doc__
     init.__annotations__ = dict(cls.__init__.__annotations__)
-    cls.__init__ = init  # type: ignore[misc]
+    cls.__init__ = init  # type: ignore[method-assign]
     return cls

@@ -282,7 +282,7 @@ def _build(tp: Any, v: Any, path: str) -> Any:
             return None
         (inner,) = [a for a in args if a is not type(None)]
         return _build(inner, v, path)
-    if is_dataclass(tp):
+    if isinstance(tp, type) and is_dataclass(tp):
         if not isinstance(v, dict):
             raise _fail(path, f"must be an object, got {type(v).__name__}")
         hints = typing.get_type_hints(tp)
@@ -362,12 +362,12 @@ def _check(cfg: FirmwareConfig) -> None:
     if r.max_wheel_counts_per_s is not None and r.max_wheel_counts_per_s < 1:
         raise _fail("robot.max_wheel_counts_per_s", "the wheel limit must be >= 1")
     starts = [p.id for p in r.fleet_start]
-    for k, sp in enumerate(r.fleet_start):
-        if sp.id == r.id or sp.id in starts[:k]:
-            raise _fail(f"robot.fleet_start[{k}]", f"robot {sp.id}: another robot's id, once each")
-    for k, n in enumerate(r.neighbours):
+    for i, sp in enumerate(r.fleet_start):
+        if sp.id == r.id or sp.id in starts[:i]:
+            raise _fail(f"robot.fleet_start[{i}]", f"robot {sp.id}: another robot's id, once each")
+    for i, n in enumerate(r.neighbours):
         if n.weight <= 0 or n.id == r.id:
-            raise _fail(f"robot.neighbours[{k}]", "needs a weight > 0 and another robot's id")
+            raise _fail(f"robot.neighbours[{i}]", "needs a weight > 0 and another robot's id")
     for name, node in (("left_node", d.left_node), ("right_node", d.right_node)):
         if not 1 <= node <= 127:
             raise _fail(f"drives.{name}", f"a CANopen node id is 1..127, got {node}")
@@ -429,7 +429,9 @@ def _check_zenoh_security(z: ZenohSection, robot_id: int) -> None:
 
 
 def _check_network(n: NetworkSection) -> None:
-    for path, q in [("network", n), *((f"network.links[{k}]", q) for k, q in enumerate(n.links))]:
+    qualities: list[tuple[str, NetworkSection | LinkSection]] = [("network", n)]
+    qualities += [(f"network.links[{k}]", q) for k, q in enumerate(n.links)]
+    for path, q in qualities:
         if not 0.0 <= q.loss <= 1.0:
             raise _fail(f"{path}.loss", f"a probability in [0, 1], got {q.loss}")
         if q.delay_s < 0 or q.jitter_s < 0:

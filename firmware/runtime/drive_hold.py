@@ -65,7 +65,7 @@ class DriveHolds:
             self._open[drive] = h = _Hold(drive, t_s, silent_s, tpdos)
             self.total += 1
             self._news.append({"drive": drive, "t_s": round(t_s, 3), "silent_s": round(silent_s, 3), "outcome": "held"})
-            recent = self._releases.get(drive, ())
+            recent = self._releases.get(drive, deque())
             if len(recent) == RELEASES_MAX and t_s - recent[0] < RELEASES_WINDOW_S:
                 self._close(h, t_s, "fault: released too often")
                 return False

@@ -38,15 +38,15 @@ class FrameDecoder:
         od = canopen.objectdictionary.import_od(_eds(), node_ids[0])
         self._layout: dict[int, tuple[str, list[tuple[str, canopen.objectdictionary.ODVariable, int]]]] = {}
         for base, (name, mapping) in _PDOS.items():
-            fields = []
+            fields: list[tuple[str, canopen.objectdictionary.ODVariable, int]] = []
             offset = 0
-            for sub in list(od[mapping].values())[1:]:
+            record = od[mapping]
+            if isinstance(record, canopen.objectdictionary.ODVariable):
+                raise ValueError(f"EDS: 0x{mapping:04X} is not a PDO mapping record")
+            for sub in list(record.values())[1:]:
                 index, subindex, bits = sub.default >> 16, (sub.default >> 8) & 0xFF, sub.default & 0xFF
-                var = (
-                    od[index]
-                    if subindex == 0 and not isinstance(od[index], canopen.objectdictionary.ODRecord)
-                    else od[index][subindex]
-                )
+                entry = od[index]
+                var = entry if isinstance(entry, canopen.objectdictionary.ODVariable) else entry[subindex]
                 fields.append((_snake(var.name), var, offset))
                 offset += bits // 8
             for node in node_ids:

@@ -115,7 +115,7 @@ def serve(spec: list[dict[str, Any]]) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         sock.bind(tuple(s["local"]))
-        t = Tunnel(bus, sock, tuple(s["remote"]))  # type: ignore[arg-type]
+        t = Tunnel(bus, sock, tuple(s["remote"]))
         tunnels[bus.fileno()] = t
         tunnels[sock.fileno()] = t
     stop = False
@@ -143,8 +143,8 @@ def serve(spec: list[dict[str, Any]]) -> None:
                 except (FrameError, can.CanError):
                     t.refused += 1
             else:
-                while (msg := t.bus.recv(0)) is not None:
-                    t.sock.sendto(encode(msg, t.seq), t.remote)
+                while (frame := t.bus.recv(0)) is not None:
+                    t.sock.sendto(encode(frame, t.seq), t.remote)
                     t.seq += 1
                     t.sent += 1
     seen = {id(t): t for t in tunnels.values()}

@@ -66,7 +66,7 @@ def _socket_filter(own_port: int | None, filters: Any) -> list[tuple[int, int, i
     prog += [(0x02, 0, 0, 0), (0x30, 0, 0, _FLAGS_AT), (0x54, 0, 0, _EXTENDED), (0x02, 0, 0, 1)]  # st M0; flags & EXT -> M1
     for f in filters:
         mask, want = int(f["can_mask"]), int(f["can_id"]) & int(f["can_mask"])
-        test: list[tuple[int, int, int, int]] = []
+        test: list[tuple[int, int, int | None, int]] = []  # None: the jump to the next filter, set below
         if "extended" in f:
             test += [(0x60, 0, 0, 1), (0x15, 0, None, _EXTENDED if f["extended"] else 0)]  # ld M1; jeq (else: next filter)
         test += [(0x60, 0, 0, 0), (0x54, 0, 0, mask), (0x15, 0, None, want), ret_keep]  # ld M0; and; jeq; keep

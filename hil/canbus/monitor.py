@@ -73,7 +73,7 @@ class BusMonitor:
         before the request it answers (its stamp 160 us later), which made two lockstep runs'
         recordings differ in the start-up SDO exchange. A stable sort of the batch by stamp puts
         every request before its answer (frames of one batch only: 50 ms apart)."""
-        batch = []
+        batch: list[can.Message] = []
         while len(batch) < BATCH_MAX and (msg := self.bus.recv(0.0)) is not None:
             batch.append(msg)
         batch.sort(key=lambda m: m.timestamp)

@@ -259,7 +259,7 @@ def _confirm_tuned(spec: Any, best: dict[str, Any], dest: Path, k: int) -> list[
     from hil.experiment import confirm, points, tune
     from hil.experiment.task import run_point
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     for label, settings in (("scenario", {}), ("tuned", best)):
         for seed in range(tune.CHECK_SEED0, tune.CHECK_SEED0 + k):
             doc, name = points.edited(spec.base, [*spec.under.items(), *settings.items(), ("network.seed", seed)])

@@ -12,12 +12,12 @@ from pathlib import Path
 
 from rich.markup import escape
 
-from hil.cli import cmd_experiment, cmd_measure, cmd_run, cmd_setup, cmd_sim
+from hil.cli import cmd_bench_ab, cmd_experiment, cmd_measure, cmd_run, cmd_setup, cmd_sim
 from hil.cli.common import EXIT_BAD_INPUT, UsageError, err
 from hil.experiment.errors import ClusterError, SweepError
 from hil.scenario import ScenarioError
 
-GROUPS = (cmd_sim, cmd_experiment, cmd_run, cmd_setup, cmd_measure)
+GROUPS = (cmd_sim, cmd_experiment, cmd_run, cmd_setup, cmd_measure, cmd_bench_ab)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -36,7 +36,11 @@ def main(argv: list[str] | None = None) -> int:
             import cProfile
 
             path = Path(prof) / f"{a.command}-{os.getpid()}.prof"
-            return int(cProfile.runctx("a.func(a)", globals(), {"a": a}, str(path)) or 0)
+            prof_run = cProfile.Profile()
+            try:
+                return int(prof_run.runcall(a.func, a))  # runctx would return None: every run exit 0
+            finally:
+                prof_run.dump_stats(str(path))
         return int(a.func(a))
     except (UsageError, ScenarioError, SweepError, ClusterError) as e:  # bad input: one line, exit 2, before anything runs
         err.print(f"[bold red]error:[/] {escape(str(e))}")

@@ -21,7 +21,7 @@ import numpy as np
 
 from firmware.control.registry import FOLLOW_POINT, law
 from hil.engine.recording import Recording
-from hil.scenario.schema import Scenario
+from hil.scenario.schema import RobotSpec, Scenario
 
 
 def _follows_a_point(controller: str) -> bool:
@@ -29,11 +29,18 @@ def _follows_a_point(controller: str) -> bool:
     return law(controller).reference == FOLLOW_POINT
 
 
+def _leader_id(spec: RobotSpec) -> int:
+    """The robot a leader-follower law follows (the scenario loader gives every such law one)."""
+    if spec.leader is None:
+        raise ValueError(f"robot {spec.id}: a leader-follower law without a leader")
+    return spec.leader
+
+
 def desired_positions(sc: Scenario, rec: Recording, rid: int) -> np.ndarray:
     """(samples, 2) desired world position of follower ``rid``."""
     spec = sc.robot(rid)
     if _follows_a_point(spec.controller):
-        lp = np.asarray(rec.pose[spec.leader])  # type: ignore[index]
+        lp = np.asarray(rec.pose[_leader_id(spec)])
         fwd, left = spec.follow_offset
         c, s = np.cos(lp[:, 2]), np.sin(lp[:, 2])
         return np.stack([lp[:, 0] + c * fwd - s * left, lp[:, 1] + s * fwd + c * left], axis=1)
@@ -72,12 +79,13 @@ def speed_settling(sc: Scenario, rec: Recording) -> tuple[float | None, float | 
     if len(followers) != 1 or not law(followers[0].controller).speed_settling:
         return None, None
     f = followers[0]
-    err = np.abs(np.asarray(rec.v[f.id]) - np.asarray(rec.v[f.leader]))  # type: ignore[index]
+    lead = _leader_id(f)
+    err = np.abs(np.asarray(rec.v[f.id]) - np.asarray(rec.v[lead]))
     bad = np.nonzero(err >= sc.metrics.settle_speed_tolerance_mps)[0]
     k = 0 if len(bad) == 0 else int(bad[-1]) + 1
     if k >= len(err):
         return None, None
-    gap = rec.xy(f.id)[k] - rec.xy(f.leader)[k]  # type: ignore[arg-type]
+    gap = rec.xy(f.id)[k] - rec.xy(lead)[k]
     return rec.t[k], float(np.hypot(*gap))
 
 

@@ -16,7 +16,7 @@ from rich.table import Table
 
 from hil import scenario
 from hil.experiment.metric_names import LOWER, METRICS, from_report
-from hil.experiment.points import document, expand
+from hil.experiment.points import Point, document, expand
 from hil.experiment.sweep_file import Sweep
 from hil.experiment.sweep_run import SweepResult
 
@@ -51,7 +51,7 @@ def sweep_points(sw: Sweep, res: SweepResult, dest: Path, k: int) -> list[dict[s
         (e for e in res.summary if not math.isnan(e["metrics"][metric]["mean"])),
         key=lambda e: sign * e["metrics"][metric]["mean"],
     )
-    by_labels = {}
+    by_labels: dict[tuple[str, ...], Point] = {}
     for p in expand(sw):
         by_labels.setdefault(p.labels, p)
     out = []

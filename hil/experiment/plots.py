@@ -90,7 +90,7 @@ def _heatmap(sw: Sweep, runs: list[tuple[tuple[str, ...], dict[str, Any]]], metr
     for i in range(grid.shape[0]):
         for j in range(grid.shape[1]):
             if not math.isnan(grid[i, j]):
-                bright = im.norm(grid[i, j]) > 0.6  # viridis is light at its top: dark text there
+                bright = float(np.asarray(im.norm(grid[i, j]))) > 0.6  # viridis is light at its top: dark text there
                 ax.text(j, i, f"{grid[i, j]:.4g}", ha="center", va="center", fontsize=7, color="k" if bright else "w")
     ax.set_xlabel(a.path)
     ax.set_ylabel(b.path)

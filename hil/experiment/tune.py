@@ -49,7 +49,7 @@ def _runs(c: Client, spec: TuneSpec, settings: dict[str, Any], seeds: range, tag
         key = f"seed={s}"
         try:
             doc, name = edited(spec.base, [*spec.under.items(), *settings.items(), ("network.seed", s)])
-            args = (s, key, doc, name, "", spec.objectives)
+            args: tuple[int, str, dict[str, Any] | None, str, str, tuple[str, ...]] = (s, key, doc, name, "", spec.objectives)
         except Exception as e:  # noqa: BLE001 - a value the scenario cannot take: the trial fails, the study goes on
             args = (s, key, None, "", str(e), spec.objectives)
         futs.append(c.submit(run_point, *args, key=f"tune-{tag}-{uuid.uuid4().hex[:8]}", retries=RETRIES, pure=False))

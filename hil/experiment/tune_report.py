@@ -48,7 +48,7 @@ def _save(ax: Any, path: Path) -> str:
 
 def plots(study: optuna.Study, objectives: tuple[str, ...], out: Path) -> list[str]:
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
-    made = []
+    made: list[str] = []
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if not done:
         return made

@@ -154,6 +154,10 @@ class GroundStation:
     def of(self, sysid: int, kind: str) -> Callable[[Any], bool]:
         return lambda m: m.get_srcSystem() == sysid and m.get_type() == kind
 
+    def _item(self, sysid: int, seq: int) -> Callable[[Any], bool]:
+        is_item = self.of(sysid, "MISSION_ITEM_INT")
+        return lambda m: is_item(m) and m.seq == seq
+
     # -- sending ------------------------------------------------------------------------------
     def send(self, msg: Any) -> None:
         if self._key_of is not None:  # signed with the key of the vehicle it is for
@@ -250,9 +254,7 @@ class GroundStation:
         for seq in range(count):
             mark = len(self.messages)
             self.send(self.conn.mav.mission_request_int_encode(sysid, 1, seq, M.MAV_MISSION_TYPE_MISSION))
-            items.append(
-                self.wait(lambda m, seq=seq: self.of(sysid, "MISSION_ITEM_INT")(m) and m.seq == seq, timeout, since=mark)
-            )
+            items.append(self.wait(self._item(sysid, seq), timeout, since=mark))
         self.send(self.conn.mav.mission_ack_encode(sysid, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION))
         return items
 

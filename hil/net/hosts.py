@@ -57,8 +57,8 @@ def _used_networks() -> list[ipaddress.IPv4Network]:
     nets = []
     for line in out.splitlines():
         parts = line.split()
-        if "inet" in parts:
-            nets.append(ipaddress.ip_interface(parts[parts.index("inet") + 1]).network)
+        if "inet" in parts:  # -4: IPv4 addresses only
+            nets.append(ipaddress.IPv4Interface(parts[parts.index("inet") + 1]).network)
     return nets
 
 
@@ -69,7 +69,7 @@ def free_subnets(n: int, seed: int) -> list[ipaddress.IPv4Network]:
     for k in range(4096):
         b = _SUBNET_BASE[1] + (k // 256)
         c = (seed + k) % 256
-        net = ipaddress.ip_network(f"{_SUBNET_BASE[0]}.{b}.{c}.0/24")
+        net = ipaddress.IPv4Network(f"{_SUBNET_BASE[0]}.{b}.{c}.0/24")
         if b > 254 or any(net.overlaps(u) for u in used + found):
             continue
         found.append(net)

@@ -25,7 +25,7 @@ import datetime as dt
 import ipaddress
 import os
 import secrets
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -161,8 +161,8 @@ def make(
     directory: Path,
     fleet: str,
     ids: Sequence[int],
-    robot_addresses: dict[int, Sequence[str]] | None = None,
-    router_addresses: dict[int, Sequence[str]] | None = None,
+    robot_addresses: Mapping[int, Sequence[str]] | None = None,
+    router_addresses: Mapping[int, Sequence[str]] | None = None,
     purpose: str = "run",
 ) -> FleetKeys:
     """A CA and every robot's (and router's) certificate and key in ``directory``. Addresses

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from firmware.runtime.config import SENSOR_PORT
 from hil.net.keys import robot_tls
@@ -58,6 +59,11 @@ def robot_wiring(
 ) -> Wiring:
     """``can``: (python-can interface, channel); ``sensor``: (host, port) the sensor link arrives at;
     ``keys_dir``: where robot rid's certificate, key and the CA are (None: no TLS)."""
+    given: dict[str, Any] = {}  # datum and EDS where the caller gives them; Wiring's defaults else
+    if datum is not None:
+        given["datum"] = datum
+    if eds is not None:
+        given["eds"] = eds
     return Wiring(
         can_interface=can[0],
         can_channel=can[1],
@@ -71,10 +77,9 @@ def robot_wiring(
         zenoh_insecure=insecure,
         zenoh_routers=zenoh.routers,
         gcs=gcs,
-        **({} if datum is None else {"datum": datum}),
         signing_key_file=signing_key_file,
         tlog=tlog,
         tlog_epoch_s=tlog_epoch_s,
         stats=stats,
-        **({} if eds is None else {"eds": eds}),
+        **given,
     )

@@ -74,6 +74,7 @@ def _tpdo_map(on_pdo: Callable[[Any], object]) -> tuple[Any, Any, bytearray]:
     node = canopen.RemoteNode(1, str(EDS_PATH))
     net.add_node(node)
     node.tpdo.read(from_od=True)
+    assert node.tpdo.map is not None  # canopen's TPDO always has its maps
     m = next(m for m in node.tpdo.map.values() if m.enabled)
     m.add_callback(on_pdo)
     return net, m, bytearray(m.length // 8)

@@ -241,7 +241,8 @@ class HilRecorder:
             more = self.truth.read_into(self.rec, ROUND_TICKS)
             # Every source as far as the truth read: a batch is only written once all are past it.
             until = self.rec.t[-1] + 2 * self.dt if more and self.rec.t else None
-            for src in (*self.buses.values(), *self.tlogs.values()):
+            sources: list[_Bus | _Tlog] = [*self.buses.values(), *self.tlogs.values()]
+            for src in sources:
                 read_through(src, until)
             self._write(final and not more)
             if not more:

@@ -22,6 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import animation  # noqa: E402
+from matplotlib.artist import Artist  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from mcap.exceptions import McapError  # noqa: E402
 
@@ -97,7 +98,7 @@ def _from_mcap(path: Path) -> Run:
             poses.setdefault(m.log_time_ns, {})[rid] = (p.x, p.y, 2 * math.atan2(q.z, q.w))
         else:
             scans[rid].append(((m.log_time_ns - epoch) / 1e9, np.asarray(m.value.ranges)))
-    if not poses:
+    if not poses or epoch is None:
         raise ReplayError(f"{path}: the recording has no poses")
     for ns in sorted(poses):
         row = poses[ns]
@@ -225,7 +226,7 @@ class _Scene:
         self.hits = ax.scatter([], [], s=4, c="crimson", zorder=2)
         self.stamp = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, family="monospace")
 
-    def draw(self, f: int) -> list[object]:
+    def draw(self, f: int) -> list[Artist]:
         rec, xy, ids = self.rec, self.xy, self.ids
         k = int(self.frame_idx[f])
         t = rec.t[k]

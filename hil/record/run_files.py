@@ -37,7 +37,7 @@ def load_truth(path: Path, ids: list[int], dt: float) -> tuple[Recording, dict[s
     rec = Recording(ids, dt)
     rec.t = [float(x) for x in z["t"]]
     for rid in ids:
-        rec.pose[rid] = [tuple(map(float, p)) for p in z[f"pose_{rid}"]]
+        rec.pose[rid] = [(float(x), float(y), float(th)) for x, y, th in z[f"pose_{rid}"]]
         rec.v[rid] = [float(x) for x in z[f"v_{rid}"]]
         rec.omega[rid] = [float(x) for x in z[f"omega_{rid}"]]
         rec.clearance[rid] = [float(x) for x in z[f"clearance_{rid}"]]

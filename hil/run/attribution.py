@@ -43,15 +43,15 @@ def fault_cause(
     silent = _SILENT.search(why)
     if silent and wall_s is not None:
         span = float(silent.group(1))
-        own = _overlap(sim_stalls or [], wall_s - span, wall_s)
+        stalled = _overlap(sim_stalls or [], wall_s - span, wall_s)
         stolen = None if host is None else host.stolen_share(host.at(wall_s - 0.5 * span))
         if stolen is not None and stolen >= HOST_STOLE:
             return {"cause": "host (its hypervisor took the vCPUs)", "why": why, "silent_s": span,
-                    "robot_sim_stalled_s": round(own, 3), "host_stolen_share": round(stolen, 3)}  # fmt: skip
-        if own >= 0.5 * span:
+                    "robot_sim_stalled_s": round(stalled, 3), "host_stolen_share": round(stolen, 3)}  # fmt: skip
+        if stalled >= 0.5 * span:
             return {"cause": "emulator (robot_sim's loop, the drives' heartbeat, stalled or ran behind)", "why": why,
-                    "silent_s": span, "robot_sim_stalled_s": round(own, 3)}  # fmt: skip
-        return {"cause": "drive (silent)", "why": why, "silent_s": span, "robot_sim_stalled_s": round(own, 3)}
+                    "silent_s": span, "robot_sim_stalled_s": round(stalled, 3)}  # fmt: skip
+        return {"cause": "drive (silent)", "why": why, "silent_s": span, "robot_sim_stalled_s": round(stalled, 3)}
     if EMCY_RPDO_TIMEOUT not in why or wall_s is None:
         return {"cause": "drive" if "EMCY" in why else "firmware", "why": why}
     rec = min(watchdog, key=lambda r: abs(float(r["wall_s"]) - wall_s), default=None)

@@ -108,7 +108,7 @@ def _finish_recording(out: Path, sc: Any, scenario_arg: str, why: str) -> dict[s
     tmp.mkdir(exist_ok=True)
     mc = run_mcap.open_run(sc, scenario_arg, tmp, engine="hil", clock="lockstep" if lockstep else "realtime")
     follower = HilRecorder(mc, out, [r.id for r in sc.robots], lockstep, sc.dt_s)
-    follower.open_sources(None if lockstep else first_ns / 1e9)
+    follower.open_sources(None if lockstep or first_ns is None else first_ns / 1e9)
     summary = follower.stop({}, ended=why)
     summary["parts"] = [p.name for p in replace_parts(tmp / "run.mcap", path)]
     tmp.rmdir()

@@ -4,6 +4,7 @@ path first (``robots[2].gains.kp: ...``), so the first problem of a file is name
 from __future__ import annotations
 
 import math
+from collections.abc import Set as AbstractSet
 from dataclasses import fields
 from typing import Any
 
@@ -19,7 +20,7 @@ def fail(path: str, why: str) -> ScenarioError:
     return ScenarioError(f"{path}: {why}")
 
 
-def table(d: Any, path: str, allowed: set[str], required: set[str] = frozenset()) -> dict[str, Any]:
+def table(d: Any, path: str, allowed: AbstractSet[str], required: AbstractSet[str] = frozenset()) -> dict[str, Any]:
     if not isinstance(d, dict):
         raise fail(path, f"must be a table, got {type(d).__name__}")
     for k in d:

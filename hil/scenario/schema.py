@@ -243,7 +243,7 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
 
 def _edges(d: Any, ids: set[int]) -> list[tuple[int, int, float]]:
     d = table(d, "graph", {"edges"})
-    out = []
+    out: list[tuple[int, int, float]] = []
     for k, e in enumerate(array(d.get("edges", []), "graph.edges")):
         p = f"graph.edges[{k}]"
         if not isinstance(e, list) or len(e) not in (2, 3):
