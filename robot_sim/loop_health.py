@@ -73,6 +73,10 @@ WRITE_EVERY_S = 1.0
 _QUANTILES = [50.0, 99.0, 99.9]
 # The realtime world loop's phases in order (robot_sim.server._run_realtime stamps their ends).
 PHASES = ("serve_buses", "journal", "progress", "sensors", "watchdogs", "motors", "world_step")
+# The lockstep world loop's (_run_lockstep): "answer" the SYNCs already in (sensors, then TPDOs),
+# "serve_buses" until every live drive has this tick's RPDOs, the SYNCs that come meanwhile
+# answered as they come. Its wall time is the wait for the slowest firmware; its CPU is serving.
+LOCKSTEP_PHASES = ("journal", "progress", "answer", "serve_buses", "motors", "world_step")
 
 
 CPU_EVERY = 7  # phases timed on the thread's CPU clock on every 7th world tick (as the firmware's)
@@ -83,15 +87,17 @@ def _finite_or_none(x: object) -> object:
 
 
 class PhaseTimes:
-    """The realtime world loop's marks: ``stamps``, a tick's start and each PHASES' end on the
-    monotonic clock (what a stall's record keeps of the tick before it), and over the run each
+    """The world loop's marks: ``stamps``, a tick's start and each phase's end (``names``: PHASES,
+    or LOCKSTEP_PHASES) on the monotonic clock (what a realtime stall's record keeps of the tick
+    before it), and over the run each
     phase's wall time (mean, max) and its CPU on the loop thread's own clock (``thread_time``, a
     system call: read on every CPU_EVERY-th tick only, the mean over those). Wall time counts
     whatever ran in the loop's place; the CPU clock is robot_sim's own cost, the figure beside the
     firmware's ``loop.phases``. Fixed size: a sum and a max a phase."""
 
-    def __init__(self, cpu_clock: Callable[[], float] = time.thread_time) -> None:
-        n = len(PHASES)
+    def __init__(self, cpu_clock: Callable[[], float] = time.thread_time, names: tuple[str, ...] = PHASES) -> None:
+        self.names = names
+        n = len(names)
         self.stamps = [0.0] * (n + 1)
         self._cpu_marks = [0.0] * (n + 1)
         self._cpu_clock = cpu_clock
@@ -109,7 +115,7 @@ class PhaseTimes:
             self._cpu_marks[0] = self._cpu_clock()
 
     def mark(self, i: int, now: float) -> None:
-        """Phase ``PHASES[i - 1]`` ended at ``now``."""
+        """Phase ``names[i - 1]`` ended at ``now``."""
         self.stamps[i] = now
         if self._sampled:
             self._cpu_marks[i] = self._cpu_clock()
@@ -118,7 +124,7 @@ class PhaseTimes:
         """The tick's last phase is marked: count it."""
         self.ticks += 1
         st, wall, worst = self.stamps, self._wall, self._worst
-        for i in range(len(PHASES)):
+        for i in range(len(self.names)):
             d = st[i + 1] - st[i]
             wall[i] += d
             if d > worst[i]:
@@ -126,7 +132,7 @@ class PhaseTimes:
         if self._sampled:
             self.cpu_ticks += 1
             c = self._cpu_marks
-            for i in range(len(PHASES)):
+            for i in range(len(self.names)):
                 self._cpu[i] += c[i + 1] - c[i]
 
     def summary(self) -> dict[str, dict[str, float]]:
@@ -137,7 +143,7 @@ class PhaseTimes:
                 "max_ms": round(1e3 * self._worst[i], 3),
                 "cpu_mean_ms": round(1e3 * self._cpu[i] / nc, 4),
             }
-            for i, name in enumerate(PHASES)
+            for i, name in enumerate(self.names)
         }
 
 
@@ -160,7 +166,7 @@ class LoopHealth:
         self.forgiven_total = 0
         self.frames_read = 0  # realtime: frames read off the buses by the world loop
         self.cpus_held: Any = None  # robot_sim.cpu_probe.HeldCpus, when its probes run
-        self.phases = PhaseTimes()  # realtime: fed by the world loop at each tick's end
+        self.phases = PhaseTimes()  # fed by the world loop at each tick's end (lockstep: LOCKSTEP_PHASES)
         self._last_write = time.monotonic()
 
     def tick(

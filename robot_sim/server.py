@@ -45,7 +45,7 @@ from robot_sim.disk import DiskThread
 from robot_sim.drive import EMCY_RPDO_TIMEOUT, EmulatedDrive
 from robot_sim.hil_link import SECTORS, HilSender
 from robot_sim.journal import Journal
-from robot_sim.loop_health import LoopHealth
+from robot_sim.loop_health import LOCKSTEP_PHASES, LoopHealth, PhaseTimes
 from robot_sim.memory_lock import leave_real_time, lock_memory_if_realtime
 from robot_sim.watchdog_judge import WatchdogJudge
 from robot_sim.world import World
@@ -252,20 +252,31 @@ class SimServer:
         threading.Thread(target=self._read_commands, daemon=True).start()
         self.reader.stop()
         by_fd = {b.can_bus.fileno(): b for b in self.buses.values()}
+        ph = self.health.phases = PhaseTimes(names=LOCKSTEP_PHASES)
+        clock = time.monotonic
         for k in range(self.opt.ticks + 1):
+            ph.begin(k, clock())
             self._sample()
+            ph.mark(1, clock())
             self._progress(k)
+            ph.mark(2, clock())
             if k == self.opt.ticks or self._stop.is_set():
                 break
             with self._cv:
                 self.tick = k
                 for rid, bus in self.buses.items():
                     self._answer(rid, bus)
+            ph.mark(3, clock())
             self._serve_until_rpdos(k + 1, by_fd)
+            ph.mark(4, clock())
             for bus in self.buses.values():
                 for d in bus.drives:
                     d.apply_to_motor(None if bus.dead else k + 1)
+            ph.mark(5, clock())
             self.world.step(self.opt.dt_s)
+            ph.mark(6, clock())
+            if k:  # tick 0's serve_buses waited out the firmwares' start-up: not the loop (nor in wall_s)
+                ph.end()
 
     def _serve_until_rpdos(self, count: int, by_fd: dict[int, _Bus]) -> None:
         """Serve the buses (SYNCs answered as they come, SDO for a firmware still starting) until

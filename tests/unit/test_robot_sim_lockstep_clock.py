@@ -1,5 +1,6 @@
 """robot_sim's lockstep world clock (its ``wall_s``, the run's speed) counts the world's loop, not
-the firmwares' start-up: the world waits at tick 0 until every firmware has asked for it."""
+the firmwares' start-up: the world waits at tick 0 until every firmware has asked for it. And the
+lockstep world tick's phases are timed, as the realtime one's are."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import time
 import can
 import pytest
 
+from robot_sim.loop_health import CPU_EVERY, LOCKSTEP_PHASES
 from robot_sim.motor import MotorParams
 from robot_sim.server import RobotWiring, SimOptions, SimServer
 from robot_sim.world import BodyParams, SimRobot, World
@@ -42,7 +44,8 @@ def _fake_firmware(channel: str) -> None:
         bus.shutdown()
 
 
-def test_lockstep_wall_time_starts_when_every_firmware_asked_for_tick_0(monkeypatch: pytest.MonkeyPatch) -> None:
+def _run(monkeypatch: pytest.MonkeyPatch) -> tuple[SimServer, float]:
+    """robot_sim in lockstep against the fake firmware, to the end: (the server, the run's wall time)."""
     monkeypatch.setattr("sys.stdin", io.StringIO())  # no bench to say "dead <id>"
     channel = f"lockclock{os.getpid()}"
     wiring = [RobotWiring(1, "cfloop", channel, "127.0.0.1", 9, NODES[0], NODES[1])]
@@ -57,7 +60,27 @@ def test_lockstep_wall_time_starts_when_every_firmware_asked_for_tick_0(monkeypa
         server.stop()
         master.join(timeout=5.0)
         server.close(None)
+    return server, elapsed
+
+
+def test_lockstep_wall_time_starts_when_every_firmware_asked_for_tick_0(monkeypatch: pytest.MonkeyPatch) -> None:
+    server, elapsed = _run(monkeypatch)
     assert not server.faults
     assert math.isclose(server.world.t, TICKS * 0.01)  # the world did step every tick
     assert elapsed >= START_UP_S  # it waited for the firmware's start-up ...
     assert 0.0 < server.wall_s < elapsed - 0.5 * START_UP_S  # ... and does not count it as its loop
+
+
+def test_lockstep_world_ticks_are_timed_phase_by_phase(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every world tick's lockstep phases (LOCKSTEP_PHASES) counted once, the CPU clock read on
+    every CPU_EVERY-th, but for tick 0: its serve_buses waited out the firmware's start-up, which
+    is not the loop (as wall_s leaves it out)."""
+    server, _ = _run(monkeypatch)
+    ph = server.health.phases
+    assert ph.names == LOCKSTEP_PHASES
+    assert ph.ticks == TICKS - 1
+    assert ph.cpu_ticks == sum(1 for k in range(1, TICKS) if k % CPU_EVERY == 0)
+    summary = server.health.summary()["phases"]
+    assert list(summary) == list(LOCKSTEP_PHASES)
+    assert summary["serve_buses"]["max_ms"] < 1e3 * 0.5 * START_UP_S  # the start-up's wait not among them
+    assert all(v["mean_ms"] >= 0.0 and v["cpu_mean_ms"] >= 0.0 for v in summary.values())
