@@ -88,7 +88,6 @@ class SimOptions:
 
 @dataclass
 class _Bus:
-    can_bus: can.BusABC  # the network's bus (canopen types Network.bus as optional)
     network: canopen.Network
     drives: tuple[EmulatedDrive, EmulatedDrive]
     syncs: int = 0
@@ -96,6 +95,12 @@ class _Bus:
     answered_at: float = 0.0  # monotonic time the last TPDOs went out
     dead: bool = False
     read_mono: float | None = None  # realtime: when the world loop last emptied this bus's socket
+
+    @property
+    def can_bus(self) -> can.BusABC:
+        """The network's bus: given at construction (canopen types Network.bus as optional)."""
+        assert self.network.bus is not None
+        return self.network.bus
 
 
 class SimServer:
@@ -123,13 +128,12 @@ class SimServer:
         self._first_tick_at: float | None = None
         for w in wiring:
             # Each network on its bus without canopen's notifier thread: one reader serves them all.
-            can_bus = can.Bus(interface=w.can_interface, channel=w.can_channel)
-            net = canopen.Network(can_bus)
+            net = canopen.Network(can.Bus(interface=w.can_interface, channel=w.can_channel))
             r = world.robots[w.robot_id]
             lockstep = opt.clock == "lockstep"
             left = EmulatedDrive(net, w.left_node, r.left, sim_clock=lockstep)
             right = EmulatedDrive(net, w.right_node, r.right, sim_clock=lockstep)
-            bus = _Bus(can_bus, net, (left, right))
+            bus = _Bus(net, (left, right))
             if opt.clock == "lockstep":
                 left.on_sync = lambda _d, rid=w.robot_id: self._on_sync(rid)
                 right.on_sync = lambda _d: None  # one SYNC per bus: the left drive counts it

@@ -4,7 +4,6 @@ this host (hil.perf.ab), with its parser."""
 from __future__ import annotations
 
 import argparse
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -34,14 +33,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=cmd_bench_ab)
 
 
-def _repo(a: argparse.Namespace, this: Path) -> Path:
-    start = Path(a.repo) if a.repo else (this if (this / ".git").exists() else Path.cwd())
-    top = subprocess.run(["git", "-C", str(start), "rev-parse", "--show-toplevel"], capture_output=True, text=True)
-    if top.returncode != 0:
-        raise UsageError(f"{start}: not in a git repository (say where with --repo, or give --ref-tree DIR)")
-    return Path(top.stdout.strip())
-
-
 def _reference(a: argparse.Namespace, dest: Path) -> tuple[Path, str]:
     from hil.perf import ab
 
@@ -52,8 +43,10 @@ def _reference(a: argparse.Namespace, dest: Path) -> tuple[Path, str]:
         if not ab.is_tree(tree):
             raise UsageError(f"--ref-tree {a.ref_tree}: no {', '.join(ab.TREE_PACKAGES)} packages at its top level")
         return tree, str(tree)
+    this = ab.this_tree()
+    start = Path(a.repo) if a.repo else (this if (this / ".git").exists() else Path.cwd())
     try:
-        return ab.extract_revision(a.ref, dest / "ref-tree", _repo(a, ab.this_tree())), a.ref
+        return ab.extract_revision(a.ref, dest / "ref-tree", ab.repository(start)), a.ref
     except ab.AbError as e:
         raise UsageError(str(e)) from None
 
@@ -67,7 +60,7 @@ def cmd_bench_ab(a: argparse.Namespace) -> int:
     if a.duration is not None and a.duration <= 0:
         raise UsageError("--duration: seconds > 0")
     scenario.load(a.scenario)  # a bad scenario is refused here, not in the first child's log
-    name = str(Path(a.scenario).resolve()) if Path(a.scenario).is_file() else a.scenario  # the runs' cwd is a tree
+    name = scenario.portable(a.scenario)  # the runs' working directory is a tree
     dest = Path(a.out).resolve()
     dest.mkdir(parents=True, exist_ok=True)
     ref_tree, label = _reference(a, dest)

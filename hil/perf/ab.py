@@ -66,10 +66,23 @@ def is_tree(d: Path) -> bool:
     return all((d / p / "__init__.py").is_file() for p in TREE_PACKAGES)
 
 
-def extract_revision(rev: str, dest: Path, repo: Path) -> Path:
-    """The tree of git revision ``rev`` of ``repo`` in ``dest`` (emptied first)."""
+def _need_git() -> None:
     if shutil.which("git") is None:
         raise AbError("git is not installed: give the reference as a directory (--ref-tree)")
+
+
+def repository(start: Path) -> Path:
+    """The top of the git work tree ``start`` is in."""
+    _need_git()
+    top = subprocess.run(["git", "-C", str(start), "rev-parse", "--show-toplevel"], capture_output=True, text=True)
+    if top.returncode != 0:
+        raise AbError(f"{start}: not in a git repository (say where with --repo, or give --ref-tree DIR)")
+    return Path(top.stdout.strip())
+
+
+def extract_revision(rev: str, dest: Path, repo: Path) -> Path:
+    """The tree of git revision ``rev`` of ``repo`` in ``dest`` (emptied first)."""
+    _need_git()
     probe = subprocess.run(["git", "-C", str(repo), "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}"],
                            capture_output=True, text=True)  # fmt: skip
     if probe.returncode != 0:
@@ -156,10 +169,10 @@ def ratios(rows: list[dict[str, Any]]) -> list[float | None]:
     return out
 
 
-def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The pairs' ratios, their median (the figure to quote: one slow run moves it least) and the
-    ratio of the two sides' means."""
-    rs = [r for r in ratios(rows) if r is not None]
+def summary(rows: list[dict[str, Any]], pair_ratios: list[float | None]) -> dict[str, Any]:
+    """The pairs' ratios (``ratios(rows)``), their median (the figure to quote: one slow run moves
+    it least) and the ratio of the two sides' means."""
+    rs = [r for r in pair_ratios if r is not None]
     side = {s: [r[s]["cpu_per_robot_tick_ms"] for r in rows if r[s].get("cpu_per_robot_tick_ms")] for s in SIDES}
     means = {s: round(statistics.fmean(v), 4) if v else None for s, v in side.items()}
     return {
@@ -198,10 +211,11 @@ def bench(
 
 def _write(dest: Path, plan: AbPlan, ref_label: str, trees: dict[str, Path], rows: list[dict[str, Any]],
            interrupted: bool) -> dict[str, Any]:  # fmt: skip
+    rs = ratios(rows)
     doc = {
         "scenario": plan.scenario, "clock": plan.clock, "duration_s": plan.duration_s, "record": plan.record,
         "insecure": plan.insecure, "ref": ref_label, "ref_tree": str(trees["ref"]), "this_tree": str(trees["this"]),
-        "pairs": rows, "ratios": ratios(rows), "summary": summary(rows), "interrupted": interrupted,
+        "pairs": rows, "ratios": rs, "summary": summary(rows, rs), "interrupted": interrupted,
     }  # fmt: skip
     (dest / "bench-ab.json").write_text(json.dumps(doc, indent=1))
     return doc

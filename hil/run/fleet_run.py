@@ -50,7 +50,7 @@ from hil.run.recorder_child import RecorderChild
 from hil.run.supervisor import Supervisor
 from hil.scenario.build import LEFT_NODE, RIGHT_NODE, Wiring, firmware_config, phase_of
 from hil.scenario.build import sim_spec as build_sim_spec
-from hil.scenario.schema import REALTIME_ONLY_FAULTS, Scenario
+from hil.scenario.schema import REALTIME_ONLY_FAULTS, Scenario, portable
 from robot_sim.server import RobotWiring
 from robot_sim.spec import dump as dump_sim_spec
 
@@ -178,13 +178,9 @@ class Bench(Supervisor):
             (self.infra if infra else self.children).append(child)
         return child
 
-    def _scenario_for_children(self) -> str:
-        """The scenario argument as another process may read it: a file by its absolute path."""
-        return str(Path(self.scenario_arg).resolve()) if Path(self.scenario_arg).is_file() else self.scenario_arg
-
     def _start_reaper(self) -> None:
         """First of all: the process that cleans up if this one is killed (hil.run.reaper)."""
-        self.reaper.start(self.out, self.tag, self._scenario_for_children(), self.sc.duration_s)
+        self.reaper.start(self.out, self.tag, portable(self.scenario_arg), self.sc.duration_s)
 
     def start(self) -> None:
         """Every process of the run, in order (the reaper, the CAN listener, hosts and keys, the
@@ -204,7 +200,7 @@ class Bench(Supervisor):
         if self.record:
             # Before robot_sim starts: in lockstep the world runs as soon as the firmwares do (it
             # waits for no "go"), and a short run can be over before the bench gets that far.
-            self.rec.open(self._spawn, self.out, self._scenario_for_children(), self.sc.duration_s, self.clock,
+            self.rec.open(self._spawn, self.out, portable(self.scenario_arg), self.sc.duration_s, self.clock,
                           self.transport, self.sc.network.seed)  # fmt: skip
         self._start_sim(hil_ports)
         self._start_firmwares(hil_ports, zenoh_ports)

@@ -353,3 +353,9 @@ def document(name_or_path: str) -> tuple[dict[str, Any], str]:
 def load(name_or_path: str) -> Scenario:
     """A built-in scenario by name, a generated one (``scale-N``), or a TOML file by path."""
     return parse(*document(name_or_path))
+
+
+def portable(name_or_path: str) -> str:
+    """The scenario argument as another process may read it, from any working directory: a file
+    by its absolute path, a name as it is."""
+    return str(Path(name_or_path).resolve()) if Path(name_or_path).is_file() else name_or_path
