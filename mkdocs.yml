@@ -48,6 +48,7 @@ nav:
       - Recordings and replay: recordings.md
       - robot_sim: robot-sim.md
       - Commands: commands.md
+      - Testing your scenarios: testing-your-scenarios.md
   - Measured:
       - Benchmarks: benchmarks.md
       - The paper, reproduced: reproduction.md
@@ -56,6 +57,7 @@ nav:
       - Architecture: architecture.md
       - Development: development.md
       - Testing: testing.md
+      - Changelog: changelog.md
   - Reference (generated):
       - Commands and flags: reference/cli.md
       - Scenario settings: reference/scenario.md

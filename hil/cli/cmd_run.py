@@ -155,6 +155,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         if "fidelity" in rep:
             out.print(terminal.fidelity_table(rep["fidelity"]))
         out.print(terminal.recording_line(rep.get("recording")), highlight=False)
+    if "checks" in rep:
+        out.print(terminal.checks_table(rep["checks"]))
     return result.exit_code
 
 

@@ -5,7 +5,6 @@ the QEMU VM), ``fleet hosts`` (what a killed bench left), with their parsers."""
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from rich.table import Table
@@ -46,6 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=cmd_hosts)
     s = sub.add_parser("vm", help="a QEMU VM with SocketCAN for kernels without it (setup, or run a command)")
     s.add_argument("action", choices=("setup", "run"), help="setup: build it (Debian packages, needs root); run: a command in it")
+    s.add_argument("--rw", action="append", default=[], metavar="DIR",
+                   help="run: a folder here the command may write (repeatable; the rest is read-only in the VM)")  # fmt: skip
     s.add_argument("command", nargs=argparse.REMAINDER, help="after --: the command to run in the VM (vcan0..vcan3 up)")
     s.set_defaults(func=cmd_vm)
 
@@ -125,13 +126,29 @@ def cmd_vm(a: argparse.Namespace) -> int:
             qemu.setup(log=lambda m: err.print(f"[vm] {m}"))
             err.print(f"VM ready: kernel {qemu.kernel()}")
             return 0
-        if not a.command:
+        if not _vm_command(a.command)[0]:
             raise UsageError("give the command to run after --, e.g. `fleet vm run -- ip link`")
-        rc, text = qemu.run(a.command, cwd=Path.cwd())
-        sys.stdout.write(text)
+        command, rw_args = _vm_command(a.command)
+        rw = tuple(Path(d).resolve() for d in [*a.rw, *rw_args])
+        for d in rw:
+            d.mkdir(parents=True, exist_ok=True)
+        # Its output line by line as it comes: a test suite in the guest is minutes long.
+        rc, _ = qemu.run(command, cwd=Path.cwd(), rw_dirs=rw, on_line=lambda ln: print(ln, flush=True))
         return rc
     except qemu.VmError as e:
         raise UsageError(str(e)) from None
+
+
+def _vm_command(rest: list[str]) -> tuple[list[str], list[str]]:
+    """(the command, the --rw folders) of `fleet vm run [--rw DIR]... -- CMD...`: argparse's
+    remainder takes the options before `--` too."""
+    rw = []
+    while rest[:1] == ["--rw"]:
+        if len(rest) < 2:
+            raise UsageError("--rw needs a folder")
+        rw.append(rest[1])
+        rest = rest[2:]
+    return (rest[1:] if rest[:1] == ["--"] else rest), rw
 
 
 def cmd_gcs(a: argparse.Namespace) -> int:

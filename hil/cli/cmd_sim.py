@@ -62,7 +62,7 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
 def cmd_sim(a: argparse.Namespace) -> int:
     # Here, not at the top: the report's plots import matplotlib, a second of every `fleet`
     # command's start-up (a minute in the VM's software-emulated CPUs), whatever the command.
-    from hil.engine import reference, report
+    from hil.engine import acceptance, reference, report
 
     sc = impaired(scenario.load(scenario_name(a)), a)
     dest = Path(a.out or f"runs/{sc.name}-sim")
@@ -89,6 +89,9 @@ def cmd_sim(a: argparse.Namespace) -> int:
     out.print(terminal.metrics_table(rep["metrics"]))
     out.print(safety_line(rep))
     out.print(terminal.recording_line(rep.get("recording")), highlight=False)
+    if "checks" in rep:
+        out.print(terminal.checks_table(rep["checks"]))
+        return acceptance.EXIT_CHECKS_FAILED if acceptance.failed(rep["checks"]) else 0
     return 0
 
 

@@ -12,12 +12,12 @@ from pathlib import Path
 
 from rich.markup import escape
 
-from hil.cli import cmd_bench_ab, cmd_experiment, cmd_measure, cmd_run, cmd_setup, cmd_sim
+from hil.cli import cmd_bench_ab, cmd_experiment, cmd_measure, cmd_run, cmd_setup, cmd_sim, cmd_test
 from hil.cli.common import EXIT_BAD_INPUT, UsageError, err
 from hil.experiment.errors import ClusterError, SweepError
 from hil.scenario import ScenarioError
 
-GROUPS = (cmd_sim, cmd_experiment, cmd_run, cmd_setup, cmd_measure, cmd_bench_ab)
+GROUPS = (cmd_sim, cmd_experiment, cmd_run, cmd_test, cmd_setup, cmd_measure, cmd_bench_ab)
 
 
 def parser() -> argparse.ArgumentParser:

@@ -184,7 +184,23 @@ def scenario_page() -> str:
         if spec.doc:
             lines += [spec.doc, ""]
         lines += [*_declared(spec.gains), ""]
-    return "\n".join(lines).rstrip() + "\n"
+    return "\n".join(lines + _check_metrics()).rstrip() + "\n"
+
+
+def _check_metrics() -> list[str]:
+    """The metrics a `[checks]` bound may name (hil.scenario.acceptance.METRICS)."""
+    from hil.scenario.acceptance import COMPARE, HIL, METRICS, REALTIME, ROBOT
+
+    where = {HIL: "the HIL fleet", REALTIME: "the HIL fleet in real time", COMPARE: "the HIL fleet with `--compare`"}
+    lines = ["## `[checks]` metrics", "",
+             "What a bound in `[checks]` (fleet-wide) or `[checks.robots.<id>]` (one robot) may name, each",
+             "`{ max = X }`, `{ min = X }` or both ([Scenarios](../scenarios.md#acceptance-checks)). A metric",
+             "measured only by some runs is *not measured* in the others, neither passed nor failed.", "",
+             "| metric | unit | what | per robot | measured by |", "|---|---|---|---|---|"]  # fmt: skip
+    for name, m in METRICS.items():
+        per_robot = ("yes" + (f"; fleet-wide: {m.fleet_is}" if m.fleet_is else "")) if ROBOT in m.scopes else "no"
+        lines.append(f"| `{name}` | {m.unit or '-'} | {_cell(m.what)} | {per_robot} | {where.get(m.needs, 'both engines')} |")
+    return lines + [""]
 
 
 # -- the firmware config file ------------------------------------------------------------------

@@ -115,3 +115,23 @@ def recording_line(rec: dict[str, Any] | None) -> str:
     path = rec["path"] + (f" and {more} part{'s' if more > 1 else ''} after it" if more > 0 else "")
     return (f"recording: {path}, {n} messages, {rec['bytes'] / 1e6:.1f} MB, "
             f"{rec['cpu_per_tick_us']:.0f} us of CPU a tick ({rec['share_of_period_pct']:.2f} % of the period){err}")  # fmt: skip
+
+
+def checks_table(sec: dict[str, Any]) -> Table:
+    """The scenario's acceptance checks: measured against bound, and the verdict."""
+    from hil.scenario.acceptance import METRICS
+
+    t = Table("check", "bound", "measured", "verdict", title='checks (report.json "checks")', title_justify="left")
+    style = {"pass": "green", "fail": "bold red", "not measured": "yellow"}
+    for v in sec["checks"]:
+        unit = METRICS[v["metric"]].unit
+        measured = "-" if v["value"] is None else f"{v['value']:.4g}" + (f" {unit}" if unit else "")
+        verdict = f"[{style[v['status']]}]{v['status']}[/]"
+        if v["value"] is None and v["why"]:  # the measured column has nothing to say why
+            verdict += f": {v['why']}"
+        t.add_row(v["name"], v["bound"] + (f" {unit}" if unit else ""), measured, verdict)
+    c = sec["counts"]
+    t.caption = f"{c['pass']} passed, {c['fail']} failed, {c['not measured']} not measured"
+    if sec.get("advisory"):
+        t.caption += f"; {sec['advisory']} (the exit code ignores them)"
+    return t

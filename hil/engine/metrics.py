@@ -10,6 +10,8 @@ Definitions (docs/reproduction.md documents them for users):
   leader at that tick. Reproduces all five rows of the paper's Table 1 (docs/reproduction.md).
 - formation settling: the first time from which every deviation stays below
   formation_tolerance_m for formation_hold_s.
+- goal reached: the leader within goal_tolerance_m of its goal at the end; goal_reached_time_s,
+  the first sample it was.
 """
 
 from __future__ import annotations
@@ -126,10 +128,12 @@ def compute(sc: Scenario, rec: Recording) -> dict[str, Any]:
     devs = deviations(sc, rec)
     goal = sc.goal
     leader = sc.leader
-    goal_reached = None
+    goal_reached = goal_reached_at = None
     if goal is not None and leader is not None:
-        lx, ly, _ = rec.pose[leader.id][-1]
-        goal_reached = bool(math.hypot(lx - goal[0], ly - goal[1]) <= sc.goal_tolerance_m)
+        lp = np.asarray(rec.pose[leader.id])
+        within = np.nonzero(np.hypot(lp[:, 0] - goal[0], lp[:, 1] - goal[1]) <= sc.goal_tolerance_m)[0]
+        goal_reached = bool(within.size and within[-1] == len(lp) - 1)
+        goal_reached_at = rec.t[int(within[0])] if within.size else None
     form_rms = form_settle = None
     if devs:
         stacked = np.stack(list(devs.values()))
@@ -146,7 +150,9 @@ def compute(sc: Scenario, rec: Recording) -> dict[str, Any]:
     st, sd = speed_settling(sc, rec)
     return {
         "goal_reached": goal_reached,
+        "goal_reached_time_s": goal_reached_at,
         "final_deviation_m": {str(k): float(v[-1]) for k, v in devs.items()},
+        "deviation_rms_m": {str(k): float(np.sqrt(np.mean(v**2))) for k, v in devs.items()},
         "formation_error_rms_m": form_rms,
         "formation_settling_time_s": form_settle,
         "min_obstacle_clearance_m": clear if math.isfinite(clear) else None,

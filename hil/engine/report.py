@@ -9,14 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from hil.engine import fates, layout, metrics, plots
+from hil.engine import acceptance, fates, layout, metrics, plots
 from hil.engine.recording import Recording
 from hil.scenario.schema import Scenario
 
 REPORT_KEYS = ("scenario", "engine", "dt_s", "duration_s", "ticks", "robots", "metrics")
 # Sections present when the run has them: the safety layer on (the default), an impaired network,
 # planned faults.
-OPTIONAL_KEYS = ("safety", "network", "fates", "faults_not_played", "neighbours", "recording")
+OPTIONAL_KEYS = ("safety", "network", "fates", "faults_not_played", "neighbours", "recording", "checks")
 
 
 def build(sc: Scenario, rec: Recording, engine: str) -> dict[str, Any]:
@@ -83,6 +83,8 @@ def write(sc: Scenario, rec: Recording, engine: str, out: Path, recording: dict[
     report = build(sc, rec, engine)
     if recording is not None:
         report["recording"] = recording
+    if engine == "sim" and sc.checks:  # the HIL bench judges its own once its sections are in
+        report["checks"] = acceptance.evaluate(sc, report)
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     write_trajectories(rec, out / "trajectories.csv")
     layout.write(sc, out / "foxglove-layout.json", rec)  # for the recording: the whole run in view

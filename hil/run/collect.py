@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hil.canbus import monitor
-from hil.engine import fates, fidelity, reference, report
+from hil.engine import acceptance, fates, fidelity, reference, report
 from hil.record import run_files
 from hil.run import attribution
 from hil.run.resources import rt_budget
@@ -74,6 +74,8 @@ def collect(bench: Bench) -> dict[str, Any]:
         if ref.not_played:
             rep["fidelity"]["faults_not_played_by_reference"] = ref.not_played
         fidelity.plot(bench.sc, rec, ref, rep["fidelity"], bench.out / "fidelity.png")
+    if bench.sc.checks:
+        rep["checks"] = acceptance.evaluate(bench.sc, rep)
     (bench.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
     return rep
 

@@ -23,7 +23,7 @@ from firmware.io.zenoh_security import router_name
 from firmware.runtime.exits import EXIT_FAULT
 from firmware.runtime.realtime import set_realtime_priority
 from hil.canbus.buses import BusError, resolve
-from hil.engine import fates, metrics
+from hil.engine import acceptance, fates, metrics
 from hil.engine.recording import Recording
 from hil.net.hosts import Host
 from hil.net.ports import free_ports
@@ -369,4 +369,6 @@ def run(
         # every robot ended before the world did, and not all as planned: the firmware's own code
         unplanned_faults = [f for f in bench.faults_seen.values() if not f["planned"]]
         code = EXIT_FAULT if unplanned_faults else 1
+    if code == 0 and acceptance.failed(rep.get("checks")):
+        code = acceptance.EXIT_CHECKS_FAILED  # the processes ran as they should; the scenario's bounds did not hold
     return RunResult(rep, out, failure, code)

@@ -42,4 +42,6 @@ class RunResult:
     report: dict[str, Any]
     out: Path
     failure: str | None
-    exit_code: int = 0  # fleet run's: 0 clean, 1 failed, firmware.runtime.exits.EXIT_FAULT (3): every robot ended in fault early
+    # fleet run's: 0 clean, 1 failed, firmware.runtime.exits.EXIT_FAULT (3) every robot ended in
+    # fault early, hil.engine.acceptance.EXIT_CHECKS_FAILED (4) it ran but a check of the scenario failed
+    exit_code: int = 0

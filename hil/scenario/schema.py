@@ -24,6 +24,7 @@ from firmware.control.safety import SafetyParams
 from firmware.io.radio import LinkQuality, NetworkModel
 from firmware.laws.consensus import adjacency, has_spanning_tree
 from hil.scenario import generated
+from hil.scenario.acceptance import Check, checks
 from hil.scenario.checks import ScenarioError, array, dataclass_from, fail, integer, num, table, vec
 from hil.scenario.faults import DRIVE_FAULT_EMCY, FAULT_KINDS, REALTIME_ONLY_FAULTS, FaultSpec, faults
 from hil.scenario.network import PARTITION_MODES, network
@@ -97,6 +98,10 @@ class Scenario:
     network: NetworkModel = NetworkModel()  # the neighbour exchange's simulated radio; ideal by default
     faults: tuple[FaultSpec, ...] = ()
     safety: SafetyParams | None = None  # every robot's barrier filter; None = off ([safety] enabled = false)
+    checks: tuple[Check, ...] = ()  # acceptance checks on the run's report ([checks], hil.scenario.acceptance)
+    # The duration_s the file gives, when --duration runs it for another: its checks are then
+    # measured and shown, but judge a run they were not written for and set no exit code.
+    written_duration_s: float | None = None
 
     @property
     def ticks(self) -> int:
@@ -124,7 +129,7 @@ def _physical(d: Any, path: str, base: Physical) -> Physical:
 _ROBOT_KEYS = {"id", "role", "controller", "gains", "pose", "physical", "leader", "follow_offset", "formation_offset", "dwa"}
 _TOP_KEYS = {
     "name", "description", "dt_s", "duration_s", "robots", "graph", "obstacles", "goal", "waypoints",
-    "goal_tolerance_m", "physical", "sensors", "metrics", "network", "faults", "safety",
+    "goal_tolerance_m", "physical", "sensors", "metrics", "network", "faults", "safety", "checks",
 }  # fmt: skip
 
 
@@ -238,7 +243,22 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
         network=network(doc.get("network", {}), set(ids)),
         faults=faults(doc.get("faults", []), set(ids), duration),
         safety=_safety(doc.get("safety", {}), phys),
+        checks=_checks_fit(checks(doc.get("checks", {}), set(ids)), robots, waypoints),  # type: ignore[arg-type]
     )
+
+
+def _checks_fit(cs: tuple[Check, ...], robots: tuple[RobotSpec, ...], waypoints: tuple[tuple[float, float], ...]
+                ) -> tuple[Check, ...]:  # fmt: skip
+    """The checks that ask of the scenario what it has: a goal for goal_reached_s, a follower for
+    a robot's deviation."""
+    for c in cs:
+        where = f"checks.{c.metric}" if c.robot is None else f"checks.robots.{c.robot}.{c.metric}"
+        if c.metric == "goal_reached_s" and not (waypoints and any(r.role == "leader" for r in robots)):
+            raise fail(where, "the scenario has no leader with a goal or waypoints")
+        if c.robot is not None and c.metric.endswith(("deviation_m", "error_rms_m")):
+            if next(r for r in robots if r.id == c.robot).role != "follower":
+                raise fail(where, f"robot {c.robot} is the leader: only a follower has a deviation")
+    return cs
 
 
 def _edges(d: Any, ids: set[int]) -> list[tuple[int, int, float]]:
@@ -295,7 +315,8 @@ def with_duration(sc: Scenario, duration_s: float | None) -> Scenario:
     d = num(duration_s, "--duration", 0.0, 1e6, strict_low=True)
     if d < sc.dt_s:
         raise fail("--duration", f"shorter than one tick (dt_s = {sc.dt_s})")
-    return replace(sc, duration_s=d)
+    written = sc.duration_s if sc.written_duration_s is None else sc.written_duration_s
+    return replace(sc, duration_s=d, written_duration_s=None if d == written else written)
 
 
 def with_network(sc: Scenario, loss: float | None, delay_ms: float | None, jitter_ms: float | None, seed: int | None) -> Scenario:

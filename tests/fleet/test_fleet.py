@@ -64,6 +64,7 @@ def test_cli_lockstep_two_robots_exact_and_faithful(fleet: FleetRun, tmp_path: P
     # Fidelity against the in-process reference engine.
     sim = _sim_metrics("exp3-enhanced")
     assert rep["engine"] == "hil" and rep["ticks"] == 1000
+    assert rep["checks"]["passed"], rep["checks"]  # exp3-enhanced's own [checks], on the HIL fleet
     assert abs(rep["metrics"]["E_m"] - sim["E_m"]) <= 0.2 * sim["E_m"]
     assert rep["metrics"]["E_m"] == rep_b["metrics"]["E_m"]
     for rid in ("0", "1"):
@@ -87,6 +88,7 @@ def test_lockstep_square_matches_reference(tmp_path: Path) -> None:
     m, sim = rep["metrics"], _sim_metrics("square")
     assert m["goal_reached"] and m["collisions"] == 0
     assert all(d < 0.1 for d in m["final_deviation_m"].values())
+    assert rep["checks"]["passed"] and rep["checks"]["counts"]["fail"] == 0, rep["checks"]  # the scenario's own
     assert abs(m["formation_error_rms_m"] - sim["formation_error_rms_m"]) <= 0.2 * sim["formation_error_rms_m"]
     assert all(lp["fault"] is None for lp in rep["loop"].values())
     # Not asserted: its speed (realtime_factor), which `fleet bench` measures; this run shares the

@@ -28,7 +28,7 @@ ALLOWED = {
 }
 PURE = ("firmware.laws", "firmware.control", "firmware.wire")
 # The bench's layers, lowest first: each may import its own, those below it, firmware and robot_sim.
-HIL_LAYERS = ("scenario", "engine", "canbus", "net", "record", "gcs", "vm", "run", "experiment", "perf", "cli")
+HIL_LAYERS = ("scenario", "engine", "canbus", "net", "record", "gcs", "vm", "run", "experiment", "perf", "suite", "cli")
 
 
 def _modules(top: str) -> list[tuple[str, Path]]:

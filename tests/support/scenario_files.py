@@ -13,8 +13,16 @@ from pathlib import Path
 from hil import scenario
 
 
-def builtin_file(tmp_path: Path, name: str, duration_s: float | None = None, extra: str = "", file: str | None = None) -> Path:
+def builtin_file(
+    tmp_path: Path, name: str, duration_s: float | None = None, extra: str = "", file: str | None = None,
+    keep_checks: bool = False,
+) -> Path:  # fmt: skip
+    """The built-in as a file. Its [checks] (the file's last table) are left out unless
+    keep_checks: they were written for its own duration, and a test that changes it is about
+    something else (tests/unit/test_acceptance.py and tests/fleet/test_fleet_test.py judge them)."""
     text = resources.files("hil.scenario.builtins").joinpath(f"{name}.toml").read_text()
+    if not keep_checks:
+        text = re.split(r"(?m)^\[checks\]", text)[0]
     if duration_s is not None:
         # the top-level key, whatever its value or spacing; exactly one such line
         text, n = re.subn(r"(?m)^duration_s\s*=\s*[^\n#]+", f"duration_s = {float(duration_s)!r}", text)

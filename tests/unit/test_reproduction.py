@@ -70,7 +70,8 @@ def test_fleet_sim_writes_report_contract(fleet: FleetRun, tmp_path: Path) -> No
     r = fleet("sim", "exp3-enhanced", "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "report.json").read_text())
-    assert tuple(rep) == (*REPORT_KEYS, "safety", "recording") and rep["engine"] == "sim" and rep["ticks"] == 1000
+    assert tuple(rep) == (*REPORT_KEYS, "safety", "recording", "checks") and rep["engine"] == "sim" and rep["ticks"] == 1000
+    assert "checks" in OPTIONAL_KEYS and rep["checks"]["passed"]  # exp3-enhanced's own
     assert "recording" in OPTIONAL_KEYS and rep["recording"]["messages"]["/tf"] == 1001  # both robots in each
     assert (
         "safety" in OPTIONAL_KEYS
@@ -78,7 +79,8 @@ def test_fleet_sim_writes_report_contract(fleet: FleetRun, tmp_path: Path) -> No
         and all(s["active_ticks"] == 0 for s in rep["safety"].values())
     )
     assert set(rep["metrics"]) == {
-        "goal_reached", "final_deviation_m", "formation_error_rms_m", "formation_settling_time_s",
+        "goal_reached", "goal_reached_time_s", "final_deviation_m", "deviation_rms_m", "formation_error_rms_m",
+        "formation_settling_time_s",
         "min_obstacle_clearance_m", "min_interrobot_distance_m", "collisions", "E_m",
         "settling_time_s", "settling_distance_m",
     }  # fmt: skip

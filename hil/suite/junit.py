@@ -1,0 +1,67 @@
+"""``fleet test --junit FILE``: JUnit XML as Jenkins, GitLab and GitHub's test reporters read it.
+One ``<testcase>`` per scenario; one ``<failure>`` per failed check, its message the measured
+value against the bound; an ``<error>`` for a run whose processes failed, with the tail of its
+output; the run directory as a property and in ``<system-out>``; a check not measured in this
+run listed in ``<system-out>``, never as a pass."""
+
+from __future__ import annotations
+
+import socket
+import xml.etree.ElementTree as ET
+from datetime import UTC, datetime
+from pathlib import Path
+
+from hil.suite.runner import ERROR, FAILED, Outcome
+
+
+def _measured(v: dict[str, object]) -> str:
+    value = v["value"]
+    return "no value" if value is None else f"{value:g}"
+
+
+def _case(o: Outcome, suite: str) -> ET.Element:
+    tc = ET.Element("testcase", classname=suite, name=o.case.label, time=f"{o.seconds:.3f}")
+    if Path(o.case.arg).is_file():
+        tc.set("file", o.case.arg)
+    props = ET.SubElement(tc, "properties")
+    ET.SubElement(props, "property", name="run_dir", value=str(o.run_dir))
+    ET.SubElement(props, "property", name="scenario", value=o.case.arg)
+    if o.exit_code is not None:
+        ET.SubElement(props, "property", name="exit_code", value=str(o.exit_code))
+    checks = (o.report or {}).get("checks", {}).get("checks", [])
+    if o.status == ERROR:
+        e = ET.SubElement(tc, "error", message=f"the run failed ({o.why()})", type="run")
+        e.text = f"run directory: {o.run_dir}\n--- the end of its output ({o.log}):\n{o.log_tail()}\n"
+    elif o.status == FAILED:
+        for v in checks:
+            if v["status"] == "fail":
+                f = ET.SubElement(
+                    tc, "failure", message=f"{v['name']}: measured {_measured(v)}, bound {v['bound']}", type="check"
+                )
+                f.text = f"{v['name']}: measured {_measured(v)}, bound {v['bound']}" + (f" ({v['why']})" if v["why"] else "")
+    lines = [f"run directory: {o.run_dir}"]
+    lines += [f"{v['name']}: {v['status']}, measured {_measured(v)}, bound {v['bound']}"
+              + (f" ({v['why']})" if v["status"] == "not measured" else "") for v in checks]  # fmt: skip
+    if not checks:
+        lines.append("no [checks] in this scenario: it passes if it runs")
+    ET.SubElement(tc, "system-out").text = "\n".join(lines) + "\n"
+    return tc
+
+
+def write(outcomes: list[Outcome], path: Path, suite: str, seconds: float) -> None:
+    """The whole set as one ``<testsuite>`` inside ``<testsuites>``."""
+    counts = {
+        "tests": str(len(outcomes)),
+        "failures": str(sum(o.status == FAILED for o in outcomes)),
+        "errors": str(sum(o.status == ERROR for o in outcomes)),
+        "skipped": "0",
+        "time": f"{seconds:.3f}",
+    }
+    root = ET.Element("testsuites", {"name": "fleet test"} | {k: v for k, v in counts.items() if k != "skipped"})
+    when = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S")
+    ts = ET.SubElement(root, "testsuite", {"name": suite, "timestamp": when, "hostname": socket.gethostname()} | counts)
+    for o in outcomes:
+        ts.append(_case(o, suite))
+    ET.indent(root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
