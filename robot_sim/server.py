@@ -37,8 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
-import canopen
 
+from robot_sim.bus_network import BusNetwork
 from robot_sim.bus_reader import BusReader
 from robot_sim.cpu_probe import end_probes, start_probes
 from robot_sim.disk import DiskThread
@@ -88,7 +88,7 @@ class SimOptions:
 
 @dataclass
 class _Bus:
-    network: canopen.Network
+    network: BusNetwork
     drives: tuple[EmulatedDrive, EmulatedDrive]
     syncs: int = 0
     answered: int = 0
@@ -128,7 +128,7 @@ class SimServer:
         self._first_tick_at: float | None = None
         for w in wiring:
             # Each network on its bus without canopen's notifier thread: one reader serves them all.
-            net = canopen.Network(can.Bus(interface=w.can_interface, channel=w.can_channel))
+            net = BusNetwork(can.Bus(interface=w.can_interface, channel=w.can_channel))
             r = world.robots[w.robot_id]
             lockstep = opt.clock == "lockstep"
             left = EmulatedDrive(net, w.left_node, r.left, sim_clock=lockstep)
@@ -168,6 +168,17 @@ class SimServer:
             if robot == rid and start == k and kind == "drive_fault":
                 next(d for d in self.buses[rid].drives if d.node_id == node).fault(int(code))
                 self.faults.setdefault(rid, f"planned drive fault on node {node} at t = {k * self.opt.dt_s:.2f} s")
+
+    def _buses_gone(self) -> None:
+        """Robots whose bus went away (robot_sim.bus_network): their drives faulted, the bus
+        named, and the world waits for them no more (lock held)."""
+        for rid, bus in self.buses.items():
+            if bus.network.gone is not None and not bus.dead:
+                bus.dead = True
+                self.faults.setdefault(rid, f"{bus.network.gone} at t = {self.tick * self.opt.dt_s:.2f} s")
+                for d in bus.drives:
+                    d.fault(EMCY_RPDO_TIMEOUT)  # its EMCY is lost with the bus: the drive stops all the same
+                self._cv.notify_all()
 
     def robot_gone(self, rid: int) -> None:
         """The bench saw this robot's firmware exit: its drives get what a silent master earns
@@ -297,6 +308,7 @@ class SimServer:
         fds = list(by_fd)
         while True:
             with self._cv:
+                self._buses_gone()
                 if not any(pending(b) for b in self.buses.values()) or self._stop.is_set():
                     return
                 now = time.monotonic()
@@ -356,6 +368,9 @@ class SimServer:
                     self._send_sensors(rid, k)
                 ph.mark(4, clock())
                 self._judge_watchdogs(k, read_at)
+                if any(b.network.gone is not None and not b.dead for b in self.buses.values()):
+                    with self._cv:
+                        self._buses_gone()
                 ph.mark(5, clock())
                 for bus in self.buses.values():
                     for d in bus.drives:

@@ -29,6 +29,8 @@ import canopen
 from canopen.profiles.p402 import State402
 from canopen.sdo.exceptions import SdoError
 
+from firmware.io.can_guard import bus_down
+
 MODE_PROFILE_VELOCITY = 3
 CW_ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
 CW_DISABLE = State402.CW_DISABLE_VOLTAGE
@@ -76,7 +78,9 @@ class BusPump:
         assert network.bus is not None
         self.bus: can.BusABC = network.bus
         self.listeners = list(network.listeners)
+        self.subscribers = network.subscribers  # COB-ID -> callbacks: what this master listens to
         self.frames = 0
+        self.foreign = 0  # frames of a COB-ID nobody here listens to: counted, handed to no one
 
     @classmethod
     def take_over(cls, network: canopen.Network) -> BusPump | None:
@@ -92,13 +96,26 @@ class BusPump:
 
     def _hand(self, msg: can.Message) -> None:
         self.frames += 1
+        if msg.arbitration_id not in self.subscribers:
+            self.foreign += 1
+            return
         for listener in self.listeners:
             listener.on_message_received(msg)  # canopen's own policy inside: a bad frame is logged
+
+    def _recv(self, timeout_s: float) -> can.Message | None:
+        """The next frame; BusDown (firmware.io.can_guard) if the bus went away under us."""
+        try:
+            return self.bus.recv(timeout_s)
+        except can.CanOperationError as e:
+            down = bus_down(e, getattr(self.bus, "channel", "?"))
+            if down is not None:
+                raise down from e
+            raise
 
     def drain(self) -> int:
         """Every frame queued now (up to PUMP_MAX); never waits."""
         n = 0
-        while n < PUMP_MAX and (msg := self.bus.recv(0.0)) is not None:
+        while n < PUMP_MAX and (msg := self._recv(0.0)) is not None:
             self._hand(msg)
             n += 1
         return n
@@ -110,7 +127,7 @@ class BusPump:
             left = deadline - time.monotonic()
             if left <= 0:
                 return False
-            msg = self.bus.recv(left)
+            msg = self._recv(left)
             if msg is None:
                 return done()
             self._hand(msg)
@@ -134,6 +151,7 @@ class Feedback:
     stamp_s: float = 0.0  # monotonic time of the last TPDO1
     tpdo_count: int = 0  # cyclic TPDOs received: one answers each SYNC
     syncs: int = 0  # SYNCs sent whose answer is expected (expect_feedback)
+    malformed: int = 0  # TPDOs too short for their map: counted, and nothing of them taken
 
     def answers_lost(self, settled: bool) -> int:
         """SYNCs whose answer never came. ``settled``: the latest SYNC's answer had its time to come
@@ -249,6 +267,7 @@ class DriveMaster:
         fb = self.feedback
         layout, order = self._tpdo_layouts[id(m)]
         if len(m.data) < layout.size:
+            self.feedback.malformed += 1
             return  # a short frame carries none of the map (the fuzz tests' rule: change nothing)
         for idx, value in zip(order, layout.unpack_from(bytes(m.data))):
             if idx == 0x6041:

@@ -33,6 +33,7 @@ from firmware.control.tick import GroundCommands, RobotTick, TickInputs, TickOut
 from firmware.gcs.link import GroundStationLink
 from firmware.gcs.mission import Waypoint
 from firmware.gcs.signing import key_from_passphrase
+from firmware.io.can_guard import BusDown, GuardedNetwork
 from firmware.io.drive_master import BusPump, DriveMaster
 from firmware.io.neighbours import NeighbourLink, prefer_one_runtime
 from firmware.io.sensors import SensorLink
@@ -84,7 +85,7 @@ class Links:
 
 def open_links(cfg: FirmwareConfig, robot: RobotConfig, drives_route: bool) -> Links:
     d = cfg.drives
-    network = canopen.Network()
+    network = GuardedNetwork()  # a full queue a counted drop, a bus gone BusDown (firmware.io.can_guard)
     network.connect(interface=d.can_interface, channel=d.can_channel)
     left = DriveMaster(network, d.left_node, Path(d.eds))
     right = DriveMaster(network, d.right_node, Path(d.eds))
@@ -189,6 +190,16 @@ class Firmware:
 
     # -- one tick: inputs from the links, the pure tick, outputs to the links ----------------------
     def run_tick(self, k: int, t: float, dt: float) -> None:
+        try:
+            self._tick(k, t, dt)
+        except BusDown as e:
+            # No frame reaches the drives, and none comes back: nothing this loop does moves the
+            # wheels (the drives stop by their own watchdog). The fault is the bus's, latched and
+            # named; the loop ends, and the process exits in fault for its supervisor to see.
+            self._latch(f"{e.why}: the drives are out of reach", t, k)
+            self.stop()
+
+    def _tick(self, k: int, t: float, dt: float) -> None:
         if k == self.cfg.kill_at_tick:
             # Failure injection, as PX4's `failure` command: the bench's planned kill, at an exact
             # tick so that a lockstep run with it reproduces; the process dies as under kill -9.
@@ -481,6 +492,9 @@ class Firmware:
         loop = self.stats.summary()
         loop["phases"] = self.phases.summary()
         loop["can_frames_read"] = 0 if self.pump is None else self.pump.frames
+        loop["can_tx_dropped"] = getattr(self.network, "tx_dropped", 0)  # a full queue's frames (firmware.io.can_guard)
+        loop["can_rx_foreign"] = getattr(self.pump, "foreign", 0)  # COB-IDs no master here listens to
+        loop["can_rx_malformed"] = self.left.feedback.malformed + self.right.feedback.malformed  # TPDOs too short for their map
         # of tpdo_timeouts' missing answers, those that never came (the rest came late, to a later tick)
         loop["tpdo_lost"] = {name: d.feedback.answers_lost(final) for name, d in (("left", self.left), ("right", self.right))}
         # tlog bytes the writer thread dropped rather than make the loop wait on the disk

@@ -8,6 +8,7 @@ import json
 import time
 from pathlib import Path
 
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -69,7 +70,7 @@ def cmd_sim(a: argparse.Namespace) -> int:
     live_port = check_live_port(a)
     t0 = time.perf_counter()
     with Progress(
-        TextColumn(f"[bold]{sc.name}[/] sim"),
+        TextColumn(f"[bold]{escape(sc.name)}[/] sim"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total} ticks"),
         TimeElapsedColumn(),

@@ -13,7 +13,7 @@ from pathlib import Path
 from rich.markup import escape
 
 from hil.cli import cmd_bench_ab, cmd_experiment, cmd_measure, cmd_run, cmd_setup, cmd_sim, cmd_test
-from hil.cli.common import EXIT_BAD_INPUT, UsageError, err
+from hil.cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED, UsageError, err
 from hil.experiment.errors import ClusterError, SweepError
 from hil.scenario import ScenarioError
 
@@ -43,8 +43,11 @@ def main(argv: list[str] | None = None) -> int:
                 prof_run.dump_stats(str(path))
         return int(a.func(a))
     except (UsageError, ScenarioError, SweepError, ClusterError) as e:  # bad input: one line, exit 2, before anything runs
-        err.print(f"[bold red]error:[/] {escape(str(e))}")
+        err.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True)  # one line, however wide the terminal
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:  # a command with no Ctrl-C handling of its own: stopped where it was
+        err.print("interrupted (Ctrl-C)")
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

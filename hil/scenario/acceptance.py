@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from hil.scenario.checks import fail, integer, num, table
+from hil.scenario.checks import fail, num, table
 
 FLEET, ROBOT = "fleet", "robot"
 # Which engines measure a metric. "hil": the firmware processes' own figures (the reference engine
@@ -34,6 +34,7 @@ class Metric:
     scopes: tuple[str, ...]  # FLEET, ROBOT: where a check of it may stand
     needs: str = ANY  # ANY, HIL, REALTIME or COMPARE
     fleet_is: str = ""  # how the fleet-wide value comes from the robots' ("the largest", "the sum")
+    floor: float | None = 0.0  # the lowest value it can have (None: any; a clearance is negative in contact)
 
 
 METRICS: dict[str, Metric] = {
@@ -51,7 +52,9 @@ METRICS: dict[str, Metric] = {
     "settling_time_s": Metric("s", "Table 1's settling time (one basic or pid follower)", (FLEET,)),
     "settling_distance_m": Metric("m", "Table 1's settling distance (one basic or pid follower)", (FLEET,)),
     "min_interrobot_distance_m": Metric("m", "the closest two robots came (centre to centre)", (FLEET,)),
-    "min_obstacle_clearance_m": Metric("m", "the closest a footprint came to an obstacle's surface", (FLEET,)),
+    "min_obstacle_clearance_m": Metric(
+        "m", "the closest a footprint came to an obstacle's surface (negative: overlap)", (FLEET,), floor=None
+    ),  # fmt: skip
     "collisions": Metric("", "contact events, robot-obstacle or robot-robot", (FLEET,)),
     "goal_reached_s": Metric("s", "when the leader first came within goal_tolerance_m of its goal (never: fails)", (FLEET,)),
     "unplanned_faults": Metric(
@@ -100,6 +103,9 @@ def _bounds(d: Any, path: str, metric: str, robot: int | None) -> Check:
             raise fail(f"{path}.{k}", "must be finite")
     if lo is not None and hi is not None and lo > hi:
         raise fail(path, f"min {lo:g} is above max {hi:g}: no value can pass")
+    floor = METRICS[metric].floor
+    if hi is not None and floor is not None and hi < floor:
+        raise fail(f"{path}.max", f"{metric} is never below {floor:g}: no value can pass max = {hi:g}")
     return Check(metric, robot, lo, hi)
 
 
@@ -124,13 +130,15 @@ def checks(d: Any, ids: set[int]) -> tuple[Check, ...]:
     out = _metric_checks(d, "checks", None)
     for key, sub in per_robot.items():
         path = f"checks.robots.{key}"
-        try:
-            rid = integer(int(key), path)
-        except ValueError:
-            raise fail(path, "a robot's checks go under its id: [checks.robots.<id>]") from None
+        if not key.isdigit() or str(int(key)) != key:  # "01", "+1", " 1 " would name robot 1 twice
+            raise fail(path, "a robot's checks go under its id as written in [[robots]]: [checks.robots.<id>]")
+        rid = int(key)
         if rid not in ids:
             raise fail(path, f"no robot with id {rid} (ids: {', '.join(str(i) for i in sorted(ids))})")
-        out += _metric_checks(_any_table(sub, path), path, rid)
+        robot_checks = _metric_checks(_any_table(sub, path), path, rid)
+        if not robot_checks:
+            raise fail(path, "an empty table: give a bound, or leave the table out")
+        out += robot_checks
     return tuple(out)
 
 

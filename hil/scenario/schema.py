@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as _mavlink
 
 from firmware.control.body import Physical
 from firmware.control.params import bounded, bounded_int, validate
-from firmware.control.registry import NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
+from firmware.control.registry import FOLLOW_POINT, NEEDS_IN_NEIGHBOUR, NEEDS_LEADER, NEEDS_ROUTE, laws
 from firmware.control.safety import SafetyParams
 from firmware.io.radio import LinkQuality, NetworkModel
 from firmware.laws.consensus import adjacency, has_spanning_tree
@@ -243,18 +243,32 @@ def parse(doc: dict[str, Any], name: str) -> Scenario:
         network=network(doc.get("network", {}), set(ids)),
         faults=faults(doc.get("faults", []), set(ids), duration),
         safety=_safety(doc.get("safety", {}), phys),
-        checks=_checks_fit(checks(doc.get("checks", {}), set(ids)), robots, waypoints),  # type: ignore[arg-type]
+        checks=_checks_fit(checks(doc.get("checks", {}), set(ids)), robots, waypoints, obstacles),  # type: ignore[arg-type]
     )
 
 
-def _checks_fit(cs: tuple[Check, ...], robots: tuple[RobotSpec, ...], waypoints: tuple[tuple[float, float], ...]
-                ) -> tuple[Check, ...]:  # fmt: skip
-    """The checks that ask of the scenario what it has: a goal for goal_reached_s, a follower for
-    a robot's deviation."""
+def _checks_fit(cs: tuple[Check, ...], robots: tuple[RobotSpec, ...], waypoints: tuple[tuple[float, float], ...],
+                obstacles: tuple[ObstacleSpec, ...]) -> tuple[Check, ...]:  # fmt: skip
+    """The checks that ask of the scenario what it has (hil.engine.metrics says when each exists):
+    a goal for goal_reached_s, obstacles for their clearance, the one leader-follower follower
+    for E, the one basic or pid follower for Table 1's settling, a follower for a deviation."""
+    followers = [r for r in robots if r.role == "follower"]
+    point = [r for r in followers if laws()[r.controller].reference == FOLLOW_POINT]
+    led = bool(waypoints) and any(r.role == "leader" for r in robots)
+    needs = {
+        "goal_reached_s": (led, "the scenario has no leader with a goal or waypoints"),
+        "min_obstacle_clearance_m": (bool(obstacles), "the scenario has no obstacles"),
+        "E_m": (len(point) == 1, "E is the paper's metric of one leader-follower follower (basic, pid, enhanced): "
+                f"this scenario has {len(point)}"),
+        "settling_time_s": (len(followers) == 1 and laws()[followers[0].controller].speed_settling,
+                            "Table 1's settling is of one basic or pid follower"),
+    }  # fmt: skip
+    needs["settling_distance_m"] = needs["settling_time_s"]
     for c in cs:
         where = f"checks.{c.metric}" if c.robot is None else f"checks.robots.{c.robot}.{c.metric}"
-        if c.metric == "goal_reached_s" and not (waypoints and any(r.role == "leader" for r in robots)):
-            raise fail(where, "the scenario has no leader with a goal or waypoints")
+        ok, why = needs.get(c.metric, (True, ""))
+        if not ok:
+            raise fail(where, why)
         if c.robot is not None and c.metric.endswith(("deviation_m", "error_rms_m")):
             if next(r for r in robots if r.id == c.robot).role != "follower":
                 raise fail(where, f"robot {c.robot} is the leader: only a follower has a deviation")
@@ -316,7 +330,8 @@ def with_duration(sc: Scenario, duration_s: float | None) -> Scenario:
     if d < sc.dt_s:
         raise fail("--duration", f"shorter than one tick (dt_s = {sc.dt_s})")
     written = sc.duration_s if sc.written_duration_s is None else sc.written_duration_s
-    return replace(sc, duration_s=d, written_duration_s=None if d == written else written)
+    same = round(d / sc.dt_s) == round(written / sc.dt_s)  # the same ticks: the same run
+    return replace(sc, duration_s=d, written_duration_s=None if same else written)
 
 
 def with_network(sc: Scenario, loss: float | None, delay_ms: float | None, jitter_ms: float | None, seed: int | None) -> Scenario:

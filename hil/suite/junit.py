@@ -6,12 +6,22 @@ run listed in ``<system-out>``, never as a pass."""
 
 from __future__ import annotations
 
+import re
 import socket
 import xml.etree.ElementTree as ET
 from datetime import UTC, datetime
 from pathlib import Path
 
-from hil.suite.runner import ERROR, FAILED, Outcome
+from hil.suite.runner import ERROR, FAILED, NOT_RUN, Outcome
+
+# What XML 1.0 cannot carry (control characters, lone surrogates), and terminal colour codes.
+_NOT_XML = re.compile("[^\u0009\u000a\u000d\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
+
+
+def clean(text: str) -> str:
+    """Text as XML 1.0 can hold it: colour codes dropped, other characters it cannot carry as '?'."""
+    return _NOT_XML.sub("?", _ANSI.sub("", text))
 
 
 def _measured(v: dict[str, object]) -> str:
@@ -20,12 +30,12 @@ def _measured(v: dict[str, object]) -> str:
 
 
 def _case(o: Outcome, suite: str) -> ET.Element:
-    tc = ET.Element("testcase", classname=suite, name=o.case.label, time=f"{o.seconds:.3f}")
+    tc = ET.Element("testcase", classname=clean(suite), name=o.case.label, time=f"{o.seconds:.3f}")
     if Path(o.case.arg).is_file():
-        tc.set("file", o.case.arg)
+        tc.set("file", clean(o.case.arg))
     props = ET.SubElement(tc, "properties")
-    ET.SubElement(props, "property", name="run_dir", value=str(o.run_dir))
-    ET.SubElement(props, "property", name="scenario", value=o.case.arg)
+    ET.SubElement(props, "property", name="run_dir", value=clean(str(o.run_dir)))
+    ET.SubElement(props, "property", name="scenario", value=clean(o.case.arg))
     if o.exit_code is not None:
         ET.SubElement(props, "property", name="exit_code", value=str(o.exit_code))
     checks = (o.report or {}).get("checks", {}).get("checks", [])
@@ -44,7 +54,7 @@ def _case(o: Outcome, suite: str) -> ET.Element:
               + (f" ({v['why']})" if v["status"] == "not measured" else "") for v in checks]  # fmt: skip
     if not checks:
         lines.append("no [checks] in this scenario: it passes if it runs")
-    ET.SubElement(tc, "system-out").text = "\n".join(lines) + "\n"
+    ET.SubElement(tc, "system-out").text = clean("\n".join(lines)) + "\n"
     return tc
 
 
@@ -54,12 +64,12 @@ def write(outcomes: list[Outcome], path: Path, suite: str, seconds: float) -> No
         "tests": str(len(outcomes)),
         "failures": str(sum(o.status == FAILED for o in outcomes)),
         "errors": str(sum(o.status == ERROR for o in outcomes)),
-        "skipped": "0",
+        "skipped": str(sum(o.status == NOT_RUN for o in outcomes)),
         "time": f"{seconds:.3f}",
     }
     root = ET.Element("testsuites", {"name": "fleet test"} | {k: v for k, v in counts.items() if k != "skipped"})
     when = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S")
-    ts = ET.SubElement(root, "testsuite", {"name": suite, "timestamp": when, "hostname": socket.gethostname()} | counts)
+    ts = ET.SubElement(root, "testsuite", {"name": clean(suite), "timestamp": when, "hostname": socket.gethostname()} | counts)
     for o in outcomes:
         ts.append(_case(o, suite))
     ET.indent(root)

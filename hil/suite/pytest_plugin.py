@@ -184,8 +184,9 @@ class FleetRunner:
         if want == "loopback":
             return want
         n = len(load(scenario).robots)
-        self._lease = LEASE.open("a")
-        fcntl.flock(self._lease, fcntl.LOCK_EX)
+        if self._lease is None:  # held once for the whole test: a second run of it takes no second lock
+            self._lease = LEASE.open("a")
+            fcntl.flock(self._lease, fcntl.LOCK_EX)
         self._made_links += vcan_up(n)
         return want
 

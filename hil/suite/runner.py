@@ -22,25 +22,37 @@ from hil.suite.discover import Case
 
 ENGINES = ("hil", "sim")  # the HIL fleet (fleet run), the reference engine (fleet sim)
 LOG = "fleet-test.log"  # each run's own output, in its run directory
-PASSED, FAILED, ERROR = "passed", "failed", "error"  # checks held; a check failed; the run itself failed
+# checks held; a check failed; the run itself failed; never started (an interrupted suite)
+PASSED, FAILED, ERROR, NOT_RUN = "passed", "failed", "error", "not run"
+INTERRUPTED_CODES = (130, -signal.SIGINT)  # fleet's own Ctrl-C exit; Python's, killed by SIGINT
+RUN_TIMEOUT_S = 3600.0  # a run still going after this long is stopped and is an error
 
 
 @dataclass
 class Outcome:
     case: Case
     run_dir: Path
-    exit_code: int | None = None  # None: not finished (interrupted before it ended)
+    exit_code: int | None = None  # None: not finished (interrupted, or never started)
     seconds: float = 0.0
     report: dict[str, Any] | None = None
-    started: float = field(default=0.0, repr=False)
+    started: float | None = field(default=None, repr=False)  # monotonic; None: never started
+    timed_out: bool = False
 
     @property
     def status(self) -> str:
+        if self.started is None:
+            return NOT_RUN
         if self.exit_code == 0:
             return PASSED
         if self.exit_code == EXIT_CHECKS_FAILED and self.report is not None and "checks" in self.report:
             return FAILED
         return ERROR
+
+    @property
+    def advisory(self) -> str | None:
+        """Why this run's checks set no verdict (--duration), or None."""
+        a: str | None = ((self.report or {}).get("checks") or {}).get("advisory")
+        return a
 
     @property
     def log(self) -> Path:
@@ -52,6 +64,10 @@ class Outcome:
     def why(self) -> str:
         """One line: what went wrong (the run's failure, or its exit code)."""
         fail = (self.report or {}).get("failure")
+        if self.started is None:
+            return "not run: the suite was stopped first"
+        if self.timed_out:
+            return f"stopped after {self.seconds:.0f} s: past the run time-out"
         if self.exit_code is None:
             return "interrupted before it ended"
         return f"exit {self.exit_code}" + (f": {fail}" if fail else "")
@@ -76,16 +92,18 @@ def default_jobs(engine: str, clock: str) -> int:
 def run_all(
     cases: list[Case], engine: str, clock: str, transport: str, out: Path, jobs: int, gcs: str = "none",
     on_start: Callable[[Outcome], None] = lambda o: None, on_end: Callable[[Outcome], None] = lambda o: None,
-    stop: Callable[[], bool] = lambda: False,
+    stop: Callable[[], bool] = lambda: False, timeout_s: float = RUN_TIMEOUT_S,
 ) -> list[Outcome]:  # fmt: skip
-    """Every case run, ``jobs`` at once, in the order given; ``stop()`` true ends the waiting
-    runs with SIGINT (each writes what it has, as on Ctrl-C) and starts no more."""
-    env = dict(os.environ)
+    """Every case run, ``jobs`` at once, in the order given; ``stop()`` true ends the running
+    ones with SIGINT (each writes what it has, as on Ctrl-C) and starts no more; a run past
+    ``timeout_s`` is stopped the same way. Returns every case's outcome, the unstarted ones too."""
+    env = {k: v for k, v in os.environ.items() if k != "FORCE_COLOR"}
+    env["NO_COLOR"] = "1"  # plain text in the logs and in the JUnit XML that quotes them
     if engine == "hil" and clock == "lockstep" and jobs > 1:
         env[SHARED_CPUS_ENV] = "1"  # fleets beside each other: none takes real-time priority over the rest
-    waiting = [Outcome(c, out / c.label) for c in cases]
+    outcomes = [Outcome(c, out / c.label) for c in cases]
+    waiting = list(outcomes)
     running: dict[subprocess.Popen[bytes], Outcome] = {}
-    done: list[Outcome] = []
     interrupted = False
     while waiting or running:
         if stop() and not interrupted:
@@ -93,9 +111,15 @@ def run_all(
             for p in running:
                 p.send_signal(signal.SIGINT)
             waiting = []
+        now = time.monotonic()
+        for p, o in running.items():
+            if not o.timed_out and o.started is not None and now - o.started > timeout_s:
+                o.timed_out = True
+                p.send_signal(signal.SIGINT)  # the bench stops its processes, as on Ctrl-C
         while waiting and len(running) < jobs and not interrupted:
             o = waiting.pop(0)
             o.run_dir.mkdir(parents=True, exist_ok=True)
+            (o.run_dir / "report.json").unlink(missing_ok=True)  # a report there now is an earlier run's
             with o.log.open("wb") as log:
                 # Its own session: the terminal's Ctrl-C reaches this process, which passes it on once.
                 p = subprocess.Popen(argv(o.case, engine, clock, transport, o.run_dir, gcs), stdin=subprocess.DEVNULL,
@@ -105,14 +129,12 @@ def run_all(
             on_start(o)
         for p in [p for p in running if p.poll() is not None]:
             o = running.pop(p)
-            o.exit_code = None if interrupted and p.returncode == 130 else p.returncode
-            o.seconds = time.monotonic() - o.started
+            o.exit_code = None if interrupted and p.returncode in INTERRUPTED_CODES else p.returncode
+            o.seconds = time.monotonic() - (o.started or 0.0)
             o.report = _report(o.run_dir)
-            done.append(o)
             on_end(o)
         time.sleep(0.1)
-    order = {c.label: k for k, c in enumerate(cases)}
-    return sorted(done, key=lambda o: order[o.case.label])
+    return outcomes
 
 
 def tail(path: Path, lines: int = 40) -> str:

@@ -38,12 +38,23 @@ def _with_checks(doc: dict, checks: dict) -> dict:
         ({"robots": {"x": {"final_deviation_m": {"max": 1}}}}, "checks.robots.x", "under its id"),
         ({"robots": {"0": {"final_deviation_m": {"max": 1}}}}, "checks.robots.0.final_deviation_m", "leader"),
         ({"goal_reached_s": {"max": 1}}, "checks.goal_reached_s", "no leader with a goal"),
+        ({"collisions": {"max": -1}}, "checks.collisions.max", "never below 0"),
+        ({"min_obstacle_clearance_m": {"min": 0}}, "checks.min_obstacle_clearance_m", "no obstacles"),
+        ({"settling_time_s": {"max": 5}}, "checks.settling_time_s", "one basic or pid follower"),
+        ({"robots": {"01": {"final_deviation_m": {"max": 1}}}}, "checks.robots.01", "as written in [[robots]]"),
+        ({"robots": {"-1": {"final_deviation_m": {"max": 1}}}}, "checks.robots.-1", "as written in [[robots]]"),
+        ({"robots": {"1": {}}}, "checks.robots.1", "an empty table"),
     ],
 )
 def test_a_check_the_loader_cannot_take_is_named(checks: dict, names: str, says: str) -> None:
     with pytest.raises(scenario.ScenarioError) as e:
         scenario.parse(_with_checks(EXP3, checks), "t")
     assert str(e.value).startswith(names) and says in str(e.value)
+
+
+def test_e_is_refused_where_no_single_leader_follower_follower_has_it() -> None:
+    with pytest.raises(scenario.ScenarioError, match=r"^checks.E_m: E is the paper's metric .* this scenario has 0"):
+        scenario.parse(_with_checks(SQUARE, {"E_m": {"max": 1}}), "sq")
 
 
 def test_every_metric_in_the_catalogue_is_read_from_a_report() -> None:
