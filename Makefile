@@ -25,16 +25,21 @@ run: setup
 reproduce: setup
 	$(BIN)/fleet reproduce --out runs/reproduce
 
-# The test suite, in two parts. First every test that does not need the cores to itself, on a
+# The test suite, in three parts. First every test that does not need the cores to itself, on a
 # pytest-xdist worker per core: the in-process folders and the lockstep fleets, which are exact at
 # any speed. CF_SHARED_CPUS makes a realtime fleet refuse to start there, so a test that needs one
-# and is not marked `realtime` fails at once rather than running late. The VM's tests take minutes
-# and start first (tests/conftest.py). Then the tests marked `realtime`, one at a time, since a
-# realtime fleet needs every core for itself. pytest exits 5 when it collects nothing; that is a
-# failure here too.
+# and is not marked `realtime` fails at once rather than running late. The tests that take minutes
+# start first (tests/conftest.py). Beside it, from its start, the vcan suite (tests/vcan, every test
+# marked `vcan`) where SocketCAN is: on this host if its kernel has it, else in the QEMU VM
+# (tests/vcan/suite.py); its pytest output, each test by name, is printed when it ends. Then the
+# tests marked `realtime`, one at a time, since a realtime fleet needs every core for itself.
+# pytest exits 5 when it collects nothing; that is a failure here too.
+VCAN_SUITE := runs/vcan-suite
 test: setup
-	CF_SHARED_CPUS=1 $(BIN)/python -m pytest -q -n auto --dist worksteal -m "not realtime" tests
-	$(BIN)/python -m pytest -q -m realtime tests
+	$(BIN)/python tests/vcan/suite.py start $(VCAN_SUITE)
+	CF_SHARED_CPUS=1 $(BIN)/python -m pytest -q -n auto --dist worksteal -m "not realtime and not vcan" tests; \
+	  rc=$$?; $(BIN)/python tests/vcan/suite.py wait $(VCAN_SUITE) || rc=1; exit $$rc
+	$(BIN)/python -m pytest -q -m "realtime and not vcan" tests
 
 # Lint: ruff check, ruff format and mypy (all configured in pyproject.toml); fails on any finding.
 lint: setup

@@ -21,15 +21,23 @@ class BusNetwork(canopen.Network):
         self.tx_dropped = 0
         self.gone: str | None = None
 
+    def note(self, e: can.CanError | OSError) -> bool:
+        """A send's or a read's error: True if it says the bus is gone (then noted in ``gone``)."""
+        code = e.error_code if isinstance(e, can.CanError) else e.errno
+        if code in _GONE:
+            self.gone = self.gone or f"CAN bus {getattr(self.bus, 'channel', '?')} down ({os.strerror(code)})"
+            return True
+        return False
+
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         if self.gone is not None:
             return
         try:
             super().send_message(can_id, data, remote)
         except can.CanOperationError as e:
-            if e.error_code in _GONE:
-                self.gone = f"CAN bus {getattr(self.bus, 'channel', '?')} down ({os.strerror(e.error_code)})"
-            elif e.error_code == errno.ENOBUFS or (e.error_code is None and "buffer full" in str(e)):
+            if self.note(e):
+                return
+            if e.error_code == errno.ENOBUFS or (e.error_code is None and "buffer full" in str(e)):
                 self.tx_dropped += 1
             else:
                 raise

@@ -82,7 +82,10 @@ class BusReader:
         while limit is None or n < limit:
             try:
                 msg = bus.recv(0.0)
-            except (can.CanError, OSError):
+            except (can.CanError, OSError) as e:
+                note = getattr(net, "note", None)  # robot_sim.bus_network: a link gone is that robot's fault
+                if note is not None:
+                    note(e)
                 return n
             if msg is None:
                 return n

@@ -11,7 +11,9 @@ from fleet_cli import fleet as run_fleet
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "fleet: starts real bench processes (robot_sim, firmware)")
-    config.addinivalue_line("markers", "vcan: needs SocketCAN vcan links (run in the QEMU VM where the host has none)")
+    config.addinivalue_line(
+        "markers", "vcan: needs SocketCAN vcan links (tests/vcan: make test runs them in the QEMU VM where the host has none)"
+    )
     config.addinivalue_line(
         "markers", "realtime: runs a realtime fleet, which needs the cores to itself (make test: one at a time, after the rest)"
     )
@@ -21,18 +23,28 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.hookimpl(trylast=True)  # after -m has deselected: the long tests go where the workers begin
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Without SocketCAN on this kernel the vcan tests are not collected here (deselected, not
-    skipped): test_vcan.py's `fleet run --vm` test runs the fleet on vcan in a VM that has it,
-    which covers what they check. The tests that take minutes go where pytest-xdist's workers
-    begin, so that the rest run beside them."""
+    """The tests that take minutes go where pytest-xdist's workers begin, so that the rest run
+    beside them."""
+    _spread_the_long_ones(items)
+
+
+NO_SOCKETCAN = (
+    "needs SocketCAN (vcan), which this kernel does not have: `make test` runs the vcan suite in the "
+    "QEMU VM (tests/vcan/suite.py)"
+)
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """A vcan test where the kernel has no SocketCAN is skipped with the reason, never dropped
+    unseen; under CI=true it fails instead: CI runs every vcan test, in the VM (make test)."""
+    if "vcan" not in item.keywords:
+        return
     from hil.canbus.buses import kernel_has_socketcan
 
     if not kernel_has_socketcan():
-        keep = [i for i in items if "vcan" not in i.keywords]
-        if len(keep) != len(items):
-            config.hook.pytest_deselected(items=[i for i in items if "vcan" in i.keywords])
-            items[:] = keep
-    _spread_the_long_ones(items)
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{NO_SOCKETCAN}; under CI=true it must run there, not be skipped", pytrace=False)
+        pytest.skip(NO_SOCKETCAN)
 
 
 def _spread_the_long_ones(items: list[pytest.Item]) -> None:

@@ -63,6 +63,13 @@ def cmd_test(a: argparse.Namespace) -> int:
         raise UsageError(f"--jobs must be 1 or more, got {a.jobs}")
     if a.jobs is not None and a.jobs > 1 and a.engine == "hil" and a.clock == "realtime":
         raise UsageError("a realtime fleet needs the cores to itself: --jobs 1 with --clock realtime")
+    if a.engine == "hil" and a.transport == "socketcan":
+        from hil.canbus.buses import kernel_has_socketcan
+
+        if not kernel_has_socketcan():
+            raise UsageError(
+                "--transport socketcan: this kernel has no SocketCAN (use loopback, or `fleet vm run -- fleet test ...`)"
+            )
     if a.timeout is not None and not a.timeout > 0:
         raise UsageError(f"--timeout must be > 0 seconds, got {a.timeout}")
     passed_over: list[Path] = []

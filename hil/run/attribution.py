@@ -40,6 +40,8 @@ def fault_cause(
     """``why``: the firmware's fault; ``wall_s``: when it latched; ``watchdog``: robot_sim's
     watchdog records for this robot; ``sim_stalls``: robot_sim's own late world ticks (each with
     ``wall_s`` of its deadline and ``late_ms``). Returns {cause, and the figures it rests on}."""
+    if why.startswith("CAN bus "):  # the link itself down or gone (firmware.io.can_guard)
+        return {"cause": "bus (the CAN link went down)", "why": why}
     silent = _SILENT.search(why)
     if silent and wall_s is not None:
         span = float(silent.group(1))

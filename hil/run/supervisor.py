@@ -206,7 +206,10 @@ class Supervisor:
             self.events.append(f"robot {child.robot} at t = {when} s: {h['drive']} drive back, released after {held} s")
 
     def _ended(self, c: Child) -> bool:
-        return c.proc.poll() is not None or c.robot in self.faults_seen
+        """Faulted or gone before its end: a firmware that exited 0 ran its ticks to the end, which
+        in lockstep is a moment before the world's last line, and is not a robot that ended early."""
+        rc = c.proc.poll()
+        return (rc is not None and rc != 0) or c.robot in self.faults_seen
 
     def _every_robot_ended(self) -> bool:
         return bool(self.firmwares) and all(self._ended(c) for c in self.firmwares)
@@ -253,8 +256,9 @@ class Supervisor:
         watchdog finds out by itself, as on a real robot)."""
         rid = c.robot
         assert rid is not None
-        if rc == EXIT_FAULT:  # it ran its ticks to the end, in fault (a drive faulted or fell silent)
-            self.fates[rid] = self.in_fault(rid, why)
+        if rc == EXIT_FAULT:  # it ended in fault (a drive faulted or fell silent, its bus went away)
+            c.drain()  # its fault line comes before its exit, and may not have been read yet
+            self.fates[rid] = self.in_fault(rid, self.faults_seen.get(rid, {}).get("why") or why)
         else:
             prog = self.sim_progress()
             planned = rid in self.planned_kills and rc == -signal.SIGKILL

@@ -18,7 +18,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 CACHE = Path(os.environ.get("CF_VM_CACHE", Path.home() / ".cache" / "consensus-fleet" / "vm"))
-DEBIAN_PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static", "depmod": "kmod", "ip": "iproute2"}
+# The guest runs the host's own programs (its root is this file system): can-utils for the vcan
+# suite's candump and cansend, tc (iproute2) for its qdiscs.
+DEBIAN_PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static", "depmod": "kmod", "ip": "iproute2",
+                   "tc": "iproute2", "candump": "can-utils"}  # fmt: skip
 VCAN_LINKS = 4
 # A TCP port forwarded into the guest (fleet run --vm --live): QEMU's user-mode network, restricted
 # (the guest reaches nothing, not the host, not the outside; only the forward comes in), on a NIC

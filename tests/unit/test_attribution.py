@@ -207,3 +207,8 @@ def test_a_fault_latched_long_after_the_drives_faulted_gives_both_times(tmp_path
     sup.faults_seen = {3: {"t_s": 35.16, "wall_s": 1798077907.25}}
     fate = sup.in_fault(3, "left drive EMCY 0x8250")
     assert fate["t_s"] == 35.16 and fate["drive_fault_t_s"] == 8.18
+
+
+def test_a_bus_gone_is_the_buss() -> None:
+    got = fault_cause("CAN bus vcan1 down (Network is down): the drives are out of reach", 12.0, [], [], None)
+    assert got["cause"] == "bus (the CAN link went down)"

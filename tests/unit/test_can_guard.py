@@ -71,6 +71,13 @@ def test_robot_sims_side_notes_a_gone_bus_once_and_sends_nothing_after() -> None
     assert bus.sent == []  # the bus is gone for the hardware: nothing goes out on it
 
 
+def test_robot_sims_reader_notes_a_bus_gone_under_it() -> None:
+    from robot_sim.bus_reader import BusReader
+
+    net = BusNetwork(TroubledBus(recv_errno=errno.ENETDOWN))
+    assert BusReader.read_all(net.bus, net) == 0 and net.gone == "CAN bus vcan7 down (Network is down)"  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize("clock", ["realtime", "lockstep"])
 def test_the_firmware_latches_a_gone_bus_as_its_fault_and_ends_its_loop(clock: str) -> None:
     fw, links, syncs = follower_firmware(clock)

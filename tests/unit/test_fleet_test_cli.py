@@ -15,6 +15,7 @@ from junitparser import JUnitXml
 from scenario_files import builtin_file
 
 from hil import scenario
+from hil.canbus.buses import kernel_has_socketcan
 from hil.suite.junit import clean
 
 
@@ -57,6 +58,11 @@ def test_a_folder_gives_its_scenarios_and_passes_over_the_rest(fleet, tmp_path: 
         (["--timeout", "0"], "--timeout must be > 0"),
         (["--jobs", "0"], "--jobs must be 1 or more"),
         (["--clock", "realtime", "--engine", "sim"], "the reference engine has no wall clock"),
+        *(
+            [(["--engine", "hil", "--transport", "socketcan"], "this kernel has no SocketCAN")]
+            if not kernel_has_socketcan()
+            else []
+        ),
     ],
 )
 def test_bad_options_are_exit_2_before_anything_runs(fleet, tmp_path: Path, args: list[str], says: str) -> None:  # type: ignore[no-untyped-def]

@@ -1,22 +1,17 @@
-"""The bench on real SocketCAN (vcan). Where the host kernel has SocketCAN, the ``vcan``-marked
-tests run directly. Where it has none (this project's CI) they are not collected, and
-``test_fleet_run_vm_brings_the_run_back`` runs the fleet on vcan inside a QEMU VM with Debian's
-kernel instead, as a user does (``fleet run --vm``): `fleet vcan up 4` there, CiA 402 drives and
-masters on vcan0/vcan1, the run's candump logs and report back on the host. (The vcan-marked
-tests were also run in a VM of their own; that boot added nothing the fleet's does not check and
-cost CI 2-6 minutes.) Under CI=true the VM run must happen: it fails, never skips, when the VM
-cannot be set up."""
+"""`fleet run --vm` as a user runs it where the host kernel has no SocketCAN: the fleet on vcan
+inside a QEMU VM with Debian's kernel (`fleet vcan up 4` there, CiA 402 drives and masters on
+vcan0/vcan1), its live view reached from this host, the run's candump logs, report and recording
+back on the host. The vcan suite itself (tests/vcan) runs in the VM beside the rest of `make
+test`. Under CI=true the VM run must happen: it fails, never skips, when the VM cannot be set up."""
 
 import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import can
-import canopen
 import pytest
 
 from hil.canbus.buses import kernel_has_socketcan
@@ -25,9 +20,8 @@ from hil.vm import qemu
 if TYPE_CHECKING:
     from hil import scenario
 
-# The bench (fleet_run, the reference engine, the recording's reader) is imported in the tests that
-# use it: this module is collected inside the VM too, where an import costs ~17x what it does here
-# and the bench's took most of a minute of the suite's run there.
+# The bench (fleet_run, the reference engine, the recording's reader) is imported in the test that
+# uses it: the rest of this folder's tests need none of it.
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -38,55 +32,6 @@ def _assert_follows_as_the_reference(sc: "scenario.Scenario", rep: dict) -> None
 
     sim_e = metrics.compute(sc, reference.run(sc))["E_m"]
     assert abs(rep["metrics"]["E_m"] - sim_e) <= 0.2 * sim_e, (rep["metrics"]["E_m"], sim_e)
-
-
-@pytest.mark.vcan
-def test_cia402_over_socketcan() -> None:
-    from firmware.io.drive_master import DriveMaster
-    from robot_sim.drive import EDS_PATH, EmulatedDrive
-    from robot_sim.motor import Motor, MotorParams
-
-    slave, master = canopen.Network(), canopen.Network()
-    slave.connect(interface="socketcan", channel="vcan0")
-    master.connect(interface="socketcan", channel="vcan0")
-    motor = Motor(MotorParams(4096, 0.1))
-    drive = EmulatedDrive(slave, 1, motor)
-    try:
-        dm = DriveMaster(master, 1, EDS_PATH)
-        dm.configure(100_000, 100_000, heartbeat_ms=50)
-        dm.start()
-        dm.command(1234)
-        time.sleep(0.2)
-        drive.apply_to_motor()
-        motor.step(0.01)
-        dm.expect_feedback()
-        master.sync.transmit()
-        assert dm.wait_feedback(5.0)
-        assert dm.feedback.velocity_counts_per_s == 1234 and dm.operation_enabled
-    finally:
-        drive.close()
-        slave.disconnect()
-        master.disconnect()
-
-
-@pytest.mark.vcan
-def test_fleet_lockstep_over_vcan(tmp_path: Path) -> None:
-    """Two-robot enhanced following as real processes on vcan0/vcan1 (5 s: the paper's N = 500)."""
-    from hil import scenario
-    from hil.run import fleet_run
-
-    src = (REPO / "hil" / "scenarios" / "exp3-enhanced.toml").read_text().replace("duration_s = 10.0", "duration_s = 5.0")
-    path = tmp_path / "exp3-short.toml"
-    path.write_text(src)
-    sc = scenario.load(str(path))
-    # Plain zenoh here: this test is about SocketCAN, and it runs in a VM without KVM (about 17x
-    # slower), where two firmwares' TLS start-up did not always finish within the bench's 120 s
-    # limit. Mutual TLS is tested on the host (test_plausibility.py, test_zenoh_security.py).
-    res = fleet_run.run(sc, str(path), tmp_path / "run", "lockstep", "socketcan", insecure=True)
-    assert res.failure is None, res.failure
-    assert res.report["transport"] == "socketcan"
-    _assert_follows_as_the_reference(sc, res.report)
-    assert all(c["bus"].startswith("socketcan:vcan") and c["errors"] == 0 for c in res.report["can"].values())
 
 
 @pytest.mark.minutes
