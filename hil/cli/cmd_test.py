@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import signal
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -54,9 +55,8 @@ def _check_files(a: argparse.Namespace) -> None:
             raise UsageError(f"--junit {a.junit}: cannot write it ({e.strerror})") from None
 
 
-def cmd_test(a: argparse.Namespace) -> int:
-    from hil.suite import discover, junit, runner
-
+def _check_options(a: argparse.Namespace) -> None:
+    """Options that cannot go together, or this machine cannot give: UsageError, before anything runs."""
     if a.engine == "sim" and a.clock == "realtime":
         raise UsageError("--clock realtime is the HIL fleet's: the reference engine has no wall clock")
     if a.jobs is not None and a.jobs < 1:
@@ -72,6 +72,30 @@ def cmd_test(a: argparse.Namespace) -> int:
             )
     if a.timeout is not None and not a.timeout > 0:
         raise UsageError(f"--timeout must be > 0 seconds, got {a.timeout}")
+
+
+def _progress(total: int) -> Callable[[runner.Outcome], None]:
+    """The line said as each run ends: n/total, its verdict, its checks' counts, how long."""
+    from hil.suite import runner
+
+    n_done = [0]
+
+    def on_end(o: runner.Outcome) -> None:
+        n_done[0] += 1
+        c = (o.report or {}).get("checks", {}).get("counts")
+        what = o.why() if o.status == runner.ERROR else (f"{c['pass']} passed, {c['fail']} failed" if c else "no checks")
+        if o.advisory and o.status != runner.ERROR:
+            what = f"checks advisory: {what}"
+        err.print(f"[{n_done[0]}/{total}] {escape(o.case.label)}: [{STATUS_STYLE[o.status]}]{o.status}[/] "
+                  f"({escape(what)}) in {o.seconds:.1f} s", highlight=False)  # fmt: skip
+
+    return on_end
+
+
+def cmd_test(a: argparse.Namespace) -> int:
+    from hil.suite import discover, junit, runner
+
+    _check_options(a)
     passed_over: list[Path] = []
     cases = discover.cases(a.paths, a.duration, passed_over)  # every file loaded first: a bad one is exit 2, nothing run
     _check_files(a)
@@ -90,22 +114,11 @@ def cmd_test(a: argparse.Namespace) -> int:
     def on_stop(*_: object) -> None:
         stop["asked"] = True
 
-    n_done = [0]
-
-    def on_end(o: runner.Outcome) -> None:
-        n_done[0] += 1
-        c = (o.report or {}).get("checks", {}).get("counts")
-        what = o.why() if o.status == runner.ERROR else (f"{c['pass']} passed, {c['fail']} failed" if c else "no checks")
-        if o.advisory and o.status != runner.ERROR:
-            what = f"checks advisory: {what}"
-        err.print(f"[{n_done[0]}/{len(cases)}] {escape(o.case.label)}: [{STATUS_STYLE[o.status]}]{o.status}[/] "
-                  f"({escape(what)}) in {o.seconds:.1f} s", highlight=False)  # fmt: skip
-
     t0 = time.monotonic()
     old = {s: signal.signal(s, on_stop) for s in STOP_SIGNALS}
     try:
         outcomes = runner.run_all(cases, a.engine, a.clock, a.transport, dest, jobs, gcs=a.gcs,
-                                  on_start=lambda o: say(f"  start {o.case.label}"), on_end=on_end,
+                                  on_start=lambda o: say(f"  start {o.case.label}"), on_end=_progress(len(cases)),
                                   stop=lambda: stop["asked"], timeout_s=a.timeout or runner.RUN_TIMEOUT_S)  # fmt: skip
     finally:
         for s, h in old.items():

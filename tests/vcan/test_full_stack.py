@@ -134,19 +134,26 @@ def _injected() -> set[tuple[int, bytes, bool]]:
     return out
 
 
+def _by_cob(frames: list[tuple[int, bytes, bool]]) -> dict[int, list[tuple[int, bytes, bool]]]:
+    out: dict[int, list[tuple[int, bytes, bool]]] = {}
+    for f in frames:
+        out.setdefault(f[0], []).append(f)
+    return out
+
+
 def test_the_benchs_candump_log_is_can_utils_candump_frame_for_frame(stack: StackRun) -> None:
-    """The same frames on each bus, and in the same order, but for the frames cansend put there:
-    sent from another process beside the fleet's, on a machine of two CPUs, each observer may see
-    one of them a frame earlier or later (the fleet's own frames are ordered by the lockstep
-    exchange itself)."""
+    """The same frames on each bus, and each COB-ID's in the same order. Not one order across
+    COB-IDs: vcan hands a frame to its readers from the sending CPU's queue, so on a machine of
+    two CPUs two readers may see two frames sent close together (by two processes, or by one that
+    moved between CPUs) in either order; a COB-ID's frames, one a tick, come one after the other."""
     theirs = _frames(stack.candump)
     ours = {ch: f for rid in ("0", "1") for ch, f in _frames(stack.res.out / "can" / f"robot{rid}.log").items()}
     assert set(ours) == set(theirs) == {"vcan0", "vcan1"}
-    injected = _injected()
     for ch in ours:
         assert len(ours[ch]) == len(theirs[ch]) > 0, ch
         assert sorted(ours[ch]) == sorted(theirs[ch]), ch  # the very same frames
-        assert [f for f in ours[ch] if f not in injected] == [f for f in theirs[ch] if f not in injected], ch
+        assert _by_cob(ours[ch]) == _by_cob(theirs[ch]), ch  # each COB-ID's in the same order
+    injected = _injected()
     assert sum(f in injected for f in ours["vcan1"]) == len(injected)  # each injected frame, once, in both
 
 
