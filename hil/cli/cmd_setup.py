@@ -5,6 +5,7 @@ the QEMU VM), ``fleet hosts`` (what a killed bench left), with their parsers."""
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from rich.table import Table
@@ -119,6 +120,8 @@ def cmd_hosts(a: argparse.Namespace) -> int:
 
 
 def cmd_vm(a: argparse.Namespace) -> int:
+    from hil.cli.cmd_run import VM_READY_TIMEOUT_S
+    from hil.run.processes import READY_TIMEOUT_ENV
     from hil.vm import qemu
 
     try:
@@ -129,6 +132,8 @@ def cmd_vm(a: argparse.Namespace) -> int:
         if not _vm_command(a.command)[0]:
             raise UsageError("give the command to run after --, e.g. `fleet vm run -- ip link`")
         command, rw_args = _vm_command(a.command)
+        if READY_TIMEOUT_ENV not in os.environ:  # the bench's start-up limit as `fleet run --vm` gives its guest
+            command = ["env", f"{READY_TIMEOUT_ENV}={VM_READY_TIMEOUT_S:g}", *command]
         rw = tuple(Path(d).resolve() for d in [*a.rw, *rw_args])
         for d in rw:
             d.mkdir(parents=True, exist_ok=True)

@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the HIL fleet's clock (default lockstep: exact at any speed, so runs go side by side)")  # fmt: skip
     s.add_argument("--transport", choices=("auto", "socketcan", "loopback"), default="auto",
                    help="the CAN buses: vcan where the kernel has SocketCAN, else cfloop (auto)")  # fmt: skip
-    s.add_argument("--jobs", type=int, metavar="N", help="runs at once (default: one a core; realtime: 1)")
+    s.add_argument("--jobs", type=int, metavar="N", help="runs at once (default: one a core; realtime or SocketCAN: 1)")
     s.add_argument("--junit", metavar="FILE", help="write JUnit XML here (Jenkins, GitLab, GitHub test reporters)")
     s.add_argument("--out", default="runs/test", help="a run directory per scenario under this (default runs/test)")
     s.add_argument("--duration", type=float, metavar="S", help="run each scenario for S simulated seconds, not its duration_s")
@@ -74,6 +74,15 @@ def _check_options(a: argparse.Namespace) -> None:
         raise UsageError(f"--timeout must be > 0 seconds, got {a.timeout}")
 
 
+def _on_vcan(a: argparse.Namespace) -> bool:
+    """Whether the runs go on the machine's vcan links (the transport fleet run's auto would pick)."""
+    if a.engine != "hil" or a.transport == "loopback":
+        return False
+    from hil.canbus.buses import VCAN_PREFIX, kernel_has_socketcan, link_exists
+
+    return a.transport == "socketcan" or (kernel_has_socketcan() and link_exists(f"{VCAN_PREFIX}0"))
+
+
 def _progress(total: int) -> Callable[[runner.Outcome], None]:
     """The line said as each run ends: n/total, its verdict, its checks' counts, how long."""
     from hil.suite import runner
@@ -99,7 +108,7 @@ def cmd_test(a: argparse.Namespace) -> int:
     passed_over: list[Path] = []
     cases = discover.cases(a.paths, a.duration, passed_over)  # every file loaded first: a bad one is exit 2, nothing run
     _check_files(a)
-    jobs = a.jobs or runner.default_jobs(a.engine, a.clock)
+    jobs = a.jobs or (1 if _on_vcan(a) else runner.default_jobs(a.engine, a.clock))  # vcan0..: one fleet at a time
     suite = f"fleet test ({a.engine}" + (f", {a.clock})" if a.engine == "hil" else ")")
     dest = Path(a.out)
     say = lambda text: err.print(text, highlight=False, markup=False)  # noqa: E731 - names and paths are not markup

@@ -39,17 +39,22 @@ def _case(o: Outcome, suite: str) -> ET.Element:
     if o.exit_code is not None:
         ET.SubElement(props, "property", name="exit_code", value=str(o.exit_code))
     checks = (o.report or {}).get("checks", {}).get("checks", [])
-    if o.status == ERROR:
-        e = ET.SubElement(tc, "error", message=f"the run failed ({o.why()})", type="run")
-        e.text = f"run directory: {o.run_dir}\n--- the end of its output ({o.log}):\n{o.log_tail()}\n"
+    if o.status == NOT_RUN:
+        ET.SubElement(tc, "skipped", message=o.why())
+    elif o.status == ERROR:
+        e = ET.SubElement(tc, "error", message=clean(f"the run failed ({o.why()})"), type="run")
+        e.text = clean(f"run directory: {o.run_dir}\n--- the end of its output ({o.log}):\n{o.log_tail()}\n")
     elif o.status == FAILED:
-        for v in checks:
-            if v["status"] == "fail":
-                f = ET.SubElement(
-                    tc, "failure", message=f"{v['name']}: measured {_measured(v)}, bound {v['bound']}", type="check"
-                )
-                f.text = f"{v['name']}: measured {_measured(v)}, bound {v['bound']}" + (f" ({v['why']})" if v["why"] else "")
+        # A <failure> per failed check; the first one's text lists them all, for the reporters
+        # that show only a test case's first failure (Jenkins, GitHub's action-junit-report).
+        failed = [v for v in checks if v["status"] == "fail"]
+        said = [f"{v['name']}: measured {_measured(v)}, bound {v['bound']}" for v in failed]
+        for k, (v, line) in enumerate(zip(failed, said)):
+            f = ET.SubElement(tc, "failure", message=clean(line), type="check")
+            f.text = clean("\n".join(said) if k == 0 else line + (f" ({v['why']})" if v["why"] else "")) + "\n"
     lines = [f"run directory: {o.run_dir}"]
+    if o.advisory:
+        lines.append(f"checks advisory: {o.advisory}")
     lines += [f"{v['name']}: {v['status']}, measured {_measured(v)}, bound {v['bound']}"
               + (f" ({v['why']})" if v["status"] == "not measured" else "") for v in checks]  # fmt: skip
     if not checks:

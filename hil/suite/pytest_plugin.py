@@ -134,7 +134,8 @@ class FleetRunner:
             return run.wait(timeout)
         finally:
             run.stop()
-            self._finish()
+            if all(r.exit_code is not None for r in self.runs):  # a start()ed run may still be on the links
+                self._finish()
 
     def start(self, scenario: str, *, duration: float | None = None, overrides: dict[str, Any] | None = None,
               compare: bool = False, args: tuple[str, ...] = ()) -> FleetRun:  # fmt: skip
@@ -175,7 +176,7 @@ class FleetRunner:
     def _transport(self, scenario: str) -> str:
         """socketcan or loopback for this run; on SocketCAN, the lease on the vcan links taken
         and the links there (made, and deleted at teardown, where they were not)."""
-        from hil.canbus.buses import VCAN_PREFIX, kernel_has_socketcan, link_exists, vcan_up
+        from hil.canbus.buses import VCAN_PREFIX, BusError, kernel_has_socketcan, link_exists, vcan_up
         from hil.scenario import load
 
         want = self.transport
@@ -184,10 +185,16 @@ class FleetRunner:
         if want == "loopback":
             return want
         n = len(load(scenario).robots)
-        if self._lease is None:  # held once for the whole test: a second run of it takes no second lock
+        if self._lease is None:  # held until the test's runs are done with the links: no second lock
             self._lease = LEASE.open("a")
             fcntl.flock(self._lease, fcntl.LOCK_EX)
-        self._made_links += vcan_up(n)
+        missing = [f"{VCAN_PREFIX}{i}" for i in range(n) if not link_exists(f"{VCAN_PREFIX}{i}")]
+        try:
+            self._made_links += vcan_up(n) if missing else []
+        except BusError:
+            if self.transport == "socketcan":
+                raise
+            return "loopback"  # auto: no vcan module here, or no right to make the links
         return want
 
     def _finish(self) -> None:

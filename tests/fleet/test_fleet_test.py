@@ -15,7 +15,7 @@ from scenario_files import builtin_file
 from hil import scenario
 
 # The built-ins short enough for CI here (the square has its own lockstep test, test_fleet.py, and
-# the mission's 300 s run is `fleet test hil/scenario/builtins`'s, docs/testing.md).
+# the mission's 300 s run is `fleet test hil/scenario/builtins`'s, docs/benchmarks.md).
 SHORT = ["exp1-v15-k0.5", "exp1-v30-k0.25", "exp1-v30-k0.5", "exp1-v30-k1", "exp1-v30-k2", "exp2", "exp3-pid",
          "exp3-enhanced", "tailgate", "fig6"]  # fmt: skip
 
@@ -45,6 +45,7 @@ def test_the_builtins_pass_on_the_hil_fleet_and_an_impossible_bound_fails(fleet,
     results = [res for res in bad.result if isinstance(res, Failure)]
     assert results[0].message == "E_m: measured 0.147543, bound <= 0.01" and len(results) == 2
     assert results[1].message.startswith("robot 1 final_deviation_m: measured ") and results[1].message.endswith(", bound >= 1")
+    assert results[0].text.splitlines() == [results[0].message, results[1].message]  # the first lists them all
     props = {p.name: p.value for p in bad.properties()}
     assert Path(props["run_dir"]) == tmp_path / "runs" / "impossible" and props["exit_code"] == "4"
     assert f"run directory: {tmp_path / 'runs' / 'impossible'}" in bad.system_out

@@ -46,8 +46,10 @@ def test_a_folder_gives_its_scenarios_and_passes_over_the_rest(fleet, tmp_path: 
     runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
     assert runs == ["a", "escaped", "scale-3"]  # a name is a file name under --out, never a path out of it
     assert not (tmp_path / "escaped").exists()
-    assert "checks advisory" in r.stderr  # --duration: a's checks judge its 1 s file, not 0.5 s
-    assert next(iter(JUnitXml.fromfile(str(junit)))).tests == 3
+    assert "checks advisory" in r.stderr  # --duration: the exp3 copy's checks judge its 1 s file, not 0.5 s
+    suite = next(iter(JUnitXml.fromfile(str(junit))))
+    cases = {c.name: c for c in suite}
+    assert suite.tests == 3 and "checks advisory: run for 0.5 s, not the scenario's 1 s" in cases["escaped"].system_out
 
 
 @pytest.mark.parametrize(
@@ -96,6 +98,7 @@ def test_sigterm_stops_the_suite_its_runs_and_reports_what_it_had(tmp_path: Path
     assert _alive_naming(str(out)) == []
     suite = next(iter(JUnitXml.fromfile(str(junit))))
     assert suite.tests == 2 and suite.skipped == 1  # exp3-pid never started: "not run", skipped
+    assert {c.name: c.is_skipped for c in suite} == {"long": False, "exp3-pid": True}
 
 
 def test_a_report_left_by_an_earlier_run_is_never_read_as_this_ones(fleet, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

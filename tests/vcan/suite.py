@@ -1,5 +1,6 @@
 """The vcan suite (this folder, every test marked ``vcan``) where SocketCAN is: on this host if
-its kernel has it, else in the QEMU VM (hil/vm/qemu.py). ``make test`` starts it beside its first
+its kernel has it (as root: it makes links, takes one down, puts a qdisc on another), else in
+the QEMU VM (hil/vm/qemu.py). ``make test`` starts it beside its first
 part and waits for it before the realtime part:
 
     python tests/vcan/suite.py start DIR   # detached; its output to DIR/out.log, its exit code to DIR/rc
@@ -50,17 +51,23 @@ def run(base: Path) -> int:
         else:
             say("vcan suite: in the QEMU VM (this kernel has no SocketCAN)")
             rc, _ = qemu.run(pytest_argv(base), cwd=REPO, rw_dirs=(base,), on_line=say)
-    except (qemu.VmError, OSError) as e:
-        say(f"vcan suite: could not run: {e}")
+    except Exception as e:  # noqa: BLE001 - whatever stopped it is the suite's failure, said in its output
+        say(f"vcan suite: could not run: {type(e).__name__}: {e}")
         rc = 1
     (base / "rc").write_text(f"{rc}\n")
     return rc
 
 
 def start(base: Path) -> int:
+    """In the VM, beside the rest; on a host with SocketCAN, nothing yet: the suite takes links
+    down and throttles them, which the first part's fleets on vcan would meet, so ``wait`` runs
+    it then, after them."""
     base.mkdir(parents=True, exist_ok=True)
     for stale in ("rc", "out.log"):
         (base / stale).unlink(missing_ok=True)
+    if kernel_has_socketcan():
+        print("vcan suite: on this host's SocketCAN, after the first part", flush=True)
+        return 0
     subprocess.Popen([sys.executable, __file__, "run", str(base)], cwd=REPO, start_new_session=True,
                      stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=(base / "runner.log").open("w"))  # fmt: skip
     print(f"vcan suite started in the background: {base}/out.log", flush=True)
@@ -68,6 +75,8 @@ def start(base: Path) -> int:
 
 
 def wait(base: Path) -> int:
+    if kernel_has_socketcan() and not (base / "rc").exists():
+        run(base)  # here, now (start left it for after the first part)
     deadline = time.monotonic() + WAIT_LIMIT_S
     while not (base / "rc").exists():
         if time.monotonic() > deadline:

@@ -3,6 +3,9 @@
 # scenario files (docs/examples/scenarios/ here).
 name: fleet scenarios
 on: [push, pull_request]
+permissions:
+  contents: read
+  checks: write  # the test report's check run (mikepenz/action-junit-report)
 jobs:
   scenarios:
     runs-on: ubuntu-24.04

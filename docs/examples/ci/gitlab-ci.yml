@@ -20,13 +20,14 @@ scenarios:
     paths:
       - runs/test/
 
-# The same scenarios on vcan, in a VM with Debian's kernel (software emulation: about 15x slower;
-# lockstep gives the same run at any speed). Needs root in the container and the test extras.
+# The same scenarios on vcan, in a VM with Debian's kernel (software emulation, no KVM needed:
+# about 15x slower; lockstep gives the same run at any speed). Needs root in the container (fleet
+# vm setup installs QEMU and can-utils with apt, and virtme-ng with pip); the VM's command is
+# stopped after 30 minutes.
 scenarios-vcan:
   stage: test
   when: manual
   script:
-    - .venv/bin/pip install -e '.[test]'
     - .venv/bin/fleet vm setup
     - .venv/bin/fleet vm run --rw runs -- .venv/bin/fleet test docs/examples/scenarios --transport socketcan --junit runs/fleet-junit.xml --out runs/test
   artifacts:
