@@ -30,7 +30,11 @@ WAIT_LIMIT_S = qemu.BOOT_TIMEOUT_S + 300  # the VM's own limit, and its shutdown
 def pytest_argv(base: Path) -> list[str]:
     # -v: every test by name in the output; its own tmp under DIR, which the guest may write; the
     # start-up limit `fleet run --vm` gives its guest (CPUs emulated in software start slowly).
-    return ["env", f"{READY_TIMEOUT_ENV}={VM_READY_TIMEOUT_S}", sys.executable, "-m", "pytest", "-v", "-p", "no:cacheprovider",
+    # One CPU for the whole suite: vcan hands each frame to its readers from the sending CPU's
+    # queue, so a sender that moves between CPUs can have two of its frames read in the other
+    # order (a firmware's last RPDO and the disable after it, which then moved the world's last
+    # step), where a real controller's frames never cross. On one CPU every frame keeps its order.
+    return ["taskset", "-c", "0", "env", f"{READY_TIMEOUT_ENV}={VM_READY_TIMEOUT_S}", sys.executable, "-m", "pytest", "-v", "-p", "no:cacheprovider",
             "-p", "no:xdist", "-m", "vcan", "--basetemp", str(base / "tmp"), "-o", "addopts=-ra --strict-markers --durations=10",
             "tests/vcan"]  # fmt: skip
 
