@@ -34,9 +34,9 @@ def pytest_argv(base: Path) -> list[str]:
     # queue, so a sender that moves between CPUs can have two of its frames read in the other
     # order (a firmware's last RPDO and the disable after it, which then moved the world's last
     # step), where a real controller's frames never cross. On one CPU every frame keeps its order.
-    return ["taskset", "-c", "0", "env", f"{READY_TIMEOUT_ENV}={VM_READY_TIMEOUT_S}", sys.executable, "-m", "pytest", "-v", "-p", "no:cacheprovider",
-            "-p", "no:xdist", "-m", "vcan", "--basetemp", str(base / "tmp"), "-o", "addopts=-ra --strict-markers --durations=10",
-            "tests/vcan"]  # fmt: skip
+    return ["taskset", "-c", "0", "env", f"{READY_TIMEOUT_ENV}={VM_READY_TIMEOUT_S}", sys.executable, "-m", "pytest", "-v",
+            "-p", "no:cacheprovider", "-p", "no:xdist", "-m", "vcan", "--basetemp", str(base / "tmp"),
+            "-o", "addopts=-ra --strict-markers --durations=10", "tests/vcan"]  # fmt: skip
 
 
 def run(base: Path) -> int:
