@@ -67,16 +67,17 @@ def vcan_down(names: list[str] | None = None) -> list[str]:
     return names
 
 
+def auto_picks_socketcan(n_buses: int) -> bool:
+    """What --transport auto takes: vcan where the kernel has SocketCAN and vcan0.. are there."""
+    return kernel_has_socketcan() and all(link_exists(f"{VCAN_PREFIX}{i}") for i in range(n_buses))
+
+
 def resolve(transport: str, robot_ids: list[int], run_tag: str) -> tuple[str, list[BusSpec]]:
     """(transport actually used, one bus per robot in order)."""
     if transport not in TRANSPORTS:
         raise BusError(f"unknown transport {transport!r} (choose from {', '.join(TRANSPORTS)})")
     if transport == "auto":
-        transport = (
-            "socketcan"
-            if kernel_has_socketcan() and all(link_exists(f"{VCAN_PREFIX}{i}") for i in range(len(robot_ids)))
-            else "loopback"
-        )
+        transport = "socketcan" if auto_picks_socketcan(len(robot_ids)) else "loopback"
     if transport == "socketcan":
         if not kernel_has_socketcan():
             raise BusError("this kernel has no SocketCAN (CONFIG_CAN unset): use --transport loopback")

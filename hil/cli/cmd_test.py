@@ -15,7 +15,7 @@ from rich.table import Table
 from hil.cli.common import EXIT_INTERRUPTED, UsageError, err, out
 
 if TYPE_CHECKING:
-    from hil.suite import runner
+    from hil.suite import discover, runner
 
 STATUS_STYLE = {"passed": "green", "failed": "bold red", "error": "bold red", "not run": "yellow"}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # Ctrl-C; a CI job cancelled; the terminal gone
@@ -74,13 +74,13 @@ def _check_options(a: argparse.Namespace) -> None:
         raise UsageError(f"--timeout must be > 0 seconds, got {a.timeout}")
 
 
-def _on_vcan(a: argparse.Namespace) -> bool:
-    """Whether the runs go on the machine's vcan links (the transport fleet run's auto would pick)."""
+def _on_vcan(a: argparse.Namespace, cases: list[discover.Case]) -> bool:
+    """Whether runs go on the machine's vcan links: --transport socketcan, or auto where it picks them."""
     if a.engine != "hil" or a.transport == "loopback":
         return False
-    from hil.canbus.buses import VCAN_PREFIX, kernel_has_socketcan, link_exists
+    from hil.canbus.buses import auto_picks_socketcan
 
-    return a.transport == "socketcan" or (kernel_has_socketcan() and link_exists(f"{VCAN_PREFIX}0"))
+    return a.transport == "socketcan" or any(auto_picks_socketcan(len(c.sc.robots)) for c in cases)
 
 
 def _progress(total: int) -> Callable[[runner.Outcome], None]:
@@ -108,7 +108,10 @@ def cmd_test(a: argparse.Namespace) -> int:
     passed_over: list[Path] = []
     cases = discover.cases(a.paths, a.duration, passed_over)  # every file loaded first: a bad one is exit 2, nothing run
     _check_files(a)
-    jobs = a.jobs or (1 if _on_vcan(a) else runner.default_jobs(a.engine, a.clock))  # vcan0..: one fleet at a time
+    on_vcan = _on_vcan(a, cases)
+    if on_vcan and a.jobs is not None and a.jobs > 1:
+        raise UsageError("on SocketCAN every run takes the machine's vcan0..: one at a time (--jobs 1, or --transport loopback)")
+    jobs = a.jobs or (1 if on_vcan else runner.default_jobs(a.engine, a.clock))
     suite = f"fleet test ({a.engine}" + (f", {a.clock})" if a.engine == "hil" else ")")
     dest = Path(a.out)
     say = lambda text: err.print(text, highlight=False, markup=False)  # noqa: E731 - names and paths are not markup

@@ -3,26 +3,13 @@
 package's ``pytest11`` entry point and nothing of this repository's conftest applies."""
 
 import json
-import os
 from pathlib import Path
 
 import pytest
+from leftovers import alive_naming
 
 pytest_plugins = ["pytester"]
 pytestmark = pytest.mark.fleet
-
-
-def _alive_naming(text: str) -> list[int]:
-    """Live processes whose command line names text (every process of a run names its --out)."""
-    found = []
-    for d in Path("/proc").iterdir():
-        try:
-            if d.name.isdigit() and int(d.name) != os.getpid() and text.encode() in (d / "cmdline").read_bytes():
-                if (d / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
-                    found.append(int(d.name))
-        except OSError:
-            continue
-    return found
 
 
 PASSING = """
@@ -110,6 +97,6 @@ def test_boom(fleet_run):
     r.assert_outcomes(failed=1)
     r.stdout.fnmatch_lines(["*RuntimeError: boom, mid-run*", "*run directory: *run0*"])
     run_dir = marker.read_text()
-    assert _alive_naming(run_dir) == []  # the bench, robot_sim, the firmwares, listener, recorder, reaper
+    assert alive_naming(run_dir) == []  # the bench, robot_sim, the firmwares, listener, recorder, reaper
     rep = json.loads(Path(run_dir, "report.json").read_text())
     assert rep["failure"] == "interrupted (Ctrl-C)"  # stopped as Ctrl-C stops it, and it wrote what it had

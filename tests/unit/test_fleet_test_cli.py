@@ -2,7 +2,6 @@
 folder, names it cannot take, a stop signal mid-suite, and JUnit XML that stays XML whatever a
 scenario or its output holds. The HIL side: tests/fleet/test_fleet_test.py."""
 
-import os
 import signal
 import subprocess
 import time
@@ -12,23 +11,12 @@ import pytest
 import tomli_w
 from fleet_cli import fleet_popen
 from junitparser import JUnitXml
+from leftovers import alive_naming
 from scenario_files import builtin_file
 
 from hil import scenario
 from hil.canbus.buses import kernel_has_socketcan
 from hil.suite.junit import clean
-
-
-def _alive_naming(text: str) -> list[int]:
-    found = []
-    for d in Path("/proc").iterdir():
-        try:
-            if d.name.isdigit() and int(d.name) != os.getpid() and text.encode() in (d / "cmdline").read_bytes():
-                if (d / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
-                    found.append(int(d.name))
-        except OSError:
-            continue
-    return found
 
 
 def test_a_folder_gives_its_scenarios_and_passes_over_the_rest(fleet, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -95,7 +83,7 @@ def test_sigterm_stops_the_suite_its_runs_and_reports_what_it_had(tmp_path: Path
             p.kill()
             p.wait()
     assert p.returncode == 130, stderr
-    assert _alive_naming(str(out)) == []
+    assert alive_naming(str(out)) == []
     suite = next(iter(JUnitXml.fromfile(str(junit))))
     assert suite.tests == 2 and suite.skipped == 1  # exp3-pid never started: "not run", skipped
     assert {c.name: c.is_skipped for c in suite} == {"long": False, "exp3-pid": True}
